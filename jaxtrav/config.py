@@ -1,0 +1,389 @@
+"""Typed, validated configuration.
+
+Every setting lives in a frozen dataclass with its default and unit. A YAML file (or a plain dict) is
+turned into these dataclasses by :func:`from_dict`, which fails at once, naming the key, on an unknown key,
+a wrong type or an impossible value. ``--set a.b=c`` overrides go through the same path.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import yaml
+
+CONFIG_NAMES = ("I", "V", "L", "U")  # thesis Fig. 6.2, in the thesis's order
+
+
+class ConfigError(ValueError):
+    """A configuration problem; the message names the offending key."""
+
+
+def _check(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"config key '{key}': {msg}")
+
+
+@dataclasses.dataclass(frozen=True)
+class FlipperConfig:
+    """One flipper configuration: target angles (rad, about +y) and servo torque limits (N m).
+
+    A front flipper rises at negative angles, a rear one at positive angles. The torque limit is the
+    servo's compliance: a flipper pushed harder than this gives way.
+    """
+    front_angle: float
+    rear_angle: float
+    front_torque: float
+    rear_torque: float
+
+
+def _default_flipper_configs() -> dict:
+    return {
+        "I": FlipperConfig(0.0, 0.0, 60.0, 60.0),
+        "V": FlipperConfig(-2.4, 2.4, 40.0, 40.0),
+        "L": FlipperConfig(-0.8, 0.0, 60.0, 60.0),
+        "U": FlipperConfig(0.6, -0.6, 80.0, 80.0),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """Niftibot-like tracked robot. Lengths in metres, masses in kg, angles in rad."""
+    body_size: tuple = (0.5, 0.3, 0.15)       # chassis box, full extents x, y, z
+    body_mass: float = 16.0
+    track_y: float = 0.15                     # lateral offset of the main-track roller line
+    track_z: float = -0.06                    # roller axis height relative to the body centre
+    track_length: float = 0.44                # distance between the first and last main roller axes
+    main_rollers: int = 5                     # driven sphere rollers per main track
+    main_roller_radius: float = 0.06
+    flipper_y: float = 0.23                   # lateral offset of the flipper roller line
+    flipper_length: float = 0.3
+    flipper_rollers: int = 3                  # driven sphere rollers per flipper
+    flipper_radius_root: float = 0.06         # roller radius at the hinge ...
+    flipper_radius_tip: float = 0.04          # ... tapering to the tip
+    flipper_mass: float = 0.6
+    roller_mass: float = 0.1
+    roller_armature: float = 0.01             # without it light rollers under velocity servos go unstable
+    track_kv: float = 10.0                    # roller velocity-servo gain (N m s / rad)
+    track_torque: float = 15.0                # roller torque limit (N m)
+    flipper_kp: float = 600.0                 # flipper position-servo gain (N m / rad)
+    flipper_damping: float = 4.0
+    flipper_armature: float = 0.05
+    flipper_rate: float = 1.5                 # servo slew rate (rad/s): a switch takes time
+    friction: float = 1.5
+    configs: dict = dataclasses.field(default_factory=_default_flipper_configs)
+
+    def validate(self, p: str) -> None:
+        _check(len(self.body_size) == 3 and all(v > 0 for v in self.body_size), f"{p}.body_size",
+               "must be three positive lengths")
+        for k in ("body_mass", "track_length", "main_roller_radius", "flipper_length", "flipper_radius_root",
+                  "flipper_radius_tip", "flipper_mass", "roller_mass", "track_kv", "track_torque",
+                  "flipper_kp", "flipper_rate", "friction"):
+            _check(getattr(self, k) > 0, f"{p}.{k}", f"must be > 0, got {getattr(self, k)}")
+        _check(self.main_rollers >= 2, f"{p}.main_rollers", "must be >= 2")
+        _check(self.flipper_rollers >= 1, f"{p}.flipper_rollers", "must be >= 1")
+        _check(self.roller_armature >= 0, f"{p}.roller_armature", "must be >= 0")
+        _check(set(self.configs) == set(CONFIG_NAMES), f"{p}.configs",
+               f"must define exactly {CONFIG_NAMES}, got {sorted(self.configs)}")
+        for name, c in self.configs.items():
+            _check(c.front_torque > 0 and c.rear_torque > 0, f"{p}.configs.{name}", "torques must be > 0")
+
+    @property
+    def total_mass(self) -> float:
+        rollers = 2 * self.main_rollers + 4 * self.flipper_rollers
+        return self.body_mass + 4 * self.flipper_mass + rollers * self.roller_mass
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation settings shared by both physics backends."""
+    backend: str = "native"        # "native" (MuJoCo C engine via callback) or "mjx" (MuJoCo XLA)
+    timestep: float = 0.01         # s; dt 0.02 broke the behaviour matrix in the prototype
+    iterations: int = 6            # constraint-solver iterations
+    ls_iterations: int = 6
+    solver: str = "Newton"
+    cone: str = "pyramidal"
+    native_threads: int = 2        # threads of the native backend's pool (0: os.cpu_count())
+
+    def validate(self, p: str) -> None:
+        _check(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
+        _check(0 < self.timestep <= 0.02, f"{p}.timestep", "must be in (0, 0.02] s")
+        _check(self.iterations >= 1, f"{p}.iterations", "must be >= 1")
+        _check(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
+        _check(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
+        _check(self.cone in ("pyramidal", "elliptic"), f"{p}.cone", "must be 'pyramidal' or 'elliptic'")
+        _check(self.native_threads >= 0, f"{p}.native_threads", "must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class TerrainConfig:
+    """Height-field grid shared by all terrains (row index along +x)."""
+    cell_size: float = 0.05        # m; MJX blew up with cells finer than the rollers
+    length: float = 6.0            # m along +x
+    width: float = 2.0             # m along y, centred on y = 0
+    start_x: float = 1.0           # robot start (m)
+    goal_x: float = 4.6            # success when the body centre passes it (m)
+    obstacle_x: float = 2.4        # where the obstacle of a family begins (m)
+    families: tuple = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit",
+                       "foil_flat", "foil_step_down", "foil_pit")
+
+    def validate(self, p: str) -> None:
+        from jaxtrav.terrain import FAMILIES
+        _check(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
+        _check(self.length >= 3.0 and self.width >= 1.0, f"{p}.length", "terrain must be at least 3 x 1 m")
+        _check(0 < self.start_x < self.obstacle_x < self.goal_x < self.length - 0.5, f"{p}.goal_x",
+               "need 0 < start_x < obstacle_x < goal_x < length - 0.5")
+        _check(len(self.families) > 0, f"{p}.families", "must not be empty")
+        for f in self.families:
+            _check(f in FAMILIES, f"{p}.families", f"unknown family {f!r}; known: {sorted(FAMILIES)}")
+
+    @property
+    def shape(self) -> tuple:
+        return (int(round(self.length / self.cell_size)) + 1, int(round(self.width / self.cell_size)) + 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingConfig:
+    """DEM, laser and arm (thesis ch. 6.1.1, 6.2.2, 8.3.2). Line/column indices are 1-based like the thesis."""
+    dem_lines: int = 20            # along the heading
+    dem_cols: int = 5              # across
+    dem_cell: float = 0.1          # m
+    front_first_line: int = 11     # lines 11..20 are in front of the robot
+    scanner_height: float = 0.45   # m above the body centre, at the body centre
+    scanner_range: float = 1.6     # m; beyond it nothing returns
+    points_per_cell: int = 4       # laser sample points per DEM cell at 1 m range (density falls with range)
+    rays_per_point: int = 12       # occlusion samples along each laser ray
+    height_noise: float = 0.005    # m, std of one laser return
+    arm_first_line: int = 11       # arm reach: lines 11..15 (ch. 7.1.1)
+    arm_last_line: int = 15
+    arm_depth: float = 0.35        # m below the tracks' contact plane the stick can reach
+    probe_noise: float = 0.01      # m, std of a probed height
+    probe_time: float = 1.0        # s the robot halts for one probe
+
+    def validate(self, p: str) -> None:
+        _check(self.dem_lines >= 4 and self.dem_cols >= 1, f"{p}.dem_lines", "DEM too small")
+        _check(self.dem_cell > 0, f"{p}.dem_cell", "must be > 0")
+        _check(1 <= self.front_first_line <= self.dem_lines, f"{p}.front_first_line", "out of the DEM")
+        _check(self.front_first_line <= self.arm_first_line <= self.arm_last_line <= self.dem_lines,
+               f"{p}.arm_last_line", "need front_first_line <= arm_first_line <= arm_last_line <= dem_lines")
+        _check(self.scanner_range > 0 and self.scanner_height > 0, f"{p}.scanner_range", "must be > 0")
+        _check(self.points_per_cell >= 1 and self.rays_per_point >= 2, f"{p}.points_per_cell", "too few samples")
+        _check(self.height_noise >= 0 and self.probe_noise >= 0, f"{p}.probe_noise", "noise must be >= 0")
+        _check(self.arm_depth > 0, f"{p}.arm_depth", "must be > 0")
+        _check(self.probe_time > 0, f"{p}.probe_time", "must be > 0")
+
+    @property
+    def arm_cells(self) -> int:
+        return (self.arm_last_line - self.arm_first_line + 1) * self.dem_cols
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward scales: reward = sum_k scale_k * term_k (terms documented in jaxtrav/env/rewards.py)."""
+    progress: float = 10.0         # per metre of forward progress
+    pitch_roll: float = 0.5        # per rad of |pitch| + |roll| above the comfort angle, per decision
+    ang_rate: float = 0.05         # per rad/s of body angular speed
+    terminal: float = 10.0         # flip-over or fall (subtracted once)
+    stuck: float = 0.2             # per decision without progress while driving
+    probe: float = 0.1             # per probe
+    switch: float = 0.05           # per configuration change (discourages flicker)
+    goal: float = 5.0              # reaching goal_x
+    comfort_angle: float = 0.35    # rad of |pitch| or |roll| that costs nothing
+
+    def validate(self, p: str) -> None:
+        for f in dataclasses.fields(self):
+            _check(getattr(self, f.name) >= 0, f"{p}.{f.name}", "must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    decision_dt: float = 0.5       # s; the AT system decides at 2 Hz
+    max_decisions: int = 60        # episode time limit (decisions)
+    speed_range: tuple = (0.25, 0.35)  # operator's commanded forward speed (m/s), drawn per episode
+    heading_gain: float = 0.6      # operator's heading hold: track-speed difference per rad of yaw (m/s)
+    flip_angle: float = 1.4        # rad of |pitch| or |roll| that counts as flipped over
+    fall_depth: float = 0.3        # m the body may sink below its start height before it counts as a fall
+    stuck_patience: int = 8        # decisions without progress that end the episode
+    stuck_progress: float = 0.01   # m per decision below which the robot counts as not moving
+    divergence_speed: float = 50.0  # m/s or rad/s of any velocity that counts as physics divergence
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+
+    def validate(self, p: str) -> None:
+        _check(self.decision_dt > 0, f"{p}.decision_dt", "must be > 0")
+        _check(self.max_decisions >= 1, f"{p}.max_decisions", "must be >= 1")
+        _check(len(self.speed_range) == 2 and 0 < self.speed_range[0] <= self.speed_range[1] <= 1.0,
+               f"{p}.speed_range", "need 0 < low <= high <= 1 m/s")
+        _check(0 < self.flip_angle < 3.2, f"{p}.flip_angle", "must be in (0, pi)")
+        _check(self.fall_depth > 0, f"{p}.fall_depth", "must be > 0")
+        _check(self.stuck_patience >= 1, f"{p}.stuck_patience", "must be >= 1")
+        _check(self.divergence_speed > 0, f"{p}.divergence_speed", "must be > 0")
+        self.reward.validate(f"{p}.reward")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulator needs: robot, physics, terrain, sensing and env."""
+    robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
+    physics: PhysicsConfig = dataclasses.field(default_factory=PhysicsConfig)
+    terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
+    sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+
+    def validate(self, p: str = "sim") -> None:
+        self.robot.validate(f"{p}.robot")
+        self.physics.validate(f"{p}.physics")
+        self.terrain.validate(f"{p}.terrain")
+        self.sensing.validate(f"{p}.sensing")
+        self.env.validate(f"{p}.env")
+        n_sub = self.env.decision_dt / self.physics.timestep
+        _check(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.timestep",
+               "env.decision_dt must be a whole number of physics time steps")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.env.decision_dt / self.physics.timestep))
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """Top-level config of the demo job (the behaviour matrix)."""
+    sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    episodes_per_cell: int = 4     # episodes per (configuration, family) cell
+    split: str = "train"           # terrain parameter range: "train" or "test"
+    seed: int = 0
+
+    def validate(self, p: str = "") -> None:
+        self.sim.validate("sim")
+        _check(self.episodes_per_cell >= 1, "episodes_per_cell", "must be >= 1")
+        _check(self.split in ("train", "test"), "split", "must be 'train' or 'test'")
+
+
+# ----------------------------------------------------------------------------------------------- loading
+
+def _convert(value: Any, tp: Any, key: str) -> Any:
+    """Convert a YAML value to the annotated type, or fail naming the key."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        _check(isinstance(value, dict), key, f"expected a mapping, got {type(value).__name__}")
+        return from_dict(tp, value, key)
+    if tp is bool:
+        _check(isinstance(value, bool), key, f"expected a bool, got {value!r}")
+        return value
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an int, got {value!r}")
+        return value
+    if tp is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key,
+               f"expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        return value
+    if tp is tuple or origin is tuple:
+        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
+        return tuple(value)
+    if tp is dict or origin is dict:
+        _check(isinstance(value, dict), key, f"expected a mapping, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        return value
+    return value
+
+
+def from_dict(cls: type, data: dict | None, prefix: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``, recursively; unknown keys and wrong types fail by name."""
+    data = dict(data or {})
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        full = f"{prefix}.{k}" if prefix else k
+        _check(k in names, full, f"unknown key; known keys here: {sorted(names)}")
+    kwargs = {}
+    default = cls() if all(f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+                           for f in dataclasses.fields(cls)) else None
+    for f in dataclasses.fields(cls):
+        full = f"{prefix}.{f.name}" if prefix else f.name
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        if cls is RobotConfig and f.name == "configs":
+            _check(isinstance(value, dict), full, "expected a mapping of configuration name to settings")
+            base = default.configs if default is not None else {}
+            merged = dict(base)
+            for name, spec in value.items():
+                _check(name in CONFIG_NAMES, f"{full}.{name}", f"unknown configuration; known: {CONFIG_NAMES}")
+                prev = dataclasses.asdict(base[name]) if name in base else {}
+                prev.update(spec or {})
+                merged[name] = from_dict(FlipperConfig, prev, f"{full}.{name}")
+            kwargs[f.name] = merged
+            continue
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp) and default is not None:
+            # Nested sections merge over their defaults.
+            base = dataclasses.asdict(getattr(default, f.name))
+            _check(isinstance(value, dict), full, f"expected a mapping, got {type(value).__name__}")
+            kwargs[f.name] = _merge_into(tp, getattr(default, f.name), value, full)
+            continue
+        kwargs[f.name] = _convert(value, tp, full)
+    try:
+        return cls(**kwargs)
+    except TypeError as e:  # a missing required field
+        raise ConfigError(f"config section '{prefix or cls.__name__}': {e}") from None
+
+
+def _merge_into(cls: type, base: Any, overrides: dict, prefix: str) -> Any:
+    merged = {f.name: getattr(base, f.name) for f in dataclasses.fields(cls)}
+    built = from_dict(cls, overrides, prefix)
+    for k in overrides:
+        merged[k] = getattr(built, k)
+    return dataclasses.replace(base, **{k: merged[k] for k in overrides})
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``key.sub=value`` strings (values parsed as YAML) to a nested dict, returning a new dict."""
+    import copy
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = data
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"config key '{key}': '{part}' is not a section")
+        node[parts[-1]] = yaml.safe_load(raw)
+    return data
+
+
+def load(cls: type, path: str | Path | None = None, overrides: list[str] | None = None) -> Any:
+    """Load ``cls`` from a YAML file plus overrides, validate it, and return it."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.exists():
+            raise ConfigError(f"config file {path} does not exist")
+        loaded = yaml.safe_load(path.read_text())
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"config file {path}: top level must be a mapping")
+        data = loaded or {}
+    data = apply_overrides(data, overrides or [])
+    cfg = from_dict(cls, data)
+    cfg.validate()
+    return cfg
+
+
+def to_dict(cfg: Any) -> dict:
+    """Plain-data form of a config (for saving next to results)."""
+    def conv(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+    return conv(cfg)

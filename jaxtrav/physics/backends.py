@@ -1,0 +1,190 @@
+"""One physics interface, two backends: MJX (MuJoCo XLA) and native MuJoCo (C engine via a callback).
+
+Both step the same MJCF (:func:`jaxtrav.robot.mjcf.build_mjcf`) from the same state with the same controls.
+The env above never knows which one runs. The unit of work is one *decision*: ``substeps`` physics steps
+with a per-substep control sequence (flipper targets are rate-limited inside a decision).
+
+Per environment the backends take a terrain id (into a :class:`TerrainBank`) and the flipper torque limits
+of the current configuration (the servos' compliance). Each decision starts with a zero solver warm start
+in both backends, so that a decision's result depends only on (qpos, qvel, controls, terrain).
+
+Native backend: ``jax.pure_callback`` with ``vmap_method="broadcast_all"`` hands the whole batch to
+``mujoco.rollout`` on a persistent thread pool, one ``MjModel`` per batch slot whose height field and
+torque limits are set from the inputs. Results depend only on the inputs (each trajectory runs on one
+thread, from a fully specified state), so training stays one compiled, reproducible program.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from jaxtrav.config import SimConfig
+from jaxtrav.robot.mjcf import RobotLayout, build_mjcf, heights_to_hfield
+from jaxtrav.terrain import TerrainBank
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DecisionResult:
+    """What one decision of physics returns, for one env (leading batch dims when vmapped)."""
+    qpos: jax.Array            # [nq]
+    qvel: jax.Array            # [nv]
+    actuator_force: jax.Array  # [nu] mean over the decision's substeps (N m)
+    max_ang_speed: jax.Array   # [] peak body angular speed over the substeps (rad/s)
+    diverged: jax.Array        # [] bool: NaN, huge velocity, or MuJoCo's own reset on a bad acceleration
+
+
+class Physics:
+    """Base: builds the model once; subclasses implement :meth:`decide`."""
+
+    name = "base"
+
+    def __init__(self, cfg: SimConfig, bank: TerrainBank):
+        self.cfg = cfg
+        self.substeps = cfg.substeps
+        xml, layout = build_mjcf(cfg.robot, cfg.physics, cfg.terrain)
+        self.xml: str = xml
+        self.layout: RobotLayout = layout
+        self.mj_model = mujoco.MjModel.from_xml_string(xml)
+        self.bank = bank
+        self.hfield_bank = np.stack([heights_to_hfield(h) for h in bank.heights])  # [N, ny * nx]
+        self.div_speed = float(cfg.env.divergence_speed)
+
+    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit) -> DecisionResult:
+        """Step one env through one decision.
+
+        terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m).
+        Vmappable over any leading batch dims.
+        """
+        raise NotImplementedError
+
+
+def _diverged(qpos, qvel, limit):
+    bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+    return bad | (jnp.max(jnp.abs(qvel[:6])) > limit) | (jnp.max(jnp.abs(qpos[:3])) > 100.0)
+
+
+class MJXPhysics(Physics):
+    """MuJoCo XLA: pure JAX, differentiable, the reference model and the path to accelerators."""
+
+    name = "mjx"
+
+    def __init__(self, cfg: SimConfig, bank: TerrainBank):
+        super().__init__(cfg, bank)
+        from mujoco import mjx
+        self._mjx = mjx
+        self.model = mjx.put_model(self.mj_model)
+        self.data0 = mjx.make_data(self.model)
+        self.hfield_bank_j = jnp.asarray(self.hfield_bank)
+
+    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+        mjx = self._mjx
+        fr = self.model.actuator_forcerange.at[:4].set(
+            jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
+        model = self.model.replace(hfield_data=self.hfield_bank_j[terrain_id], actuator_forcerange=fr)
+        data = self.data0.replace(qpos=qpos, qvel=qvel)
+
+        def substep(carry, u):
+            d, fsum, wmax = carry
+            d = mjx.step(model, d.replace(ctrl=u))
+            return (d, fsum + d.actuator_force, jnp.maximum(wmax, jnp.linalg.norm(d.qvel[3:6]))), None
+
+        (data, fsum, wmax), _ = jax.lax.scan(substep, (data, jnp.zeros(self.mj_model.nu), jnp.zeros(())), ctrl)
+        return DecisionResult(qpos=data.qpos, qvel=data.qvel, actuator_force=fsum / self.substeps,
+                              max_ang_speed=wmax, diverged=_diverged(data.qpos, data.qvel, self.div_speed))
+
+
+class NativePhysics(Physics):
+    """MuJoCo's C engine on all cores, called from jitted code through ``jax.pure_callback``."""
+
+    name = "native"
+
+    def __init__(self, cfg: SimConfig, bank: TerrainBank):
+        super().__init__(cfg, bank)
+        from mujoco import rollout
+        m = self.mj_model
+        self.nthread = cfg.physics.native_threads or os.cpu_count() or 1
+        self._rollout = rollout.Rollout(nthread=self.nthread)
+        self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._models: list[mujoco.MjModel] = []
+        self._model_terrain: list[int] = []
+        self._lock = threading.Lock()
+        self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.nstate = mujoco.mj_stateSize(m, self.spec)
+        # Locate time, qpos and qvel in the state vector once, by writing known values.
+        d = mujoco.MjData(m)
+        d.time = -7.0
+        d.qpos[:] = np.arange(m.nq) + 1000.0
+        d.qvel[:] = np.arange(m.nv) + 5000.0
+        s = np.zeros(self.nstate)
+        mujoco.mj_getState(m, d, s, self.spec)
+        self._i_time = int(np.flatnonzero(s == -7.0)[0])
+        self._i_qpos = int(np.flatnonzero(s == 1000.0)[0])
+        self._i_qvel = int(np.flatnonzero(s == 5000.0)[0])
+        self._t_end = self.substeps * m.opt.timestep
+        self.nu = m.nu
+
+    def _slot_models(self, n: int) -> list[mujoco.MjModel]:
+        while len(self._models) < n:
+            self._models.append(mujoco.MjModel.from_xml_string(self.xml))
+            self._model_terrain.append(-1)
+        return self._models[:n]
+
+    def _host_decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+        lead = qpos.shape[:-1]
+        b = int(np.prod(lead)) if lead else 1
+        tid = np.asarray(terrain_id).reshape(b)
+        qpos = np.asarray(qpos, np.float64).reshape(b, -1)
+        qvel = np.asarray(qvel, np.float64).reshape(b, -1)
+        ctrl = np.asarray(ctrl, np.float64).reshape(b, self.substeps, -1)
+        lim = np.asarray(torque_limit, np.float64).reshape(b, 4)
+        with self._lock:
+            models = self._slot_models(b)
+            for k in range(b):
+                if self._model_terrain[k] != tid[k]:
+                    models[k].hfield_data[:] = self.hfield_bank[tid[k]]
+                    self._model_terrain[k] = int(tid[k])
+                models[k].actuator_forcerange[:4, 0] = -lim[k]
+                models[k].actuator_forcerange[:4, 1] = lim[k]
+            state0 = np.zeros((b, self.nstate))
+            state0[:, self._i_qpos:self._i_qpos + qpos.shape[1]] = qpos
+            state0[:, self._i_qvel:self._i_qvel + qvel.shape[1]] = qvel
+            states, sens = self._rollout.rollout(models, self._datas, state0, ctrl,
+                                                 initial_warmstart=np.zeros((b, qvel.shape[1])))
+        last = states[:, -1]
+        qp = last[:, self._i_qpos:self._i_qpos + qpos.shape[1]]
+        qv = last[:, self._i_qvel:self._i_qvel + qvel.shape[1]]
+        ang = states[:, :, self._i_qvel + 3:self._i_qvel + 6]
+        wmax = np.sqrt((ang ** 2).sum(-1)).max(1)
+        # MuJoCo resets the data (time back to 0) when an acceleration goes bad: a divergence.
+        reset = np.abs(last[:, self._i_time] - self._t_end) > 1e-6
+        force = sens[:, :, :self.nu].mean(1)
+        out = (qp.reshape(lead + qp.shape[1:]).astype(np.float32),
+               qv.reshape(lead + qv.shape[1:]).astype(np.float32),
+               force.reshape(lead + (self.nu,)).astype(np.float32),
+               wmax.reshape(lead).astype(np.float32),
+               reset.reshape(lead))
+        return out
+
+    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+        lead = qpos.shape[:-1]
+        shapes = (jax.ShapeDtypeStruct(lead + (self.mj_model.nq,), jnp.float32),
+                  jax.ShapeDtypeStruct(lead + (self.mj_model.nv,), jnp.float32),
+                  jax.ShapeDtypeStruct(lead + (self.nu,), jnp.float32),
+                  jax.ShapeDtypeStruct(lead, jnp.float32),
+                  jax.ShapeDtypeStruct(lead, jnp.bool_))
+        qp, qv, f, w, reset = jax.pure_callback(self._host_decide, shapes, terrain_id, qpos, qvel, ctrl,
+                                                torque_limit, vmap_method="broadcast_all")
+        return DecisionResult(qpos=qp, qvel=qv, actuator_force=f, max_ang_speed=w,
+                              diverged=reset | _diverged(qp, qv, self.div_speed))
+
+
+def make_physics(cfg: SimConfig, bank: TerrainBank) -> Physics:
+    """The backend named by ``cfg.physics.backend``."""
+    return {"mjx": MJXPhysics, "native": NativePhysics}[cfg.physics.backend](cfg, bank)
