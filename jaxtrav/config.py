@@ -53,6 +53,8 @@ class RobotConfig:
     """Niftibot-like tracked robot. Lengths in metres, masses in kg, angles in rad."""
     body_size: tuple = (0.5, 0.3, 0.15)       # chassis box, full extents x, y, z
     body_mass: float = 16.0
+    chassis_collision: str = "spheres"        # "spheres" (a row along the belly) or "box"
+    chassis_spheres: int = 3
     track_y: float = 0.15                     # lateral offset of the main-track roller line
     track_z: float = -0.06                    # roller axis height relative to the body centre
     track_length: float = 0.44                # distance between the first and last main roller axes
@@ -82,6 +84,8 @@ class RobotConfig:
                   "flipper_radius_tip", "flipper_mass", "roller_mass", "track_kv", "track_torque",
                   "flipper_kp", "flipper_rate", "friction"):
             _check(getattr(self, k) > 0, f"{p}.{k}", f"must be > 0, got {getattr(self, k)}")
+        _check(self.chassis_collision in ("spheres", "box"), f"{p}.chassis_collision", "must be 'spheres' or 'box'")
+        _check(self.chassis_spheres >= 1, f"{p}.chassis_spheres", "must be >= 1")
         _check(self.main_rollers >= 2, f"{p}.main_rollers", "must be >= 2")
         _check(self.flipper_rollers >= 1, f"{p}.flipper_rollers", "must be >= 1")
         _check(self.roller_armature >= 0, f"{p}.roller_armature", "must be >= 0")
@@ -105,6 +109,7 @@ class PhysicsConfig:
     ls_iterations: int = 6
     solver: str = "Newton"
     cone: str = "pyramidal"
+    mjx_max_contacts: int = -1     # MJX only: keep the N deepest contacts (-1: all); native ignores it
     native_threads: int = 2        # threads of the native backend's pool (0: os.cpu_count())
 
     def validate(self, p: str) -> None:
@@ -114,6 +119,8 @@ class PhysicsConfig:
         _check(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
         _check(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
         _check(self.cone in ("pyramidal", "elliptic"), f"{p}.cone", "must be 'pyramidal' or 'elliptic'")
+        _check(self.mjx_max_contacts == -1 or self.mjx_max_contacts >= 4, f"{p}.mjx_max_contacts",
+               "must be -1 (all) or >= 4")
         _check(self.native_threads >= 0, f"{p}.native_threads", "must be >= 0")
 
 
@@ -204,7 +211,7 @@ class EnvConfig:
     speed_range: tuple = (0.25, 0.35)  # operator's commanded forward speed (m/s), drawn per episode
     heading_gain: float = 0.6      # operator's heading hold: track-speed difference per rad of yaw (m/s)
     flip_angle: float = 1.4        # rad of |pitch| or |roll| that counts as flipped over
-    fall_depth: float = 0.3        # m the body may sink below its start height before it counts as a fall
+    fall_depth: float = 0.45       # m the body may sink below its start height before it counts as a fall
     stuck_patience: int = 8        # decisions without progress that end the episode
     stuck_progress: float = 0.01   # m per decision below which the robot counts as not moving
     divergence_speed: float = 50.0  # m/s or rad/s of any velocity that counts as physics divergence

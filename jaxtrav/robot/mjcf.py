@@ -123,6 +123,18 @@ def build_mjcf(robot: RobotConfig, physics: PhysicsConfig, terrain: TerrainConfi
     sensors = [f'<actuatorfrc actuator="servo_{fl}"/>' for fl in FLIPPERS]
     sensors += [f'<actuatorfrc actuator="drive_{a}"/>' for a in actuators]
 
+    # Chassis collision: the box itself, or (default) a row of spheres filling its height along the
+    # centre line. A box on a height field costs MJX a 13 x 13-cell collision grid; a sphere of the
+    # chassis's half-height costs 4 x 4, and the spheres still catch a step edge under the belly.
+    if robot.chassis_collision == "box":
+        box_col, belly = 'class="robot"', ""
+    else:
+        box_col = 'contype="0" conaffinity="0"'
+        xs = np.linspace(-bx + bz, bx - bz, robot.chassis_spheres)
+        belly = "".join(f'<geom name="belly_{i}" type="sphere" size="{bz}" pos="{x:.4f} 0 0" mass="0" class="robot"/>'
+                        for i, x in enumerate(xs))
+    custom = (f'<custom><numeric name="max_contact_points" data="{physics.mjx_max_contacts}"/></custom>'
+              if physics.mjx_max_contacts > 0 else "")
     body_z0 = 0.5  # initial height; the env places the robot on the terrain at reset
     xml = f"""<mujoco model="jaxtrav_niftibot">
   <compiler angle="radian" autolimits="true"/>
@@ -130,6 +142,7 @@ def build_mjcf(robot: RobotConfig, physics: PhysicsConfig, terrain: TerrainConfi
           solver="{physics.solver}" cone="{physics.cone}" integrator="implicitfast">
     <flag eulerdamp="disable"/>
   </option>
+  {custom}
   <default>
     <default class="robot"><geom contype="1" conaffinity="0" friction="{robot.friction} 0.01 0.001" condim="3"/></default>
   </default>
@@ -142,7 +155,8 @@ def build_mjcf(robot: RobotConfig, physics: PhysicsConfig, terrain: TerrainConfi
           friction="{robot.friction} 0.01 0.001" rgba="0.6 0.55 0.45 1"/>
     <body name="chassis" pos="1 0 {body_z0}">
       <freejoint name="root"/>
-      <geom name="chassis_g" type="box" size="{bx} {by} {bz}" mass="{robot.body_mass}" class="robot" rgba="0.8 0.4 0.1 1"/>
+      <geom name="chassis_g" type="box" size="{bx} {by} {bz}" mass="{robot.body_mass}" {box_col} rgba="0.8 0.4 0.1 1"/>
+      {belly}
       <site name="scanner" pos="0 0 0.45"/>
       {''.join(rollers)}
       {''.join(flippers_xml)}
