@@ -1,0 +1,180 @@
+"""Benchmarks, measured side by side in one run. ``python -m jaxtrav.bench {sim,frontier}``.
+
+sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends, and raw
+          ``mujoco.rollout`` (2 threads) on the same MJCF, states and controls; the last line is one JSON
+          object (mjx_physics_steps_per_s, native_physics_steps_per_s, ratio, decisions_per_s at batch 256,
+          native_backend_decisions_per_s, native_backend_vs_raw, ...).
+frontier  model variants (rollers, time step, solver iterations, MJX contact cap): native and MJX
+          decisions/s at batch 256 and the behaviour matrix pass/fail on each backend; prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+import jaxtrav  # noqa: F401  (XLA flag before jax starts)
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtrav.config import DemoConfig, SimConfig
+from jaxtrav.env.traverse import AutoReset, TraverseEnv
+from jaxtrav.terrain import make_bank
+
+
+def _with(cfg: SimConfig, **kw) -> SimConfig:
+    """SimConfig with dotted overrides, e.g. _with(cfg, **{"physics.backend": "mjx"})."""
+    for key, value in kw.items():
+        section, field = key.split(".")
+        cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **{field: value})})
+    cfg.validate()
+    return cfg
+
+
+def time_env(env: TraverseEnv, batch: int, decisions: int, seed: int = 0, warmup: int = 2) -> dict:
+    """Decisions/s of the batched auto-reset env driving random configurations (compile excluded)."""
+    ar = AutoReset(env, batch)
+    reset, step = jax.jit(ar.reset), jax.jit(ar.step)
+    key = jax.random.PRNGKey(seed)
+    state = reset(key)
+    def act(k):
+        return jax.random.randint(k, (batch,), 0, 4)
+    for i in range(warmup):
+        state = step(state, act(jax.random.fold_in(key, i)))
+    jax.block_until_ready(state.obs)
+    t0 = time.perf_counter()
+    for i in range(decisions):
+        state = step(state, act(jax.random.fold_in(key, 100 + i)))
+    jax.block_until_ready(state.obs)
+    wall = time.perf_counter() - t0
+    dps = batch * decisions / wall
+    return {"batch": batch, "decisions_per_s": dps, "physics_steps_per_s": dps * env.physics.substeps,
+            "state": state}
+
+
+def time_raw_rollout(native_env: TraverseEnv, state, reps: int = 3) -> float:
+    """Physics steps/s of plain ``mujoco.rollout`` (persistent pool, per-slot models) from the env's
+    current states with the same kind of controls: the ceiling for the native backend."""
+    import mujoco
+    from mujoco import rollout
+    phys = native_env.physics
+    sim = state.pipeline_state
+    b = sim.qpos.shape[0]
+    models = [mujoco.MjModel.from_xml_string(phys.xml) for _ in range(b)]
+    tid = np.asarray(sim.terrain_id)
+    for k in range(b):
+        models[k].hfield_data[:] = phys.hfield_bank[tid[k]]
+    datas = [mujoco.MjData(models[0]) for _ in range(phys.nthread)]
+    st0 = np.zeros((b, phys.nstate))
+    st0[:, phys._i_qpos:phys._i_qpos + phys.mj_model.nq] = np.asarray(sim.qpos)
+    st0[:, phys._i_qvel:phys._i_qvel + phys.mj_model.nv] = np.asarray(sim.qvel)
+    ctrl = np.asarray(jax.vmap(native_env._controls)(sim, native_env.config_angles[sim.config], sim.speed),
+                      np.float64)
+    pool = rollout.Rollout(nthread=phys.nthread)
+    pool.rollout(models, datas, st0, ctrl)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        pool.rollout(models, datas, st0, ctrl, initial_warmstart=np.zeros((b, phys.mj_model.nv)))
+    return reps * b * phys.substeps / (time.perf_counter() - t0)
+
+
+def bench_sim(args) -> dict:
+    cfg = SimConfig()
+    bank = make_bank(cfg.terrain, "train", 4, 0)
+    out: dict = {"machine_cores": __import__("os").cpu_count(), "substeps_per_decision": cfg.substeps}
+    native = TraverseEnv(_with(cfg, **{"physics.backend": "native"}), bank)
+    mjx = TraverseEnv(_with(cfg, **{"physics.backend": "mjx"}), bank)
+    for b in args.batches:
+        r = time_env(native, b, args.decisions)
+        raw = time_raw_rollout(native, r.pop("state"))
+        out[f"native_b{b}"] = {"decisions_per_s": r["decisions_per_s"], "physics_steps_per_s": r["physics_steps_per_s"],
+                               "raw_rollout_steps_per_s": raw, "vs_raw": r["physics_steps_per_s"] / raw}
+        print(f"native batch {b}: {r['decisions_per_s']:.0f} decisions/s, {r['physics_steps_per_s']:.0f} steps/s; "
+              f"raw mujoco.rollout {raw:.0f} steps/s", flush=True)
+    for b in args.batches:
+        if b > args.mjx_max_batch:
+            continue
+        r = time_env(mjx, b, max(2, args.decisions // 4))
+        r.pop("state")
+        out[f"mjx_b{b}"] = {"decisions_per_s": r["decisions_per_s"], "physics_steps_per_s": r["physics_steps_per_s"]}
+        print(f"mjx batch {b}: {r['decisions_per_s']:.1f} decisions/s, {r['physics_steps_per_s']:.0f} steps/s", flush=True)
+    ref = 256 if 256 in args.batches else args.batches[0]
+    mjx_sps = out.get(f"mjx_b{ref}", {}).get("physics_steps_per_s", float("nan"))
+    raw = out[f"native_b{ref}"]["raw_rollout_steps_per_s"]
+    out.update(mjx_physics_steps_per_s=mjx_sps, native_physics_steps_per_s=raw, ratio=mjx_sps / raw,
+               decisions_per_s=out.get(f"mjx_b{ref}", {}).get("decisions_per_s", float("nan")),
+               native_backend_decisions_per_s=out[f"native_b{ref}"]["decisions_per_s"],
+               native_backend_vs_raw=out[f"native_b{ref}"]["vs_raw"], reference_batch=ref)
+    return out
+
+
+VARIANTS = {
+    # name: overrides of SimConfig (dotted keys)
+    "default: 5+3 rollers, dt 0.01, 6 it": {},
+    "4+2 rollers": {"robot.main_rollers": 4, "robot.flipper_rollers": 2},
+    "6+3 rollers": {"robot.main_rollers": 6, "robot.flipper_rollers": 3, "robot.main_roller_radius": 0.05},
+    "5+3, 4 iterations": {"physics.iterations": 4, "physics.ls_iterations": 4},
+    "5+3, dt 0.02": {"physics.timestep": 0.02},
+    "5+3, box chassis": {"robot.chassis_collision": "box"},
+}
+
+
+def bench_frontier(args) -> dict:
+    from jaxtrav.eval import behaviour
+    rows = []
+    for name, over in VARIANTS.items():
+        if args.only and name not in args.only:
+            continue
+        row = {"variant": name}
+        for backend in args.backends:
+            sim = _with(SimConfig(), **{"physics.backend": backend, **over})
+            if backend == "mjx":
+                sim = _with(sim, **{"env.max_decisions": args.mjx_decisions})
+            cfg = DemoConfig(sim=sim, episodes_per_cell=1)
+            bank, names = behaviour.build_bank(dataclasses.replace(
+                cfg, sim=_with(sim, **{"terrain.families": ("flat",)})))
+            env = TraverseEnv(sim, bank)
+            res = behaviour.run_matrix(cfg, env, bank, names)
+            speed = time_env(env, 256 if backend == "native" else args.mjx_batch, 4 if backend == "native" else 2)
+            row[f"{backend}_decisions_per_s"] = speed["decisions_per_s"]
+            row[f"{backend}_matrix_pass"] = all(res["checks"].values())
+            row[f"{backend}_failed"] = [k for k, v in res["checks"].items() if not v]
+            print(json.dumps(row), flush=True)
+        rows.append(row)
+    print("\n| variant | " + " | ".join(f"{b} decisions/s | {b} matrix" for b in args.backends) + " |")
+    print("|---|" + "---|---|" * len(args.backends))
+    for r in rows:
+        cells = []
+        for b in args.backends:
+            if f"{b}_decisions_per_s" in r:
+                cells += [f"{r[f'{b}_decisions_per_s']:.0f}",
+                          "pass" if r[f"{b}_matrix_pass"] else "FAIL: " + "; ".join(r[f"{b}_failed"])]
+        print(f"| {r['variant']} | " + " | ".join(cells) + " |")
+    return {"frontier": rows}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxtrav.bench", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("sim", help="env and physics throughput, MJX vs native")
+    s.add_argument("--batches", type=int, nargs="+", default=[64, 256, 1024])
+    s.add_argument("--decisions", type=int, default=8, help="timed decisions per batch size (native)")
+    s.add_argument("--mjx-max-batch", type=int, default=1024)
+    f = sub.add_parser("frontier", help="model variants: speed and behaviour matrix")
+    f.add_argument("--backends", nargs="+", default=["native", "mjx"])
+    f.add_argument("--only", nargs="*", default=None)
+    f.add_argument("--mjx-batch", type=int, default=256)
+    f.add_argument("--mjx-decisions", type=int, default=40)
+    args = p.parse_args(argv)
+    jaxtrav.enable_compilation_cache()
+    out = bench_sim(args) if args.what == "sim" else bench_frontier(args)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

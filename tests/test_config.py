@@ -1,0 +1,48 @@
+import pytest
+
+from jaxtrav.config import ConfigError, DemoConfig, SimConfig, apply_overrides, from_dict, load, to_dict
+
+
+def test_defaults_validate():
+    DemoConfig().validate()
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(ConfigError, match=r"sim\.physics\.bakend.*unknown key"):
+        load(DemoConfig, None, ["sim.physics.bakend=mjx"])
+
+
+def test_wrong_type_is_named():
+    with pytest.raises(ConfigError, match=r"sim\.env\.max_decisions.*expected an int"):
+        load(DemoConfig, None, ["sim.env.max_decisions=ten"])
+
+
+def test_impossible_value_is_named():
+    with pytest.raises(ConfigError, match=r"sim\.physics\.backend"):
+        load(DemoConfig, None, ["sim.physics.backend=gpu"])
+    with pytest.raises(ConfigError, match=r"sim\.physics\.timestep"):
+        load(DemoConfig, None, ["sim.physics.timestep=0.03"])
+    with pytest.raises(ConfigError, match=r"sim\.robot\.configs\.Q"):
+        load(DemoConfig, None, ["sim.robot.configs={Q: {front_angle: 0}}"])
+
+
+def test_overrides_merge_into_defaults_and_round_trip():
+    cfg = load(DemoConfig, None, ["sim.robot.configs.L.front_angle=-0.9", "sim.env.reward.probe=0.2"])
+    assert cfg.sim.robot.configs["L"].front_angle == -0.9
+    assert cfg.sim.robot.configs["L"].rear_angle == 0.0      # untouched fields keep their defaults
+    assert cfg.sim.env.reward.probe == 0.2
+    assert cfg.sim.env.reward.progress == SimConfig().env.reward.progress
+    again = from_dict(DemoConfig, to_dict(cfg))
+    assert again == cfg
+
+
+def test_config_files_in_repo_load():
+    import pathlib
+    for path in sorted(pathlib.Path(__file__).parent.parent.joinpath("configs").glob("*.yaml")):
+        if path.name in ("quick.yaml", "demo.yaml"):
+            load(DemoConfig, path)
+
+
+def test_override_syntax_error():
+    with pytest.raises(ConfigError, match="key=value"):
+        apply_overrides({}, ["novalue"])
