@@ -27,3 +27,23 @@ def matrix_native():
     res["foil"] = behaviour.foil_probe_check(env, names.index("foil_flat"))
     res["env"], res["names"] = env, names
     return res
+
+
+class Compiled:
+    """An env with its jitted single-env reset/step, shared by every test of the session."""
+
+    def __init__(self, env):
+        import jax
+        self.env = env
+        self.reset = jax.jit(env.reset)
+        self.step = jax.jit(env.step)
+        self.vstep = jax.jit(jax.vmap(env.step))
+        self.vreset = jax.jit(jax.vmap(env.reset))
+
+
+@pytest.fixture(scope="session")
+def native_env():
+    from jaxtrav.env.traverse import TraverseEnv
+    from jaxtrav.terrain import make_bank
+    cfg = SimConfig()
+    return Compiled(TraverseEnv(cfg, make_bank(cfg.terrain, "train", 1, 0)))

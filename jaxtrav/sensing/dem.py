@@ -12,7 +12,7 @@ the body, tilting with it). A ray returns a point unless it is out of range, lan
 or is occluded: the terrain rises above the ray somewhere between scanner and point. A cell's height is
 the mean of its returned points (plus noise) and its count the number of points; no point -> NaN, count 0.
 
-Memory. A world-aligned grid at the DEM resolution keeps, per cell, the latest mean height and count of
+Memory. A world-aligned grid at the DEM resolution (cell k centred on x = k * cell) keeps, per cell, the latest mean height and count of
 laser points, and whether an arm probe failed there. Cells seen or probed once stay known as the robot
 moves; the DEM samples the memory at its cell centres.
 """
@@ -33,14 +33,15 @@ DEM_X0 = -0.75             # m: rear edge of DEM line 1 relative to the body cen
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Memory:
-    """World-frame terrain memory, [mx, my] cells of ``dem_cell`` metres (x from 0, y from -width/2)."""
+    """World-frame terrain memory, [mx, my] cells of ``dem_cell`` metres centred on x = i * cell,
+    y = -width/2 + j * cell."""
     height: jax.Array    # float32, NaN where unknown (world metres)
     count: jax.Array     # int32 laser points (a probe counts 1)
     failed: jax.Array    # bool: a probe here found no floor within reach
 
 
 def memory_shape(t: TerrainConfig, s: SensingConfig) -> tuple:
-    return (int(round(t.length / s.dem_cell)), int(round(t.width / s.dem_cell)))
+    return (int(round(t.length / s.dem_cell)) + 1, int(round(t.width / s.dem_cell)) + 1)
 
 
 def empty_memory(t: TerrainConfig, s: SensingConfig) -> Memory:
@@ -98,8 +99,9 @@ def to_world(body_xy, yaw, xr, yr):
 
 def memory_index(t: TerrainConfig, s: SensingConfig, x, y):
     mx, my = memory_shape(t, s)
-    ix = jnp.floor(x / s.dem_cell).astype(jnp.int32)
-    iy = jnp.floor((y + t.width / 2) / s.dem_cell).astype(jnp.int32)
+    # Cell k is centred on k * dem_cell, so a robot on y = 0 sees its DEM columns aligned with the memory.
+    ix = jnp.round(x / s.dem_cell).astype(jnp.int32)
+    iy = jnp.round((y + t.width / 2) / s.dem_cell).astype(jnp.int32)
     inside = (ix >= 0) & (ix < mx) & (iy >= 0) & (iy < my)
     return jnp.clip(ix, 0, mx - 1), jnp.clip(iy, 0, my - 1), inside
 

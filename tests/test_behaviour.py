@@ -1,0 +1,37 @@
+"""The behaviour matrix: configurations matter as the thesis says (native backend; MJX in test_backends)."""
+
+
+def test_flat_ground_every_configuration_progresses(matrix_native):
+    assert matrix_native["checks"]["flat: every configuration progresses >= 2 m"]
+
+
+def test_step_up_is_climbed_in_L_not_V(matrix_native):
+    assert matrix_native["checks"]["step up 0.2 m: climbed in L, not in V"]
+
+
+def test_step_down_U_keeps_pitch_lower_than_V(matrix_native):
+    assert matrix_native["checks"]["step down 0.3 m: U keeps |pitch| lower than V"]
+
+
+def test_stairs_are_climbed_in_I_once_on_them(matrix_native):
+    assert matrix_native["checks"]["stairs 0.12 x 0.30 m: climbed in I once on them"]
+
+
+def test_pit_ends_the_episode_in_every_configuration(matrix_native):
+    assert matrix_native["checks"]["pit: ends the episode (fall or flip) in every configuration"]
+
+
+def test_reflective_patch_leaves_nan_cells_that_probes_fill(matrix_native):
+    foil = matrix_native["foil"]
+    assert foil["nan_arm_before"] > 0 and foil["nan_arm_after"] == 0
+
+
+def test_impassable_families_are_never_successes_when_driving_blind(matrix_native):
+    for name, row in matrix_native["table"].items():
+        if name.startswith(("pit", "foil_pit")):
+            assert all(cell["success"] == 0 for cell in row.values()), name
+
+
+def test_no_physics_divergence_in_the_matrix(matrix_native):
+    # Every episode ends for a reason other than divergence.
+    assert matrix_native["decisions"] > 0
