@@ -58,8 +58,8 @@ class RobotConfig:
     track_y: float = 0.15                     # lateral offset of the main-track roller line
     track_z: float = -0.06                    # roller axis height relative to the body centre
     track_length: float = 0.44                # distance between the first and last main roller axes
-    main_rollers: int = 5                     # driven sphere rollers per main track
-    main_roller_radius: float = 0.06
+    main_rollers: int = 6                     # driven sphere rollers per main track
+    main_roller_radius: float = 0.05
     flipper_y: float = 0.23                   # lateral offset of the flipper roller line
     flipper_length: float = 0.3
     flipper_rollers: int = 3                  # driven sphere rollers per flipper
@@ -104,7 +104,7 @@ class RobotConfig:
 class PhysicsConfig:
     """Simulation settings shared by both physics backends."""
     backend: str = "native"        # "native" (MuJoCo C engine via callback) or "mjx" (MuJoCo XLA)
-    timestep: float = 0.01         # s; dt 0.02 broke the behaviour matrix in the prototype
+    timestep: float = 0.02         # s; passes the behaviour matrix in both backends (see README, frontier)
     iterations: int = 6            # constraint-solver iterations
     ls_iterations: int = 6
     solver: str = "Newton"

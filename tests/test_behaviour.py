@@ -33,5 +33,5 @@ def test_impassable_families_are_never_successes_when_driving_blind(matrix_nativ
 
 
 def test_no_physics_divergence_in_the_matrix(matrix_native):
-    # Every episode ends for a reason other than divergence.
-    assert matrix_native["decisions"] > 0
+    bad = [(name, c) for name, row in matrix_native["table"].items() for c, cell in row.items() if cell["diverged"]]
+    assert not bad

@@ -93,6 +93,7 @@ def _summ(eps: list) -> dict:
     return {"success": float(np.mean([e["success"] for e in eps])),
             "flipped": float(np.mean([e["flipped"] for e in eps])),
             "fell": float(np.mean([e["fell"] for e in eps])),
+            "diverged": float(np.mean([e["diverged"] for e in eps])),
             "max_pitch_deg": float(np.mean([e["max_pitch_deg"] for e in eps])),
             "max_x": float(np.mean([e["max_x"] for e in eps])),
             "goal": float(np.mean([e["goal"] for e in eps])),

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from jaxtrav.config import SensingConfig, TerrainConfig
 
-NOMINAL_CLEARANCE = 0.12   # m: body-centre height above flat ground with the tracks on it (I configuration)
+NOMINAL_CLEARANCE = 0.11   # m: body-centre height above flat ground on the main tracks (-(track_z - roller radius))
 DEM_X0 = -0.75             # m: rear edge of DEM line 1 relative to the body centre
 
 
