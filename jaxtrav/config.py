@@ -50,7 +50,13 @@ def _default_flipper_configs() -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """Niftibot-like tracked robot. Lengths in metres, masses in kg, angles in rad."""
+    """Niftibot-like tracked robot. Lengths in metres, masses in kg, angles in rad.
+
+    Stability note: a roller is a velocity servo on a light body, so it is stiff. With
+    track_kv * timestep / (roller inertia + roller_armature) above 2 an explicit treatment of the servo
+    oscillates; native MuJoCo (which drops the derivative of a saturated actuator) and MJX (which keeps it)
+    then disagree. The defaults (kv 5, armature 0.05, dt 0.02) give 2.0, and both backends agree.
+    """
     body_size: tuple = (0.5, 0.3, 0.15)       # chassis box, full extents x, y, z
     body_mass: float = 16.0
     chassis_collision: str = "spheres"        # "spheres" (a row along the belly) or "box"
@@ -67,8 +73,8 @@ class RobotConfig:
     flipper_radius_tip: float = 0.04          # ... tapering to the tip
     flipper_mass: float = 0.6
     roller_mass: float = 0.1
-    roller_armature: float = 0.01             # without it light rollers under velocity servos go unstable
-    track_kv: float = 10.0                    # roller velocity-servo gain (N m s / rad)
+    roller_armature: float = 0.05             # kg m^2; see the stability note below
+    track_kv: float = 5.0                     # roller velocity-servo gain (N m s / rad)
     track_torque: float = 15.0                # roller torque limit (N m)
     flipper_kp: float = 600.0                 # flipper position-servo gain (N m / rad)
     flipper_damping: float = 4.0
@@ -88,7 +94,8 @@ class RobotConfig:
         _check(self.chassis_spheres >= 1, f"{p}.chassis_spheres", "must be >= 1")
         _check(self.main_rollers >= 2, f"{p}.main_rollers", "must be >= 2")
         _check(self.flipper_rollers >= 1, f"{p}.flipper_rollers", "must be >= 1")
-        _check(self.roller_armature >= 0, f"{p}.roller_armature", "must be >= 0")
+        _check(self.roller_armature > 0, f"{p}.roller_armature",
+               "must be > 0 (without armature light rollers under velocity servos go unstable)")
         _check(set(self.configs) == set(CONFIG_NAMES), f"{p}.configs",
                f"must define exactly {CONFIG_NAMES}, got {sorted(self.configs)}")
         for name, c in self.configs.items():
