@@ -78,7 +78,7 @@ class RobotConfig:
     track_torque: float = 15.0                # roller torque limit (N m)
     flipper_kp: float = 600.0                 # flipper position-servo gain (N m / rad)
     flipper_damping: float = 4.0
-    flipper_armature: float = 0.05
+    flipper_armature: float = 0.15            # kg m^2 (gearbox); keeps the servo at kv*dt/I < 2 too
     flipper_rate: float = 1.5                 # servo slew rate (rad/s): a switch takes time
     friction: float = 1.5
     configs: dict = dataclasses.field(default_factory=_default_flipper_configs)
