@@ -56,30 +56,32 @@ def time_env(env: TraverseEnv, batch: int, decisions: int, seed: int = 0, warmup
             "state": state}
 
 
-def time_raw_rollout(native_env: TraverseEnv, state, reps: int = 3) -> float:
-    """Physics steps/s of plain ``mujoco.rollout`` (persistent pool, per-slot models) from the env's
-    current states with the same kind of controls: the ceiling for the native backend."""
-    import mujoco
-    from mujoco import rollout
+def time_native_vs_raw(native_env: TraverseEnv, state, reps: int = 3) -> dict:
+    """Physics steps/s of the native backend's host call and of plain ``mujoco.rollout`` on exactly the same
+    inputs (the backend's own per-slot models, the env's current states and controls), alternated."""
     phys = native_env.physics
     sim = state.pipeline_state
-    b = sim.qpos.shape[0]
-    models = [mujoco.MjModel.from_xml_string(phys.xml) for _ in range(b)]
-    tid = np.asarray(sim.terrain_id)
-    for k in range(b):
-        models[k].hfield_data[:] = phys.hfield_bank[tid[k]]
-    datas = [mujoco.MjData(models[0]) for _ in range(phys.nthread)]
+    ctrl = jax.vmap(native_env._controls)(sim, native_env.config_angles[sim.config], sim.speed)
+    args = tuple(np.asarray(a) for a in (sim.terrain_id, sim.qpos, sim.qvel, ctrl,
+                                         native_env.config_torque[sim.config]))
+    b = args[1].shape[0]
+    phys._host_decide(*args)                      # configures the slot models for these terrains
+    models = phys._slot_models(b)
     st0 = np.zeros((b, phys.nstate))
-    st0[:, phys._i_qpos:phys._i_qpos + phys.mj_model.nq] = np.asarray(sim.qpos)
-    st0[:, phys._i_qvel:phys._i_qvel + phys.mj_model.nv] = np.asarray(sim.qvel)
-    ctrl = np.asarray(jax.vmap(native_env._controls)(sim, native_env.config_angles[sim.config], sim.speed),
-                      np.float64)
-    pool = rollout.Rollout(nthread=phys.nthread)
-    pool.rollout(models, datas, st0, ctrl)
-    t0 = time.perf_counter()
+    st0[:, phys._i_qpos:phys._i_qpos + phys.mj_model.nq] = args[1]
+    st0[:, phys._i_qvel:phys._i_qvel + phys.mj_model.nv] = args[2]
+    ctrl64 = np.asarray(args[3], np.float64)
+    warm = np.zeros((b, phys.mj_model.nv))
+    t_backend, t_raw = [], []
     for _ in range(reps):
-        pool.rollout(models, datas, st0, ctrl, initial_warmstart=np.zeros((b, phys.mj_model.nv)))
-    return reps * b * phys.substeps / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        phys._host_decide(*args)
+        t_backend.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        phys._rollout.rollout(models, phys._datas, st0, ctrl64, initial_warmstart=warm)
+        t_raw.append(time.perf_counter() - t0)
+    steps = b * phys.substeps
+    return {"raw_rollout_steps_per_s": steps / min(t_raw), "callback_steps_per_s": steps / min(t_backend)}
 
 
 def bench_sim(args) -> dict:
@@ -90,11 +92,13 @@ def bench_sim(args) -> dict:
     mjx = TraverseEnv(_with(cfg, **{"physics.backend": "mjx"}), bank)
     for b in args.batches:
         r = time_env(native, b, args.decisions)
-        raw = time_raw_rollout(native, r.pop("state"))
+        raw = time_native_vs_raw(native, r.pop("state"))
         out[f"native_b{b}"] = {"decisions_per_s": r["decisions_per_s"], "physics_steps_per_s": r["physics_steps_per_s"],
-                               "raw_rollout_steps_per_s": raw, "vs_raw": r["physics_steps_per_s"] / raw}
-        print(f"native batch {b}: {r['decisions_per_s']:.0f} decisions/s, {r['physics_steps_per_s']:.0f} steps/s; "
-              f"raw mujoco.rollout {raw:.0f} steps/s", flush=True)
+                               **raw, "vs_raw": r["physics_steps_per_s"] / raw["raw_rollout_steps_per_s"],
+                               "callback_vs_raw": raw["callback_steps_per_s"] / raw["raw_rollout_steps_per_s"]}
+        print(f"native batch {b}: {r['decisions_per_s']:.0f} decisions/s, env {r['physics_steps_per_s']:.0f} steps/s; "
+              f"backend callback {raw['callback_steps_per_s']:.0f}, raw mujoco.rollout "
+              f"{raw['raw_rollout_steps_per_s']:.0f} steps/s on the same inputs", flush=True)
     for b in args.batches:
         if b > args.mjx_max_batch:
             continue

@@ -1,0 +1,82 @@
+"""MJX and native MuJoCo are one simulator: the same behaviour, the same short rollouts, any terrain mix."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrav.config import DemoConfig, SimConfig
+from jaxtrav.env.traverse import TraverseEnv
+from jaxtrav.eval import behaviour
+from jaxtrav.physics.backends import MJXPhysics, NativePhysics
+from jaxtrav.physics.validate import compare
+from jaxtrav.terrain import make_bank
+
+
+def _sim(backend, **env):
+    cfg = SimConfig()
+    return dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, backend=backend),
+                               env=dataclasses.replace(cfg.env, **env),
+                               terrain=dataclasses.replace(cfg.terrain, families=("flat",)))
+
+
+@pytest.fixture(scope="module")
+def matrix_mjx():
+    sim = _sim("mjx", max_decisions=40)
+    cfg = DemoConfig(sim=sim, episodes_per_cell=1)
+    bank, names = behaviour.build_bank(cfg)
+    return behaviour.run_matrix(cfg, TraverseEnv(sim, bank), bank, names)
+
+
+@pytest.mark.parametrize("check", [
+    "flat: every configuration progresses >= 2 m",
+    "step up 0.2 m: climbed in L, not in V",
+    "step down 0.3 m: U keeps |pitch| lower than V",
+    "stairs 0.12 x 0.30 m: climbed in I once on them",
+    "pit: ends the episode (fall or flip) in every configuration",
+])
+def test_mjx_reproduces_the_behaviour_matrix(matrix_mjx, check):
+    assert matrix_mjx["checks"][check], behaviour.format_table(matrix_mjx)
+
+
+def test_short_rollouts_agree_between_backends():
+    res = compare(SimConfig(), n_states=64, batch=32, seed=1, per_family=1)
+    assert res["diverged_mjx"] == 0 and res["diverged_native"] == 0
+    assert res["pos_cm"]["median"] < 0.2 and res["ang_deg"]["median"] < 0.2, res
+    assert res["within_1cm_1deg_pct"] >= 85.0, res
+
+
+@pytest.fixture(scope="module")
+def two_terrains():
+    cfg = SimConfig()
+    bank = make_bank(cfg.terrain, "train", 1, 0, families=("flat", "step_up"))
+    env = TraverseEnv(cfg, bank)
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2), jnp.array([0, 1]), jnp.array([2, 2]))
+    sim = jax.tree.map(np.asarray, states.pipeline_state)
+    sim = dataclasses.replace(sim, qpos=sim.qpos.copy())
+    sim.qpos[:, 0] = 2.2                      # both robots just before x = 2.4, where the step begins
+    ctrl = jax.vmap(env._controls)(sim, env.config_angles[sim.config], sim.speed)
+    args = (jnp.asarray(sim.terrain_id), jnp.asarray(sim.qpos), jnp.asarray(sim.qvel), ctrl,
+            env.config_torque[sim.config])
+    return cfg, bank, env, args
+
+
+@pytest.mark.parametrize("backend", ["native", "mjx"])
+def test_different_terrains_in_one_batch(two_terrains, backend):
+    cfg, bank, env, args = two_terrains
+    phys = env.physics if backend == "native" else MJXPhysics(cfg, bank)
+    batch = jax.jit(jax.vmap(phys.decide))(*args)
+    alone = [jax.jit(phys.decide)(*(a[i] for a in args)) for i in range(2)]
+    for i in range(2):
+        np.testing.assert_allclose(np.asarray(batch.qpos[i]), np.asarray(alone[i].qpos), atol=1e-4)
+    # The step-up robot is lifted by the step, the flat one is not.
+    assert float(batch.qpos[1, 2]) > float(batch.qpos[0, 2]) + 0.03
+
+
+def test_native_backend_is_deterministic(two_terrains):
+    _, _, env, args = two_terrains
+    f = jax.jit(jax.vmap(env.physics.decide))
+    a, b = f(*args), f(*args)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
