@@ -116,7 +116,7 @@ class PhysicsConfig:
     ls_iterations: int = 6
     solver: str = "Newton"
     cone: str = "pyramidal"
-    mjx_max_contacts: int = -1     # MJX only: keep the N deepest contacts (-1: all); native ignores it
+    mjx_max_contacts: int = 48     # MJX only: keep the N deepest contacts (-1: all); native ignores it
     native_threads: int = 2        # threads of the native backend's pool (0: os.cpu_count())
 
     def validate(self, p: str) -> None:
@@ -263,6 +263,7 @@ class SimConfig:
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
     """Top-level config of the demo job (the behaviour matrix)."""
+    job: str = "demo"
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     episodes_per_cell: int = 4     # episodes per (configuration, family) cell
     split: str = "train"           # terrain parameter range: "train" or "test"
@@ -270,6 +271,7 @@ class DemoConfig:
 
     def validate(self, p: str = "") -> None:
         self.sim.validate("sim")
+        _check(self.job == "demo", "job", "must be 'demo' for this config")
         _check(self.episodes_per_cell >= 1, "episodes_per_cell", "must be >= 1")
         _check(self.split in ("train", "test"), "split", "must be 'train' or 'test'")
 
