@@ -66,15 +66,16 @@ def two_terrains():
 def test_different_terrains_in_one_batch(two_terrains, backend):
     cfg, bank, env, args = two_terrains
     phys = env.physics if backend == "native" else MJXPhysics(cfg, bank)
-    batch = jax.jit(jax.vmap(phys.decide))(*args)
-    alone = [jax.jit(phys.decide)(*(a[i] for a in args)) for i in range(2)]
-    # Native runs each slot on its own from the same inputs: identical. XLA compiles the batched and the
-    # single MJX program differently (float32 reductions), which moves the result by about a millimetre.
-    atol = 1e-5 if backend == "native" else 1e-2
-    for i in range(2):
-        np.testing.assert_allclose(np.asarray(batch.qpos[i]), np.asarray(alone[i].qpos), atol=atol)
-    # The step-up robot is lifted by the step, the flat one is not.
-    assert float(batch.qpos[1, 2]) > float(batch.qpos[0, 2]) + 0.01
+    f = jax.jit(jax.vmap(phys.decide))
+    tid, rest = args[0], args[1:]
+    mixed = f(tid, *rest)                                  # [flat, step_up]
+    flat = f(jnp.array([0, 0]), *rest)
+    step = f(jnp.array([1, 1]), *rest)
+    # Each slot sees exactly its own terrain: a mixed batch gives what uniform batches give, bit for bit.
+    np.testing.assert_array_equal(np.asarray(mixed.qpos[0]), np.asarray(flat.qpos[0]))
+    np.testing.assert_array_equal(np.asarray(mixed.qpos[1]), np.asarray(step.qpos[1]))
+    # And the terrain matters: the robot before the step is lifted by it, the one on the flat is not.
+    assert float(mixed.qpos[1, 2]) > float(flat.qpos[1, 2]) + 0.01
 
 
 def test_native_backend_is_deterministic(two_terrains):
