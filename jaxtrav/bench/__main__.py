@@ -117,13 +117,14 @@ def bench_sim(args) -> dict:
 
 
 VARIANTS = {
-    # name: overrides of SimConfig (dotted keys)
-    "default: 5+3 rollers, dt 0.01, 6 it": {},
-    "4+2 rollers": {"robot.main_rollers": 4, "robot.flipper_rollers": 2},
-    "6+3 rollers": {"robot.main_rollers": 6, "robot.flipper_rollers": 3, "robot.main_roller_radius": 0.05},
-    "5+3, 4 iterations": {"physics.iterations": 4, "physics.ls_iterations": 4},
-    "5+3, dt 0.02": {"physics.timestep": 0.02},
-    "5+3, box chassis": {"robot.chassis_collision": "box"},
+    # name: overrides of the default SimConfig (dotted keys)
+    "default: 6+3 rollers (r 0.05), dt 0.02, 6 it": {},
+    "5+3 rollers (r 0.06)": {"robot.main_rollers": 5, "robot.main_roller_radius": 0.06},
+    "4+2 rollers (r 0.06)": {"robot.main_rollers": 4, "robot.flipper_rollers": 2, "robot.main_roller_radius": 0.06},
+    "6+2 rollers": {"robot.flipper_rollers": 2},
+    "6+3, 4 iterations": {"physics.iterations": 4, "physics.ls_iterations": 4},
+    "6+3, dt 0.01": {"physics.timestep": 0.01},
+    "6+3, box chassis": {"robot.chassis_collision": "box"},
 }
 
 
@@ -135,6 +136,8 @@ def bench_frontier(args) -> dict:
             continue
         row = {"variant": name}
         for backend in args.backends:
+            if backend == "mjx" and row.get("native_matrix_pass") is False and not args.mjx_always:
+                continue                   # MJX is slow on CPU: only variants that pass natively
             sim = _with(SimConfig(), **{"physics.backend": backend, **over})
             if backend == "mjx":
                 sim = _with(sim, **{"env.max_decisions": args.mjx_decisions})
@@ -143,7 +146,7 @@ def bench_frontier(args) -> dict:
                 cfg, sim=_with(sim, **{"terrain.families": ("flat",)})))
             env = TraverseEnv(sim, bank)
             res = behaviour.run_matrix(cfg, env, bank, names)
-            speed = time_env(env, 256 if backend == "native" else args.mjx_batch, 4 if backend == "native" else 2)
+            speed = time_env(env, 256, 4 if backend == "native" else 2)
             row[f"{backend}_decisions_per_s"] = speed["decisions_per_s"]
             row[f"{backend}_matrix_pass"] = all(res["checks"].values())
             row[f"{backend}_failed"] = [k for k, v in res["checks"].items() if not v]
@@ -157,6 +160,8 @@ def bench_frontier(args) -> dict:
             if f"{b}_decisions_per_s" in r:
                 cells += [f"{r[f'{b}_decisions_per_s']:.0f}",
                           "pass" if r[f"{b}_matrix_pass"] else "FAIL: " + "; ".join(r[f"{b}_failed"])]
+            else:
+                cells += ["not run", "not run (fails natively)"]
         print(f"| {r['variant']} | " + " | ".join(cells) + " |")
     return {"frontier": rows}
 
@@ -171,7 +176,7 @@ def main(argv=None) -> int:
     f = sub.add_parser("frontier", help="model variants: speed and behaviour matrix")
     f.add_argument("--backends", nargs="+", default=["native", "mjx"])
     f.add_argument("--only", nargs="*", default=None)
-    f.add_argument("--mjx-batch", type=int, default=256)
+    f.add_argument("--mjx-always", action="store_true", help="run MJX also where native fails")
     f.add_argument("--mjx-decisions", type=int, default=40)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
