@@ -56,32 +56,41 @@ def time_env(env: TraverseEnv, batch: int, decisions: int, seed: int = 0, warmup
             "state": state}
 
 
-def time_native_vs_raw(native_env: TraverseEnv, state, reps: int = 3) -> dict:
-    """Physics steps/s of the native backend's host call and of plain ``mujoco.rollout`` on exactly the same
-    inputs (the backend's own per-slot models, the env's current states and controls), alternated."""
+def time_native_vs_raw(native_env: TraverseEnv, batch: int, decisions: int, seed: int = 0) -> dict:
+    """The native env's decisions/s, and plain ``mujoco.rollout`` replaying exactly the physics calls that
+    run made (same per-slot models, states and controls), timed in the same process."""
     phys = native_env.physics
-    sim = state.pipeline_state
-    ctrl = jax.vmap(native_env._controls)(sim, native_env.config_angles[sim.config], sim.speed)
-    args = tuple(np.asarray(a) for a in (sim.terrain_id, sim.qpos, sim.qvel, ctrl,
-                                         native_env.config_torque[sim.config]))
-    b = args[1].shape[0]
-    phys._host_decide(*args)                      # configures the slot models for these terrains
-    models = phys._slot_models(b)
-    st0 = np.zeros((b, phys.nstate))
-    st0[:, phys._i_qpos:phys._i_qpos + phys.mj_model.nq] = args[1]
-    st0[:, phys._i_qvel:phys._i_qvel + phys.mj_model.nv] = args[2]
-    ctrl64 = np.asarray(args[3], np.float64)
-    warm = np.zeros((b, phys.mj_model.nv))
-    t_backend, t_raw = [], []
-    for _ in range(reps):
+    calls = []
+    host = [0.0]
+    original = phys._host_decide
+
+    def recording(*args):
         t0 = time.perf_counter()
-        phys._host_decide(*args)
-        t_backend.append(time.perf_counter() - t0)
+        out = original(*args)
+        host[0] += time.perf_counter() - t0
+        calls.append(tuple(np.array(a) for a in args))
+        return out
+    phys._host_decide = recording
+    try:
+        r = time_env(native_env, batch, decisions, seed)
+    finally:
+        phys._host_decide = original
+    calls = calls[-decisions:]                          # the timed ones (warm-up calls come first)
+    raw = 0.0
+    for tid, qpos, qvel, ctrl, lim in calls:
+        original(tid, qpos, qvel, ctrl, lim)            # puts the slot models in that call's terrains
+        b = qpos.shape[0]
+        st0 = np.zeros((b, phys.nstate))
+        st0[:, phys._i_qpos:phys._i_qpos + qpos.shape[1]] = qpos
+        st0[:, phys._i_qvel:phys._i_qvel + qvel.shape[1]] = qvel
         t0 = time.perf_counter()
-        phys._rollout.rollout(models, phys._datas, st0, ctrl64, initial_warmstart=warm)
-        t_raw.append(time.perf_counter() - t0)
-    steps = b * phys.substeps
-    return {"raw_rollout_steps_per_s": steps / min(t_raw), "callback_steps_per_s": steps / min(t_backend)}
+        phys._rollout.rollout(phys._slot_models(b), phys._datas, st0, np.asarray(ctrl, np.float64),
+                              initial_warmstart=np.zeros((b, qvel.shape[1])))
+        raw += time.perf_counter() - t0
+    steps = batch * decisions * phys.substeps
+    r.pop("state")
+    return dict(r, raw_rollout_steps_per_s=steps / raw, vs_raw=r["physics_steps_per_s"] / (steps / raw),
+                host_fraction_of_wall=host[0])
 
 
 def bench_sim(args) -> dict:
@@ -91,14 +100,12 @@ def bench_sim(args) -> dict:
     native = TraverseEnv(_with(cfg, **{"physics.backend": "native"}), bank)
     mjx = TraverseEnv(_with(cfg, **{"physics.backend": "mjx"}), bank)
     for b in args.batches:
-        r = time_env(native, b, args.decisions)
-        raw = time_native_vs_raw(native, r.pop("state"))
-        out[f"native_b{b}"] = {"decisions_per_s": r["decisions_per_s"], "physics_steps_per_s": r["physics_steps_per_s"],
-                               **raw, "vs_raw": r["physics_steps_per_s"] / raw["raw_rollout_steps_per_s"],
-                               "callback_vs_raw": raw["callback_steps_per_s"] / raw["raw_rollout_steps_per_s"]}
-        print(f"native batch {b}: {r['decisions_per_s']:.0f} decisions/s, env {r['physics_steps_per_s']:.0f} steps/s; "
-              f"backend callback {raw['callback_steps_per_s']:.0f}, raw mujoco.rollout "
-              f"{raw['raw_rollout_steps_per_s']:.0f} steps/s on the same inputs", flush=True)
+        r = time_native_vs_raw(native, b, args.decisions)
+        r.pop("host_fraction_of_wall")
+        out[f"native_b{b}"] = r
+        print(f"native batch {b}: {r['decisions_per_s']:.0f} decisions/s = {r['physics_steps_per_s']:.0f} physics "
+              f"steps/s; raw mujoco.rollout replaying the same calls: {r['raw_rollout_steps_per_s']:.0f} steps/s "
+              f"({r['vs_raw']:.2f} of raw)", flush=True)
     for b in args.batches:
         if b > args.mjx_max_batch:
             continue
@@ -171,7 +178,7 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("sim", help="env and physics throughput, MJX vs native")
     s.add_argument("--batches", type=int, nargs="+", default=[64, 256, 1024])
-    s.add_argument("--decisions", type=int, default=8, help="timed decisions per batch size (native)")
+    s.add_argument("--decisions", type=int, default=16, help="timed decisions per batch size (native)")
     s.add_argument("--mjx-max-batch", type=int, default=1024)
     f = sub.add_parser("frontier", help="model variants: speed and behaviour matrix")
     f.add_argument("--backends", nargs="+", default=["native", "mjx"])
