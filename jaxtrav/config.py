@@ -195,11 +195,15 @@ class SensingConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Reward scales: reward = sum_k scale_k * term_k (terms documented in jaxtrav/env/rewards.py)."""
-    progress: float = 10.0         # per metre of forward progress
+    """Reward scales: reward = sum_k scale_k * term_k (terms documented in jaxtrav/env/traverse.py).
+
+    terminal must outweigh the progress a robot can bank before a pit (about 1.5 m from the start):
+    otherwise driving into the pit pays.
+    """
+    progress: float = 5.0          # per metre of forward progress
     pitch_roll: float = 0.5        # per rad of |pitch| + |roll| above the comfort angle, per decision
     ang_rate: float = 0.05         # per rad/s of body angular speed
-    terminal: float = 10.0         # flip-over or fall (subtracted once)
+    terminal: float = 25.0         # flip-over or fall (subtracted once)
     stuck: float = 0.2             # per decision without progress while driving
     probe: float = 0.1             # per probe
     switch: float = 0.05           # per configuration change (discourages flicker)
