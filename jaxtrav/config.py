@@ -255,6 +255,9 @@ class SimConfig:
         self.terrain.validate(f"{p}.terrain")
         self.sensing.validate(f"{p}.sensing")
         self.env.validate(f"{p}.env")
+        banked = self.env.reward.progress * (self.terrain.obstacle_x + 0.5 - self.terrain.start_x)
+        _check(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
+               f"must exceed the progress reward banked before an obstacle ({banked:.1f}), or a pit pays")
         n_sub = self.env.decision_dt / self.physics.timestep
         _check(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.timestep",
                "env.decision_dt must be a whole number of physics time steps")

@@ -26,6 +26,11 @@ def test_impossible_value_is_named():
         load(DemoConfig, None, ["sim.robot.configs={Q: {front_angle: 0}}"])
 
 
+def test_a_crash_must_cost_more_than_the_progress_before_a_pit():
+    with pytest.raises(ConfigError, match=r"sim\.env\.reward\.terminal"):
+        load(DemoConfig, None, ["sim.env.reward.terminal=5"])
+
+
 def test_overrides_merge_into_defaults_and_round_trip():
     cfg = load(DemoConfig, None, ["sim.robot.configs.L.front_angle=-0.9", "sim.env.reward.probe=0.2"])
     assert cfg.sim.robot.configs["L"].front_angle == -0.9
