@@ -41,11 +41,19 @@ def test_overrides_merge_into_defaults_and_round_trip():
     assert again == cfg
 
 
-def test_config_files_in_repo_load():
+def test_every_config_file_in_the_repo_loads_for_its_job():
     import pathlib
-    for path in sorted(pathlib.Path(__file__).parent.parent.joinpath("configs").glob("*.yaml")):
-        if path.name in ("quick.yaml", "demo.yaml"):
-            load(DemoConfig, path)
+
+    import yaml
+
+    from jaxtrav.baseline.pipeline import TreeBaselineConfig
+    jobs = {"demo": DemoConfig, "tree_baseline": TreeBaselineConfig}
+    paths = sorted(pathlib.Path(__file__).parent.parent.joinpath("configs").glob("*.yaml"))
+    assert paths
+    for path in paths:
+        job = (yaml.safe_load(path.read_text()) or {}).get("job", "demo")
+        assert job in jobs, path
+        load(jobs[job], path)
 
 
 def test_override_syntax_error():
