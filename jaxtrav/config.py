@@ -116,7 +116,7 @@ class PhysicsConfig:
     ls_iterations: int = 6
     solver: str = "Newton"
     cone: str = "pyramidal"
-    mjx_max_contacts: int = 48     # MJX only: keep the N deepest contacts (-1: all); native ignores it
+    mjx_max_contacts: int = 32     # MJX only: keep the N deepest contacts (-1: all); native ignores it
     native_threads: int = 2        # threads of the native backend's pool (0: os.cpu_count())
 
     def validate(self, p: str) -> None:
