@@ -9,7 +9,7 @@ import pytest
 from jaxtrav.config import DemoConfig, SimConfig
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import behaviour
-from jaxtrav.physics.backends import MJXPhysics, NativePhysics
+from jaxtrav.physics.backends import MJXPhysics
 from jaxtrav.physics.validate import compare
 from jaxtrav.terrain import make_bank
 

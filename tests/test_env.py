@@ -5,7 +5,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.config import CONFIG_NAMES
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
 KEY = jax.random.PRNGKey(0)
@@ -64,7 +63,6 @@ def test_probe_halts_the_robot_and_costs_time(native_env):
 
 
 def test_divergence_ends_only_that_episode(native_env):
-    env = native_env.env
     b = 2
     st = native_env.vreset(jax.random.split(KEY, b), jnp.array([0, 0]), jnp.array([I, I]))
     ps = st.pipeline_state

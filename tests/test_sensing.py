@@ -1,10 +1,8 @@
 """Laser DEM, terrain memory and the arm probe on hand-made terrains."""
-import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from jaxtrav.config import SensingConfig, TerrainConfig
 from jaxtrav.sensing import dem as D

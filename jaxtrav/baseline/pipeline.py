@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxtrav.baseline import probe_mc
 from jaxtrav.baseline.trees import Forest, fit_forest
-from jaxtrav.config import CONFIG_NAMES, ConfigError, SimConfig, _check, to_dict
+from jaxtrav.config import CONFIG_NAMES, SimConfig, _check, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.sensing import features

@@ -68,7 +68,6 @@ def best_split(x: np.ndarray, y: np.ndarray, features: np.ndarray, min_leaf: int
 
     x [n, d], y [n]. Returns (None, None, cost_without_split) if no split lowers the cost.
     """
-    n = len(y)
     base = float(((y - y.mean()) ** 2).sum())
     best = (None, None, base)
     for f in features:

@@ -18,7 +18,6 @@ import time
 import jaxtrav  # noqa: F401  (XLA flag before jax starts)
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.config import DemoConfig, SimConfig

@@ -156,7 +156,7 @@ class TraverseEnv(Env):
         cfg, ecfg, rw = self.cfg, self.cfg.env, self.cfg.env.reward
         sim: SimState = state.pipeline_state
         a = jnp.asarray(action, jnp.int32)
-        is_drive, is_stop, is_probe = a < N_CONFIGS, a == STOP, a >= FIRST_PROBE
+        is_drive, is_probe = a < N_CONFIGS, a >= FIRST_PROBE   # STOP: neither
         k_probe, k_scan, k_next = jax.random.split(sim.key, 3)
         h, refl = self.heights[sim.terrain_id], self.reflective[sim.terrain_id]
 
