@@ -18,7 +18,7 @@ def tiny():
 
 def test_mc_control_finds_the_known_action_values():
     mdp, dem_true, hidden, gate = tiny()
-    q, visits = train_qex(dem_true, hidden, gate, mdp, episodes=2000, batch=100, explore=0.3, seed=0)
+    q, visits = train_qex(dem_true, hidden, lambda idx: gate, mdp, episodes=2000, batch=100, explore=0.3, seed=0)
     s0 = 0                                     # no cell known
     assert np.isclose(q[s0, 0], 24.0)          # probe cell 0: -1 + 25
     assert np.isclose(q[s0, 1], 23.0)          # probe cell 1, then cell 0: -1 - 1 + 25
@@ -27,7 +27,7 @@ def test_mc_control_finds_the_known_action_values():
 
 def test_greedy_policy_needs_fewer_probes_than_random():
     mdp, dem_true, hidden, gate = tiny()
-    q, _ = train_qex(dem_true, hidden, gate, mdp, episodes=500, batch=100, explore=0.3, seed=0)
+    q, _ = train_qex(dem_true, hidden, lambda idx: gate, mdp, episodes=500, batch=100, explore=0.3, seed=0)
     obs = np.where(hidden, np.nan, dem_true)
     rng = np.random.default_rng(1)
     *_, probes_g, safe_g = run_episodes(obs, dem_true, gate, mdp, greedy_policy(q), rng)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -28,7 +29,7 @@ import numpy as np
 from jaxtrav.baseline import probe_mc
 from jaxtrav.baseline.trees import Forest, fit_forest
 from jaxtrav.config import CONFIG_NAMES, SimConfig, _check, to_dict
-from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv, where_batch
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.sensing import features
 from jaxtrav.terrain import make_bank
@@ -140,7 +141,7 @@ def record(env: TraverseEnv, cfg: TreeBaselineConfig, terrain_ids: np.ndarray, k
             out = {"sim": sim, "f": jax.vmap(env.f_vector)(sim), "privileged": state.info["privileged"],
                    "action": action, "alive": ~done}
             nxt = jax.vmap(env.step)(state, action)
-            state = jax.tree.map(lambda n, o: jnp.where(done.reshape(done.shape + (1,) * (n.ndim - 1)), o, n), nxt, state)
+            state = where_batch(done, state, nxt)
             return (state, done | nxt.done.astype(bool), key), out
         _, out = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=cfg.record_decisions)
         return out
@@ -182,7 +183,7 @@ def branch_outcomes(env: TraverseEnv, sims, horizon: int, chunk: int = 1024) -> 
             mp = jnp.where(alive, jnp.maximum(mp, nxt.metrics["abs_pitch"]), mp)
             mr = jnp.where(alive, jnp.maximum(mr, nxt.metrics["abs_roll"]), mr)
             crash = crash | (alive & c)
-            st = jax.tree.map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a), nxt, st)
+            st = where_batch(done, st, nxt)
             return (st, done | nxt.done.astype(bool), mp, mr, crash), None
         init = (st, jnp.zeros(m, bool), zero, zero, jnp.zeros(m, bool))
         (st, _, mp, mr, crash), _ = jax.lax.scan(body, init, None, length=horizon)
@@ -236,8 +237,8 @@ def nan_labels(f: np.ndarray, privileged: np.ndarray, cfg: TreeBaselineConfig, s
     unknown = np.isnan(win)
     m = unknown.mean((1, 2))
     # reference height per line: mean of its known cells, else the nearest known line behind
-    with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
-        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)       # all-NaN lines: handled just below
         ref = np.nanmean(dem[:, :b], axis=2)                          # [n, b]
     for j in range(1, b):
         ref[:, j] = np.where(np.isnan(ref[:, j]), ref[:, j - 1], ref[:, j])
@@ -369,7 +370,15 @@ def train(cfg: TreeBaselineConfig, out_dir: Path, log=print) -> dict:
             mdp = probe_mc.ProbeMDP(sim.sensing.arm_first_line, sim.sensing.arm_last_line, sim.sensing.dem_cols,
                                     eps=cfg.eps)
             t0 = time.time()
-            model.qex, _ = train_qex_on_rows(full, hidden, train_data["f"], model, mdp, cfg, log)
+            f_rows = train_data["f"]
+            every = max(cfg.qex_episodes // 10, 1)
+
+            def progress(n):
+                if n % every < cfg.qex_batch or n == cfg.qex_episodes:
+                    log(f"  Q_EX episodes {n}/{cfg.qex_episodes}")
+            # Each episode's gate uses its own recorded F row (pitch, speeds), with the DEM replaced.
+            model.qex, _ = probe_mc.train_qex(full, hidden, lambda idx: model.gate_fn(f_rows[idx], sim.sensing), mdp,
+                                              cfg.qex_episodes, cfg.qex_batch, cfg.qex_explore, cfg.seed, progress)
             log(f"Q_EX: {cfg.qex_episodes} episodes of Monte Carlo control in {time.time() - t0:.0f} s")
         np.savez(out_dir / f"trees_{fs}.npz", **model.to_arrays())
         results[fs] = model
@@ -377,28 +386,6 @@ def train(cfg: TreeBaselineConfig, out_dir: Path, log=print) -> dict:
     np.savez(out_dir / "dataset_test.npz", **_flat(test_data))
     (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=1))
     return {"models": results, "train": train_data, "test": test_data}
-
-
-def train_qex_on_rows(full, hidden, f_rows, model: TreeBaseline, mdp, cfg: TreeBaselineConfig, log=print):
-    """Q_EX by MC control, where each episode's gate uses its own recorded F row (pitch, speeds...)."""
-    rng = np.random.default_rng(cfg.seed)
-    q = np.zeros((mdp.n_states, mdp.n_actions))
-    visits = np.zeros_like(q)
-    done, next_log = 0, 0
-    sensing = cfg.sim.sensing
-    while done < cfg.qex_episodes:
-        n = min(cfg.qex_batch, cfg.qex_episodes - done)
-        idx = rng.integers(0, len(full), n)
-        true = full[idx]
-        obs = np.where(hidden[idx], np.nan, true)
-        gate = model.gate_fn(f_rows[idx], sensing)
-        s, a, r, alive, _, _ = probe_mc.run_episodes(obs, true, gate, mdp, probe_mc.eps_soft_policy(q, cfg.qex_explore), rng)
-        probe_mc.mc_update(q, visits, s, a, r, alive)
-        done += n
-        if done >= next_log:
-            log(f"  Q_EX episodes {done}/{cfg.qex_episodes}")
-            next_log += max(cfg.qex_episodes // 10, 1)
-    return q, visits
 
 
 def _flat(data: dict) -> dict:

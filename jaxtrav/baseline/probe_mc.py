@@ -137,10 +137,11 @@ def mc_update(q: np.ndarray, n_visits: np.ndarray, states, actions, rewards, ali
     q[touched] = (q[touched] * prev[touched] + sums[touched]) / n_visits[touched]
 
 
-def train_qex(dem_true: np.ndarray, hidden: np.ndarray, gate: GateFn, mdp: ProbeMDP, episodes: int,
-              batch: int = 4096, explore: float = 0.1, seed: int = 0, progress: Callable | None = None):
+def train_qex(dem_true: np.ndarray, hidden: np.ndarray, gate_for: Callable[[np.ndarray], GateFn], mdp: ProbeMDP,
+              episodes: int, batch: int = 4096, explore: float = 0.1, seed: int = 0, progress: Callable | None = None):
     """Learn Q_EX [n_states, n_actions] from DEMs dem_true [m, lines, cols] with ``hidden`` [m, lines, cols]
-    cells made unknown at the start of each episode. Returns (q, visits)."""
+    cells made unknown at the start of each episode. ``gate_for(idx)`` gives the gate of the episodes on DEMs
+    ``idx`` (a gate may depend on more of the sample than its DEM: pitch, speeds). Returns (q, visits)."""
     rng = np.random.default_rng(seed)
     q = np.zeros((mdp.n_states, mdp.n_actions))
     visits = np.zeros_like(q)
@@ -150,7 +151,7 @@ def train_qex(dem_true: np.ndarray, hidden: np.ndarray, gate: GateFn, mdp: Probe
         idx = rng.integers(0, len(dem_true), n)
         true = dem_true[idx]
         obs = np.where(hidden[idx], np.nan, true)
-        s, a, r, alive, _, _ = run_episodes(obs, true, gate, mdp, eps_soft_policy(q, explore), rng)
+        s, a, r, alive, _, _ = run_episodes(obs, true, gate_for(idx), mdp, eps_soft_policy(q, explore), rng)
         mc_update(q, visits, s, a, r, alive)
         done += n
         if progress is not None:

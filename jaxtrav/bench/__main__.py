@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 
@@ -95,7 +96,7 @@ def time_native_vs_raw(native_env: TraverseEnv, batch: int, decisions: int, seed
 def bench_sim(args) -> dict:
     cfg = SimConfig()
     bank = make_bank(cfg.terrain, "train", 4, 0)
-    out: dict = {"machine_cores": __import__("os").cpu_count(), "substeps_per_decision": cfg.substeps}
+    out: dict = {"machine_cores": os.cpu_count(), "substeps_per_decision": cfg.substeps}
     native = TraverseEnv(_with(cfg, **{"physics.backend": "native"}), bank)
     mjx = TraverseEnv(_with(cfg, **{"physics.backend": "mjx"}), bank)
     for b in args.batches:

@@ -291,6 +291,11 @@ class TraverseEnv(Env):
         return jnp.concatenate([true.reshape(-1), self._hazard_dem(sim).reshape(-1).astype(jnp.float32)])
 
 
+def where_batch(mask: jax.Array, a, b):
+    """Per batch slot, ``a`` where ``mask`` [B] is True and ``b`` elsewhere, over whole pytrees [B, ...]."""
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
 class AutoReset:
     """Batched env with auto-reset onto a *fresh* terrain and pose (Brax's AutoResetWrapper returns to the
     first state of each slot, which would pin every slot to one terrain forever).
@@ -312,12 +317,8 @@ class AutoReset:
         keys = jax.vmap(lambda s: jax.random.fold_in(s.pipeline_state.key, 7))(nxt)
         fresh = jax.vmap(self.env.reset)(keys)
         d = nxt.done.astype(bool)
-
-        def pick(f, n):
-            m = d.reshape(d.shape + (1,) * (n.ndim - 1))
-            return jnp.where(m, f, n)
-        ps = jax.tree.map(pick, fresh.pipeline_state, nxt.pipeline_state)
-        obs = pick(fresh.obs, nxt.obs)
-        info = {k: jax.tree.map(pick, fresh.info[k], nxt.info[k]) for k in fresh.info}
+        ps = where_batch(d, fresh.pipeline_state, nxt.pipeline_state)
+        obs = where_batch(d, fresh.obs, nxt.obs)
+        info = {k: where_batch(d, fresh.info[k], nxt.info[k]) for k in fresh.info}
         info["terminal_obs"] = nxt.obs
         return nxt.replace(pipeline_state=ps, obs=obs, info=info)

@@ -97,8 +97,7 @@ def _summ(eps: list) -> dict:
             "max_pitch_deg": float(np.mean([e["max_pitch_deg"] for e in eps])),
             "max_x": float(np.mean([e["max_x"] for e in eps])),
             "goal": float(np.mean([e["goal"] for e in eps])),
-            "steps": float(np.mean([e["steps"] for e in eps])),
-            "timeout_safe": float(np.mean([e["steps"] >= 0 and not (e["flipped"] or e["fell"]) for e in eps]))}
+            "steps": float(np.mean([e["steps"] for e in eps]))}
 
 
 def _checks(t: dict, start_x: dict) -> dict:

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.env.traverse import TraverseEnv
+from jaxtrav.env.traverse import TraverseEnv, where_batch
 
 Policy = Callable[[jax.Array, object, jax.Array], jax.Array]  # (obs [B, n], state, key) -> action [B]
 
@@ -55,8 +55,7 @@ def _compiled(env, policy, n_steps):
                 nxt = jax.vmap(env.step)(state, action)
                 alive = ~done
                 # Frozen once done: keep the terminal state.
-                state = jax.tree.map(lambda n, o: jnp.where(done.reshape(done.shape + (1,) * (n.ndim - 1)), o, n),
-                                     nxt, state)
+                state = where_batch(done, state, nxt)
                 return (state, done | nxt.done.astype(bool), key), (nxt.metrics, alive)
             _, (metrics, alive) = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
             return metrics, alive
