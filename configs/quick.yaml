@@ -1,16 +1,22 @@
-# Default config of `python train.py`. Until training lands, the main job is the behaviour-matrix demo:
-# batched episodes of every fixed flipper configuration on every terrain family.
-episodes_per_cell: 2
-split: train
+# Default config of `python train.py`: Q_AT + NaN gate + probe network, trained jointly by double DQN on
+# the native MuJoCo backend, then the greedy policy evaluated on the held-out test ranges.
+# Budget: at most 15 minutes on 2 cores (README, "Training").
+job: rl
+run: rl_quick
 seed: 0
+train_per_family: 24          # train-range terrains per family (x 11 families)
+chunk_iters: 50               # progress / metrics / checkpoint every 50 iterations
+agent:
+  num_envs: 256
+  iterations: 1500            # 384k decisions
+  updates_per_iter: 4
+  batch_size: 256
+  buffer_size: 65536
+  learning_starts: 8192
+  lr: 3.0e-4
+  gamma: 0.95
+  explore_fraction: 0.4
+  eps: 0.25
+eval: {suite: test, per_family: 8}
 sim:
-  physics:
-    backend: native        # native MuJoCo (C engine) is ~20x faster than MJX on CPU: see README, Speed
-  robot:
-    # The flipper configurations (thesis Fig. 6.2): target angles (rad, about +y; a front flipper rises
-    # at negative angles, a rear one at positive) and servo torque limits = compliance (N m).
-    configs:
-      I: {front_angle: 0.0, rear_angle: 0.0, front_torque: 60.0, rear_torque: 60.0}
-      V: {front_angle: -2.4, rear_angle: 2.4, front_torque: 40.0, rear_torque: 40.0}
-      L: {front_angle: -0.8, rear_angle: 0.0, front_torque: 60.0, rear_torque: 60.0}
-      U: {front_angle: 0.6, rear_angle: -0.6, front_torque: 80.0, rear_torque: 80.0}
+  physics: {backend: native}   # ~10x faster than MJX on CPU (README, Speed)

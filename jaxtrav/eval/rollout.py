@@ -14,6 +14,9 @@ import numpy as np
 from jaxtrav.env.traverse import TraverseEnv, where_batch
 
 Policy = Callable[[jax.Array, object, jax.Array], jax.Array]  # (obs [B, n], state, key) -> action [B]
+# A policy with parameters: (params, obs [B, n], state, key) -> action [B]; params are an argument of the
+# compiled function, so one compilation serves every seed's or checkpoint's parameters.
+ParamPolicy = Callable[[object, jax.Array, object, jax.Array], jax.Array]
 
 
 def fixed_config_policy(configs: jax.Array) -> Policy:
@@ -21,8 +24,10 @@ def fixed_config_policy(configs: jax.Array) -> Policy:
     return lambda obs, state, key: configs
 
 
-def run_episodes(env: TraverseEnv, policy: Policy, key: jax.Array, terrain_ids, configs, n_steps: int | None = None):
-    """Run one episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B].
+def run_episodes(env: TraverseEnv, policy: Policy | ParamPolicy, key: jax.Array, terrain_ids, configs,
+                 n_steps: int | None = None, params=None):
+    """Run one episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B]. With ``params``, the
+    policy is a ParamPolicy called with them.
 
     Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B], done-step index [B]); step t
     of slot b counts when ``alive[t, b]`` (it happened before or at the slot's terminal step).
@@ -30,8 +35,8 @@ def run_episodes(env: TraverseEnv, policy: Policy, key: jax.Array, terrain_ids, 
     n_steps = n_steps or env.cfg.env.max_decisions
     terrain_ids = jnp.asarray(terrain_ids, jnp.int32)
     configs = jnp.asarray(configs, jnp.int32)
-    fn = _compiled(env, policy, n_steps)
-    metrics, alive = fn(key, terrain_ids, configs)
+    fn = _compiled(env, policy, n_steps, params is not None)
+    metrics, alive = fn(params, key, terrain_ids, configs)
     metrics = {k: np.asarray(v) for k, v in metrics.items()}
     alive = np.asarray(alive)
     return metrics, alive
@@ -40,10 +45,10 @@ def run_episodes(env: TraverseEnv, policy: Policy, key: jax.Array, terrain_ids, 
 _CACHE: dict = {}
 
 
-def _compiled(env, policy, n_steps):
-    k = (id(env), id(policy), n_steps)
+def _compiled(env, policy, n_steps, with_params: bool):
+    k = (id(env), id(policy), n_steps, with_params)
     if k not in _CACHE:
-        def run(key, terrain_ids, configs):
+        def run(params, key, terrain_ids, configs):
             b = terrain_ids.shape[0]
             k0, key = jax.random.split(key)
             state = jax.vmap(env.reset)(jax.random.split(k0, b), terrain_ids, configs)
@@ -51,7 +56,7 @@ def _compiled(env, policy, n_steps):
             def body(carry, _):
                 state, done, key = carry
                 key, ka = jax.random.split(key)
-                action = policy(state.obs, state, ka)
+                action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
                 nxt = jax.vmap(env.step)(state, action)
                 alive = ~done
                 # Frozen once done: keep the terminal state.

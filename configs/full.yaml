@@ -1,0 +1,21 @@
+# The full RL run: four times the experience of quick.yaml and a larger training bank.
+# Budget: at most 60 minutes on 2 cores (README, "Training").
+job: rl
+run: rl_full
+seed: 0
+train_per_family: 48
+chunk_iters: 100
+agent:
+  num_envs: 256
+  iterations: 5000            # 1.28M decisions
+  updates_per_iter: 4
+  batch_size: 256
+  buffer_size: 131072
+  learning_starts: 8192
+  lr: 3.0e-4
+  gamma: 0.95
+  explore_fraction: 0.3
+  eps: 0.25
+eval: {suite: test, per_family: 16}
+sim:
+  physics: {backend: native}

@@ -1,0 +1,233 @@
+"""Double DQN over the gated rule: Q_AT's configuration and gate heads and the probe network learn together
+from TD targets in the batched simulator. Reads top to bottom; every hyperparameter is in AgentConfig.
+
+Why this algorithm: a decision costs 25 physics steps of a 40-roller robot, and a gradient step on these
+small networks costs about 1 % of that, so experience is the scarce resource and off-policy replay with a
+high replay ratio (``updates_per_iter`` gradient steps per batch of env steps) uses it best; PQN-style
+on-policy learning would throw each transition away after one pass. The action space is small and
+discrete, which suits Q-learning, and eq. 6.4 is a rule over Q values, so learning Q values keeps the
+thesis's rule and its eps as they are. Double-Q targets (online net picks, target net evaluates) curb the
+over-estimation that would otherwise make an untested configuration look best; LayerNorm and a Polyak
+target keep bootstrapping stable.
+
+One iteration, all inside ``lax.scan`` (no Python in the hot loop):
+  1. every env takes one decision with the behaviour policy: the rule on the online networks, with
+     probability ``explore`` replaced by a random decision (a random configuration, or with probability
+     ``explore_probe_share`` a probe of a random probeable cell); STOP is never explored: it teaches nothing;
+  2. the B transitions go into a ring replay buffer;
+  3. ``updates_per_iter`` gradient steps on uniform minibatches of ``batch_size``:
+       y = r + discount * V_target(o'),  V(o') = the value of what the rule would do in o'
+           (drive c: q_c; probe k: q_cells[k]; STOP: 0, since standing still changes nothing and earns 0);
+       drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o)
+     (D(o) = max(0, max_c q_c(o)) held fixed), so the gate learns the advantage of probing first;
+  4. Polyak update of the target networks.
+Terminal transitions (flip-over, fall, goal, stuck, leaving the map) do not bootstrap; the time limit and
+physics divergence do (they are not outcomes of the state).
+
+The probe network's reward is the env's: -probe per probe plus the time a probe costs (every probe delays
+the progress reward and eats into the episode's time limit), while the crash it prevents is worth
+``terminal``: it is rewarded for reaching a safe decision to drive in few probes. No privileged
+information is used anywhere: the networks and the targets see only the robot's observation.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxtrav.agents.qat import Agent, masked_argmax, no_probe_value
+from jaxtrav.config import _check
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, AutoReset
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Every hyperparameter of the learner."""
+    num_envs: int = 256                # parallel envs (one decision each per iteration)
+    iterations: int = 1500             # training iterations (env steps = iterations * num_envs)
+    updates_per_iter: int = 4          # gradient steps per iteration (replay ratio = this * batch / num_envs)
+    batch_size: int = 256
+    buffer_size: int = 65536           # transitions kept for replay
+    learning_starts: int = 8192        # transitions collected before the first gradient step
+    lr: float = 3e-4
+    max_grad_norm: float = 10.0
+    gamma: float = 0.95                # per decision (0.5 s): a horizon of about 10 s
+    target_tau: float = 0.01           # Polyak rate of the target networks per gradient step
+    explore_start: float = 1.0         # probability of a random decision, annealed linearly ...
+    explore_end: float = 0.05          # ... to this ...
+    explore_fraction: float = 0.4      # ... over this fraction of the iterations
+    explore_probe_share: float = 0.5   # share of random decisions that are probes (when one is possible)
+    eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
+    qat_hidden: tuple = (256, 256)
+    probe_hidden: tuple = (128, 128)
+
+    def validate(self, p: str) -> None:
+        for name in ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size"):
+            _check(getattr(self, name) >= 1, f"{p}.{name}", "must be >= 1")
+        _check(self.learning_starts >= 0, f"{p}.learning_starts", "must be >= 0")
+        _check(self.buffer_size >= self.num_envs, f"{p}.buffer_size", "must hold at least one batch of envs")
+        _check(self.batch_size <= self.buffer_size, f"{p}.batch_size", "must not exceed buffer_size")
+        _check(self.lr > 0, f"{p}.lr", "must be > 0")
+        _check(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
+        _check(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
+        _check(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
+        for name in ("explore_start", "explore_end", "explore_probe_share"):
+            _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
+        _check(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
+        for name in ("qat_hidden", "probe_hidden"):
+            h = getattr(self, name)
+            _check(len(h) >= 1 and all(isinstance(x, int) and x >= 1 for x in h), f"{p}.{name}",
+                   "must be a non-empty list of positive layer widths")
+
+
+@struct.dataclass
+class Buffer:
+    """Ring replay buffer of single transitions."""
+    obs: jax.Array        # [N, n_obs]
+    action: jax.Array     # [N] int32 env action
+    reward: jax.Array     # [N]
+    next_obs: jax.Array   # [N, n_obs]
+    discount: jax.Array   # [N] gamma, or 0 after a terminal transition
+    ptr: jax.Array        # [] int32 next write position
+    size: jax.Array       # [] int32 filled entries
+
+
+@struct.dataclass
+class TrainState:
+    params: dict
+    target: dict
+    opt_state: optax.OptState
+    env_state: object        # brax State [num_envs, ...]
+    buffer: Buffer
+    ep_return: jax.Array     # [num_envs] return of the running episodes
+    iteration: jax.Array     # [] int32
+    key: jax.Array
+
+
+def make_optimizer(cfg: AgentConfig) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+
+
+def explore_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
+    frac = jnp.clip(iteration / (cfg.explore_fraction * cfg.iterations), 0.0, 1.0)
+    return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
+
+
+def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, key, explore):
+    """obs [B, n_obs] -> env action [B]: the rule on the online networks, explored with prob ``explore``."""
+    q, g, qc, mask = agent.heads(params, obs)
+    greedy = agent.decide(q, g, qc, mask)
+    k_on, k_kind, k_cell, k_conf = jax.random.split(key, 4)
+    b = obs.shape[0]
+    random_probe = FIRST_PROBE + masked_argmax(jax.random.uniform(k_cell, qc.shape), mask)
+    random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS)
+    probe = (jax.random.uniform(k_kind, (b,)) < cfg.explore_probe_share) & jnp.any(mask, -1)
+    random_action = jnp.where(probe, random_probe, random_drive)
+    return jnp.where(jax.random.uniform(k_on, (b,)) < explore, random_action, greedy).astype(jnp.int32)
+
+
+def rule_value(agent: Agent, online, target, next_obs):
+    """V(o') [n]: the target networks' value of the action the online networks' rule takes in o'."""
+    q_o, g_o, qc_o, mask = agent.heads(online, next_obs)
+    a = agent.decide(q_o, g_o, qc_o, mask)
+    q_t, _, qc_t, _ = agent.heads(target, next_obs)
+    drive_v = jnp.take_along_axis(q_t, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
+    probe_v = jnp.take_along_axis(qc_t, jnp.clip(a - FIRST_PROBE, 0, qc_t.shape[-1] - 1)[:, None], 1)[:, 0]
+    return jnp.where(a >= FIRST_PROBE, probe_v, jnp.where(a < N_CONFIGS, drive_v, 0.0))
+
+
+def td_loss(agent: Agent, params, target, batch: dict):
+    """Huber TD losses of the three heads on a minibatch; returns (loss, aux metrics)."""
+    obs, a, r = batch["obs"], batch["action"], batch["reward"]
+    y = r + batch["discount"] * jax.lax.stop_gradient(rule_value(agent, params, target, batch["next_obs"]))
+    q, g, qc, _ = agent.heads(params, obs)
+    is_drive = (a < N_CONFIGS).astype(jnp.float32)
+    is_probe = (a >= FIRST_PROBE).astype(jnp.float32)
+    q_a = jnp.take_along_axis(q, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
+    qc_a = jnp.take_along_axis(qc, jnp.clip(a - FIRST_PROBE, 0, qc.shape[-1] - 1)[:, None], 1)[:, 0]
+    gate_target = y - jax.lax.stop_gradient(no_probe_value(q))
+    n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
+    l_drive = jnp.sum(optax.huber_loss(q_a, y) * is_drive) / n_drive
+    l_probe = jnp.sum(optax.huber_loss(qc_a, y) * is_probe) / n_probe
+    l_gate = jnp.sum(optax.huber_loss(g, gate_target) * is_probe) / n_probe
+    loss = l_drive + l_probe + l_gate
+    return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate,
+                  "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}
+
+
+def make_train(env, agent: Agent, cfg: AgentConfig):
+    """Returns ``(init(key) -> TrainState, run(TrainState, n_iters) -> (TrainState, metrics [n_iters]))``,
+    both pure and jittable; ``run`` is one ``lax.scan`` over iterations (vmap both over seeds for sweeps).
+    ``env`` is a TraverseEnv; batching and auto-reset come from AutoReset."""
+    venv = AutoReset(env, cfg.num_envs)
+    opt = make_optimizer(cfg)
+    n_obs = env.observation_size
+    b = cfg.num_envs
+
+    def init(key: jax.Array) -> TrainState:
+        k_net, k_env, k_next = jax.random.split(key, 3)
+        params = agent.init(k_net, n_obs)
+        zeros = lambda *s, dt=jnp.float32: jnp.zeros(s, dt)
+        buf = Buffer(obs=zeros(cfg.buffer_size, n_obs), action=zeros(cfg.buffer_size, dt=jnp.int32),
+                     reward=zeros(cfg.buffer_size), next_obs=zeros(cfg.buffer_size, n_obs),
+                     discount=zeros(cfg.buffer_size), ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+        return TrainState(params=params, target=params, opt_state=opt.init(params), env_state=venv.reset(k_env),
+                          buffer=buf, ep_return=zeros(b), iteration=jnp.zeros((), jnp.int32), key=k_next)
+
+    def gradient_step(carry, key):
+        params, target, opt_state, buf = carry
+        idx = jax.random.randint(key, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
+        batch = {"obs": buf.obs[idx], "action": buf.action[idx], "reward": buf.reward[idx],
+                 "next_obs": buf.next_obs[idx], "discount": buf.discount[idx]}
+        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch), has_aux=True)(params)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        target = optax.incremental_update(params, target, cfg.target_tau)
+        return (params, target, opt_state, buf), dict(aux, loss=loss)
+
+    def iteration(ts: TrainState, _):
+        key, k_act, k_upd = jax.random.split(ts.key, 3)
+        explore = explore_rate(cfg, ts.iteration)
+        st = ts.env_state
+        action = behaviour_action(agent, cfg, ts.params, st.obs, k_act, explore)
+        nxt = venv.step(st, action)
+        m = nxt.metrics
+        done = nxt.done > 0
+        # The time limit and divergence cut an episode short without making its last state worthless.
+        truncated = (m["timeout"] > 0) | (m["diverged"] > 0)
+        discount = jnp.where(done & ~truncated, 0.0, cfg.gamma)
+
+        buf = ts.buffer
+        pos = (buf.ptr + jnp.arange(b)) % cfg.buffer_size
+        buf = buf.replace(obs=buf.obs.at[pos].set(st.obs), action=buf.action.at[pos].set(action),
+                          reward=buf.reward.at[pos].set(nxt.reward),
+                          next_obs=buf.next_obs.at[pos].set(nxt.info["terminal_obs"]),
+                          discount=buf.discount.at[pos].set(discount),
+                          ptr=(buf.ptr + b) % cfg.buffer_size, size=jnp.minimum(buf.size + b, cfg.buffer_size))
+
+        def learn(args):
+            return jax.lax.scan(gradient_step, args, jax.random.split(k_upd, cfg.updates_per_iter))
+        ready = buf.size >= cfg.learning_starts
+        carry = (ts.params, ts.target, ts.opt_state, buf)
+        zero_aux = {k: jnp.zeros(cfg.updates_per_iter) for k in
+                    ("loss/drive", "loss/probe", "loss/gate", "q/max_config", "q/gate", "loss")}
+        (params, target, opt_state, buf), aux = jax.lax.cond(ready, learn, lambda args: (args, zero_aux), carry)
+
+        ep_return = ts.ep_return + nxt.reward
+        f = done.astype(jnp.float32)
+        out = {"episodes": f.sum(), "return_sum": jnp.sum(ep_return * f), "success": jnp.sum(m["success"]),
+               "unsafe": jnp.sum(m["unsafe"]), "probes": jnp.sum(m["probes"]), "flipped": jnp.sum(m["flipped"]),
+               "fell": jnp.sum(m["fell"]), "diverged": jnp.sum(m["diverged"]), "explore": explore,
+               "updates": jnp.where(ready, cfg.updates_per_iter, 0)}
+        out.update({k: v.mean() for k, v in aux.items()})
+        ts = TrainState(params=params, target=target, opt_state=opt_state, env_state=nxt, buffer=buf,
+                        ep_return=jnp.where(done, 0.0, ep_return), iteration=ts.iteration + 1, key=key)
+        return ts, out
+
+    def run(ts: TrainState, n_iters: int):
+        return jax.lax.scan(iteration, ts, None, length=n_iters)
+
+    return init, run

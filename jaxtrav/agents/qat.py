@@ -1,0 +1,161 @@
+"""The learned adaptive-traversability policy: Q_AT with a NaN-gating head, a probe network, and the
+thesis's decision rule (eq. 6.4) over them.
+
+Networks (flax linen), both on the env's NaN-free observation ``obs`` [..., 243] (DEM heights with unknown
+cells at 0, the known mask, probe-failed flags of the arm cells, proprioception; see
+``TraverseEnv.observe``), i.e. only what the robot senses:
+
+- ``QAT(obs) -> (q_configs [..., 4], gate [...])``. ``q_configs[c]`` is the expected discounted return of
+  driving on for one decision in configuration c (I, V, L, U) and then following the policy. ``gate`` is the
+  NaN value in the thesis's meaning and units of return: the *advantage of probing first*,
+  ``gate(o) = Q(o, probe with the probe policy) - D(o)`` with ``D(o) = max(0, max_c q_configs(o, c))`` the value
+  of the best decision without probing (driving on, or standing still, which is worth 0: standing earns
+  nothing and changes nothing). It is high when the terrain ahead is too unknown to decide, negative when it
+  is known (a probe then costs time and its penalty and reveals nothing).
+- ``ProbeNet(obs) -> q_cells [..., 25]``: the return of probing arm cell k (lines 11..15 x 5, line-major)
+  now; the probe policy is its argmax over the *probeable* cells (unknown and not already failed).
+
+The rule (eq. 6.4, ``eps`` in return units, 0.25 by default):
+    probe (cell argmax_k q_cells)     if gate >= eps and some arm cell is probeable,
+    drive on in c* = argmax_c q_c      elif q_c* > 0,
+    STOP                               otherwise.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from jaxtrav.config import SensingConfig
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
+
+EPS = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsLayout:
+    """Where the pieces of the observation sit (see ``TraverseEnv.observe``)."""
+    n_cells: int        # DEM cells (lines * cols)
+    arm_first: int      # flat index of the first arm cell in the DEM (line-major)
+    n_arm: int          # arm cells
+
+    @staticmethod
+    def of(s: SensingConfig) -> "ObsLayout":
+        return ObsLayout(s.dem_lines * s.dem_cols, (s.arm_first_line - 1) * s.dem_cols, s.arm_cells)
+
+    def known_arm(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: the arm cell's height is known."""
+        start = self.n_cells + self.arm_first
+        return obs[..., start:start + self.n_arm] > 0.5
+
+    def failed_arm(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: the stick found nothing there (deeper than it reaches)."""
+        start = 2 * self.n_cells
+        return obs[..., start:start + self.n_arm] > 0.5
+
+    def probe_mask(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells
+        would reveal nothing; failed ones would fail again."""
+        return ~self.known_arm(obs) & ~self.failed_arm(obs)
+
+
+class MLP(nn.Module):
+    hidden: tuple
+    out: int
+
+    @nn.compact
+    def __call__(self, x):
+        for h in self.hidden:
+            # LayerNorm keeps TD bootstrapping stable (PQN, Gallici et al. 2024) at high replay ratios.
+            x = nn.relu(nn.LayerNorm()(nn.Dense(h)(x)))
+        return nn.Dense(self.out)(x)
+
+
+class QAT(nn.Module):
+    """obs [..., n_obs] -> (q_configs [..., 4], gate [...])."""
+    hidden: tuple = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs):
+        out = MLP(self.hidden, N_CONFIGS + 1)(obs)
+        return out[..., :N_CONFIGS], out[..., N_CONFIGS]
+
+
+class ProbeNet(nn.Module):
+    """obs [..., n_obs] -> q_cells [..., n_arm]."""
+    n_arm: int
+    hidden: tuple = (128, 128)
+
+    @nn.compact
+    def __call__(self, obs):
+        return MLP(self.hidden, self.n_arm)(obs)
+
+
+def masked_argmax(values: jax.Array, mask: jax.Array) -> jax.Array:
+    """argmax over the last axis among ``mask`` entries (0 when none is allowed)."""
+    return jnp.argmax(jnp.where(mask, values, -jnp.inf), axis=-1)
+
+
+def no_probe_value(q_configs: jax.Array) -> jax.Array:
+    """D(o) [...]: the value of the best decision without probing: drive in the best configuration, or
+    stand still (worth 0)."""
+    return jnp.maximum(jnp.max(q_configs, axis=-1), 0.0)
+
+
+def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
+    """The rule (module docstring). q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm]
+    -> env action [...] int32 (0..3 drive, STOP, FIRST_PROBE + k)."""
+    can_probe = jnp.any(mask, axis=-1)
+    probe = (gate >= eps) & can_probe
+    best = jnp.argmax(q_configs, axis=-1)
+    drive = jnp.max(q_configs, axis=-1) > 0
+    act = jnp.where(probe, FIRST_PROBE + masked_argmax(q_cells, mask), jnp.where(drive, best, STOP))
+    return act.astype(jnp.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """The two networks and the rule; ``params = {"qat": ..., "probe": ...}``."""
+    layout: ObsLayout
+    qat: QAT
+    probe: ProbeNet
+    eps: float = EPS
+
+    @staticmethod
+    def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS) -> "Agent":
+        lay = ObsLayout.of(sensing)
+        return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps)
+
+    def init(self, key: jax.Array, n_obs: int) -> dict:
+        k1, k2 = jax.random.split(key)
+        x = jnp.zeros((1, n_obs), jnp.float32)
+        return {"qat": self.qat.init(k1, x), "probe": self.probe.init(k2, x)}
+
+    def heads(self, params: dict, obs: jax.Array):
+        """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm])."""
+        q, g = self.qat.apply(params["qat"], obs)
+        return q, g, self.probe.apply(params["probe"], obs), self.layout.probe_mask(obs)
+
+    def decide(self, q_configs, gate, q_cells, mask) -> jax.Array:
+        return decide(q_configs, gate, q_cells, mask, self.eps)
+
+    def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
+        """Greedy action [...] by the rule. ``use_gate=False`` is the no-gate ablation (never probes)."""
+        q, g, qc, m = self.heads(params, obs)
+        g = g if use_gate else jnp.full_like(g, -jnp.inf)
+        return decide(q, g, qc, m, self.eps)
+
+    def policy(self, use_gate: bool = True, random_probe: bool = False):
+        """An eval policy ``(params, obs [B, n], state, key) -> action [B]`` (jaxtrav.eval.rollout.ParamPolicy).
+        ``use_gate=False`` is the no-gate ablation (never probes, drives on what it sees); ``random_probe``
+        replaces the probe network by a uniform choice among the probeable cells."""
+        def pol(params, obs, state, key):
+            q, g, qc, m = self.heads(params, obs)
+            if random_probe:
+                qc = jax.random.uniform(key, qc.shape)
+            if not use_gate:
+                g = jnp.full_like(g, -jnp.inf)
+            return decide(q, g, qc, m, self.eps)
+        return pol

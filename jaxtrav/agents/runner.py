@@ -1,0 +1,356 @@
+"""The RL training job: config, run directory, chunked jitted training over seeds, checkpoints, resume,
+metrics, learning curve and the final greedy evaluation.
+
+    checkpoints/RUN/
+      config.json        resolved config, seeds, package versions
+      state/<iteration>/ orbax checkpoints of the whole training state of all seeds (params, target params,
+                         optimiser state, replay buffer, env states, PRNG keys): --resume continues exactly
+      metrics.jsonl      one row per chunk of training iterations (per-seed values and their mean)
+      learning_curve.png
+      eval.json          greedy policy on the held-out suite, per seed (and the mean)
+
+Training runs in chunks of ``chunk_iters`` iterations, each one call of a jitted ``vmap`` over seeds of a
+``lax.scan`` over iterations. Between chunks Python only logs, draws the progress bar and saves. The chunk
+boundaries are fixed by the config, so a resumed run replays the same compiled program from the same saved
+state as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxtrav
+from jaxtrav.agents.dqn import AgentConfig, make_train
+from jaxtrav.agents.qat import Agent
+from jaxtrav.config import ConfigError, SimConfig, _check, to_dict
+from jaxtrav.env.traverse import PROPRIO_NAMES, TraverseEnv
+from jaxtrav.terrain import make_bank
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The greedy evaluation at the end of training."""
+    suite: str = "test"            # terrain parameter range: "test" (held out) or "train"
+    per_family: int = 8            # terrains per family
+    terrain_seed: int = 12345      # draws the suite's terrains (never the training bank's seed)
+    seed: int = 0                  # episode randomness (start configuration, speed, sensing noise)
+
+    def validate(self, p: str) -> None:
+        _check(self.suite in ("train", "test"), f"{p}.suite", "must be 'train' or 'test'")
+        _check(self.per_family >= 1, f"{p}.per_family", "must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class RLConfig:
+    """Top-level config of the RL job."""
+    job: str = "rl"
+    run: str = "rl_quick"              # checkpoints/<run>/
+    seed: int = 0                      # seeds: --seeds 0,1,2 overrides (then vmapped)
+    sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    train_per_family: int = 24         # train-range terrains per family in the training bank
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    chunk_iters: int = 50              # iterations per compiled chunk: the progress/metrics/checkpoint step
+    keep_checkpoints: int = 2
+
+    def validate(self, p: str = "") -> None:
+        _check(self.job == "rl", "job", "must be 'rl' for this config")
+        self.sim.validate("sim")
+        self.agent.validate("agent")
+        self.eval.validate("eval")
+        _check(self.train_per_family >= 1, "train_per_family", "must be >= 1")
+        _check(self.chunk_iters >= 1, "chunk_iters", "must be >= 1")
+        _check(self.agent.iterations % self.chunk_iters == 0, "agent.iterations",
+               f"must be a multiple of chunk_iters ({self.chunk_iters})")
+        _check(self.keep_checkpoints >= 1, "keep_checkpoints", "must be >= 1")
+        _check(self.agent.eps > -1e9, "agent.eps", "must be a number")
+
+
+class RunError(RuntimeError):
+    """A run directory cannot be used as asked (exists, or mismatches on resume); nothing was changed."""
+
+
+# ------------------------------------------------------------------------------------------ building
+
+def training_bank(cfg: RLConfig):
+    return make_bank(cfg.sim.terrain, "train", cfg.train_per_family, cfg.seed)
+
+
+def build(cfg: RLConfig):
+    """(env, agent, init, run) for a config; ``init``/``run`` as in :func:`jaxtrav.agents.dqn.make_train`."""
+    env = TraverseEnv(cfg.sim, training_bank(cfg))
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    init, run = make_train(env, agent, cfg.agent)
+    return env, agent, init, run
+
+
+def seed_keys(seeds) -> jax.Array:
+    return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+
+
+# ------------------------------------------------------------------------------------------ run dir
+
+def _run_record(cfg: RLConfig, seeds) -> dict:
+    return {"config": to_dict(cfg), "seeds": list(seeds), "versions": jaxtrav.installed_versions()}
+
+
+def _diff(a, b, prefix="") -> list:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else k)
+        return out
+    return [] if a == b else [prefix]
+
+
+def version_warnings(saved: dict) -> list:
+    """Messages for every package whose installed version differs from the one a run recorded."""
+    now = jaxtrav.installed_versions()
+    return [f"{k}: run recorded {v}, installed {now.get(k)}" for k, v in saved.items() if now.get(k) != v]
+
+
+def prepare_run_dir(out: Path, cfg: RLConfig, seeds, resume: bool, log=print) -> dict:
+    """Create or check the run directory. A fresh run refuses an existing one (nothing is overwritten);
+    ``resume`` requires the same config and seeds."""
+    rec = _run_record(cfg, seeds)
+    cfg_path = out / "config.json"
+    if resume:
+        if not cfg_path.exists():
+            raise RunError(f"--resume: {cfg_path} not found; nothing to resume")
+        try:
+            saved = json.loads(cfg_path.read_text())
+        except json.JSONDecodeError as e:
+            raise RunError(f"--resume: {cfg_path} is corrupt ({e})") from None
+        diff = _diff(saved.get("config"), rec["config"])
+        if diff:
+            raise RunError(f"--resume: the config differs from the run's in: {', '.join(diff)}")
+        if saved.get("seeds") != rec["seeds"]:
+            raise RunError(f"--resume: seeds {rec['seeds']} differ from the run's {saved.get('seeds')}")
+        for w in version_warnings(saved.get("versions", {})):
+            log(f"warning: version differs from the run's (results may not match bit for bit): {w}")
+        return saved
+    if out.exists() and any(out.iterdir()):
+        raise RunError(f"{out} already holds a run; use --resume to continue it, or another run name "
+                       f"(--set run=NAME)")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = cfg_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(rec, indent=1))
+    tmp.replace(cfg_path)                      # atomic: a kill never leaves half a config
+    return rec
+
+
+def checkpoint_manager(out: Path, keep: int):
+    import orbax.checkpoint as ocp
+    # Orbax writes each step to a temporary directory and renames it when complete, so a kill during a
+    # save leaves the previous step intact.
+    return ocp.CheckpointManager((out / "state").absolute(), options=ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=True, enable_async_checkpointing=False))
+
+
+def save_state(mngr, step: int, ts, rows: list) -> None:
+    import orbax.checkpoint as ocp
+    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(ts), rows=ocp.args.JsonSave(rows)))
+    mngr.wait_until_finished()
+
+
+def restore_state(mngr, template):
+    """(iteration, state, metric rows) of the newest readable checkpoint; a corrupt newest one falls back
+    to the previous (and says so)."""
+    import orbax.checkpoint as ocp
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+    errors = []
+    for step in sorted(mngr.all_steps(), reverse=True):
+        try:
+            got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                             rows=ocp.args.JsonRestore()))
+            return step, got["state"], list(got["rows"]), errors
+        except Exception as e:  # noqa: BLE001 - any unreadable checkpoint: try the one before
+            errors.append(f"checkpoint {step} unreadable ({type(e).__name__}: {str(e)[:200]})")
+    raise RunError("no readable checkpoint under " + str(mngr.directory) + (": " + "; ".join(errors) if errors else ""))
+
+
+# ------------------------------------------------------------------------------------------ metrics
+
+def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
+    """One metrics row from a chunk's per-iteration metrics [seeds, iters]."""
+    m = {k: np.asarray(v, np.float64) for k, v in m.items()}
+    eps_ = np.maximum(m["episodes"].sum(1), 1.0)
+    per_seed = {
+        "return": m["return_sum"].sum(1) / eps_,
+        "success_rate": m["success"].sum(1) / eps_,
+        "flip_or_fall_rate": np.minimum(m["flipped"] + m["fell"], m["episodes"]).sum(1) / eps_,
+        "unsafe_per_episode": m["unsafe"].sum(1) / eps_,
+        "probes_per_episode": m["probes"].sum(1) / eps_,
+        "episodes": m["episodes"].sum(1),
+        "diverged": m["diverged"].sum(1),
+        "loss": m["loss"].mean(1), "loss_gate": m["loss/gate"].mean(1), "q_gate": m["q/gate"].mean(1),
+    }
+    row = {"iteration": iteration, "env_steps": iteration * num_envs, "explore": float(m["explore"][0, -1]),
+           "time_s": round(elapsed, 2)}
+    for k, v in per_seed.items():
+        row[k] = float(np.mean(v))
+        row[f"{k}_per_seed"] = [float(x) for x in v]
+    return row
+
+
+def write_jsonl(path: Path, rows: list) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(path)
+
+
+def plot_learning_curve(rows: list, path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    x = np.array([r["env_steps"] for r in rows]) / 1e3
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, key, label in zip(axes, ("return", "success_rate", "probes_per_episode"),
+                              ("episode return", "success rate", "probes per episode")):
+        per_seed = np.array([r[f"{key}_per_seed"] for r in rows])
+        for s in range(per_seed.shape[1]):
+            ax.plot(x, per_seed[:, s], lw=0.8, alpha=0.5)
+        ax.plot(x, per_seed.mean(1), color="k", lw=1.8, label="mean over seeds")
+        ax.set_xlabel("env decisions (thousands)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"{title} (behaviour policy, exploring)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+
+_EVAL_CACHE: dict = {}
+
+
+def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv | None = None) -> dict:
+    """Greedy rule policy on the eval suite, per seed. ``params_per_seed``: params with a leading seed axis.
+    Returns {"per_seed": [suite results], "success_rate": mean, ...} (suite results as
+    :func:`jaxtrav.eval.suite.evaluate_policy`)."""
+    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    if env is None:
+        bank = suite_bank(cfg.sim, cfg.eval.suite, cfg.eval.per_family, cfg.eval.terrain_seed)
+        env = TraverseEnv(cfg.sim, bank)
+    policy = _EVAL_CACHE.setdefault(("greedy", id(agent)), agent.policy())
+    n = jax.tree.leaves(params_per_seed)[0].shape[0]
+    per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed),
+                                params=jax.tree.map(lambda x: x[i], params_per_seed)) for i in range(n)]
+    out = {"per_seed": per_seed}
+    for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode"):
+        vals = [r["overall"][k] for r in per_seed]
+        out[k] = float(np.mean(vals))
+        out[f"{k}_std"] = float(np.std(vals))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ the job
+
+def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print, progress: bool = True,
+          evaluate: bool = True) -> dict:
+    """Train ``cfg`` for every seed at once (vmapped) under ``out``; returns the summary (also eval.json)."""
+    seeds = tuple(seeds) if seeds else (cfg.seed,)
+    prepare_run_dir(out, cfg, seeds, resume, log)
+    t0 = time.time()
+    env, agent, init, run = build(cfg)
+    init_v = jax.jit(jax.vmap(init))
+    run_v = jax.jit(jax.vmap(lambda ts: run(ts, cfg.chunk_iters)))
+    ts = init_v(seed_keys(seeds))
+    mngr = checkpoint_manager(out, cfg.keep_checkpoints)
+    rows, start = [], 0
+    if resume and mngr.latest_step() is not None:
+        start, ts, rows, errors = restore_state(mngr, ts)
+        for e in errors:
+            log(f"warning: {e}")
+        log(f"resumed from iteration {start}")
+    n_chunks = cfg.agent.iterations // cfg.chunk_iters
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.agent.iterations, initial=start, unit="it", desc=cfg.run, dynamic_ncols=True)
+    elapsed0 = rows[-1]["time_s"] if rows else 0.0
+    t_run = time.time()
+    for c in range(start // cfg.chunk_iters, n_chunks):
+        ts, m = run_v(ts)
+        it = (c + 1) * cfg.chunk_iters
+        row = chunk_row(jax.device_get(m), it, cfg.agent.num_envs, elapsed0 + time.time() - t_run)
+        rows.append(row)
+        save_state(mngr, it, ts, rows)
+        write_jsonl(out / "metrics.jsonl", rows)
+        if bar is not None:
+            bar.update(cfg.chunk_iters)
+            bar.set_postfix(ret=f"{row['return']:.2f}", success=f"{row['success_rate']:.2f}",
+                            probes=f"{row['probes_per_episode']:.1f}", explore=f"{row['explore']:.2f}")
+        else:
+            log(f"iteration {it}/{cfg.agent.iterations}: return {row['return']:.2f} "
+                f"success {row['success_rate']:.2f} probes/ep {row['probes_per_episode']:.2f}")
+    if bar is not None:
+        bar.close()
+    write_jsonl(out / "metrics.jsonl", rows)
+    if rows:
+        plot_learning_curve(rows, out / "learning_curve.png", f"{cfg.run}, seeds {list(seeds)}")
+    summary = {"run": cfg.run, "seeds": list(seeds), "iterations": cfg.agent.iterations,
+               "env_steps": cfg.agent.iterations * cfg.agent.num_envs,
+               "train_time_s": rows[-1]["time_s"] if rows else 0.0, "wall_s": round(time.time() - t0, 1)}
+    if evaluate:
+        t1 = time.time()
+        summary["eval"] = greedy_eval(cfg, agent, ts.params)
+        summary["eval_time_s"] = round(time.time() - t1, 1)
+        (out / "eval.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def load_params(run_dir: Path):
+    """(cfg, seeds, params with a leading seed axis) of a run's newest checkpoint."""
+    import orbax.checkpoint as ocp
+    from jaxtrav.config import from_dict
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.exists():
+        raise RunError(f"{run_dir}: no config.json; not an RL run directory")
+    try:
+        rec = json.loads(cfg_path.read_text())
+        cfg = from_dict(RLConfig, rec["config"])
+    except (json.JSONDecodeError, KeyError, ConfigError) as e:
+        raise RunError(f"{cfg_path}: unreadable run config ({e})") from None
+    seeds = rec["seeds"]
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    n_obs = 2 * cfg.sim.sensing.dem_lines * cfg.sim.sensing.dem_cols + cfg.sim.sensing.arm_cells + len(PROPRIO_NAMES)
+    template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
+    mngr = checkpoint_manager(run_dir, cfg.keep_checkpoints)
+    if mngr.latest_step() is None:
+        raise RunError(f"{run_dir}: no checkpoint under state/")
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+    errors = []
+    for step in sorted(mngr.all_steps(), reverse=True):
+        try:
+            got = mngr.restore(step, args=ocp.args.Composite(
+                state=ocp.args.PyTreeRestore(item={"params": abstract}, partial_restore=True)))
+            return cfg, seeds, got["state"]["params"], rec.get("versions", {})
+        except Exception as e:  # noqa: BLE001
+            errors.append(f"checkpoint {step}: {type(e).__name__}: {str(e)[:200]}")
+    raise RunError(f"{run_dir}: no readable checkpoint ({'; '.join(errors)})")
+
+
+def format_summary(summary: dict) -> str:
+    """A few lines for the terminal: training time and the greedy eval."""
+    lines = [f"run {summary['run']}: {summary['env_steps']} decisions per seed in {summary['train_time_s']:.0f} s "
+             f"of training ({summary['wall_s']:.0f} s in all), seeds {summary['seeds']}"]
+    ev = summary.get("eval")
+    if ev:
+        lines.append(f"greedy policy on the held-out suite: success {ev['success_rate']:.3f} "
+                     f"(std {ev['success_rate_std']:.3f} over seeds), unsafe moves {ev['unsafe_moves']:.1f}, "
+                     f"flip-overs {ev['flipovers']:.1f}, falls {ev['falls']:.1f}, "
+                     f"probes/episode {ev['probes_per_episode']:.2f}")
+        fams = ev["per_seed"][0]["per_family"]
+        lines.append("success per family (mean over seeds): " + ", ".join(
+            f"{f} {np.mean([r['per_family'][f]['success_rate'] for r in ev['per_seed']]):.2f}" for f in fams))
+    return "\n".join(lines)

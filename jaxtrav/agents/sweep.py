@@ -1,0 +1,151 @@
+"""Sweeps: a grid over RL hyperparameters x seeds, one results table.
+
+    python train.py --config configs/sweep.yaml [--seeds 0,1,2] [--resume]
+
+Each grid point is one RL run (``checkpoints/<name>/<setting>/``) that trains all seeds at once (vmapped);
+the table ``checkpoints/<name>/results.{md,csv}`` has per setting the mean and spread (std over seeds) of the
+greedy policy's held-out success, unsafe moves, crashes and probes, and the training time.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import itertools
+import json
+from pathlib import Path
+
+import yaml
+
+from jaxtrav.config import ConfigError, _check, apply_overrides, from_dict
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    job: str = "sweep"
+    name: str = "sweep"                 # checkpoints/<name>/
+    base: str = "configs/quick.yaml"    # the rl config every trial starts from
+    set: dict = dataclasses.field(default_factory=dict)    # key.sub -> value, for every trial
+    grid: dict = dataclasses.field(default_factory=dict)   # key.sub -> [values]; trials = their product
+    seeds: tuple = (0, 1)
+    launcher: str = "local"             # "local" (one after another here) or "ray" (Ray Tune trials)
+
+    def validate(self, p: str = "") -> None:
+        _check(self.job == "sweep", "job", "must be 'sweep' for this config")
+        _check(bool(self.name) and "/" not in self.name, "name", "must be a non-empty name without '/'")
+        _check(Path(self.base).exists(), "base", f"file {self.base} not found")
+        _check(len(self.seeds) >= 1 and all(isinstance(s, int) for s in self.seeds), "seeds",
+               "must be a non-empty list of integers")
+        _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must be distinct")
+        _check(self.launcher in ("local", "ray"), "launcher", "must be 'local' or 'ray'")
+        for k, v in self.grid.items():
+            _check(isinstance(v, list) and len(v) >= 1, f"grid.{k}", "must be a non-empty list of values")
+        for k in self.set:
+            _check(k not in self.grid, f"set.{k}", "is also swept in grid")
+        trial_configs(self)   # every trial config must load: errors name the key
+
+
+def _override(key: str, value) -> str:
+    return f"{key}={json.dumps(value)}"
+
+
+def setting_name(setting: dict) -> str:
+    """'agent.lr=0.001,agent.updates_per_iter=2' -> a directory-safe name."""
+    if not setting:
+        return "base"
+    return ",".join(f"{k.split('.')[-1]}={v}" for k, v in setting.items()).replace("/", "_").replace(" ", "")
+
+
+def trial_configs(cfg: SweepConfig) -> list:
+    """[(setting dict, RLConfig)] for every grid point, in grid order (the first key varies slowest)."""
+    from jaxtrav.agents.runner import RLConfig
+    data = yaml.safe_load(Path(cfg.base).read_text()) or {}
+    _check(isinstance(data, dict) and data.get("job", "rl") == "rl", "base", f"{cfg.base} is not an rl config")
+    keys = list(cfg.grid)
+    out = []
+    for values in itertools.product(*(cfg.grid[k] for k in keys)):
+        setting = dict(zip(keys, values))
+        name = setting_name(setting)
+        overrides = [_override(k, v) for k, v in cfg.set.items()] + [_override(k, v) for k, v in setting.items()]
+        overrides.append(_override("run", f"{cfg.name}/{name}"))
+        try:
+            d = apply_overrides(data, overrides)
+            trial = from_dict(RLConfig, d)
+            trial.validate()
+        except ConfigError as e:
+            raise ConfigError(f"sweep trial {name}: {e}") from None
+        out.append((setting, trial))
+    names = [setting_name(s) for s, _ in out]
+    _check(len(set(names)) == len(names), "grid", "two settings map to the same run name")
+    return out
+
+
+def result_row(setting: dict, summary: dict) -> dict:
+    """One table row: the setting and mean/std over seeds of the greedy eval."""
+    ev = summary["eval"]
+    row = {"setting": setting_name(setting), **{k: setting[k] for k in setting}, "seeds": len(summary["seeds"])}
+    for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode"):
+        row[f"{k}_mean"] = round(ev[k], 4)
+        row[f"{k}_std"] = round(ev[f"{k}_std"], 4)
+    row["train_time_s"] = summary["train_time_s"]
+    return row
+
+
+def results_table(rows: list) -> tuple[str, str]:
+    """(markdown, csv) of the result rows."""
+    if not rows:
+        return "(no trials)\n", ""
+    cols = list(rows[0])
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, cols)
+    w.writeheader()
+    w.writerows(rows)
+    md = ["| setting | seeds | success | unsafe moves | flip-overs | falls | probes/episode | train s |",
+          "|---|---|---|---|---|---|---|---|"]
+    pm = lambda r, k, f: f"{r[k + '_mean']:{f}} ± {r[k + '_std']:{f}}"  # noqa: E731
+    for r in rows:
+        md.append(f"| {r['setting']} | {r['seeds']} | {pm(r, 'success_rate', '.3f')} | {pm(r, 'unsafe_moves', '.1f')} "
+                  f"| {pm(r, 'flipovers', '.1f')} | {pm(r, 'falls', '.1f')} | {pm(r, 'probes_per_episode', '.2f')} "
+                  f"| {r['train_time_s']:.0f} |")
+    return "\n".join(md) + "\n\n(mean ± std over seeds; greedy policy on the held-out test suite)\n", buf.getvalue()
+
+
+def write_results(root: Path, cfg: SweepConfig, rows: list) -> None:
+    md, text = results_table(rows)
+    d = root / cfg.name
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "results.md").write_text(f"# Sweep {cfg.name}\n\nbase {cfg.base}, grid {cfg.grid}, set {cfg.set}\n\n" + md)
+    (d / "results.csv").write_text(text)
+
+
+def run_sweep(cfg: SweepConfig, root: Path, seeds=None, resume: bool = False, log=print, progress: bool = True,
+              launcher: str | None = None, address: str | None = None) -> dict:
+    """Run every trial (all seeds vmapped in each); ``resume`` continues unfinished trials and keeps
+    finished ones. Returns {"rows": [...], "table": markdown}."""
+    launcher = launcher or cfg.launcher
+    if seeds:
+        cfg = dataclasses.replace(cfg, seeds=tuple(seeds))
+    trials = trial_configs(cfg)
+    if launcher == "ray":
+        from jaxtrav.agents.ray_launcher import run_ray
+        rows = run_ray(cfg, trials, root, address=address, log=log)
+    else:
+        from jaxtrav.agents.runner import train
+        rows = []
+        for i, (setting, trial) in enumerate(trials):
+            out = root / trial.run
+            done = out / "eval.json"
+            if resume and done.exists():
+                summary = json.loads(done.read_text())
+                log(f"[{i + 1}/{len(trials)}] {trial.run}: finished before, kept")
+            else:
+                log(f"[{i + 1}/{len(trials)}] {trial.run}")
+                summary = train(trial, out, seeds=cfg.seeds, resume=resume and (out / "config.json").exists(),
+                                log=log, progress=progress)
+            rows.append(result_row(setting, summary))
+            write_results(root, cfg, rows)
+    write_results(root, cfg, rows)
+    md, _ = results_table(rows)
+    log(md)
+    return {"rows": rows, "table": md, "results": str(root / cfg.name / "results.md")}
+

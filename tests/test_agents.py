@@ -1,0 +1,200 @@
+"""The learned policy's rule (eq. 6.4 with the gate), the probe masking, the TD targets, and that a tiny
+training run really learns."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrav.agents import dqn
+from jaxtrav.agents.qat import Agent, ObsLayout, decide, no_probe_value
+from jaxtrav.config import ConfigError, SimConfig, from_dict
+from jaxtrav.env.traverse import FIRST_PROBE, STOP
+
+SENS = SimConfig().sensing
+LAY = ObsLayout.of(SENS)
+N_OBS = 2 * LAY.n_cells + LAY.n_arm + 18
+
+
+def test_rule_drives_best_configuration_when_gate_low():
+    q = jnp.array([[0.1, 0.5, 0.3, -1.0]])
+    mask = jnp.ones((1, 25), bool)
+    assert int(decide(q, jnp.array([0.2]), jnp.zeros((1, 25)), mask, 0.25)[0]) == 1   # V, gate < eps
+
+
+def test_rule_probes_at_or_above_eps_with_the_best_probeable_cell():
+    q = jnp.array([[0.1, 0.5, 0.3, -1.0]])
+    cells = jnp.arange(25.0)[None]                      # cell 24 is the best ...
+    mask = jnp.ones((1, 25), bool).at[0, 24].set(False)  # ... but not probeable: 23 then
+    a = decide(q, jnp.array([0.25]), cells, mask, 0.25)  # exactly eps: probe (thesis: "at or above")
+    assert int(a[0]) == FIRST_PROBE + 23
+
+
+def test_rule_gate_cannot_hold_the_robot_when_nothing_is_probeable():
+    q = jnp.array([[0.1, 0.5, 0.3, -1.0]])
+    a = decide(q, jnp.array([3.0]), jnp.zeros((1, 25)), jnp.zeros((1, 25), bool), 0.25)
+    assert int(a[0]) == 1          # nothing to probe: the gate cannot block and the rule drives on V
+    q_neg = -jnp.ones((1, 4))
+    assert int(decide(q_neg, jnp.array([3.0]), jnp.zeros((1, 25)), jnp.zeros((1, 25), bool), 0.25)[0]) == STOP
+
+
+def test_rule_stops_when_no_configuration_is_worth_driving():
+    q = jnp.array([[-0.1, -0.5, 0.0, -1.0]])                 # eq. 6.4 needs Q(c*) > 0
+    assert int(decide(q, jnp.array([-1.0]), jnp.zeros((1, 25)), jnp.ones((1, 25), bool), 0.25)[0]) == STOP
+    assert float(no_probe_value(q)[0]) == 0.0                 # standing still is worth 0
+    assert float(no_probe_value(jnp.array([[0.2, 0.7, 0.1, 0.0]]))[0]) == pytest.approx(0.7)
+
+
+def _obs(known_arm=(), failed_arm=()):
+    o = np.zeros(N_OBS, np.float32)
+    for k in known_arm:
+        o[LAY.n_cells + LAY.arm_first + k] = 1.0
+    for k in failed_arm:
+        o[2 * LAY.n_cells + k] = 1.0
+    return jnp.asarray(o)
+
+
+def test_probe_mask_excludes_known_and_failed_cells():
+    m = np.asarray(LAY.probe_mask(_obs(known_arm=(0, 1, 7), failed_arm=(3, 7))))
+    expect = np.ones(25, bool)
+    expect[[0, 1, 3, 7]] = False
+    np.testing.assert_array_equal(m, expect)
+
+
+def test_probe_mask_matches_the_env_after_a_probe(native_env):
+    """The layout reads the env's own observation: a probed cell stops being probeable."""
+    env = native_env.env
+    foil = list(env.bank.families).index("foil_flat")
+    tid = int(np.nonzero(np.asarray(env.bank.family_id) == foil)[0][0])
+    st = native_env.reset(jax.random.PRNGKey(3), tid, 0)
+    # Drive towards the foil until some arm cell is unknown.
+    for _ in range(12):
+        if bool(jnp.any(LAY.probe_mask(st.obs))):
+            break
+        st = native_env.step(st, jnp.int32(0))
+    mask = np.asarray(LAY.probe_mask(st.obs))
+    assert mask.any(), "no unknown arm cell in front of the foil"
+    h, n, failed = env.dem(st.pipeline_state)
+    arm = slice(SENS.arm_first_line - 1, SENS.arm_last_line)
+    np.testing.assert_array_equal(mask, (np.asarray(n[arm]) == 0).reshape(-1) & ~np.asarray(failed[arm]).reshape(-1))
+    k = int(np.argmax(mask))
+    st2 = native_env.step(st, jnp.int32(FIRST_PROBE + k))
+    assert not bool(LAY.probe_mask(st2.obs)[k])
+
+
+def test_behaviour_policy_explores_only_valid_actions():
+    agent = Agent.make(SENS)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(25)), _obs(known_arm=range(20))] * 200)  # 5 probeable in odd rows
+    cfg = dqn.AgentConfig()
+    a = np.asarray(dqn.behaviour_action(agent, cfg, params, obs, jax.random.PRNGKey(1), explore=1.0))
+    assert not (a == STOP).any()                                      # STOP is never explored
+    assert not (a[0::2] >= FIRST_PROBE).any()                         # nothing probeable: drive
+    probes = a[1::2][a[1::2] >= FIRST_PROBE] - FIRST_PROBE
+    assert len(probes) > 50 and set(probes.tolist()) <= set(range(20, 25))
+
+
+def test_rule_value_uses_the_target_net_and_zero_for_stop():
+    agent = Agent.make(SENS)
+    online = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(25))] * 4)
+
+    def with_bias(params, bias):
+        p = jax.tree.map(lambda x: x, params)
+        dense = p["qat"]["params"]["MLP_0"]["Dense_2"]
+        dense["kernel"] = jnp.zeros_like(dense["kernel"])
+        dense["bias"] = jnp.asarray(bias, jnp.float32)
+        return p
+    # online prefers L (q > 0) with a low gate; the target values L at 2.0
+    on = with_bias(online, [0.1, 0.2, 0.3, 0.0, -5.0])
+    tgt = with_bias(online, [9.0, 9.0, 2.0, 9.0, 9.0])
+    np.testing.assert_allclose(dqn.rule_value(agent, on, tgt, obs), 2.0)
+    # online sees nothing worth driving: STOP, worth 0 whatever the target says
+    on_stop = with_bias(online, [-0.1, -0.2, -0.3, -0.4, -5.0])
+    np.testing.assert_allclose(dqn.rule_value(agent, on_stop, tgt, obs), 0.0)
+
+
+def test_gate_target_is_the_advantage_of_probing():
+    """With the gate the only trainable error, its TD target is y - D(o)."""
+    agent = Agent.make(SENS)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(10))] * 2)
+    q, g, qc, _ = agent.heads(params, obs)
+    batch = {"obs": obs, "action": jnp.array([FIRST_PROBE + 12, FIRST_PROBE + 12]), "reward": jnp.array([1.0, -1.0]),
+             "next_obs": obs, "discount": jnp.zeros(2)}                   # y = r
+    _, aux = dqn.td_loss(agent, params, params, batch)
+    import optax
+    expect = jnp.mean(optax.huber_loss(g, batch["reward"] - no_probe_value(q)))
+    np.testing.assert_allclose(aux["loss/gate"], expect, rtol=1e-5)
+    assert float(aux["loss/drive"]) == 0.0                             # no drive in the batch
+
+
+def test_agent_config_errors_name_the_key():
+    from jaxtrav.agents.runner import RLConfig
+    with pytest.raises(ConfigError, match="agent.lrr"):
+        from_dict(RLConfig, {"agent": {"lrr": 0.1}})
+    with pytest.raises(ConfigError, match="agent.gamma"):
+        from_dict(RLConfig, {"agent": {"gamma": 1.5}}).validate()
+    with pytest.raises(ConfigError, match="agent.iterations"):
+        from_dict(RLConfig, {"agent": {"iterations": 55}, "chunk_iters": 50}).validate()
+    with pytest.raises(ConfigError, match="agent.num_envs"):
+        from_dict(RLConfig, {"agent": {"num_envs": "many"}})
+
+
+def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
+    import train
+    assert train.main(["--config", "configs/tiny.yaml", "--seeds", "0,x"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert train.main(["--config", "configs/tiny.yaml", "--set", "agent.bogus=1"]) == 2
+    assert "agent.bogus" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """configs/tiny.yaml trained for two seeds at once (vmapped), without the end-of-run eval."""
+    from jaxtrav.agents.runner import RLConfig, train
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml")
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    summary = train(cfg, out, seeds=(0, 1), progress=False, evaluate=False, log=lambda m: None)
+    return cfg, out, summary
+
+
+def test_training_learns(tiny_run):
+    """The greedy policy after training does measurably better than the initial parameters on a fixed
+    set of evaluation episodes (both seeds)."""
+    from jaxtrav.agents.runner import load_params, seed_keys
+    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    from jaxtrav.env.traverse import TraverseEnv
+    cfg, out, _ = tiny_run
+    _, seeds, params, _ = load_params(out)
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    init_params = jax.vmap(lambda k: agent.init(k, N_OBS))(jax.random.split(jax.random.PRNGKey(9), 2))
+    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "train", 2, seed=777))
+    pol = agent.policy()
+    res = {}
+    for name, p in (("init", init_params), ("trained", params)):
+        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=jax.tree.map(lambda x: x[i], p))
+                     for i in range(2)]
+    for i in range(2):
+        before, after = res["init"][i]["overall"], res["trained"][i]["overall"]
+        assert after["progress_m_mean"] > before["progress_m_mean"] + 0.5, (before, after)
+        assert after["success_rate"] >= before["success_rate"] + 0.2, (before, after)
+
+
+def test_run_dir_is_complete_and_not_overwritten(tiny_run):
+    from jaxtrav.agents.runner import RLConfig, RunError, train
+    import json
+    cfg, out, summary = tiny_run
+    for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
+        assert (out / f).exists(), f
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [20, 40, 60]
+    assert len(rows[-1]["return_per_seed"]) == 2
+    with pytest.raises(RunError, match="already holds a run"):
+        train(cfg, out, seeds=(0, 1), progress=False, evaluate=False)
+    with pytest.raises(RunError, match="config differs"):
+        train(dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, lr=1e-2)), out, seeds=(0, 1),
+              resume=True, progress=False, evaluate=False)
+    assert isinstance(cfg, RLConfig)
