@@ -1,0 +1,156 @@
+"""Closed-loop evaluation on a terrain suite: the bank, batched episodes of one policy, and the report.
+
+The *test* suite draws every family's parameters from its held-out range (``RANGES[...]["test"]`` in
+:mod:`jaxtrav.terrain.generator`, never used in training); ``"train"`` is allowed for comparison. User terrain
+files (:func:`jaxtrav.terrain.load_npz`) can be added to either.
+
+:func:`evaluate_policy` runs one jitted batch: slot ``b`` of ``B = len(bank) * episodes_per_terrain`` runs
+terrain ``b % len(bank)``. Everything random comes from its key: the starting configurations (unless given),
+and, through :func:`jaxtrav.eval.rollout.run_episodes`, the operator's speed, the sensing noise and the
+policy's key. Two policies evaluated with the same key therefore meet the same speeds and noise (common
+random numbers), which makes their difference less noisy than either number.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxtrav.config import SimConfig
+from jaxtrav.env.traverse import N_CONFIGS, TraverseEnv
+from jaxtrav.eval.rollout import Policy, episode_stats, run_episodes
+from jaxtrav.terrain import TerrainBank, load_npz, make_bank
+
+SUITES = ("train", "test")
+
+
+def file_bank(sim: SimConfig, paths: Sequence[str | Path]) -> TerrainBank:
+    """User terrains from ``.npz`` files, one family per file (``file:<stem>``), on the simulator grid.
+
+    Raises :class:`jaxtrav.terrain.TerrainFileError` naming the file and the problem.
+    """
+    terrains = [load_npz(p, sim.terrain) for p in paths]
+    return TerrainBank.stack(terrains, sim.terrain.cell_size)
+
+
+def concat_banks(*banks: TerrainBank) -> TerrainBank:
+    """One bank holding the terrains of ``banks`` in order; family ids are remapped onto the union of their
+    family names (first appearance first)."""
+    banks = [b for b in banks if b is not None and len(b)]
+    if not banks:
+        raise ValueError("no terrains to evaluate on")
+    names = tuple(dict.fromkeys(f for b in banks for f in b.families))
+    cells = {b.cell_size for b in banks}
+    if len(cells) != 1:
+        raise ValueError(f"banks have different cell sizes {sorted(cells)}")
+    cat = lambda k: np.concatenate([getattr(b, k) for b in banks])
+    fam = np.concatenate([np.asarray([names.index(b.families[i]) for i in b.family_id], np.int32) for b in banks])
+    return TerrainBank(heights=cat("heights"), reflective=cat("reflective"), hazard=cat("hazard"),
+                       start=cat("start"), goal_x=cat("goal_x"), family_id=fam, passable=cat("passable"),
+                       families=names, cell_size=cells.pop())
+
+
+def suite_bank(sim: SimConfig, suite: str = "test", per_family: int = 8, seed: int = 12345,
+               files: Sequence[str | Path] = ()) -> TerrainBank:
+    """``per_family`` terrains of every family in ``sim.terrain.families`` drawn from the ``suite`` range
+    (family-major order), then the user terrain ``files``; deterministic in ``seed``.
+
+    ``per_family = 0`` with ``files`` evaluates on the files only.
+    """
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r}; use one of {SUITES}")
+    if per_family < 0:
+        raise ValueError(f"per_family must be >= 0, got {per_family}")
+    procedural = make_bank(sim.terrain, suite, per_family, seed) if per_family > 0 else None
+    user = file_bank(sim, files) if files else None
+    return concat_banks(procedural, user)
+
+
+def terrain_layout(env: TraverseEnv, episodes_per_terrain: int = 1) -> np.ndarray:
+    """Terrain id of every batch slot: int32 [len(bank) * episodes_per_terrain], slot b on b % len(bank)."""
+    if episodes_per_terrain < 1:
+        raise ValueError(f"episodes_per_terrain must be >= 1, got {episodes_per_terrain}")
+    return np.tile(np.arange(len(env.bank), dtype=np.int32), episodes_per_terrain)
+
+
+def evaluate_policy(env: TraverseEnv, policy: Policy, key: jax.Array, episodes_per_terrain: int = 1,
+                    start_configs=None, n_steps: int | None = None, params=None) -> dict:
+    """Run ``policy`` for one batch of ``B = len(env.bank) * episodes_per_terrain`` episodes.
+
+    ``policy`` sees obs [B, n] and must return actions [B]; keep the object alive and pass the same one
+    again to reuse its compiled rollout (``run_episodes`` caches by ``id(policy)``). ``start_configs``: the
+    configuration each episode starts in, an int or int [B]; None draws them uniformly from ``key``.
+    ``n_steps`` defaults to the env's episode limit. With ``params``, ``policy`` is a ParamPolicy
+    ``(params, obs, state, key)`` (one compilation for every seed's or checkpoint's parameters).
+
+    Returns a JSON-able dict: ``overall`` and ``per_family`` (family name -> the same statistics, see
+    :func:`summarise`), ``episodes_per_terrain`` and ``backend``. Deterministic for a fixed key.
+    """
+    tids = terrain_layout(env, episodes_per_terrain)
+    b = len(tids)
+    k_conf, k_run = jax.random.split(key)
+    if start_configs is None:
+        configs = np.asarray(jax.random.randint(k_conf, (b,), 0, N_CONFIGS), np.int32)
+    else:
+        configs = np.broadcast_to(np.asarray(start_configs, np.int32), (b,)).copy()
+        if configs.min() < 0 or configs.max() >= N_CONFIGS:
+            raise ValueError(f"start_configs must be in 0..{N_CONFIGS - 1}")
+    metrics, alive = run_episodes(env, policy, k_run, tids, configs, n_steps, params=params)
+    st = episode_stats(metrics, alive)
+    st["progress"] = st["max_x"] - np.asarray(env.bank.start)[tids, 0]
+    fam = np.asarray(env.bank.family_id)[tids]
+    per_family = {name: summarise(st, fam == i) for i, name in enumerate(env.bank.families) if (fam == i).any()}
+    return {"overall": summarise(st, np.ones(b, bool)), "per_family": per_family,
+            "episodes_per_terrain": int(episodes_per_terrain), "backend": env.backend}
+
+
+def summarise(st: dict, mask: np.ndarray) -> dict:
+    """Statistics of the episodes ``mask`` [B] from :func:`episode_stats` arrays [B].
+
+    Counts over episodes: ``flipovers``, ``falls``, ``diverged``, ``stuck``; ``unsafe_moves`` counts the
+    decisions that drove while a truly hazardous arm-zone cell was unknown (the env's ``unsafe`` metric) and
+    ``unsafe_episodes`` the episodes with at least one. Means per episode: probes, switches, steps
+    (decisions), max |pitch| (deg) and forward progress (m).
+    """
+    n = int(mask.sum())
+    if n == 0:
+        raise ValueError("no episodes selected")
+    s = {k: np.asarray(v)[mask] for k, v in st.items()}
+    mean = lambda k: float(np.mean(s[k]))
+    count = lambda k: int(np.sum(s[k]))
+    return {"episodes": n, "success_rate": mean("success"), "successes": count("success"),
+            "goal_rate": mean("goal"), "flipovers": count("flipped"), "falls": count("fell"),
+            "diverged": count("diverged"), "stuck": count("stuck"),
+            "unsafe_moves": round(float(s["unsafe"].sum())), "unsafe_episodes": int((s["unsafe"] > 0).sum()),
+            "probes_per_episode": mean("probes"), "switches_per_episode": mean("switches"),
+            "steps_mean": mean("steps"), "max_abs_pitch_deg_mean": mean("max_pitch_deg"),
+            "progress_m_mean": mean("progress")}
+
+
+def format_table(results: dict[str, dict]) -> str:
+    """Markdown table, one column per method (``results``: method name -> :func:`evaluate_policy` dict):
+    success % per family and overall, then crashes, unsafe moves, probes and switches."""
+    methods = list(results)
+    families = list(dict.fromkeys(f for r in results.values() for f in r["per_family"]))
+
+    def cell(r: dict | None, fmt) -> str:
+        return "-" if r is None else fmt(r)
+    rows = []
+    for fam in families:
+        rows.append((f"{fam} success %", [cell(results[m]["per_family"].get(fam),
+                                                lambda r: f"{100 * r['success_rate']:.0f}") for m in methods]))
+    ov = [results[m]["overall"] for m in methods]
+    n = ov[0]["episodes"] if ov else 0
+    rows += [(f"**overall success %** (n={n})", [f"**{100 * r['success_rate']:.1f}**" for r in ov]),
+             ("flip-overs / falls", [f"{r['flipovers']} / {r['falls']}" for r in ov]),
+             ("unsafe moves (episodes)", [f"{r['unsafe_moves']} ({r['unsafe_episodes']})" for r in ov]),
+             ("probes / episode", [f"{r['probes_per_episode']:.2f}" for r in ov]),
+             ("switches / episode", [f"{r['switches_per_episode']:.2f}" for r in ov]),
+             ("mean max abs pitch (deg)", [f"{r['max_abs_pitch_deg_mean']:.0f}" for r in ov]),
+             ("diverged", [str(r["diverged"]) for r in ov])]
+    lines = ["| | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    lines += [f"| {name} | " + " | ".join(vals) + " |" for name, vals in rows]
+    return "\n".join(lines)
+
