@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     jaxtrav.enable_compilation_cache()
-    log = lambda m: print(m, flush=True)  # noqa: E731
+    log = lambda m: print(m, flush=True)
     if job == "demo":
         from jaxtrav.eval.behaviour import run_and_print
         return run_and_print(cfg, args.json)

@@ -19,4 +19,6 @@ agent:
   eps: 0.25
 eval: {suite: test, per_family: 8}
 sim:
+  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
+  env: {reward: {unsafe: 3.0}}
   physics: {backend: native}   # ~10x faster than MJX on CPU (README, Speed)

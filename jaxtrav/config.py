@@ -208,6 +208,7 @@ class RewardConfig:
     probe: float = 0.1             # per probe
     switch: float = 0.05           # per configuration change (discourages flicker)
     goal: float = 5.0              # reaching goal_x
+    unsafe: float = 0.0            # per drive onto unknown ground that is truly hazardous (privileged)
     comfort_angle: float = 0.35    # rad of |pitch| or |roll| that costs nothing
 
     def validate(self, p: str) -> None:

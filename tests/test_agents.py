@@ -75,7 +75,7 @@ def test_probe_mask_matches_the_env_after_a_probe(native_env):
         st = native_env.step(st, jnp.int32(0))
     mask = np.asarray(LAY.probe_mask(st.obs))
     assert mask.any(), "no unknown arm cell in front of the foil"
-    h, n, failed = env.dem(st.pipeline_state)
+    _, n, failed = env.dem(st.pipeline_state)
     arm = slice(SENS.arm_first_line - 1, SENS.arm_last_line)
     np.testing.assert_array_equal(mask, (np.asarray(n[arm]) == 0).reshape(-1) & ~np.asarray(failed[arm]).reshape(-1))
     k = int(np.argmax(mask))
@@ -120,7 +120,7 @@ def test_gate_target_is_the_advantage_of_probing():
     agent = Agent.make(SENS)
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = jnp.stack([_obs(known_arm=range(10))] * 2)
-    q, g, qc, _ = agent.heads(params, obs)
+    q, g, _qc, _ = agent.heads(params, obs)
     batch = {"obs": obs, "action": jnp.array([FIRST_PROBE + 12, FIRST_PROBE + 12]), "reward": jnp.array([1.0, -1.0]),
              "next_obs": obs, "discount": jnp.zeros(2)}                   # y = r
     _, aux = dqn.td_loss(agent, params, params, batch)
@@ -164,19 +164,18 @@ def tiny_run(tmp_path_factory):
 def test_training_learns(tiny_run):
     """The greedy policy after training does measurably better than the initial parameters on a fixed
     set of evaluation episodes (both seeds)."""
-    from jaxtrav.agents.runner import load_params, seed_keys
-    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    from jaxtrav.agents.runner import load_params, seed_slice
     from jaxtrav.env.traverse import TraverseEnv
+    from jaxtrav.eval.suite import evaluate_policy, suite_bank
     cfg, out, _ = tiny_run
-    _, seeds, params, _ = load_params(out)
+    _, _seeds, params, _ = load_params(out)
     agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
     init_params = jax.vmap(lambda k: agent.init(k, N_OBS))(jax.random.split(jax.random.PRNGKey(9), 2))
     env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "train", 2, seed=777))
     pol = agent.policy()
     res = {}
     for name, p in (("init", init_params), ("trained", params)):
-        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=jax.tree.map(lambda x: x[i], p))
-                     for i in range(2)]
+        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i)) for i in range(2)]
     for i in range(2):
         before, after = res["init"][i]["overall"], res["trained"][i]["overall"]
         assert after["progress_m_mean"] > before["progress_m_mean"] + 0.5, (before, after)
@@ -184,9 +183,10 @@ def test_training_learns(tiny_run):
 
 
 def test_run_dir_is_complete_and_not_overwritten(tiny_run):
-    from jaxtrav.agents.runner import RLConfig, RunError, train
     import json
-    cfg, out, summary = tiny_run
+
+    from jaxtrav.agents.runner import RLConfig, RunError, train
+    cfg, out, _summary = tiny_run
     for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
         assert (out / f).exists(), f
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]

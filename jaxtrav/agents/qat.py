@@ -42,7 +42,7 @@ class ObsLayout:
     n_arm: int          # arm cells
 
     @staticmethod
-    def of(s: SensingConfig) -> "ObsLayout":
+    def of(s: SensingConfig) -> ObsLayout:
         return ObsLayout(s.dem_lines * s.dem_cols, (s.arm_first_line - 1) * s.dem_cols, s.arm_cells)
 
     def known_arm(self, obs: jax.Array) -> jax.Array:
@@ -124,7 +124,7 @@ class Agent:
     eps: float = EPS
 
     @staticmethod
-    def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS) -> "Agent":
+    def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS) -> Agent:
         lay = ObsLayout.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps)
 

@@ -90,6 +90,11 @@ def build(cfg: RLConfig):
     return env, agent, init, run
 
 
+def seed_slice(tree, i: int):
+    """Seed i's part of a pytree with a leading seed axis."""
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def seed_keys(seeds) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
@@ -242,8 +247,8 @@ def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv |
         env = TraverseEnv(cfg.sim, bank)
     policy = _EVAL_CACHE.setdefault(("greedy", id(agent)), agent.policy())
     n = jax.tree.leaves(params_per_seed)[0].shape[0]
-    per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed),
-                                params=jax.tree.map(lambda x: x[i], params_per_seed)) for i in range(n)]
+    per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed), params=seed_slice(params_per_seed, i))
+                for i in range(n)]
     out = {"per_seed": per_seed}
     for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode"):
         vals = [r["overall"][k] for r in per_seed]
@@ -260,7 +265,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     seeds = tuple(seeds) if seeds else (cfg.seed,)
     prepare_run_dir(out, cfg, seeds, resume, log)
     t0 = time.time()
-    env, agent, init, run = build(cfg)
+    _, agent, init, run = build(cfg)
     init_v = jax.jit(jax.vmap(init))
     run_v = jax.jit(jax.vmap(lambda ts: run(ts, cfg.chunk_iters)))
     ts = init_v(seed_keys(seeds))
@@ -311,6 +316,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
 def load_params(run_dir: Path):
     """(cfg, seeds, params with a leading seed axis) of a run's newest checkpoint."""
     import orbax.checkpoint as ocp
+
     from jaxtrav.config import from_dict
     run_dir = Path(run_dir)
     cfg_path = run_dir / "config.json"
@@ -342,8 +348,8 @@ def load_params(run_dir: Path):
 
 def format_summary(summary: dict) -> str:
     """A few lines for the terminal: training time and the greedy eval."""
-    lines = [f"run {summary['run']}: {summary['env_steps']} decisions per seed in {summary['train_time_s']:.0f} s "
-             f"of training ({summary['wall_s']:.0f} s in all), seeds {summary['seeds']}"]
+    lines = [(f"run {summary['run']}: {summary['env_steps']} decisions per seed in {summary['train_time_s']:.0f} s "
+             f"of training ({summary['wall_s']:.0f} s in all), seeds {summary['seeds']}")]
     ev = summary.get("eval")
     if ev:
         lines.append(f"greedy policy on the held-out suite: success {ev['success_rate']:.3f} "

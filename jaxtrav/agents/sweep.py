@@ -102,7 +102,7 @@ def results_table(rows: list) -> tuple[str, str]:
     w.writerows(rows)
     md = ["| setting | seeds | success | unsafe moves | flip-overs | falls | probes/episode | train s |",
           "|---|---|---|---|---|---|---|---|"]
-    pm = lambda r, k, f: f"{r[k + '_mean']:{f}} ± {r[k + '_std']:{f}}"  # noqa: E731
+    pm = lambda r, k, f: f"{r[k + '_mean']:{f}} ± {r[k + '_std']:{f}}"
     for r in rows:
         md.append(f"| {r['setting']} | {r['seeds']} | {pm(r, 'success_rate', '.3f')} | {pm(r, 'unsafe_moves', '.1f')} "
                   f"| {pm(r, 'flipovers', '.1f')} | {pm(r, 'falls', '.1f')} | {pm(r, 'probes_per_episode', '.2f')} "

@@ -16,6 +16,8 @@ Reward (per decision; scales in ``env.reward``; each term also in ``metrics["rew
   - ang_rate * peak body angular speed      - terminal (once, on flip-over or fall)
   - stuck (driving without progress)        - probe (per probe)
   - switch (per configuration change)       + goal (once, on reaching goal_x)
+  - unsafe (per drive while a truly hazardous arm-zone cell is unknown: a safety cost computed from the
+    simulator's privileged hazard map; 0 by default, the RL configs set it; the policy never sees the map)
 
 Termination: flip-over (|pitch| or |roll| > flip_angle), fall (body sinks fall_depth below its start),
 leaving the map, goal, stuck for stuck_patience decisions, timeout (max_decisions * decision_dt seconds),
@@ -147,7 +149,7 @@ class TraverseEnv(Env):
         return State(pipeline_state=sim, obs=self.observe(sim), reward=zero, done=zero, metrics=metrics, info=info)
 
     def metric_names(self) -> tuple:
-        terms = ("progress", "pitch_roll", "ang_rate", "terminal", "stuck", "probe", "switch", "goal")
+        terms = ("progress", "pitch_roll", "ang_rate", "terminal", "stuck", "probe", "switch", "goal", "unsafe")
         return tuple(f"reward/{t}" for t in terms) + (
             "flipped", "fell", "goal_reached", "left_map", "stuck_out", "timeout", "diverged", "success",
             "probes", "probe_failed", "unsafe", "switches", "x", "abs_pitch", "abs_roll")
@@ -209,6 +211,7 @@ class TraverseEnv(Env):
             "probe": -rw.probe * is_probe,
             "switch": -rw.switch * (is_drive & (a != sim.config)),
             "goal": rw.goal * goal,
+            "unsafe": -rw.unsafe * unsafe,
         }
         reward = sum(terms.values())
         new = SimState(qpos=qpos, qvel=qvel, terrain_id=sim.terrain_id, memory=memory, servo=servo, config=config,
