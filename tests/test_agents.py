@@ -88,11 +88,26 @@ def test_behaviour_policy_explores_only_valid_actions():
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = jnp.stack([_obs(known_arm=range(25)), _obs(known_arm=range(20))] * 200)  # 5 probeable in odd rows
     cfg = dqn.AgentConfig()
-    a = np.asarray(dqn.behaviour_action(agent, cfg, params, obs, jax.random.PRNGKey(1), explore=1.0))
+    a, burst = dqn.behaviour_action(agent, cfg, params, obs, jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1),
+                                    explore=1.0)
+    a, burst = np.asarray(a), np.asarray(burst)
     assert not (a == STOP).any()                                      # STOP is never explored
     assert not (a[0::2] >= FIRST_PROBE).any()                         # nothing probeable: drive
     probes = a[1::2][a[1::2] >= FIRST_PROBE] - FIRST_PROBE
     assert len(probes) > 50 and set(probes.tolist()) <= set(range(20, 25))
+    assert (burst[0::2] == 0).all() and (burst[1::2] >= 0).all() and (burst[1::2] > 0).any()
+    assert burst.max() <= cfg.probe_burst - 1
+
+
+def test_probe_burst_keeps_probing_without_exploring():
+    """A running burst probes even when exploration is off, and counts down."""
+    agent = Agent.make(SENS)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(20))] * 8)
+    cfg = dataclasses.replace(dqn.AgentConfig(), explore_stop_probe=0.0)
+    a, burst = dqn.behaviour_action(agent, cfg, params, obs, jnp.full(8, 3, jnp.int32), jax.random.PRNGKey(2),
+                                    explore=0.0)
+    assert (np.asarray(a) >= FIRST_PROBE).all() and (np.asarray(burst) == 2).all()
 
 
 def test_rule_value_uses_the_target_net_and_zero_for_stop():

@@ -12,8 +12,8 @@ target keep bootstrapping stable.
 
 One iteration, all inside ``lax.scan`` (no Python in the hot loop):
   1. every env takes one decision with the behaviour policy: the rule on the online networks, with
-     probability ``explore`` replaced by a random decision (a random configuration, or with probability
-     ``explore_probe_share`` a probe of a random probeable cell); STOP is never explored: it teaches nothing;
+     probability ``explore`` replaced by a random configuration or the start of a burst of probes (see
+     :func:`behaviour_action`); STOP is never explored: it teaches nothing;
   2. the B transitions go into a ring replay buffer;
   3. ``updates_per_iter`` gradient steps on uniform minibatches of ``batch_size``:
        y = r + discount * V_target(o'),  V(o') = the value of what the rule would do in o'
@@ -40,7 +40,7 @@ from flax import struct
 
 from jaxtrav.agents.qat import Agent, masked_argmax, no_probe_value
 from jaxtrav.config import _check
-from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, AutoReset
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,9 @@ class AgentConfig:
     explore_start: float = 1.0         # probability of a random decision, annealed linearly ...
     explore_end: float = 0.05          # ... to this ...
     explore_fraction: float = 0.4      # ... over this fraction of the iterations
-    explore_probe_share: float = 0.5   # share of random decisions that are probes (when one is possible)
+    explore_probe_share: float = 0.5   # share of random decisions that start a probe burst (when possible)
+    probe_burst: int = 8               # longest exploratory probe burst
+    explore_stop_probe: float = 0.2    # prob. of a probe burst where the rule stops before probeable ground
     eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
     qat_hidden: tuple = (256, 256)
     probe_hidden: tuple = (128, 128)
@@ -74,7 +76,8 @@ class AgentConfig:
         _check(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
         _check(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
         _check(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
-        for name in ("explore_start", "explore_end", "explore_probe_share"):
+        _check(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
+        for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
             _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         _check(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
         for name in ("qat_hidden", "probe_hidden"):
@@ -103,6 +106,7 @@ class TrainState:
     env_state: object        # brax State [num_envs, ...]
     buffer: Buffer
     ep_return: jax.Array     # [num_envs] return of the running episodes
+    burst: jax.Array         # [num_envs] int32 probes left in the running exploratory probe burst
     iteration: jax.Array     # [] int32
     key: jax.Array
 
@@ -116,17 +120,31 @@ def explore_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
     return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
 
 
-def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, key, explore):
-    """obs [B, n_obs] -> env action [B]: the rule on the online networks, explored with prob ``explore``."""
+def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, explore):
+    """obs [B, n_obs], burst [B] (probes left in a running probe burst) -> (env action [B], burst [B]).
+
+    The rule on the online networks, explored with probability ``explore``: a random configuration, or
+    (share ``explore_probe_share``) the start of a *probe burst* of 1..``probe_burst`` probes. A single
+    random probe rarely changes what the robot may safely do, so one-off probes would never show the gate
+    what a chain of probes buys; bursts do. Where the rule stops in front of probeable ground, a burst
+    starts with probability ``explore_stop_probe``: that is where information has value. Each probe of a
+    burst picks the probe network's best cell or a random probeable one, half and half.
+    """
     q, g, qc, mask = agent.heads(params, obs)
     greedy = agent.decide(q, g, qc, mask)
-    k_on, k_kind, k_cell, k_conf = jax.random.split(key, 4)
+    k_on, k_kind, k_cell, k_conf, k_len, k_stop, k_pick = jax.random.split(key, 7)
     b = obs.shape[0]
-    random_probe = FIRST_PROBE + masked_argmax(jax.random.uniform(k_cell, qc.shape), mask)
+    can_probe = jnp.any(mask, -1)
+    u = lambda k: jax.random.uniform(k, (b,))  # noqa: E731
+    explore_now = u(k_on) < explore
+    start = can_probe & ((explore_now & (u(k_kind) < cfg.explore_probe_share))
+                         | ((greedy == STOP) & (u(k_stop) < cfg.explore_stop_probe)))
+    burst = jnp.where(start & (burst <= 0), jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1), burst)
+    in_burst = (burst > 0) & can_probe
+    cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask), masked_argmax(qc, mask))
     random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS)
-    probe = (jax.random.uniform(k_kind, (b,)) < cfg.explore_probe_share) & jnp.any(mask, -1)
-    random_action = jnp.where(probe, random_probe, random_drive)
-    return jnp.where(jax.random.uniform(k_on, (b,)) < explore, random_action, greedy).astype(jnp.int32)
+    action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
+    return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32)
 
 
 def rule_value(agent: Agent, online, target, next_obs):
@@ -175,7 +193,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                      reward=zeros(cfg.buffer_size), next_obs=zeros(cfg.buffer_size, n_obs),
                      discount=zeros(cfg.buffer_size), ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
         return TrainState(params=params, target=params, opt_state=opt.init(params), env_state=venv.reset(k_env),
-                          buffer=buf, ep_return=zeros(b), iteration=jnp.zeros((), jnp.int32), key=k_next)
+                          buffer=buf, ep_return=zeros(b), burst=zeros(b, dt=jnp.int32), iteration=jnp.zeros((), jnp.int32), key=k_next)
 
     def gradient_step(carry, key):
         params, target, opt_state, buf = carry
@@ -192,7 +210,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         explore = explore_rate(cfg, ts.iteration)
         st = ts.env_state
-        action = behaviour_action(agent, cfg, ts.params, st.obs, k_act, explore)
+        action, burst = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore)
         nxt = venv.step(st, action)
         m = nxt.metrics
         done = nxt.done > 0
@@ -224,7 +242,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                "updates": jnp.where(ready, cfg.updates_per_iter, 0)}
         out.update({k: v.mean() for k, v in aux.items()})
         ts = TrainState(params=params, target=target, opt_state=opt_state, env_state=nxt, buffer=buf,
-                        ep_return=jnp.where(done, 0.0, ep_return), iteration=ts.iteration + 1, key=key)
+                        ep_return=jnp.where(done, 0.0, ep_return), burst=jnp.where(done, 0, burst), iteration=ts.iteration + 1, key=key)
         return ts, out
 
     def run(ts: TrainState, n_iters: int):

@@ -1,0 +1,129 @@
+"""Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
+
+- the same config and seed give bit-identical metrics, checkpoints and evaluation in two processes;
+- a run killed with SIGKILL mid-way and continued with ``--resume`` ends bit-identical to an uninterrupted one;
+- a corrupt newest checkpoint falls back to the previous one; a corrupt run config fails with a message.
+Every subprocess runs under a timeout: a hang is a failure.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+TIMEOUT = 400
+
+pytestmark = pytest.mark.repro
+
+
+def _train_cmd(run: str, *extra) -> list:
+    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", "--no-progress", *extra]
+
+
+def _run(cmd, cwd) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return res
+
+
+def _rows(run_dir: Path) -> list:
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        r.pop("time_s")
+    return rows
+
+
+def _params(run_dir: Path):
+    from jaxtrav.agents.runner import load_params
+    import jax
+    _, _, params, _ = load_params(run_dir)
+    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+def _eval(run_dir: Path) -> dict:
+    d = json.loads((run_dir / "eval.json").read_text())
+    for k in ("train_time_s", "wall_s", "eval_time_s"):
+        d.pop(k)
+    return d
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """The tiny config trained twice from scratch, each in its own process."""
+    cwd = tmp_path_factory.mktemp("repro")
+    for name in ("a", "b"):
+        _run(_train_cmd(name), cwd)
+    return cwd / "checkpoints"
+
+
+def test_same_seed_same_bits_in_two_processes(two_runs):
+    a, b = two_runs / "a", two_runs / "b"
+    assert _rows(a) == _rows(b)
+    for x, y in zip(_params(a), _params(b)):
+        np.testing.assert_array_equal(x, y)
+    assert _eval(a) == _eval(b)
+
+
+def test_sigkill_then_resume_matches_an_uninterrupted_run(two_runs):
+    cwd = two_runs.parent
+    run_dir = two_runs / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(_train_cmd("killed"), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.time()
+    try:
+        # Kill it mid-way: once the first checkpoint exists and before the last one.
+        while not (run_dir / "state" / "20").exists():
+            assert proc.poll() is None, "training ended before it could be killed"
+            assert time.time() - t0 < TIMEOUT, "no checkpoint appeared"
+            time.sleep(0.2)
+        time.sleep(1.0)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    assert not (run_dir / "eval.json").exists(), "the run finished before the kill"
+    _run(_train_cmd("killed", "--resume"), cwd)
+    ref = two_runs / "a"
+    assert _rows(run_dir) == _rows(ref)
+    for x, y in zip(_params(run_dir), _params(ref)):
+        np.testing.assert_array_equal(x, y)
+    assert _eval(run_dir)["eval"] == _eval(ref)["eval"]
+
+
+def test_corrupt_newest_checkpoint_falls_back_to_the_previous(two_runs, tmp_path):
+    import shutil
+
+    from jaxtrav.agents.runner import checkpoint_manager, load_params
+    run = tmp_path / "copy"
+    shutil.copytree(two_runs / "a", run)
+    mngr = checkpoint_manager(run, 2)
+    newest = max(mngr.all_steps())
+    # Damage every data file of the newest step, as a kill during a non-atomic write would.
+    for f in (run / "state" / str(newest)).rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 3])
+    _, _, params, _ = load_params(run)       # falls back to the previous step
+    assert params is not None
+
+
+def test_corrupt_run_config_is_reported(two_runs, tmp_path):
+    import shutil
+
+    from jaxtrav.agents.runner import RunError, load_params
+    run = tmp_path / "checkpoints" / "bad"
+    shutil.copytree(two_runs / "a", run)
+    (run / "config.json").write_text("{ not json")
+    with pytest.raises(RunError, match="config.json"):
+        load_params(run)
+    before = sorted(p.name for p in (run / "state").iterdir())
+    res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+    assert res.returncode == 2 and "config.json" in res.stderr and "corrupt" in res.stderr, res.stderr[-2000:]
+    assert sorted(p.name for p in (run / "state").iterdir()) == before       # nothing touched
