@@ -1,4 +1,4 @@
-# The full RL run: four times the experience of quick.yaml and a larger training bank.
+# The full RL run: 2.7 times the experience of quick.yaml and a twice larger training bank.
 # Budget: at most 60 minutes on 2 cores (README, "Training").
 job: rl
 run: rl_full
@@ -7,7 +7,7 @@ train_per_family: 48
 chunk_iters: 100
 agent:
   num_envs: 256
-  iterations: 5000            # 1.28M decisions
+  iterations: 4000            # 1.02M decisions
   updates_per_iter: 4
   batch_size: 256
   buffer_size: 131072
