@@ -1,5 +1,10 @@
 """Evaluation front.
 
+    python eval.py --checkpoint checkpoints/RUN [--baseline tree] [--tree-checkpoint checkpoints/tree_baseline]
+                   [--suite test] [--per-family N] [--terrain FILE.npz ...] [--random-probe] [--no-video]
+                   [--episode-seed S] [--decisions N] [--json OUT.json] [--report DIR]
+        the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
+        offline; --report writes report.md with figures and GIFs (jaxtrav/eval/report.py)
     python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test] [--per-family N]
                    [--episodes-per-terrain K] [--terrain FILE.npz ...] [--random-probe] [--json OUT.json]
     python eval.py --baseline tree --offline [--checkpoint checkpoints/tree_baseline] --json OUT.json
@@ -92,15 +97,70 @@ def closed_loop(args) -> int:
     return 0
 
 
+def _is_rl_run(path) -> bool:
+    """A directory written by the RL job (config.json of job "rl", or a state/ folder)."""
+    from pathlib import Path
+    p = Path(path)
+    if (p / "state").is_dir():
+        return True
+    try:
+        return json.loads((p / "config.json").read_text()).get("config", {}).get("job") == "rl"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def comparison(args) -> int:
+    """RL against the tree baseline and the fixed configurations (jaxtrav.eval.report)."""
+    from jaxtrav.eval import report
+    from jaxtrav.terrain import TerrainFileError
+    jaxtrav.enable_compilation_cache()
+    rc = report.ReportConfig(checkpoint=args.checkpoint, tree_checkpoint=args.tree_checkpoint, suite=args.suite,
+                             per_family=args.per_family, terrain=tuple(args.terrain), seed=args.seed,
+                             episodes_per_terrain=args.episodes_per_terrain, tree_random_probe=args.random_probe,
+                             offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
+                             n_steps=args.decisions, episode_seed=args.episode_seed)
+    try:
+        results, _ = report.compare(rc, log=lambda m: print(m, file=sys.stderr))
+    except (TerrainFileError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    st = results["setup"]
+    print(f"{st['suite']} suite: {st['episodes']} episodes, {st['backend']} backend, terrain seed {st['seed']}, "
+          f"episode seed {st['episode_seed']}; "
+          f"RL {st['checkpoint']} (seeds {st['rl_seeds']}), tree {st['tree_checkpoint']}\n")
+    for m, r in results["methods"].items():
+        if r["status"] != "ok":
+            print(f"missing: {m}: {r['reason']}")
+    print(report.tables(results))
+    print("Goals (RL policy):\n" + "\n".join(report._goal_lines(results["goals"])))
+    if args.json:
+        report.write_json(results, args.json)
+    if args.report:
+        print(f"\nreport: {args.report}/report.md ({results['timing'].get('total_s', 0):.0f} s in all)")
+    return 0
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["behaviour"]:
         return behaviour(argv[1:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--baseline", choices=["tree"], required=True)
+    p.add_argument("--baseline", choices=["tree"], default=None,
+                   help="alone (no RL --checkpoint, no --report): the tree baseline's own closed loop or --offline")
     p.add_argument("--offline", action="store_true",
                    help="decision quality against the annotator instead of closed-loop episodes")
-    p.add_argument("--checkpoint", default="checkpoints/tree_baseline")
+    p.add_argument("--checkpoint", default=None,
+                   help="an RL run (comparison) or, with --baseline tree alone, the tree run (default "
+                        "checkpoints/tree_baseline)")
+    p.add_argument("--tree-checkpoint", default=None, help="the tree run of the comparison "
+                   "(default checkpoints/tree_baseline)")
+    p.add_argument("--report", default=None, metavar="DIR", help="write DIR/report.md with figures and GIFs")
+    p.add_argument("--no-video", action="store_true", help="comparison: skip the rendered GIFs")
+    p.add_argument("--no-offline", action="store_true", help="comparison: skip the offline decision quality")
+    p.add_argument("--episode-seed", type=int, default=None,
+                   help="comparison: episode key (start configurations, speeds, sensing noise; default --seed)")
+    p.add_argument("--decisions", type=int, default=None,
+                   help="comparison: decisions per episode (default: the env's limit, 60 = 30 s)")
     p.add_argument("--suite", choices=["test", "train"], default="test",
                    help="terrain parameter ranges (test: held out from training)")
     p.add_argument("--per-family", type=int, default=8, help="terrains per family")
@@ -111,6 +171,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
+    compare = (args.baseline is None or args.report or args.tree_checkpoint
+               or (args.checkpoint is not None and _is_rl_run(args.checkpoint)))
+    if compare and not args.offline:
+        if args.checkpoint is None and args.baseline is None:
+            p.error("give --checkpoint checkpoints/RUN (an RL run) or --baseline tree")
+        args.tree_checkpoint = args.tree_checkpoint or "checkpoints/tree_baseline"
+        return comparison(args)
+    args.checkpoint = args.checkpoint or "checkpoints/tree_baseline"
     if not args.offline:
         return closed_loop(args)
     from jaxtrav.baseline.offline_eval import evaluate, format_report

@@ -138,8 +138,10 @@ def record(env: TraverseEnv, cfg: TreeBaselineConfig, terrain_ids: np.ndarray, k
             key, ka = jax.random.split(key)
             sim = state.pipeline_state
             action = jax.vmap(lambda s, k: scripted_action(env, cfg, s, k))(sim, jax.random.split(ka, b))
-            out = {"sim": sim, "f": jax.vmap(env.f_vector)(sim), "privileged": state.info["privileged"],
-                   "action": action, "alive": ~done}
+            # obs: the env's NaN-free observation of the same state (what a learned policy sees), so that
+            # an RL policy can be graded against the annotator on the very states the trees are.
+            out = {"sim": sim, "f": jax.vmap(env.f_vector)(sim), "obs": state.obs,
+                   "privileged": state.info["privileged"], "action": action, "alive": ~done}
             nxt = jax.vmap(env.step)(state, action)
             state = where_batch(done, state, nxt)
             return (state, done | nxt.done.astype(bool), key), out
@@ -151,9 +153,9 @@ def record(env: TraverseEnv, cfg: TreeBaselineConfig, terrain_ids: np.ndarray, k
 
     def take(x):
         return x.transpose((1, 0) + tuple(range(2, x.ndim)))[ep, step]
-    return {"sim": jax.tree.map(take, out["sim"]), "f": take(out["f"]), "privileged": take(out["privileged"]),
-            "action": take(out["action"]), "episode": ep.astype(np.int32), "step": step.astype(np.int32),
-            "terrain_id": np.asarray(terrain_ids)[ep]}
+    return {"sim": jax.tree.map(take, out["sim"]), "f": take(out["f"]), "obs": take(out["obs"]),
+            "privileged": take(out["privileged"]), "action": take(out["action"]), "episode": ep.astype(np.int32),
+            "step": step.astype(np.int32), "terrain_id": np.asarray(terrain_ids)[ep]}
 
 
 # ------------------------------------------------------------------------------------ 2. annotator

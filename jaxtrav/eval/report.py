@@ -1,0 +1,714 @@
+"""The comparison: the RL policy against the tree baseline and the fixed configurations on held-out terrain,
+closed loop and offline, written as JSON and as a markdown report with figures and GIFs.
+
+    python eval.py --checkpoint checkpoints/RUN [--tree-checkpoint checkpoints/tree_baseline] [--suite test]
+                   [--per-family N] [--terrain FILE.npz ...] --json OUT.json --report DIR
+
+Methods (:data:`METHODS`): ``rl`` (the run's greedy rule policy: probe while the gate >= eps and a cell is
+probeable, else drive in argmax Q if Q > 0, else STOP), ``rl_no_gate`` (the same networks, never probing),
+``rl_random_probe`` (probing a uniformly random probeable cell), ``tree`` (Model 4 forests, eq. 6.4, Q_EX
+probing), optionally ``tree_random_probe``, and ``I``, ``V``, ``L``, ``U`` (always that configuration). RL
+numbers are means over the run's training seeds, each seed's in ``per_seed``. A method whose checkpoint is
+missing or unreadable is in the table and the JSON as ``missing``, with the reason.
+
+Closed loop: one jitted batch per method (and seed) on the suite (:func:`jaxtrav.eval.suite.suite_bank`),
+every method with the same key, i.e. the same terrains, operator speeds and sensing noise; the RL methods and
+the tree start in configurations drawn from that key, a fixed configuration in itself. Metrics:
+:mod:`jaxtrav.eval.metrics`. Offline: :mod:`jaxtrav.eval.offline` on the tree run's annotated test dataset.
+
+The sim is the RL run's saved config (else the tree run's), with today's default reward scales (no metric
+depends on a reward; see :func:`jaxtrav.baseline.closed_loop.closed_loop_sim`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtrav.agents.runner import seed_slice
+from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv, where_batch
+from jaxtrav.eval import metrics as M
+from jaxtrav.sensing.dem import quat_to_rpy
+
+METHODS = ("rl", "rl_no_gate", "rl_random_probe", "tree", "tree_random_probe") + CONFIG_NAMES
+RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
+DESCRIPTIONS = {
+    "rl": "RL policy, greedy: probe while gate >= eps, else argmax Q_AT if > 0, else STOP",
+    "rl_no_gate": "RL networks without the gate (never probes)",
+    "rl_random_probe": "RL policy probing a uniformly random probeable cell",
+    "tree": "tree baseline: Model 4 forests, eq. 6.4, Q_EX probing",
+    "tree_random_probe": "tree baseline probing uniformly random unknown cells",
+    **{c: f"always {c}" for c in CONFIG_NAMES},
+}
+GOAL_INCORRECT_PCT = 2.0
+GOAL_PROBES = 5.0
+
+
+@dataclasses.dataclass
+class ReportConfig:
+    checkpoint: str | None = None              # the RL run directory
+    tree_checkpoint: str | None = "checkpoints/tree_baseline"
+    suite: str = "test"
+    per_family: int = 8
+    terrain: tuple = ()                        # user terrain files
+    seed: int = 12345                          # terrain suite (and episode key unless episode_seed)
+    episode_seed: int | None = None            # episode key: start configurations, speeds, sensing noise
+    episodes_per_terrain: int = 1
+    include_tree: bool = True
+    tree_random_probe: bool = False
+    offline: bool = True
+    report_dir: str | None = None
+    render: bool = True
+    video_size: tuple = (320, 240)
+    frames_per_decision: int = 3
+    n_steps: int | None = None                 # decisions per episode (default: the env's limit)
+
+
+class Missing(Exception):
+    """A method's checkpoint is missing or unusable."""
+
+
+# ------------------------------------------------------------------------------------------ loading
+
+def load_rl(run_dir):
+    """(cfg, seeds, params, agent) of an RL run; raises Missing with the reason."""
+    from jaxtrav.agents.qat import Agent
+    from jaxtrav.agents.runner import RunError, load_params
+    if run_dir is None:
+        raise Missing("no RL checkpoint given (--checkpoint checkpoints/RUN)")
+    p = Path(run_dir)
+    if not p.is_dir():
+        raise Missing(f"{p}: no such run directory (train one: `python train.py --config configs/quick.yaml`)")
+    try:
+        cfg, seeds, params, _ = load_params(p)
+    except RunError as e:
+        raise Missing(str(e)) from None
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    return cfg, list(seeds), params, agent
+
+
+def load_tree(tree_dir):
+    from jaxtrav.baseline.closed_loop import load_tree_baseline
+    if tree_dir is None:
+        raise Missing("no tree-baseline checkpoint given (--tree-checkpoint)")
+    try:
+        return load_tree_baseline(tree_dir)
+    except FileNotFoundError as e:
+        raise Missing(str(e)) from None
+
+
+def sim_differences(a: SimConfig, b: SimConfig) -> list[str]:
+    """Keys (dotted) in which two sim configs differ, reward scales aside."""
+    def flat(d, p=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{p}{k}.") if isinstance(v, dict) else {f"{p}{k}": v})
+        return out
+    fa, fb = flat(to_dict(a)), flat(to_dict(b))
+    ignore = ("env.reward.",) + (("physics.mjx_",) if a.physics.backend == b.physics.backend == "native" else ())
+    return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k) and not k.startswith(ignore))
+
+
+# ------------------------------------------------------------------------------------------ rollouts
+
+_CACHE: dict = {}
+_ENVS: dict = {}
+
+
+def suite_env(sim: SimConfig, suite: str, per_family: int, seed: int, files=()) -> TraverseEnv:
+    """The env on the suite's terrains, built once per (sim, suite, per_family, seed, files) in a process, so
+    that a second comparison on the same suite reuses the compiled rollouts."""
+    from jaxtrav.eval.suite import suite_bank
+    key = (json.dumps(to_dict(sim), sort_keys=True), suite, per_family, seed, tuple(str(f) for f in files))
+    if key not in _ENVS:
+        _ENVS[key] = TraverseEnv(sim, suite_bank(sim, suite, per_family, seed, files=files))
+    return _ENVS[key]
+
+
+def run_logged(env: TraverseEnv, policy, key, terrain_ids, configs, n_steps: int | None = None, params=None) -> dict:
+    """One episode per slot, as :func:`jaxtrav.eval.rollout.run_episodes` (same key use, so the same episodes),
+    logging every decision: the env's metrics [T, B], ``alive``, ``action``, ``config`` and signed ``pitch``,
+    ``roll`` (rad) after the step, the state before it (``obs``, ``qpos0``, ``qvel0``, ``servo0``,
+    ``config0``, ``time0``, ``speed``: what the plots and the replay need), and ``terrain_id`` [B]."""
+    n_steps = n_steps or env.cfg.env.max_decisions
+    with_params = params is not None
+    k = (id(env), id(policy), n_steps, with_params)
+    if k not in _CACHE:
+        def run(params, key, tids, configs):
+            b = tids.shape[0]
+            k0, key = jax.random.split(key)
+            state = jax.vmap(env.reset)(jax.random.split(k0, b), tids, configs)
+
+            def body(carry, _):
+                state, done, key = carry
+                key, ka = jax.random.split(key)
+                action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
+                nxt = jax.vmap(env.step)(state, action)
+                sim, new = state.pipeline_state, nxt.pipeline_state
+                roll, pitch, _ = jax.vmap(quat_to_rpy)(new.qpos[:, 3:7])
+                rec = dict(nxt.metrics, alive=~done, action=action, config=new.config, pitch=pitch, roll=roll,
+                           obs=state.obs, qpos0=sim.qpos, qvel0=sim.qvel, servo0=sim.servo, config0=sim.config,
+                           time0=sim.time, speed=sim.speed)
+                state = where_batch(done, state, nxt)
+                return (state, done | nxt.done.astype(bool), key), rec
+            _, rec = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
+            return rec
+        _CACHE[k] = jax.jit(run)
+    rec = _CACHE[k](params, key, jnp.asarray(terrain_ids, jnp.int32), jnp.asarray(configs, jnp.int32))
+    out = {k: np.asarray(v) for k, v in rec.items()}
+    out["terrain_id"] = np.asarray(terrain_ids)
+    return out
+
+
+def rl_policy(agent):
+    """One ParamPolicy for the three RL methods: params = {"net": one seed's params, "mode": 0 greedy,
+    1 no gate, 2 random probing} (:meth:`jaxtrav.agents.qat.Agent.policy`), so one compilation serves all."""
+    pols = [agent.policy(True, False), agent.policy(False, False), agent.policy(True, True)]
+
+    def pol(p, obs, state, key):
+        acts = [f(p["net"], obs, state, key) for f in pols]
+        return jnp.where(p["mode"] == 0, acts[0], jnp.where(p["mode"] == 1, acts[1], acts[2]))
+    return pol
+
+
+def fixed_policy(params, obs, state, key):
+    """ParamPolicy: drive in configuration params [B] (one compilation for I, V, L and U)."""
+    return params
+
+
+def log_summary(env: TraverseEnv, log: dict) -> dict:
+    """{"overall", "per_family"} closed-loop statistics of a logged run, with the probe bursts (runs of
+    consecutive probes, the closed-loop counterpart of probes to a safe decision)."""
+    tids = log["terrain_id"]
+    ep = M.episode_metrics(log, np.asarray(env.bank.start)[tids, 0], np.asarray(env.bank.passable)[tids],
+                           env.cfg.env.decision_dt, env.cfg.sensing.probe_time)
+    fam = np.asarray(env.bank.family_id)[tids]
+    out = M.by_family(ep, fam, env.bank.families)
+
+    def bursts(mask):
+        b = M.probe_bursts(log["action"][:, mask], log["alive"][:, mask], FIRST_PROBE)
+        return {"probe_bursts": len(b), "probe_burst_mean": float(b.mean()) if len(b) else None}
+    out["overall"].update(bursts(np.ones(len(tids), bool)))
+    for i, name in enumerate(env.bank.families):
+        if name in out["per_family"]:
+            out["per_family"][name].update(bursts(fam == i))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ the comparison
+
+def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
+    """Run every method; returns (results for the JSON, artefacts: env, logs, loaded models) and writes the
+    report if ``rc.report_dir``."""
+    from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
+    from jaxtrav.eval.suite import terrain_layout
+    t_start = time.time()
+    timing = {}
+    missing: dict[str, str] = {}
+    rl = tree = None
+    try:
+        rl = load_rl(rc.checkpoint)
+    except Missing as e:
+        for m in RL_MODES:
+            missing[m] = str(e)
+    tree_names = ["tree"] + (["tree_random_probe"] if rc.tree_random_probe else [])
+    if rc.include_tree:
+        try:
+            tree = load_tree(rc.tree_checkpoint)
+        except Missing as e:
+            for m in tree_names:
+                missing[m] = str(e)
+    notes = []
+    if rl is not None:
+        sim = closed_loop_sim(rl[0].sim)
+    elif tree is not None:
+        sim = closed_loop_sim(tree[1].sim)
+    else:
+        sim = SimConfig()
+        notes.append("neither checkpoint could be loaded: the default sim config")
+    if rl is not None and tree is not None:
+        diff = sim_differences(rl[0].sim, tree[1].sim)
+        if diff:
+            notes.append("the RL run's and the tree run's sim configs differ in " + ", ".join(diff)
+                         + " (evaluated in the RL run's)")
+    env = suite_env(sim, rc.suite, rc.per_family, rc.seed, rc.terrain)
+    bank = env.bank
+    tids = terrain_layout(env, rc.episodes_per_terrain)
+    b = len(tids)
+    episode_seed = rc.seed if rc.episode_seed is None else rc.episode_seed
+    key = jax.random.PRNGKey(episode_seed)
+    k_conf, k_run = jax.random.split(key)
+    drawn = np.asarray(jax.random.randint(k_conf, (b,), 0, N_CONFIGS), np.int32)   # as evaluate_policy draws
+    timing["setup_s"] = round(time.time() - t_start, 1)
+
+    methods: dict[str, dict] = {}
+    logs: dict[str, dict] = {}
+    if rl is not None:
+        _, seeds, params, agent = rl
+        pol = rl_policy(agent)
+        for name, mode in RL_MODES.items():
+            t0 = time.time()
+            per_seed = []
+            for i in range(len(seeds)):
+                p = {"net": seed_slice(params, i), "mode": jnp.int32(mode)}
+                lg = run_logged(env, pol, k_run, tids, drawn, rc.n_steps, params=p)
+                if i == 0:
+                    logs[name] = lg
+                per_seed.append(dict(log_summary(env, lg), seed=seeds[i]))
+            res = M.mean_of([{k: v for k, v in r.items() if k != "seed"} for r in per_seed])
+            res["per_seed"] = per_seed
+            methods[name] = res
+            timing[f"{name}_s"] = round(time.time() - t0, 1)
+            log(f"{name}: {b} episodes x {len(seeds)} seed(s) in {time.time() - t0:.1f} s")
+    if tree is not None:
+        model, _ = tree
+        for name in tree_names:
+            t0 = time.time()
+            lg = run_logged(env, tree_policy(env, model, random_probe=name != "tree"), k_run, tids, drawn, rc.n_steps)
+            logs[name] = lg
+            methods[name] = log_summary(env, lg)
+            timing[f"{name}_s"] = round(time.time() - t0, 1)
+            log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
+    for c, name in enumerate(CONFIG_NAMES):
+        t0 = time.time()
+        lg = run_logged(env, fixed_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,
+                        params=jnp.full(b, c, jnp.int32))
+        logs[name] = lg
+        methods[name] = log_summary(env, lg)
+        timing[f"{name}_s"] = round(time.time() - t0, 1)
+    log(f"fixed configurations: {b} episodes each in {sum(timing[f'{c}_s'] for c in CONFIG_NAMES):.1f} s")
+
+    offline_info = None
+    if rc.offline:
+        t0 = time.time()
+        offline_info = _offline(rc, rl, tree, methods, tree_names, log)
+        timing["offline_s"] = round(time.time() - t0, 1)
+
+    order = [m for m in METHODS if m in methods or m in missing]
+    results = {
+        "setup": {"checkpoint": rc.checkpoint, "tree_checkpoint": rc.tree_checkpoint if rc.include_tree else None,
+                  "suite": rc.suite, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
+                  "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
+                  "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
+                  "rl_seeds": rl[1] if rl is not None else None, "families": list(bank.families), "notes": notes},
+        "methods": {m: (dict(methods[m], status="ok", description=DESCRIPTIONS[m]) if m in methods
+                        else {"status": "missing", "reason": missing[m], "description": DESCRIPTIONS[m]})
+                    for m in order},
+        "offline_dataset": offline_info,
+    }
+    results["goals"] = goals(results)
+    timing["evaluation_s"] = round(time.time() - t_start, 1)
+    results["timing"] = timing
+    art = {"env": env, "logs": logs, "rl": rl, "tree": tree}
+    if rc.report_dir:
+        t0 = time.time()
+        write_report(results, art, rc, Path(rc.report_dir), log)
+        timing["report_s"] = round(time.time() - t0, 1)
+        timing["total_s"] = round(time.time() - t_start, 1)
+        # the timing is known only now; rewrite the JSON-ready copy the report embeds
+        (Path(rc.report_dir) / "results.json").write_text(json.dumps(results, indent=1, default=_json_default))
+    timing["total_s"] = round(time.time() - t_start, 1)
+    return results, art
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-able: {type(o).__name__}")
+
+
+def write_json(results: dict, path) -> None:
+    Path(path).write_text(json.dumps(results, indent=1, default=_json_default))
+
+
+def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
+    """Offline decision quality per method, merged into ``methods`` (overall and per family)."""
+    from jaxtrav.eval import offline as off
+    if rc.tree_checkpoint is None:
+        return {"error": "no tree-baseline checkpoint: its annotated dataset is the offline test set"}
+    try:
+        tcfg, data = off.load_dataset(rc.tree_checkpoint, "test")
+    except off.DatasetError as e:
+        log(f"offline: {e}")
+        return {"error": str(e)}
+    res: dict[str, dict] = {}
+    if rl is not None:
+        cfg_rl, seeds, params, agent = rl
+        from jaxtrav.env.traverse import PROPRIO_NAMES
+        se = cfg_rl.sim.sensing
+        n_obs = 2 * se.dem_lines * se.dem_cols + se.arm_cells + len(PROPRIO_NAMES)
+        if data["obs"].shape[1] != n_obs:
+            rl = None
+            log(f"offline: the dataset's observations have {data['obs'].shape[1]} entries, the RL run's {n_obs}: "
+                "no offline numbers for the RL methods")
+    if rl is not None:
+        for name, mode in RL_MODES.items():
+            per_seed = []
+            for i in range(len(seeds)):
+                p = seed_slice(params, i)
+                o = off.rl_offline(agent, p, data, cfg_rl.sim.sensing, use_gate=mode != 1, random_probe=mode == 2,
+                                   seed=rc.seed)
+                q = off.quality_by_family(o["cat"], data)
+                per_seed.append((q, o.get("probing")))
+            res[name] = _merge_seed_offline(per_seed)
+    if tree is not None:
+        model, _ = tree
+        for name in tree_names:
+            o = off.tree_offline(model, tcfg, data, random_probe=name != "tree", seed=rc.seed)
+            res[name] = {"quality": off.quality_by_family(o["cat"], data), "probing": o["probing"]}
+    for c, name in enumerate(CONFIG_NAMES):
+        res[name] = {"quality": off.quality_by_family(off.fixed_offline(c, data)["cat"], data), "probing": None}
+    for name, r in res.items():
+        if name not in methods:
+            continue
+        m = methods[name]
+        m["offline"] = r
+        for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct"):
+            m["overall"][k] = r["quality"]["overall"][k]
+            for fam, q in r["quality"]["per_family"].items():
+                if fam in m["per_family"]:
+                    m["per_family"][fam][k] = q[k]
+        pr = r.get("probing") or {}
+        m["overall"]["probes_to_safe_mean"] = pr.get("probes_to_safe_mean")
+        m["overall"]["probes_to_safe_safe_pct"] = pr.get("safe_pct")
+    n = len(data["labels"])
+    return {"path": str(Path(rc.tree_checkpoint) / "dataset_test.npz"), "decisions": n,
+            "episodes": len(np.unique(data["episode"])), "terrain_range": "train (unseen terrains, seed + 7919)",
+            "label_pct": {str(v): 100 * float((data["labels"] == v).mean()) for v in (1.0, 0.5, 0.0, -1.0)}}
+
+
+def _merge_seed_offline(per_seed: list) -> dict:
+    qs = [q for q, _ in per_seed]
+    prs = [p for _, p in per_seed if p is not None]
+    q = M.mean_of(qs)
+    pr = None
+    if prs:
+        pr = M.mean_of([{k: v for k, v in p.items() if k != "probes_hist"} for p in prs])
+        # histogram: pooled over seeds
+        h = [np.asarray(p["probes_hist"], np.int64) for p in prs]
+        L = max((len(x) for x in h), default=0)
+        pr["probes_hist"] = (np.sum([np.pad(x, (0, L - len(x))) for x in h], 0).tolist() if L else [])
+    out = {"quality": q, "probing": pr}
+    if len(per_seed) > 1:
+        out["per_seed"] = [{"quality": q_, "probing": p_} for q_, p_ in per_seed]
+    return out
+
+
+# ------------------------------------------------------------------------------------------ goals
+
+def goals(results: dict) -> dict:
+    """The issue's goals for the RL policy, each with reached (bool or None when it cannot be judged)."""
+    ms = results["methods"]
+    rl, tree = ms.get("rl", {}), ms.get("tree", {})
+    out = {}
+    if rl.get("status") != "ok":
+        return {"note": "RL policy missing: no goal can be judged"}
+    if tree.get("status") == "ok":
+        worse = {f: (rl["per_family"][f]["success_rate"], tree["per_family"][f]["success_rate"])
+                 for f in rl["per_family"] if f in tree["per_family"]
+                 and rl["per_family"][f]["success_rate"] < tree["per_family"][f]["success_rate"] - 1e-9}
+        out["success_at_least_tree_every_family"] = {"reached": not worse, "worse_families": worse}
+    else:
+        out["success_at_least_tree_every_family"] = {"reached": None, "why": "tree baseline missing"}
+    ov = rl["overall"]
+    out["zero_unsafe_moves"] = {"reached": ov["unsafe_moves"] == 0, "unsafe_moves": ov["unsafe_moves"]}
+    inc, inc3 = ov.get("incorrect_pct"), ov.get("incorrect3_pct")
+    out["incorrect_at_most_2pct_none_3_in_a_row"] = {
+        "reached": None if inc is None else bool(inc <= GOAL_INCORRECT_PCT and inc3 == 0),
+        "incorrect_pct": inc, "incorrect3_pct": inc3}
+    p = ov.get("probes_to_safe_mean")
+    pr = (rl.get("offline") or {}).get("probing") or {}
+    out["fewer_than_5_probes_to_safe"] = {"reached": None if p is None else bool(p < GOAL_PROBES),
+                                         "probes_to_safe_mean": p, "needing_probes": pr.get("needing_probes"),
+                                         "dems": pr.get("dems")}
+    return out
+
+
+# ------------------------------------------------------------------------------------------ report
+
+def _fmt(v, spec="{:.2f}") -> str:
+    return "-" if v is None else spec.format(v)
+
+
+def tables(results: dict) -> str:
+    """The markdown tables: success per family, closed-loop metrics overall, unsafe moves and crashes per
+    family, offline decision quality. A missing method has a column saying so."""
+    ms = results["methods"]
+    names = list(ms)
+    ok = {m: ms[m] for m in names if ms[m]["status"] == "ok"}
+    fams = results["setup"]["families"]
+
+    def table(rows, header=""):
+        lines = [f"| {header} | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for label, fn in rows:
+            cells = [("missing" if m not in ok else fn(ok[m])) for m in names]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+    def fam_cell(f, fn):
+        return lambda r: fn(r["per_family"][f]) if f in r["per_family"] else "-"
+    out = ["### Success % per family (closed loop)", ""]
+    rows = [(f, fam_cell(f, lambda s: f"{100 * s['success_rate']:.0f}")) for f in fams]
+    rows.append((f"**overall** (n={results['setup']['episodes']})", lambda r: f"**{100 * r['overall']['success_rate']:.1f}**"))
+    out += [table(rows, "family"), ""]
+    o = lambda k, spec="{:.2f}", scale=1.0: (lambda r: _fmt(None if r["overall"].get(k) is None else scale * r["overall"][k], spec))
+    rows = [
+        ("success %", o("success_rate", "{:.1f}", 100)),
+        ("flip-overs / falls", lambda r: f"{r['overall']['flipovers']:.0f} / {r['overall']['falls']:.0f}"),
+        ("unsafe moves (episodes)", lambda r: f"{r['overall']['unsafe_moves']:.0f} ({r['overall']['unsafe_episodes']:.0f})"),
+        ("stuck / diverged", lambda r: f"{r['overall']['stuck']:.0f} / {r['overall']['diverged']:.0f}"),
+        ("time to traverse (s, passable successes)", o("time_to_traverse_s", "{:.1f}")),
+        ("max abs pitch (deg, mean / worst)", lambda r: f"{r['overall']['max_abs_pitch_deg_mean']:.0f} / {r['overall']['max_abs_pitch_deg_max']:.0f}"),
+        ("RMS abs pitch (deg)", o("rms_abs_pitch_deg", "{:.1f}")),
+        ("max abs roll (deg, mean / worst)", lambda r: f"{r['overall']['max_abs_roll_deg_mean']:.0f} / {r['overall']['max_abs_roll_deg_max']:.0f}"),
+        ("RMS abs roll (deg)", o("rms_abs_roll_deg", "{:.1f}")),
+        ("probes / episode", o("probes_per_episode")),
+        ("probes / decision", o("probes_per_decision", "{:.3f}")),
+        ("probes per burst of consecutive probes", o("probe_burst_mean")),
+        ("switches / episode", o("switches_per_episode")),
+        ("switches / metre", o("switches_per_metre", "{:.3f}")),
+    ]
+    out += ["### Closed loop, all episodes", "", table(rows, ""), ""]
+    rows = [(f, fam_cell(f, lambda s: f"{s['unsafe_moves']:.0f} / {s['flipovers'] + s['falls']:.0f}")) for f in fams]
+    out += ["### Unsafe moves / crashes (flip-overs + falls) per family", "", table(rows, "family"), ""]
+    if results.get("offline_dataset") and "error" not in results["offline_dataset"]:
+        d = results["offline_dataset"]
+        rows = [("optimal %", o("optimal_pct", "{:.1f}")), ("suboptimal %", o("suboptimal_pct", "{:.1f}")),
+                ("incorrect %", o("incorrect_pct", "{:.1f}")), ("incorrect 3x in a row %", o("incorrect3_pct", "{:.1f}")),
+                ("probes to a safe decision", o("probes_to_safe_mean")),
+                ("... safe within the arm's cells %", o("probes_to_safe_safe_pct", "{:.0f}"))]
+        out += [(f"### Offline decision quality against the annotator ({d['decisions']} decisions of "
+                 f"{d['episodes']} unseen episodes, `{d['path']}`)"), "", table(rows, ""), ""]
+    elif results.get("offline_dataset"):
+        out += ["### Offline decision quality", "", f"not computed: {results['offline_dataset']['error']}", ""]
+    return "\n".join(out)
+
+
+def _goal_lines(g: dict) -> list[str]:
+    if "note" in g:
+        return [f"- {g['note']}"]
+    mark = lambda r: "not judged" if r is None else ("**reached**" if r else "**not reached**")
+    s = g["success_at_least_tree_every_family"]
+    worse = ", ".join(f"{f} {100 * a:.0f} % < {100 * b:.0f} %" for f, (a, b) in s.get("worse_families", {}).items())
+    lines = [f"- success at least the tree baseline's on every family: {mark(s['reached'])}"
+             + (f" (worse on {worse})" if worse else "") + (f" ({s['why']})" if "why" in s else "")]
+    u = g["zero_unsafe_moves"]
+    lines.append(f"- zero unsafe moves: {mark(u['reached'])} ({u['unsafe_moves']:.0f})")
+    i = g["incorrect_at_most_2pct_none_3_in_a_row"]
+    lines.append(f"- incorrect decisions at most 2 %, none three in a row: {mark(i['reached'])} "
+                 f"(incorrect {_fmt(i['incorrect_pct'], '{:.1f}')} %, 3x in a row {_fmt(i['incorrect3_pct'], '{:.1f}')} %)")
+    p = g["fewer_than_5_probes_to_safe"]
+    why = ""
+    if p["reached"] is None and p.get("needing_probes") == 0:
+        why = f"; the gate fired on none of the {p['dems']:.0f} test DEMs with the arm lines hidden"
+    lines.append(f"- fewer than 5 probes to a safe decision: {mark(p['reached'])} "
+                 f"({_fmt(p['probes_to_safe_mean'])}{why})")
+    return lines
+
+
+def _pick_slots(env, tids) -> dict[str, int]:
+    """First slot of every family."""
+    fam = np.asarray(env.bank.family_id)[tids]
+    return {name: int(np.nonzero(fam == i)[0][0]) for i, name in enumerate(env.bank.families) if (fam == i).any()}
+
+
+def _dem_frames(art, env) -> tuple[list, str] | None:
+    """Before / after probing on a foil or pit episode of the RL policy (seed 0)."""
+    lg = art["logs"].get("rl")
+    if lg is None or art["rl"] is None:
+        return None
+    _, seeds, params, agent = art["rl"]
+    p0 = seed_slice(params, 0)
+    fam_of = np.asarray(env.bank.families)[np.asarray(env.bank.family_id)[lg["terrain_id"]]]
+    prefer = ["foil_pit", "pit", "foil_step_down", "foil_flat"]
+    order = sorted(range(len(fam_of)), key=lambda s: prefer.index(fam_of[s]) if fam_of[s] in prefer else len(prefer))
+    probe = (lg["action"] >= FIRST_PROBE) & lg["alive"].astype(bool)
+    heads = jax.jit(agent.heads)
+    for s in order:
+        ts = np.nonzero(probe[:, s])[0]
+        if not len(ts):
+            continue
+        t = int(ts[0])
+        after = [u for u in range(t + 1, lg["alive"].shape[0]) if lg["alive"][u, s] and not probe[u, s]]
+        steps = [(t, "before probing")] + ([(after[0], f"after {after[0] - t} probe(s)")] if after else [])
+        frames = []
+        for u, label in steps:
+            q, g, qc, _ = (np.asarray(x) for x in heads(p0, jnp.asarray(lg["obs"][u, s][None])))
+            frames.append({"obs": lg["obs"][u, s], "q": q[0], "gate": float(g[0]), "q_cells": qc[0],
+                           "action": int(lg["action"][u, s]), "label": f"t = {lg['time0'][u, s]:.1f} s, {label}"})
+        return frames, f"RL policy on {fam_of[s]} (episode {s}, seed {seeds[0]})"
+    # never probed: the state with the highest gate
+    obs = lg["obs"].reshape(-1, lg["obs"].shape[-1])
+    alive = lg["alive"].reshape(-1).astype(bool)
+    _, g, _, _ = (np.asarray(x) for x in heads(p0, jnp.asarray(obs)))
+    i = int(np.argmax(np.where(alive, g, -np.inf)))
+    t, s = divmod(i, lg["obs"].shape[1])
+    q, g1, qc, _ = (np.asarray(x) for x in heads(p0, jnp.asarray(obs[i][None])))
+    return ([{"obs": obs[i], "q": q[0], "gate": float(g1[0]), "q_cells": qc[0], "action": int(lg["action"][t, s]),
+              "label": f"t = {lg['time0'][t, s]:.1f} s (highest gate)"}],
+            f"RL policy never probed: its highest-gate state ({fam_of[s]}, episode {s})")
+
+
+def _traces(art, env, tids, path) -> str | None:
+    from jaxtrav.eval import plots
+    slots = _pick_slots(env, tids)
+    fam = next((f for f in ("step_up", "pallet", "stairs", "step_down") if f in slots), None) or next(iter(slots))
+    s = slots[fam]
+    runs = {}
+    for m in ("rl", "tree", "U", "L"):
+        lg = art["logs"].get(m)
+        if lg is None or (m == "L" and len(runs) >= 3):
+            continue
+        a = lg["alive"][:, s].astype(bool)
+        runs[m] = {"x": lg["x"][a, s], "pitch_deg": np.degrees(lg["pitch"][a, s]), "roll_deg": np.degrees(lg["roll"][a, s]),
+                   "config": lg["config"][a, s], "probe": lg["action"][a, s] >= FIRST_PROBE}
+    tid = int(tids[s])
+    h = np.asarray(env.bank.heights[tid])
+    cell = env.bank.cell_size
+    j = round((float(env.bank.start[tid, 1]) + env.cfg.terrain.width / 2) / cell)
+    px = np.arange(h.shape[0]) * cell
+    x_all = np.concatenate([r["x"] for r in runs.values()]) if runs else np.array([0.0, 6.0])
+    sel = (px >= x_all.min() - 0.5) & (px <= x_all.max() + 0.5)
+    plots.traces(runs, (px[sel], h[sel, min(j, h.shape[1] - 1)]), path,
+                 f"pitch, roll and configuration on {fam} (episode {s}; markers: decisions)")
+    return fam
+
+
+def write_report(results: dict, art: dict, rc: ReportConfig, out: Path, log=print) -> Path:
+    """report.md, PNGs and GIFs under ``out``; returns the report's path. Each figure that cannot be made
+    is named in the report with the reason; the rest still builds."""
+    from jaxtrav.eval import plots
+    out.mkdir(parents=True, exist_ok=True)
+    env = art["env"]
+    tids = art["logs"][next(iter(art["logs"]))]["terrain_id"] if art["logs"] else np.zeros(0, int)
+    figs, problems = {}, []
+
+    def attempt(name, fn):
+        try:
+            r = fn()
+            if r is not None:
+                figs[name] = r
+        except Exception as e:  # noqa: BLE001 - one figure failing must not sink the report
+            problems.append(f"{name}: {type(e).__name__}: {e}")
+            log(f"report: {name} failed: {type(e).__name__}: {e}")
+
+    def learning():
+        if rc.checkpoint is None:
+            return None
+        p = Path(rc.checkpoint) / "metrics.jsonl"
+        if not p.exists():
+            raise FileNotFoundError(f"{p} not found")
+        from jaxtrav.agents.runner import plot_learning_curve
+        rows = [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+        if not rows:
+            raise ValueError(f"{p} is empty")
+        plot_learning_curve(rows, out / "learning_curves.png", f"{Path(rc.checkpoint).name}")
+        return "learning_curves.png"
+    attempt("learning curves", learning)
+    ok = {m: r for m, r in results["methods"].items() if r["status"] == "ok"}
+
+    def quality():
+        q = {m: r["offline"]["quality"]["overall"] for m, r in ok.items() if "offline" in r}
+        if not q:
+            return None
+        plots.decision_quality_bars(q, out / "decision_quality.png",
+                                    "decision quality against the annotator (unseen test states)")
+        return "decision_quality.png"
+    attempt("decision quality", quality)
+
+    def probes():
+        h = {m: r["offline"]["probing"] for m, r in ok.items() if "offline" in r and r["offline"].get("probing")}
+        if not any(v.get("probes_hist") for v in h.values()):
+            return None
+        plots.probes_histogram(h, out / "probes_to_safe.png")
+        return "probes_to_safe.png"
+    attempt("probes histogram", probes)
+
+    def dem():
+        fr = _dem_frames(art, env)
+        if fr is None:
+            return None
+        plots.dem_panel(fr[0], env.cfg.sensing, art["rl"][3].eps, out / "dem_panel.png", fr[1])
+        return "dem_panel.png"
+    attempt("DEM panel", dem)
+
+    def tr():
+        if not art["logs"]:
+            return None
+        _traces(art, env, tids, out / "traces.png")
+        return "traces.png"
+    attempt("traces", tr)
+
+    videos, video_error = {}, None
+    if rc.render and art["logs"]:
+        m = next((m for m in ("rl", "tree", "I") if m in art["logs"]), None)
+        t0 = time.time()
+        try:
+            from jaxtrav.eval import render
+            picks = list(_pick_slots(env, tids).items())
+            videos = render.render_episodes(env, art["logs"][m], picks, out / "videos", m, *rc.video_size,
+                                            frames_per_decision=rc.frames_per_decision)
+            log(f"rendered {len(videos)} GIFs of {m} in {time.time() - t0:.0f} s")
+        except Exception as e:  # noqa: BLE001 - rendering is optional: say why and build the rest
+            video_error = f"{type(e).__name__}: {e}"
+            log(f"report: no videos: {video_error}")
+        results["videos"] = {"method": m, "files": {f: str(p.relative_to(out)) for f, p in videos.items()},
+                             "error": video_error, "time_s": round(time.time() - t0, 1)}
+    # --- markdown
+    st = results["setup"]
+    lines = ["# Evaluation report", "",
+             f"RL run `{st['checkpoint']}` (seeds {st['rl_seeds']}), tree baseline `{st['tree_checkpoint']}`; "
+             f"{st['suite']} suite, {st['per_family']} terrains per family"
+             + (f" + {len(st['terrain_files'])} terrain file(s)" if st["terrain_files"] else "")
+             + f", {st['episodes']} episodes of at most {st['decisions_per_episode']} decisions, "
+             f"{st['backend']} backend, terrain seed {st['seed']}, episode seed {st['episode_seed']}. Every method meets the same terrains, operator speeds "
+             "and sensing noise; RL numbers are means over the run's seeds (each seed in the JSON).", ""]
+    lines += [f"- note: {n}" for n in st["notes"]]
+    lines += ["", "## Methods", ""] + [f"- `{m}`: {r['description']}" + (f" — **missing**: {r['reason']}"
+                                                                      if r["status"] != "ok" else "")
+                                       for m, r in results["methods"].items()]
+    lines += ["", "## Goals (RL policy)", ""] + _goal_lines(results["goals"]) + ["", "## Tables", "", tables(results)]
+    lines += [("Definitions: *unsafe move* = a decision that drove on while a truly hazardous arm-zone cell was "
+              "unknown (privileged check); time to traverse counts a probe as its halt (1 s); switches per metre = "
+              "all switches / all metres driven; RMS over every decision; offline test states come from the tree "
+              "run's dataset (train-range terrains never seen in fitting), probes to a safe decision on its DEMs "
+              "with the arm lines hidden (Fig. 7.4)."), ""]
+    lines += ["## Figures", ""]
+    captions = {"learning curves": "Learning curves of the run (behaviour policy, from metrics.jsonl)",
+                "decision quality": "Decision quality against the annotator (Fig. 6.3 style)",
+                "probes histogram": "Probes to a safe decision (Fig. 7.4 style)",
+                "DEM panel": "DEM, Q values and gate before and after probing (Fig. 7.1/7.2 style; "
+                             "? unknown, x failed probe, dashed: arm lines, orange: chassis, star: probed cell)",
+                "traces": "Pitch, roll and configuration over an obstacle"}
+    for name, cap in captions.items():
+        if name in figs:
+            lines += [f"**{cap}**", "", f"![{name}]({figs[name]})", ""]
+    if problems:
+        lines += ["Figures not made: " + "; ".join(problems), ""]
+    lines += ["## Videos", ""]
+    if not rc.render:
+        lines.append("not rendered (--no-video)")
+    elif video_error:
+        lines.append(f"not rendered: {video_error}")
+    else:
+        lines.append(f"One episode per family of `{results['videos']['method']}` (MuJoCo offscreen, replayed from "
+                     "the logged states):")
+        lines += [""] + [f"- {f}: [{p.name}](videos/{p.name})" for f, p in videos.items()]
+    t = results["timing"]
+    lines += ["", (f"Evaluation took {t['evaluation_s']:.0f} s (closed loop and offline, with compilation); the "
+                   "figures and videos are timed in the JSON."), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path

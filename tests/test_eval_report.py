@@ -1,0 +1,235 @@
+"""The evaluation report: metrics on hand-made episode logs with known answers, decision grading, the
+missing-method handling, the CLI dispatch, and that the whole report builds from a tiny RL run and a small
+synthetic tree-baseline checkpoint."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from jaxtrav.eval import metrics as M
+
+
+def _log(**over):
+    """4 decisions x 2 episodes. Episode 0 drives from x0 = 1.0, rolls back 5 cm while it probes (step 1),
+    switches twice and reaches the goal at step 3; episode 1 flips at step 1 (steps 2, 3 are after its end)."""
+    T, B = 4, 2
+    z = np.zeros((T, B))
+    log = {k: z.copy() for k in ("probes", "switches", "unsafe", "success", "flipped", "fell", "diverged",
+                                 "stuck_out", "goal_reached", "abs_roll")}
+    log["alive"] = np.array([[1, 1], [1, 1], [1, 0], [1, 0]], bool)
+    log["x"] = np.array([[1.25, 1.1], [1.2, 1.2], [1.5, 1.2], [1.75, 1.2]])
+    log["abs_pitch"] = np.radians(np.array([[3.0, 10.0], [4.0, 100.0], [0.0, 7.0], [0.0, 7.0]]))
+    log["switches"][[0, 2], 0] = 1
+    log["probes"][1, 0] = 1
+    log["goal_reached"][3, 0] = log["success"][3, 0] = 1
+    log["flipped"][1, 1] = 1
+    log["unsafe"][0, 1] = 1
+    log["flipped"][3, 1] = 1          # after the episode's end: must not count
+    log.update(over)
+    return log
+
+
+def test_episode_metrics_known_answers():
+    ep = M.episode_metrics(_log(), x0=np.array([1.0, 1.0]), passable=np.array([True, True]), dt=0.5, probe_time=1.0)
+    np.testing.assert_array_equal(ep["steps"], [4, 2])
+    # episode 0: |dx| = 0.25 + 0.05 (back, probing) + 0.3 + 0.25 = 0.85 m driven; episode 1: 0.1 + 0.1
+    np.testing.assert_allclose(ep["distance_m"], [0.85, 0.2])
+    np.testing.assert_allclose(ep["progress_m"], [0.75, 0.2])
+    # 3 decisions of 0.5 s and one probe of 1 s
+    assert ep["traverse_time_s"][0] == pytest.approx(2.5)
+    assert np.isnan(ep["traverse_time_s"][1])                      # flipped: no traverse time
+    np.testing.assert_array_equal(ep["flipped"], [False, True])
+    np.testing.assert_allclose(ep["max_pitch_deg"], [4.0, 100.0])
+    s0 = M.summarise(ep, np.array([True, False]))
+    assert s0["switches_per_metre"] == pytest.approx(2 / 0.85)
+    assert s0["rms_abs_pitch_deg"] == pytest.approx(np.sqrt((9 + 16) / 4))
+    assert s0["probes_per_decision"] == pytest.approx(0.25)
+    assert s0["time_to_traverse_s"] == pytest.approx(2.5)
+    s = M.summarise(ep)
+    assert s["flipovers"] == 1 and s["successes"] == 1 and s["unsafe_moves"] == 1 and s["unsafe_episodes"] == 1
+    assert s["switches_per_metre"] == pytest.approx(2 / 1.05)         # pooled, not a mean of ratios
+    assert s["rms_abs_pitch_deg"] == pytest.approx(np.sqrt((9 + 16 + 100 + 10000) / 6))
+    assert s["time_to_traverse_s"] == pytest.approx(2.5) and s["traversed"] == 1
+    # on impassable terrain success is not a traverse
+    ep2 = M.episode_metrics(_log(), x0=np.array([1.0, 1.0]), passable=np.array([False, True]))
+    assert M.summarise(ep2)["time_to_traverse_s"] is None
+
+
+def test_categorise_and_three_in_a_row():
+    labels = np.array([[1.0, 0.5, 0.0, -1.0]] * 3 + [[-1.0] * 4] * 2)
+    chosen = np.array([0, 1, 3, 2, 2])
+    drives = np.array([True, True, True, False, True])
+    np.testing.assert_array_equal(M.categorise(chosen, drives, labels), [2, 1, 0, 2, 0])
+    # one episode: incorrect at steps 2, 3, 4 (three in a row at 4), a gap, then 6, 7, 8, 9 (8 and 9)
+    cat = np.array([2, 1, 0, 0, 0, 2, 0, 0, 0, 0])
+    step = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 9])
+    np.testing.assert_array_equal(np.nonzero(M.incorrect_in_a_row(cat, np.zeros(10, int), step))[0], [4, 8, 9])
+    # the same decisions in another order, and a missing step breaks a run
+    perm = np.random.default_rng(0).permutation(10)
+    np.testing.assert_array_equal(np.nonzero(M.incorrect_in_a_row(cat[perm], np.zeros(10, int), step[perm]))[0],
+                                  np.nonzero(np.isin(perm, [4, 8, 9]))[0])
+    step_gap = step.copy()
+    step_gap[3:] += 1                                 # step 2 and 3 no longer consecutive
+    assert not M.incorrect_in_a_row(cat, np.zeros(10, int), step_gap)[4]
+    q = M.decision_quality(cat, np.zeros(10, int), step)
+    assert q["incorrect_pct"] == pytest.approx(70.0) and q["incorrect3_pct"] == pytest.approx(30.0)
+    assert q["optimal_pct"] == pytest.approx(20.0)
+
+
+def test_categorise_agrees_with_the_tree_offline_eval():
+    from jaxtrav.baseline.decision import decide
+    from jaxtrav.baseline.offline_eval import categorise as tree_categorise
+    rng = np.random.default_rng(1)
+    q = rng.normal(0, 1, (500, 4))
+    qn = rng.uniform(-0.5, 1.0, 500)
+    labels = rng.choice([1.0, 0.5, 0.0, -1.0], (500, 4))
+    labels[:60] = -1.0
+    action, _ = decide(q, qn, 0.25)
+    np.testing.assert_array_equal(M.categorise(np.argmax(q, 1), action < 4, labels),
+                                  tree_categorise(q, qn, labels, 0.25))
+
+
+def test_probe_summary_bursts_and_seed_means():
+    s = M.probe_summary(np.array([2, 2, 3, 25]), np.array([True, True, True, False]), n_dems=10)
+    assert s["probes_to_safe_mean"] == pytest.approx(7 / 3) and s["safe_pct"] == pytest.approx(75.0)
+    assert s["needing_probes_pct"] == pytest.approx(40.0) and s["probes_hist"] == [0, 0, 2, 1]
+    a = np.array([[5, 6, 0], [6, 6, 4], [0, 4, 6], [1, 6, 6]])
+    alive = np.ones((4, 3), bool)
+    alive[3, 2] = False
+    assert sorted(M.probe_bursts(a, alive, 5).tolist()) == [1, 1, 2, 2]
+    m = M.mean_of([{"a": 1, "b": None, "c": {"d": 2.0}, "e": "x"}, {"a": 3, "b": 1.0, "c": {"d": 4.0}, "e": "y"}])
+    assert m == {"a": 2.0, "b": None, "c": {"d": 3.0}, "e": "x"}
+
+
+def test_offline_probe_reveals_heights_and_flags_failures():
+    from jaxtrav.config import SensingConfig
+    from jaxtrav.eval.offline import hide_arm, reveal_cell
+    s = SensingConfig()
+    n = s.dem_lines * s.dem_cols
+    a0 = (s.arm_first_line - 1) * s.dem_cols
+    obs = np.ones((2, 2 * n + s.arm_cells + 18), np.float32)
+    h = hide_arm(obs, s)
+    assert not h[:, n + a0:n + a0 + s.arm_cells].any() and not h[:, 2 * n:2 * n + s.arm_cells].any()
+    assert h[:, n + a0 - 1].all()                                         # line 10 untouched
+    true = np.zeros((2, n))
+    true[0, a0 + 3] = 0.12
+    true[1, a0 + 3] = -0.9                                                # a pit: deeper than the stick
+    reveal_cell(h, true, np.array([3, 3]), s)
+    assert h[0, a0 + 3] == pytest.approx(0.12) and h[0, n + a0 + 3] == 1 and h[0, 2 * n + 3] == 0
+    assert h[1, n + a0 + 3] == 0 and h[1, 2 * n + 3] == 1
+
+
+# ------------------------------------------------------------------------------------------ end to end
+
+def _synthetic_tree_run(path, n=60, seed=0):
+    """A loadable tree-baseline checkpoint in seconds: forests fitted on random F rows, a random Q_EX, and a
+    random but well-formed annotated test dataset (the report's plumbing, not the baseline's quality)."""
+    from jaxtrav.baseline.pipeline import ForestConfig, TreeBaselineConfig, fit_baseline
+    from jaxtrav.baseline.probe_mc import ProbeMDP
+    from jaxtrav.config import to_dict
+    from jaxtrav.env.traverse import PROPRIO_NAMES
+    from jaxtrav.terrain import make_bank
+    cfg = TreeBaselineConfig(per_family=1)
+    s = cfg.sim.sensing
+    rng = np.random.default_rng(seed)
+    n_cells = s.dem_lines * s.dem_cols
+    f = rng.normal(0, 0.05, (n, 210)).astype(np.float32)
+    f[:, n_cells:] = np.abs(f[:, n_cells:])
+    f[: n // 2, 50:75] = np.nan                                          # arm lines unknown in half
+    labels = rng.choice([1.0, 0.5, 0.0, -1.0], (n, 4))
+    nan_label = np.where(np.isnan(f[:, 60]), 0.8, -0.5)
+    model = fit_baseline(f, labels, nan_label, "model4", ForestConfig(n_trees=2, max_depth=3, min_leaf=3), 0.25, 0)
+    mdp = ProbeMDP(s.arm_first_line, s.arm_last_line, s.dem_cols)
+    model.qex = rng.normal(0, 1, (mdp.n_states, mdp.n_actions))
+    path.mkdir(parents=True)
+    np.savez(path / "trees_model4.npz", **model.to_arrays())
+    (path / "config.json").write_text(json.dumps(to_dict(cfg)))
+    n_bank = len(make_bank(cfg.sim.terrain, "train", cfg.per_family, cfg.seed + 7919))
+    obs = rng.uniform(0, 1, (n, 2 * n_cells + s.arm_cells + len(PROPRIO_NAMES))).astype(np.float32)
+    np.savez(path / "dataset_test.npz", f=f, labels=labels, obs=obs, episode=np.repeat(np.arange(n // 6), 6),
+             step=np.tile(np.arange(6), n // 6), terrain_id=np.arange(n) % n_bank,
+             privileged=rng.normal(0, 0.1, (n, 2 * n_cells)).astype(np.float32))
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A tiny RL run (runner.train, two seeds, a few iterations) and a synthetic tree checkpoint."""
+    from jaxtrav.agents.runner import RLConfig, train
+    from jaxtrav.config import load
+    root = tmp_path_factory.mktemp("eval_report")
+    cfg = load(RLConfig, "configs/tiny.yaml")
+    cfg = dataclasses.replace(cfg, train_per_family=1, chunk_iters=5, agent=dataclasses.replace(
+        cfg.agent, num_envs=8, iterations=10, updates_per_iter=1, batch_size=16, buffer_size=256, learning_starts=16,
+        qat_hidden=(32,), probe_hidden=(16,)))
+    train(cfg, root / "rl", seeds=(0, 1), progress=False, evaluate=False, log=lambda m: None)
+    return root, root / "rl", _synthetic_tree_run(root / "tree")
+
+
+@pytest.fixture(scope="module")
+def built(runs):
+    from jaxtrav.eval import report
+    root, rl, tree = runs
+    rc = report.ReportConfig(checkpoint=str(rl), tree_checkpoint=str(tree), per_family=1, n_steps=8,
+                             report_dir=str(root / "report"), video_size=(96, 72), frames_per_decision=1)
+    results, _ = report.compare(rc, log=lambda m: None)
+    return rc, results, root / "report"
+
+
+def test_report_builds_with_every_method(built):
+    from jaxtrav.eval import render
+    from jaxtrav.eval.report import METHODS
+    _rc, results, out = built
+    expected = [m for m in METHODS if m != "tree_random_probe"]
+    assert list(results["methods"]) == expected
+    md = (out / "report.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| family |"))
+    assert [c.strip() for c in header.strip("|").split("|")][1:] == expected
+    for name in ("learning_curves.png", "decision_quality.png", "dem_panel.png", "traces.png", "results.json"):
+        assert (out / name).stat().st_size > 1000, name
+        if name.endswith(".png"):
+            assert f"]({name})" in md
+    fams = results["setup"]["families"]
+    for m, r in results["methods"].items():
+        assert r["status"] == "ok", m
+        for k in ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "incorrect_pct", "incorrect3_pct"):
+            assert r["overall"][k] is not None, (m, k)
+            assert all(k in r["per_family"][f] for f in fams), (m, k)
+    assert len(results["methods"]["rl"]["per_seed"]) == 2
+    assert results["setup"]["rl_seeds"] == [0, 1]
+    try:
+        render.gl_backend()
+    except render.RenderError as e:
+        assert "not rendered" in md and results["videos"]["error"], e
+    else:
+        assert sorted(results["videos"]["files"]) == sorted(fams)
+        for p in results["videos"]["files"].values():
+            assert (out / p).stat().st_size > 1000
+
+
+def test_missing_checkpoints_are_reported_not_skipped(built, tmp_path, capsys):
+    import eval as cli
+    from jaxtrav.eval import report
+    rc = report.ReportConfig(checkpoint=str(tmp_path / "no_rl"), tree_checkpoint=str(tmp_path / "no_tree"),
+                             per_family=1, n_steps=8, offline=True, render=False)
+    results, _ = report.compare(rc, log=lambda m: None)
+    ms = results["methods"]
+    for m in ("rl", "rl_no_gate", "rl_random_probe", "tree"):
+        assert ms[m]["status"] == "missing" and "no_" in ms[m]["reason"], m
+    for c in ("I", "V", "L", "U"):
+        assert ms[c]["status"] == "ok"
+    table = report.tables(results)
+    _header, _, *rows = [line for line in table.splitlines() if line.startswith("|")][:4]
+    cols = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cols[1:5] == ["missing"] * 4 and cols[5] != "missing"
+    assert "error" in results["offline_dataset"]
+    # the CLI: exit 0, the JSON says missing; the old tree-only mode still refuses a missing checkpoint
+    out = tmp_path / "r.json"
+    assert cli.main(["--checkpoint", str(tmp_path / "no_rl"), "--tree-checkpoint", str(tmp_path / "no_tree"),
+                     "--per-family", "1", "--decisions", "8", "--no-video", "--no-offline", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["methods"]["rl"]["status"] == "missing" and d["methods"]["U"]["status"] == "ok"
+    assert "missing: rl" in capsys.readouterr().out
+    assert cli.main(["--baseline", "tree", "--checkpoint", str(tmp_path / "no_tree")]) == 2
+    assert "no such checkpoint directory" in capsys.readouterr().err
