@@ -1,4 +1,4 @@
-"""Benchmarks, measured side by side in one run. ``python -m jaxtrav.bench {sim,frontier}``.
+"""Benchmarks, measured side by side in one run. ``python -m jaxtrav.bench {sim,frontier,deploy}``.
 
 sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends, and raw
           ``mujoco.rollout`` (2 threads) on the same MJCF, states and controls; the last line is one JSON
@@ -6,6 +6,8 @@ sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends
           native_backend_decisions_per_s, native_backend_vs_raw, ...).
 frontier  model variants (rollers, time step, solver iterations, MJX contact cap): native and MJX
           decisions/s at batch 256 and the behaviour matrix pass/fail on each backend; prints a table.
+deploy    single-sample latency of an exported student, onnxruntime and numpy on one thread
+          (``jaxtrav/bench/deploy.py``; one JSON line with onnx_us, numpy_us).
 """
 from __future__ import annotations
 
@@ -174,6 +176,10 @@ def bench_frontier(args) -> dict:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["deploy"]:
+        from jaxtrav.bench.deploy import main as deploy_main
+        return deploy_main(argv[1:])
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("sim", help="env and physics throughput, MJX vs native")

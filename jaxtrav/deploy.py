@@ -1,0 +1,221 @@
+"""numpy-only runtime of an exported student (``python -m jaxtrav.distill.export``): no jax, no flax.
+
+    from jaxtrav.deploy import Policy
+    policy = Policy.load("DIR")                 # DIR/policy.npz + DIR/policy.json
+    d = policy.decide(x)                        # x: float32 [n_inputs] in policy.input_names order
+    d.action, d.name, d.gate, d.q_configs, d.probe_cell, d.probe_cell_name
+    out = policy.forward(X)                     # X: [N, n_inputs]: dict of arrays (q_configs, gate, q_cells,
+                                                # probe_mask, action)
+
+The input is the raw sensed vector of ``jaxtrav.distill.sense`` (policy.json lists every feature, its unit
+and where NaN is allowed): DEM heights with NaN for unknown cells, the arm's failed-probe flags,
+proprioception. float32 is expected; float64 is accepted and cast. Anything else fails with a clear error:
+another dtype (TypeError), another shape (ValueError), NaN outside the DEM heights or an infinity
+(ValueError, naming the features), unless ``check=False``.
+
+The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step, in float32:
+    v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
+    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+FORMAT = "jaxtrav-policy/1"
+
+
+class PolicyFormatError(ValueError):
+    """policy.npz / policy.json missing, inconsistent or of another format."""
+
+
+class Decision(NamedTuple):
+    """One decision. ``action`` is the env's action index (0..3 drive I, V, L, U; 4 STOP; 5 + k probe arm
+    cell k)."""
+    action: int
+    name: str                    # "drive_L", "STOP", "probe_l12_c3"
+    kind: str                    # "drive", "stop" or "probe"
+    configuration: str | None    # the configuration driven in (kind "drive")
+    probe_cell: int | None       # arm cell index k (kind "probe")
+    probe_cell_name: str | None  # "lLL_cC"
+    gate: float
+    q_configs: np.ndarray        # [4]
+    q_cells: np.ndarray          # [n_arm]
+    probe_mask: np.ndarray       # [n_arm] bool: probeable cells
+
+
+class Policy:
+    """An exported student: weights, normalisation and the rule."""
+
+    def __init__(self, arrays: dict, meta: dict, source: str = ""):
+        if meta.get("format") != FORMAT:
+            raise PolicyFormatError(f"{source}: policy.json format {meta.get('format')!r}, expected {FORMAT!r}")
+        self.meta = meta
+        self.source = source
+        inp = meta["input"]
+        self.input_names = list(inp["names"])
+        self.n_inputs = len(self.input_names)
+        b = inp["blocks"]
+        self.n_dem = b["dem_heights"][1] - b["dem_heights"][0]
+        self.failed = slice(*b["arm_failed"])
+        self.arm = slice(*meta["rule"]["arm_cells_dem_index"])
+        self.n_arm = self.arm.stop - self.arm.start
+        self.eps = np.float32(meta["rule"]["eps"])
+        self.actions = list(meta["actions"])
+        self.configurations = list(meta["configurations"])
+        self.cell_names = [c["name"] for c in meta["cells"]]
+        self.n_conf = len(self.configurations)
+        try:
+            n_layers = len([k for k in arrays if k.startswith("layer") and k.endswith(".weight")])
+            self.weights = [np.ascontiguousarray(arrays[f"layer{i}.weight"], np.float32) for i in range(n_layers)]
+            self.biases = [np.ascontiguousarray(arrays[f"layer{i}.bias"], np.float32) for i in range(n_layers)]
+            norm = {k: np.ascontiguousarray(arrays[f"norm.{k}"], np.float32)
+                    for k in ("clip_low", "clip_high", "shift", "scale")}
+        except KeyError as e:
+            raise PolicyFormatError(f"{source}: policy.npz lacks {e.args[0]!r}") from None
+        self.clip_low, self.clip_high, self.shift, self.scale = (norm[k] for k in ("clip_low", "clip_high", "shift",
+                                                                                   "scale"))
+        sizes = [self.n_inputs + self.n_dem] + [w.shape[1] for w in self.weights]
+        if any(v.shape != (self.n_inputs,) for v in norm.values()):
+            raise PolicyFormatError(f"{source}: normalisation vectors must have {self.n_inputs} entries")
+        for i, (w, bb) in enumerate(zip(self.weights, self.biases)):
+            if w.shape != (sizes[i], sizes[i + 1]) or bb.shape != (sizes[i + 1],):
+                raise PolicyFormatError(f"{source}: layer{i} has shape {w.shape}/{bb.shape}, expected "
+                                        f"({sizes[i]}, {sizes[i + 1]})/({sizes[i + 1]},)")
+        if sizes[-1] != self.n_conf + 1 + self.n_arm:
+            raise PolicyFormatError(f"{source}: output size {sizes[-1]}, expected {self.n_conf + 1 + self.n_arm}")
+        self._strict = np.ones(self.n_inputs, bool)
+        self._strict[:self.n_dem] = False          # NaN allowed only in the DEM heights
+        self._strict_names = np.array(self.input_names)[self._strict]
+
+    @classmethod
+    def load(cls, path) -> Policy:
+        """From a directory holding policy.npz and policy.json (or the path of either file)."""
+        path = Path(path)
+        d = path if path.is_dir() else path.parent
+        npz, js = d / "policy.npz", d / "policy.json"
+        for f in (npz, js):
+            if not f.exists():
+                raise PolicyFormatError(f"{f} not found (export with: python -m jaxtrav.distill.export)")
+        meta = json.loads(js.read_text())
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        return cls(arrays, meta, str(d))
+
+    @property
+    def n_params(self) -> int:
+        return int(sum(w.size + b.size for w, b in zip(self.weights, self.biases)))
+
+    # ------------------------------------------------------------------------------------------ checks
+    def _as_input(self, x) -> np.ndarray:
+        """x as float32 [N, n], or a TypeError / ValueError that says what is expected."""
+        if not isinstance(x, np.ndarray):
+            raise TypeError(f"input must be a numpy.ndarray of float32 with shape ({self.n_inputs},) or "
+                            f"(N, {self.n_inputs}), got {type(x).__name__}")
+        if x.dtype != np.float32:
+            if x.dtype != np.float64:
+                raise TypeError(f"input dtype must be float32 (or float64), got {x.dtype}")
+            x = x.astype(np.float32)
+        if x.ndim not in (1, 2) or x.shape[-1] != self.n_inputs:
+            raise ValueError(f"input shape must be ({self.n_inputs},) or (N, {self.n_inputs}) "
+                             f"(dem heights {self.n_dem}, arm failed flags {self.n_arm}, proprio "
+                             f"{self.n_inputs - self.n_dem - self.n_arm}; names in policy.json), got {x.shape}")
+        return x[None] if x.ndim == 1 else x
+
+    def _invalid(self, x, nan) -> None:
+        """Raise the ValueError for NaN outside the DEM heights or an infinity anywhere (called only when a
+        cheap check found one)."""
+        bad = nan[:, self.n_dem:] | np.isinf(x[:, self.n_dem:])
+        if bad.any():
+            names = sorted(set(self._strict_names[np.nonzero(bad)[1]]))
+            raise ValueError(f"input has NaN or inf outside the DEM heights (only an unknown DEM cell may be "
+                             f"NaN): {', '.join(names[:8])}{' ...' if len(names) > 8 else ''}")
+        if np.isinf(x[:, :self.n_dem]).any():
+            raise ValueError("input has an infinite DEM height (unknown cells are NaN, not inf)")
+        raise ValueError("input has a value too large to process (the finite sum overflows float32)")
+
+    # ------------------------------------------------------------------------------------------ compute
+    def forward(self, x, check: bool = True) -> dict:
+        """x [n] or [N, n] -> {"q_configs" [N, 4], "gate" [N], "q_cells" [N, n_arm], "probe_mask" [N, n_arm],
+        "action" [N] int64} (always batched). ``check``: reject NaN outside the DEM heights and infinities."""
+        x = self._as_input(x)
+        nan = np.isnan(x)
+        if check and (nan[:, self.n_dem:].any() or not np.isfinite(np.sum(x, where=~nan))):
+            self._invalid(x, nan)
+        n = self.n_inputs
+        z = np.empty((x.shape[0], n + self.n_dem), np.float32)
+        v = z[:, :n]
+        np.maximum(x, self.clip_low, out=v)
+        np.minimum(v, self.clip_high, out=v)
+        np.subtract(v, self.shift, out=v)
+        np.divide(v, self.scale, out=v)
+        np.copyto(v, 0.0, where=nan)
+        z[:, n:] = nan[:, :self.n_dem]
+        h = z
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w
+            h += b
+            if i < last:
+                np.maximum(h, 0.0, out=h)
+        nc = self.n_conf
+        q, gate, qc = h[:, :nc], h[:, nc], h[:, nc + 1:]
+        mask = nan[:, self.arm] & (x[:, self.failed] < 0.5)
+        probe = (gate >= self.eps) & mask.any(axis=1)
+        cell = np.argmax(np.where(mask, qc, -np.inf), axis=1)
+        drive = np.where(q.max(axis=1) > 0, np.argmax(q, axis=1), nc)
+        action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
+        return {"q_configs": q, "gate": gate, "q_cells": qc, "probe_mask": mask, "action": action}
+
+    def decide(self, x, check: bool = True) -> Decision:
+        """One sample x [n] (or [1, n]) -> its Decision. The same computation as :meth:`forward`, on 1-D
+        arrays (the single-sample path the robot runs)."""
+        x = self._as_input(x)
+        if x.shape[0] != 1:
+            raise ValueError(f"decide takes one sample ({self.n_inputs},); use forward for a batch of {x.shape[0]}")
+        x = x[0]
+        nan = np.isnan(x)
+        nd, n = self.n_dem, self.n_inputs
+        if check and (nan[nd:].any() or not np.isfinite(np.sum(x, where=~nan))):
+            self._invalid(x[None], nan[None])
+        z = np.empty(n + nd, np.float32)
+        v = z[:n]
+        np.maximum(x, self.clip_low, out=v)
+        np.minimum(v, self.clip_high, out=v)
+        np.subtract(v, self.shift, out=v)
+        np.divide(v, self.scale, out=v)
+        np.copyto(v, 0.0, where=nan)
+        z[n:] = nan[:nd]
+        h = z
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w
+            h += b
+            if i < last:
+                np.maximum(h, 0.0, out=h)
+        nc = self.n_conf
+        q, gate, qc = h[:nc], float(h[nc]), h[nc + 1:]
+        mask = nan[self.arm] & (x[self.failed] < 0.5)
+        if gate >= self.eps and mask.any():
+            k = int(np.argmax(np.where(mask, qc, -np.inf)))
+            a = nc + 1 + k
+            return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask)
+        c = int(np.argmax(q))
+        if q[c] > 0:
+            return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
+        return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask)
+
+    __call__ = decide
+
+    def check_test_vectors(self, path=None, atol: float = 1e-5) -> dict:
+        """Run policy_test_vectors.npz (written by the export) and compare: {"max_abs_err", "same_actions", "n"}."""
+        path = Path(path) if path else Path(self.source) / "policy_test_vectors.npz"
+        with np.load(path) as z:
+            ref = {k: z[k] for k in z.files}
+        got = self.forward(ref["x"], check=False)
+        err = max(float(np.max(np.abs(got[k].astype(np.float64) - ref[k]))) for k in ("q_configs", "gate", "q_cells"))
+        return {"max_abs_err": err, "same_actions": bool(np.array_equal(got["action"], ref["action"])),
+                "ok": bool(err <= atol and np.array_equal(got["action"], ref["action"])), "n": len(ref["x"])}

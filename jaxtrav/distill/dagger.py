@@ -1,0 +1,561 @@
+"""DAgger distillation of the RL teacher (Q_AT + gate + probe network) into the small student.
+
+    python -m jaxtrav.distill --config configs/distill.yaml --set teacher=checkpoints/RUN
+
+One round (rounds 0 .. R-1), everything on the batched auto-reset env (``AutoReset`` over the train-range
+terrains) in one jitted ``lax.scan`` per round:
+
+  1. roll out the mixed policy for ``steps_per_round`` decisions in ``num_envs`` envs: in every slot and
+     decision, with probability ``beta_r = beta_start * beta_decay ** r`` the teacher's decision, else the
+     student's (round 0 with beta 1 is plain behaviour cloning; later rounds visit the student's own
+     states). The student decides on its raw input built from ``state.pipeline_state`` (``sense``: NaN and
+     all), the teacher on the env's observation of the same state;
+  2. label every visited state with the teacher's heads (q_configs, gate, q_cells) and its decision;
+  3. aggregate: append to the dataset (nothing is dropped);
+  4. regress the student on the whole dataset for ``updates_per_round`` minibatch steps (Adam):
+        w_q * Huber(q - q_T) + w_gate * Huber(gate - gate_T) + w_cells * Huber(q_cells - q_cells_T) on the
+        probeable cells  +  w_agree * (decision agreement: cross-entropy of the configuration argmax, the
+        drive/stop sign of max q, the gate's side of eps where a probe is possible, and the probed cell).
+Episodes run on across rounds (the env state carries over). The normalisation is fitted on round 0's data
+and then frozen. After the last round, teacher and student run side by side on the held-out suite.
+
+Run directory (``out``, default ``<teacher>_student`` next to the teacher's run):
+    config.json          the resolved DistillConfig, the teacher's run, seed and config, student size, versions
+    student.npz          weights and normalisation (``layer{i}.weight`` [in, out], ``layer{i}.bias``, ``norm.*``)
+    metrics.jsonl        one row per round (beta, dataset size, agreement on the new states before training, losses)
+    eval.json            closed-loop retention on the held-out suite: teacher and student side by side
+    recorded_inputs.npz  raw inputs from the student's own rollouts (NaN-heavy ones included) and the
+                         student's outputs on them: parity and export test vectors
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import jaxtrav
+from jaxtrav.agents.qat import Agent, decide, masked_argmax
+from jaxtrav.agents.runner import EvalConfig
+from jaxtrav.config import ConfigError, _check, from_dict, to_dict
+from jaxtrav.distill.sense import SenseLayout, hide_cells, sense_batch, teacher_obs
+from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
+from jaxtrav.terrain import make_bank
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    """The distillation job."""
+    job: str = "distill"
+    teacher: str = "checkpoints/rl_quick"   # the RL run directory (train.py's checkpoints/<run>)
+    teacher_seed: int = 0              # index into the teacher run's seeds
+    out: str = ""                      # run directory; "" = <teacher>_student next to the teacher
+    overwrite: bool = False            # replace an existing run directory
+    seed: int = 0
+    hidden: tuple = (64, 32)           # student hidden layers (ReLU)
+    max_params: int = 20000            # the student must fit this budget
+    train_per_family: int = 8          # train-range terrains per family for the DAgger rollouts
+    num_envs: int = 128
+    steps_per_round: int = 30          # decisions per env per round
+    rounds: int = 8
+    beta_start: float = 1.0            # probability of the teacher's decision in round 0 ...
+    beta_decay: float = 0.5            # ... times this every round
+    updates_per_round: int = 1500
+    batch_size: int = 512
+    lr: float = 1.0e-3                 # Adam, cosine-decayed to lr_final_frac * lr over all updates
+    lr_final_frac: float = 0.05
+    huber_delta: float = 1.0
+    w_q: float = 1.0
+    w_gate: float = 1.0
+    w_cells: float = 1.0
+    w_agree: float = 0.2               # decision-agreement terms
+    augment: float = 1.0               # augmented copies per visited state (extra unknown cells, teacher-labelled)
+    w_probe_states: float = 4.0        # extra weight of the states where the teacher probes (rare, and missing
+                                       # one drives blind: every term of such a state counts 1 + this)
+    agree_temp: float = 0.25           # their temperature, in return units
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    eval_steps: int = 0                # decisions per eval episode; 0 = the env's limit
+    evaluate: bool = True
+    recorded: int = 512                # raw inputs kept in recorded_inputs.npz
+    save_dataset: bool = False         # also write the whole aggregated dataset (dataset.npz)
+
+    def validate(self, p: str = "") -> None:
+        _check(self.job == "distill", "job", "must be 'distill' for this config")
+        _check(bool(self.teacher), "teacher", "must name the teacher's run directory (checkpoints/RUN)")
+        _check(self.teacher_seed >= 0, "teacher_seed", "must be >= 0")
+        _check(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden), "hidden",
+               "must be a non-empty list of positive layer widths")
+        for k in ("max_params", "train_per_family", "num_envs", "steps_per_round", "rounds",
+                  "updates_per_round", "batch_size"):
+            _check(getattr(self, k) >= 1, k, "must be >= 1")
+        for k in ("beta_start", "beta_decay", "lr_final_frac"):
+            _check(0 <= getattr(self, k) <= 1, k, "must be in [0, 1]")
+        for k in ("lr", "huber_delta", "agree_temp"):
+            _check(getattr(self, k) > 0, k, "must be > 0")
+        for k in ("w_q", "w_gate", "w_cells", "w_agree", "w_probe_states", "augment"):
+            _check(getattr(self, k) >= 0, k, "must be >= 0")
+        _check(self.eval_steps >= 0, "eval_steps", "must be >= 0 (0: the env's episode limit)")
+        _check(self.recorded >= 0, "recorded", "must be >= 0")
+        self.eval.validate("eval")
+        from jaxtrav.config import SimConfig
+        n = Student(SenseLayout.of(SimConfig().sensing), tuple(self.hidden)).n_params()
+        _check(n <= self.max_params, "hidden", f"a student of {list(self.hidden)} has {n} parameters, more than "
+               f"max_params ({self.max_params})")
+
+    def out_dir(self) -> Path:
+        if self.out:
+            return Path(self.out)
+        t = Path(self.teacher)
+        return t.parent / f"{t.name}_student"
+
+    def beta(self, r: int) -> float:
+        return float(self.beta_start * self.beta_decay ** r)
+
+
+class DistillError(RuntimeError):
+    """The job cannot run as asked (teacher missing or unreadable, run directory taken)."""
+
+
+# ------------------------------------------------------------------------------------------ teacher
+
+@dataclasses.dataclass
+class Teacher:
+    run_dir: str
+    seed: int
+    cfg: object        # RLConfig
+    agent: Agent
+    params: dict
+    versions: dict
+
+
+def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
+    from jaxtrav.agents.runner import RunError, load_params, seed_slice
+    try:
+        cfg, seeds, params, versions = load_params(Path(run_dir))
+    except RunError as e:
+        raise DistillError(f"teacher: {e}") from None
+    if not 0 <= seed_index < len(seeds):
+        raise DistillError(f"teacher_seed {seed_index}: the run {run_dir} has seeds {seeds}")
+    a = cfg.agent
+    agent = Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps)
+    return Teacher(str(run_dir), seeds[seed_index], cfg, agent, seed_slice(params, seed_index), versions)
+
+
+# ------------------------------------------------------------------------------------------ rollouts
+
+LABELS = ("x", "q", "gate", "q_cells", "a_teacher", "a_student", "action", "student_acted")
+
+
+_COLLECT: dict = {}
+
+
+def make_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: int, steps: int, n_aug: int = 0):
+    """Cached :func:`build_collect` (one compilation per env, teacher, student shape and sizes)."""
+    key = (id(env), id(agent), student, num_envs, steps, n_aug)
+    if key not in _COLLECT:
+        _COLLECT[key] = (env, agent, build_collect(env, agent, student, num_envs, steps, n_aug))
+    return _COLLECT[key][2]
+
+
+def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: int, steps: int, n_aug: int = 0):
+    """Returns ``(reset(key) -> env_state, collect(net, norm, teacher_params, env_state, key, beta) ->
+    (env_state, data, aug, stats))``, both jitted. ``data[k]`` are [steps * num_envs, ...] arrays (the visited
+    states' raw inputs ``x`` and their teacher labels, and who acted), ``aug`` the same labels for ``n_aug``
+    augmented copies of visited states (:func:`jaxtrav.distill.sense.hide_cells`), ``stats`` sums the
+    finished episodes' outcomes."""
+    venv = AutoReset(env, num_envs)
+    lay = student.layout
+
+    def step(carry, _):
+        st, key, net, norm, tparams, beta = carry
+        key, k_mix = jax.random.split(key)
+        x = sense_batch(env, st.pipeline_state)
+        q_t, g_t, qc_t, m_t = agent.heads(tparams, st.obs)
+        a_t = decide(q_t, g_t, qc_t, m_t, agent.eps)
+        a_s = student.act(net, norm, x)
+        use_student = jax.random.uniform(k_mix, (num_envs,)) >= beta
+        a = jnp.where(use_student, a_s, a_t)
+        nxt = venv.step(st, a)
+        m = nxt.metrics
+        out = {"x": x, "q": q_t, "gate": g_t, "q_cells": qc_t, "a_teacher": a_t, "a_student": a_s, "action": a,
+               "student_acted": use_student, "mask_teacher": m_t,
+               "obs_gap": jnp.max(jnp.abs(teacher_obs(env.cfg, x) - st.obs), axis=-1)}
+        stats = {"episodes": nxt.done, "success": m["success"], "unsafe": m["unsafe"], "flipped": m["flipped"],
+                 "fell": m["fell"], "probes": m["probes"]}
+        return (nxt, key, net, norm, tparams, beta), (out, stats)
+
+    def collect(net, norm, tparams, env_state, key, beta):
+        k_scan, k_pick, k_hide = jax.random.split(key, 3)
+        carry = (env_state, k_scan, net, norm, tparams, jnp.asarray(beta, jnp.float32))
+        (st, *_), (out, stats) = jax.lax.scan(step, carry, None, length=steps)
+        flat = jax.tree.map(lambda v: v.reshape((steps * num_envs,) + v.shape[2:]), out)
+        aug = None
+        if n_aug:
+            idx = jax.random.randint(k_pick, (n_aug,), 0, steps * num_envs)
+            xa = hide_cells(lay, env.cfg.sensing.front_first_line, flat["x"][idx], k_hide)
+            q, g, qc, mk = agent.heads(tparams, teacher_obs(env.cfg, xa))
+            aug = {"x": xa, "q": q, "gate": g, "q_cells": qc, "a_teacher": decide(q, g, qc, mk, agent.eps),
+                   "a_student": student.act(net, norm, xa), "student_acted": flat["student_acted"][idx]}
+        return st, flat, aug, jax.tree.map(jnp.sum, stats)
+
+    return jax.jit(venv.reset), jax.jit(collect)
+
+
+class Dataset:
+    """The aggregated DAgger dataset: preallocated to its final size so training compiles once."""
+
+    def __init__(self, capacity: int, n_inputs: int, n_arm: int):
+        self.capacity, self.size = capacity, 0
+        self.x = np.zeros((capacity, n_inputs), np.float32)
+        self.q = np.zeros((capacity, N_CONFIGS), np.float32)
+        self.gate = np.zeros(capacity, np.float32)
+        self.q_cells = np.zeros((capacity, n_arm), np.float32)
+        self.a_teacher = np.zeros(capacity, np.int32)
+        self.a_student = np.zeros(capacity, np.int32)      # the student's decision when the state was collected
+        self.action = np.full(capacity, -1, np.int32)      # the decision taken there (-1: augmented, none taken)
+        self.round = np.full(capacity, -1, np.int32)
+        self.student_acted = np.zeros(capacity, bool)
+        self.augmented = np.zeros(capacity, bool)
+
+    def add(self, data: dict, r: int, augmented: bool = False) -> None:
+        n = data["x"].shape[0]
+        if self.size + n > self.capacity:
+            raise ValueError(f"dataset full ({self.capacity})")
+        s = slice(self.size, self.size + n)
+        for k in ("x", "q", "gate", "q_cells", "a_teacher", "a_student", "student_acted"):
+            getattr(self, k)[s] = np.asarray(data[k])
+        if "action" in data:
+            self.action[s] = np.asarray(data["action"])
+        self.round[s] = r
+        self.augmented[s] = augmented
+        self.size += n
+
+    def arrays(self) -> dict:
+        return {k: jnp.asarray(getattr(self, k)) for k in ("x", "q", "gate", "q_cells", "a_teacher")}
+
+    def save(self, path: Path) -> None:
+        n = self.size
+        np.savez_compressed(path, **{k: getattr(self, k)[:n] for k in ("x", "q", "gate", "q_cells", "a_teacher",
+                                                                      "a_student", "action", "round", "student_acted", "augmented")})
+
+
+# ------------------------------------------------------------------------------------------ training
+
+def _wmean(v, w):
+    return jnp.sum(v * w) / jnp.maximum(jnp.sum(w), 1e-6)
+
+
+def distill_loss(student: Student, cfg: DistillConfig, net, norm, batch: dict):
+    """The regression + agreement loss on a minibatch (per-state weights: 1, or 1 + w_probe_states where
+    the teacher probes); returns (loss, aux)."""
+    q, g, qc, mask = student.heads(net, norm, batch["x"])
+    q_t, g_t, qc_t = batch["q"], batch["gate"], batch["q_cells"]
+    w = 1.0 + cfg.w_probe_states * (batch["a_teacher"] >= FIRST_PROBE).astype(jnp.float32)
+    d = cfg.huber_delta
+    l_q = _wmean(jnp.mean(optax.huber_loss(q, q_t, delta=d), -1), w)
+    l_g = _wmean(optax.huber_loss(g, g_t, delta=d), w)
+    mf = mask.astype(jnp.float32)
+    l_c = jnp.sum(optax.huber_loss(qc, qc_t, delta=d) * mf * w[:, None]) / jnp.maximum(jnp.sum(mf * w[:, None]), 1.0)
+    tau, eps = cfg.agree_temp, student.eps
+    can_probe = jnp.any(mask, -1).astype(jnp.float32)
+    ce_conf = _wmean(optax.softmax_cross_entropy_with_integer_labels(q / tau, jnp.argmax(q_t, -1)), w)
+    drive_t = (jnp.max(q_t, -1) > 0).astype(jnp.float32)
+    bce_drive = _wmean(optax.sigmoid_binary_cross_entropy(jnp.max(q, -1) / tau, drive_t), w)
+    gate_t = (g_t >= eps).astype(jnp.float32)
+    bce_gate = _wmean(optax.sigmoid_binary_cross_entropy((g - eps) / tau, gate_t), w * can_probe)
+    cell_t = masked_argmax(qc_t, mask)
+    logits = jnp.where(mask, qc / tau, -1e9)
+    ce_cell = _wmean(optax.softmax_cross_entropy_with_integer_labels(logits, cell_t), w * can_probe * gate_t)
+    l_agree = ce_conf + bce_drive + bce_gate + ce_cell
+    loss = cfg.w_q * l_q + cfg.w_gate * l_g + cfg.w_cells * l_c + cfg.w_agree * l_agree
+    return loss, {"loss": loss, "loss/q": l_q, "loss/gate": l_g, "loss/cells": l_c, "loss/agree": l_agree}
+
+
+def make_trainer(student: Student, cfg: DistillConfig):
+    """(optimizer, train(net, opt_state, norm, data, size, key) -> (net, opt_state, mean aux)), jitted."""
+    total = cfg.rounds * cfg.updates_per_round
+    sched = optax.cosine_decay_schedule(cfg.lr, total, alpha=cfg.lr_final_frac)
+    opt = optax.adam(sched)
+
+    def one(carry, key):
+        net, opt_state, norm, data, size = carry
+        idx = jax.random.randint(key, (cfg.batch_size,), 0, size)
+        batch = jax.tree.map(lambda v: v[idx], data)
+        (_, aux), grads = jax.value_and_grad(lambda p: distill_loss(student, cfg, p, norm, batch), has_aux=True)(net)
+        upd, opt_state = opt.update(grads, opt_state, net)
+        return (optax.apply_updates(net, upd), opt_state, norm, data, size), aux
+
+    @jax.jit
+    def train(net, opt_state, norm, data, size, key):
+        keys = jax.random.split(key, cfg.updates_per_round)
+        (net, opt_state, *_), aux = jax.lax.scan(one, (net, opt_state, norm, data, size), keys)
+        return net, opt_state, jax.tree.map(jnp.mean, aux)
+
+    return opt, train
+
+
+@functools.lru_cache(maxsize=8)
+def _act_fn(student: Student):
+    return jax.jit(student.act)
+
+
+def student_actions(student: Student, net, norm, x, chunk: int = 4096) -> np.ndarray:
+    """The student's decisions [N] on raw inputs x [N, n] (fixed-size padded chunks: one compilation)."""
+    act = _act_fn(student)
+    out = []
+    for i in range(0, len(x), chunk):
+        xi = np.asarray(x[i:i + chunk])
+        k = len(xi)
+        if k < chunk:
+            xi = np.concatenate([xi, np.zeros((chunk - k, xi.shape[1]), xi.dtype)])
+        out.append(np.asarray(act(net, norm, jnp.asarray(xi)))[:k])
+    return np.concatenate(out) if out else np.zeros(0, np.int32)
+
+
+def decision_stats(a_student: np.ndarray, a_teacher: np.ndarray) -> dict:
+    """Agreement of two decision arrays: overall, and by kind (probe recall / precision, stop, drive)."""
+    a_s, a_t = np.asarray(a_student), np.asarray(a_teacher)
+    ps, pt = a_s >= FIRST_PROBE, a_t >= FIRST_PROBE
+    rate = lambda num, den: float(num.sum() / den.sum()) if den.sum() else float("nan")
+    return {"agreement": float(np.mean(a_s == a_t)) if len(a_s) else float("nan"),
+            "teacher_probe_share": float(np.mean(pt)) if len(a_t) else float("nan"),
+            "probe_recall": rate(ps & pt, pt), "probe_precision": rate(ps & pt, ps),
+            "same_cell_when_both_probe": rate((a_s == a_t) & ps & pt, ps & pt),
+            "stop_recall": rate((a_s == STOP) & (a_t == STOP), a_t == STOP),
+            "drive_same_config": rate((a_s == a_t) & (a_t < N_CONFIGS), a_t < N_CONFIGS)}
+
+
+def agreement(student: Student, net, norm, x, a_teacher) -> float:
+    """Share of the states x [N, n] where the student's decision equals the teacher's ``a_teacher`` [N]."""
+    return decision_stats(student_actions(student, net, norm, x), a_teacher)["agreement"]
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+
+_EVAL_POLICIES: dict = {}
+
+
+def side_by_side_policy(env: TraverseEnv, agent: Agent, student: Student):
+    """One ParamPolicy for both: ``params = {"teacher": ..., "student": {"net", "norm"}, "use_student": bool}``
+    (both networks run, the flag picks the action), so the teacher's and the student's episodes share one
+    compiled rollout. The student builds its raw input from ``state.pipeline_state``."""
+    key = (id(env), id(agent), student)
+    if key not in _EVAL_POLICIES:
+        t_pol, s_pol = agent.policy(), student.policy(env)
+
+        def pol(params, obs, state, k):
+            a_t = t_pol(params["teacher"], obs, state, k)
+            a_s = s_pol(params["student"], obs, state, k)
+            return jnp.where(params["use_student"], a_s, a_t)
+        _EVAL_POLICIES[key] = (env, agent, pol)      # keeps env and agent alive: their ids stay unique
+    return _EVAL_POLICIES[key][2]
+
+
+def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net, norm, n_steps: int = 0,
+              env: TraverseEnv | None = None) -> dict:
+    """Teacher and student side by side on the eval suite (same key: same start configurations, speeds
+    and sensing noise). Returns {"teacher": result, "student": result, "retention": {...}}."""
+    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    if env is None:
+        env = TraverseEnv(sim, suite_bank(sim, eval_cfg.suite, eval_cfg.per_family, eval_cfg.terrain_seed))
+    key = jax.random.PRNGKey(eval_cfg.seed)
+    pol = side_by_side_policy(env, teacher.agent, student)
+    res = {}
+    for name, flag in (("teacher", False), ("student", True)):
+        params = {"teacher": teacher.params, "student": {"net": net, "norm": norm}, "use_student": jnp.asarray(flag)}
+        res[name] = evaluate_policy(env, pol, key, n_steps=n_steps or None, params=params)
+    t, s = res["teacher"]["overall"], res["student"]["overall"]
+    ratio = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None   # None: teacher never succeeds
+    res["retention"] = {"success_teacher": t["success_rate"], "success_student": s["success_rate"],
+                        "success_ratio": ratio, "unsafe_teacher": t["unsafe_moves"], "unsafe_student": s["unsafe_moves"],
+                        "goal_success_ratio_0.98": None if ratio is None else bool(ratio >= 0.98),
+                        "goal_no_more_unsafe": bool(s["unsafe_moves"] <= t["unsafe_moves"]),
+                        "suite": eval_cfg.suite, "per_family": eval_cfg.per_family, "episodes": t["episodes"],
+                        "terrain_seed": eval_cfg.terrain_seed, "seed": eval_cfg.seed}
+    return res
+
+
+def format_retention(res: dict) -> str:
+    from jaxtrav.eval.suite import format_table
+    r = res["retention"]
+    ratio = "n/a (the teacher never succeeds)" if r["success_ratio"] is None else f"{r['success_ratio']:.3f}"
+    goal = {None: "n/a", True: "met", False: "NOT met"}[r["goal_success_ratio_0.98"]]
+    head = (f"retention on the {r['suite']} suite ({r['episodes']} episodes): student success "
+            f"{100 * r['success_student']:.1f} % vs teacher {100 * r['success_teacher']:.1f} % (ratio "
+            f"{ratio}, goal >= 0.98: {goal}); "
+            f"unsafe moves {r['unsafe_student']} vs {r['unsafe_teacher']} (goal no more: "
+            f"{'met' if r['goal_no_more_unsafe'] else 'NOT met'})")
+    return head + "\n\n" + format_table({"teacher": res["teacher"], "student": res["student"]})
+
+
+# ------------------------------------------------------------------------------------------ run dir
+
+def save_student(out: Path, net, norm, record: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez(out / "student.npz", **flat_arrays(net, norm))
+    tmp = out / "config.tmp"
+    tmp.write_text(json.dumps(record, indent=1))
+    tmp.replace(out / "config.json")
+
+
+def load_student(path) -> tuple[Student, dict, dict, dict]:
+    """(student, net, norm, record) of a student run directory (numpy arrays)."""
+    from jaxtrav.config import SensingConfig
+    path = Path(path)
+    if not (path / "student.npz").exists() or not (path / "config.json").exists():
+        raise DistillError(f"{path}: not a student run directory (needs student.npz and config.json)")
+    rec = json.loads((path / "config.json").read_text())
+    sens = from_dict(SensingConfig, rec["sensing"], "sensing")
+    st = Student(SenseLayout.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]))
+    with np.load(path / "student.npz") as z:
+        net, norm = from_flat({k: z[k] for k in z.files})
+    return st, net, norm, rec
+
+
+def _write_jsonl(path: Path, rows: list) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(path)
+
+
+def recorded_sample(x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n raw inputs, half drawn uniformly, half among those with the most unknown arm cells."""
+    if n <= 0 or len(x) == 0:
+        return x[:0]
+    n = min(n, len(x))
+    nan_count = np.isnan(x).sum(1)
+    heavy = np.argsort(-nan_count, kind="stable")[: n // 2]
+    rest = np.setdiff1d(np.arange(len(x)), heavy)
+    uni = rng.choice(rest, n - len(heavy), replace=False) if len(rest) else rest
+    return x[np.concatenate([heavy, uni])]
+
+
+# ------------------------------------------------------------------------------------------ the job
+
+def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None = None, log=print,
+            env: TraverseEnv | None = None) -> dict:
+    """Run the job; returns the summary (also written under ``out``)."""
+    out = Path(out) if out is not None else cfg.out_dir()
+    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
+        raise DistillError(f"{out} already holds a run; pick another (--set out=DIR) or --set overwrite=true")
+    t0 = time.time()
+    teacher = teacher or load_teacher(cfg.teacher, cfg.teacher_seed)
+    sim = teacher.cfg.sim
+    for w in _version_warnings(teacher.versions):
+        log(f"warning: version differs from the teacher run's: {w}")
+    student = Student(SenseLayout.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps)
+    if student.n_params() > cfg.max_params:
+        raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
+    if env is None:
+        env = TraverseEnv(sim, make_bank(sim.terrain, "train", cfg.train_per_family, cfg.seed))
+    per_round = cfg.num_envs * cfg.steps_per_round
+    n_aug = round(cfg.augment * per_round)
+    reset, collect = make_collect(env, teacher.agent, student, cfg.num_envs, cfg.steps_per_round, n_aug)
+    opt, train = make_trainer(student, cfg)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_net, k_env, key = jax.random.split(key, 3)
+    net = student.init(k_net)
+    norm = {k: jnp.asarray(v) for k, v in student.default_norm().items()}
+    opt_state = opt.init(net)
+    lay = student.layout
+    data = Dataset(cfg.rounds * (per_round + n_aug), lay.n_inputs, lay.n_arm)
+    env_state = reset(k_env)
+    log(f"distill: teacher {teacher.run_dir} (seed {teacher.seed}) -> student {student.sizes()} "
+        f"({student.n_params()} parameters), {cfg.rounds} rounds x {per_round} visited states (+ {n_aug} augmented)")
+    rows = []
+    for r in range(cfg.rounds):
+        tr = time.time()
+        key, k_col, k_train = jax.random.split(key, 3)
+        beta = cfg.beta(r)
+        env_state, new, aug, stats = collect(net, norm, teacher.params, env_state, k_col, beta)
+        new, aug = jax.device_get((new, aug))
+        stats = {k: float(v) for k, v in jax.device_get(stats).items()}
+        if not np.array_equal(lay.probe_mask(new["x"]), new["mask_teacher"]):
+            raise AssertionError("the raw input's probe mask differs from the teacher's observation's")
+        obs_gap = float(np.max(new["obs_gap"]))
+        if obs_gap > 1e-5:
+            raise AssertionError(f"teacher_obs(raw input) differs from the env's observation by {obs_gap}")
+        t_col = time.time() - tr
+        if r == 0:
+            norm = {k: jnp.asarray(v) for k, v in student.fit_norm(new["x"]).items()}
+        before = decision_stats(new["a_student"], new["a_teacher"])
+        agree_new = before["agreement"]
+        if aug is not None:
+            aug_before = decision_stats(aug["a_student"], aug["a_teacher"])
+        data.add(new, r)
+        if aug is not None:
+            data.add(aug, r, augmented=True)
+        net, opt_state, aux = train(net, opt_state, norm, data.arrays(), jnp.int32(data.size), k_train)
+        aux = {k: float(v) for k, v in jax.device_get(aux).items()}
+        ne = max(stats["episodes"], 1.0)
+        row = {"round": r, "beta": beta, "new_states": per_round, "augmented_states": n_aug, "dataset": data.size,
+               "student_share": float(np.mean(new["student_acted"])),
+               "agreement_new_before": agree_new,
+               "agreement_new_after": agreement(student, net, norm, new["x"], new["a_teacher"]),
+               **{f"new_{k}": v for k, v in before.items() if k != "agreement"},
+               **({f"aug_{k}_before": v for k, v in aug_before.items()} if aug is not None else {}),
+               "episodes": stats["episodes"], "success_rate": stats["success"] / ne,
+               "unsafe_per_episode": stats["unsafe"] / ne, "probes_per_episode": stats["probes"] / ne,
+               "collect_s": round(t_col, 2), "round_s": round(time.time() - tr, 2), **aux}
+        rows.append(row)
+        log(f"round {r}: beta {beta:.3f}, student acted {row['student_share']:.2f}, dataset {data.size}, "
+            f"agreement on the new states {agree_new:.3f} -> {row['agreement_new_after']:.3f} after training "
+            f"(before: probe recall {before['probe_recall']:.2f}, precision {before['probe_precision']:.2f}), "
+            f"loss {aux['loss']:.4f} (q {aux['loss/q']:.4f} gate {aux['loss/gate']:.4f} cells "
+            f"{aux['loss/cells']:.4f} agree {aux['loss/agree']:.4f}), {row['round_s']:.1f} s")
+    net_np, norm_np = to_numpy(net), to_numpy(norm)
+    final = decision_stats(student_actions(student, net, norm, data.x[:data.size]), data.a_teacher[:data.size])
+    final_agree = final["agreement"]
+    visited = ~data.augmented[:data.size]
+    student_states = data.student_acted[:data.size][visited]
+    summary = {"student_params": student.n_params(), "dataset": data.size, "visited": int(visited.sum()),
+               "student_visited_share": float(np.mean(student_states)),
+               "agreement_dataset": final_agree, "dataset_decisions": final, "train_s": round(time.time() - t0, 1)}
+    record = {"job": "distill", "config": to_dict(cfg), "out": str(out),
+              "teacher": {"run": teacher.run_dir, "seed": teacher.seed, "seed_index": cfg.teacher_seed,
+                          "eps": teacher.agent.eps, "config": to_dict(teacher.cfg)},
+              "sensing": to_dict(sim.sensing),
+              "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
+                          "eps": student.eps, "inputs": lay.input_names()},
+              "versions": jaxtrav.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
+    if out.exists() and cfg.overwrite:
+        for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):
+            (out / name).unlink(missing_ok=True)
+    save_student(out, net_np, norm_np, record)
+    _write_jsonl(out / "metrics.jsonl", rows)
+    rec_x = recorded_sample(data.x[:data.size], cfg.recorded, np.random.default_rng(cfg.seed))
+    q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(rec_x)))
+    np.savez(out / "recorded_inputs.npz", x=rec_x, q_configs=q, gate=g, q_cells=qc, probe_mask=m,
+             action=np.asarray(decide(q, g, qc, m, student.eps)))
+    if cfg.save_dataset:
+        data.save(out / "dataset.npz")
+    log(f"student agrees with the teacher on {100 * final_agree:.1f} % of the {data.size} dataset states "
+        f"({100 * summary['student_visited_share']:.0f} % visited under the student's own decisions); probe recall "
+        f"{final['probe_recall']:.3f}, precision {final['probe_precision']:.3f}, same cell {final['same_cell_when_both_probe']:.3f}")
+    if cfg.evaluate:
+        te = time.time()
+        res = retention(sim, cfg.eval, teacher, student, net, norm, cfg.eval_steps)
+        res["setup"] = {"teacher": teacher.run_dir, "student": str(out)}
+        summary["retention"] = res["retention"]
+        summary["eval_s"] = round(time.time() - te, 1)
+        (out / "eval.json").write_text(json.dumps(res, indent=1))
+        log(format_retention(res))
+    summary["wall_s"] = round(time.time() - t0, 1)
+    record["summary"] = summary
+    (out / "config.json").write_text(json.dumps(record, indent=1))
+    log(f"saved to {out}/ ; export with: python -m jaxtrav.distill.export --checkpoint {out} --out DIR")
+    return summary
+
+
+def _version_warnings(saved: dict) -> list:
+    now = jaxtrav.installed_versions()
+    return [f"{k}: run recorded {v}, installed {now.get(k)}" for k, v in (saved or {}).items()
+            if k in now and now.get(k) != v]
+

@@ -1,0 +1,65 @@
+"""Teacher and student side by side on a terrain suite, from a saved student.
+
+    python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
+                                       [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
+                                       [--json OUT.json]
+
+The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
+says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
+sensing noise); the student decides on its raw input built from the simulator state, NaN and all. Prints
+the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
+table of ``jaxtrav.eval.suite.format_table``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import jaxtrav
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxtrav.distill.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", required=True, help="a student run directory (checkpoints/RUN_student)")
+    p.add_argument("--teacher", default=None, help="the teacher's run directory (default: the one it was distilled from)")
+    p.add_argument("--suite", choices=["test", "train"], default="test")
+    p.add_argument("--per-family", type=int, default=8)
+    p.add_argument("--terrain-seed", type=int, default=12345)
+    p.add_argument("--seed", type=int, default=0, help="episode key")
+    p.add_argument("--max-decisions", type=int, default=0, help="decisions per episode (0: the env's limit)")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
+    from jaxtrav.agents.runner import EvalConfig
+    from jaxtrav.distill.dagger import (
+        DistillError,
+        format_retention,
+        load_student,
+        load_teacher,
+        retention,
+    )
+    try:
+        student, net, norm, rec = load_student(args.checkpoint)
+        teacher = load_teacher(args.teacher or rec["teacher"]["run"],
+                               0 if args.teacher else int(rec["teacher"].get("seed_index", 0)))
+    except DistillError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.per_family < 1:
+        print("error: --per-family must be >= 1", file=sys.stderr)
+        return 2
+    jaxtrav.enable_compilation_cache()
+    ev = EvalConfig(suite=args.suite, per_family=args.per_family, terrain_seed=args.terrain_seed, seed=args.seed)
+    t0 = time.time()
+    res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions)
+    res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "wall_s": round(time.time() - t0, 1)}
+    print(format_retention(res))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

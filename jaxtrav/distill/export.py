@@ -1,0 +1,302 @@
+"""Export a distilled student for on-robot inference.
+
+    python -m jaxtrav.distill.export --checkpoint checkpoints/RUN_student --out DIR
+
+writes into DIR:
+
+    policy.onnx               the whole policy: raw input [N, n] (NaN allowed in the DEM heights) ->
+                              q_configs [N, 4], gate [N], q_cells [N, n_arm], probe_mask [N, n_arm] (bool) and
+                              action [N] (int64, the decision rule included); ONNX opset 17, float32
+    policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
+                              norm.clip_low / clip_high / shift / scale [n])
+    policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
+                              the rule and eps, the action / configuration / cell names, the jaxtrav version and
+                              the source checkpoint
+    policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
+                              the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
+
+The ONNX graph is built node by node with ``onnx.helper`` from the weights (IsNaN, Where, Max/Min, Sub, Div,
+Concat, MatMul, Add, Relu, ArgMax, ...): the student is a small MLP, and building it directly keeps the graph
+exactly the computation of ``jaxtrav.distill.student`` and ``jaxtrav.deploy`` with no converter in the way.
+jax2onnx was not used: it would add about 18 packages (equinox, huggingface_hub, netron, ...) for a graph of
+30 nodes. Needs ``pip install -e '.[export]'`` (onnx; onnxruntime for the parity check here).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxtrav
+from jaxtrav.config import CONFIG_NAMES
+
+FORMAT = "jaxtrav-policy/1"
+OPSET = 17
+
+
+def action_names(cell_names) -> list:
+    return [f"drive_{c}" for c in CONFIG_NAMES] + ["STOP"] + [f"probe_{c}" for c in cell_names]
+
+
+def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
+    """The policy.json content."""
+    lay = student.layout
+    feats = lay.input_features()
+    n_conf = len(CONFIG_NAMES)
+    cells = lay.cell_names()
+    arm = lay.arm_dem_slice
+    sens = record.get("sensing", {})
+    return {
+        "format": FORMAT,
+        "jaxtrav_version": jaxtrav.__version__,
+        "source_checkpoint": str(source),
+        "teacher": record.get("teacher", {}).get("run"),
+        "teacher_seed": record.get("teacher", {}).get("seed"),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "input": {
+            "name": "sense", "dtype": "float32", "shape": ["batch", lay.n_inputs],
+            "features": feats,
+            "names": [f["name"] for f in feats],
+            "blocks": {"dem_heights": [0, lay.n_dem], "arm_failed": [lay.failed_slice.start, lay.failed_slice.stop],
+                       "proprio": [lay.proprio_slice.start, lay.proprio_slice.stop]},
+            "dem": {"lines": lay.lines, "cols": lay.cols, "cell_m": sens.get("dem_cell"),
+                    "order": "line-major; line 1 is the rearmost, lines from front_first_line on lie ahead; "
+                             "column 1 is on the left; heights relative to the robot's ground plane (flat ground "
+                             "under a level robot reads 0)",
+                    "front_first_line": sens.get("front_first_line")},
+            "nan": "allowed only in dem_heights (an unknown cell); anywhere else the input is invalid",
+        },
+        "normalisation": {
+            "formula": "v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); "
+                       "unknown = float(isnan(x[dem_heights]))",
+            "clip_low": [float(v) for v in norm["clip_low"]],
+            "clip_high": [float(v) for v in norm["clip_high"]],
+            "shift": [float(v) for v in norm["shift"]],
+            "scale": [float(v) for v in norm["scale"]],
+        },
+        "network": {
+            "input": "concat(v [n_inputs], unknown [n_dem])",
+            "sizes": student.sizes(), "activation": "relu (hidden layers), linear output",
+            "params": student.n_params(),
+            "weights": "policy.npz: layer{i}.weight [in, out], layer{i}.bias [out]; y = x @ W + b",
+            "outputs": {"q_configs": [0, n_conf], "gate": [n_conf, n_conf + 1],
+                        "q_cells": [n_conf + 1, n_conf + 1 + lay.n_arm]},
+        },
+        "rule": {
+            "eps": float(student.eps),
+            "probe_mask": "isnan(x[arm cells' heights]) and x[arm_failed] < 0.5",
+            "text": "probe argmax over probeable cells of q_cells if gate >= eps and some cell is probeable; "
+                    "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)",
+            "arm_cells_dem_index": [arm.start, arm.stop],
+        },
+        "configurations": list(CONFIG_NAMES),
+        "cells": [{"index": k, "name": c, "line": int(c[1:3]), "col": int(c.split("_c")[1]),
+                   "dem_index": arm.start + k, "action": n_conf + 1 + k} for k, c in enumerate(cells)],
+        "actions": action_names(cells),
+        "onnx": {"file": "policy.onnx", "opset": OPSET, "input": "sense",
+                 "outputs": ["q_configs", "gate", "q_cells", "probe_mask", "action"]},
+    }
+
+
+def build_onnx(student, net: dict, norm: dict):
+    """The ONNX ModelProto of the student and the rule."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    lay = student.layout
+    n, nd, na = lay.n_inputs, lay.n_dem, lay.n_arm
+    n_conf = len(CONFIG_NAMES)
+    f32 = lambda a: np.asarray(a, np.float32)
+    i64 = lambda a: np.asarray(a, np.int64)
+    inits = {"clip_low": f32(norm["clip_low"]), "clip_high": f32(norm["clip_high"]), "shift": f32(norm["shift"]),
+             "scale": f32(norm["scale"]), "zero": f32(0.0), "half": f32(0.5), "eps": f32(student.eps),
+             "neg_inf": f32(-np.inf), "stop": i64(n_conf), "first_probe": i64(n_conf + 1)}
+    for i, layer in enumerate(net["layers"]):
+        inits[f"W{i}"] = f32(layer["w"])
+        inits[f"b{i}"] = f32(layer["b"])
+
+    slices = {"dem": (0, nd), "arm": (lay.arm_dem_slice.start, lay.arm_dem_slice.stop),
+              "failed": (lay.failed_slice.start, lay.failed_slice.stop)}
+    inits["split"] = i64([n_conf, 1, na])
+    for k, (a, b) in slices.items():
+        inits[f"{k}_start"], inits[f"{k}_end"] = i64([a]), i64([b])
+    inits["ax1"] = i64([1])
+    N = helper.make_node
+    nodes = [
+        N("IsNaN", ["sense"], ["nan"]),
+        N("Max", ["sense", "clip_low"], ["x_lo"]),
+        N("Min", ["x_lo", "clip_high"], ["x_clip"]),
+        N("Sub", ["x_clip", "shift"], ["x_sub"]),
+        N("Div", ["x_sub", "scale"], ["x_norm"]),
+        N("Where", ["nan", "zero", "x_norm"], ["v"]),
+        N("Slice", ["nan", "dem_start", "dem_end", "ax1"], ["nan_dem"]),
+        N("Cast", ["nan_dem"], ["unknown"], to=TensorProto.FLOAT),
+        N("Concat", ["v", "unknown"], ["h0"], axis=1),
+    ]
+    n_layers = len(net["layers"])
+    for i in range(n_layers):
+        nodes.append(N("MatMul", [f"h{i}", f"W{i}"], [f"mm{i}"]))
+        last = i == n_layers - 1
+        nodes.append(N("Add", [f"mm{i}", f"b{i}"], ["out" if last else f"pre{i}"]))
+        if not last:
+            nodes.append(N("Relu", [f"pre{i}"], [f"h{i + 1}"]))
+    nodes += [
+        N("Split", ["out", "split"], ["q_configs", "gate2", "q_cells"], axis=1),
+        N("Squeeze", ["gate2", "ax1"], ["gate"]),
+        # the rule
+        N("Slice", ["nan", "arm_start", "arm_end", "ax1"], ["arm_unknown"]),
+        N("Slice", ["sense", "failed_start", "failed_end", "ax1"], ["failed"]),
+        N("Less", ["failed", "half"], ["not_failed"]),
+        N("And", ["arm_unknown", "not_failed"], ["probe_mask"]),
+        N("Where", ["probe_mask", "q_cells", "neg_inf"], ["q_cells_masked"]),
+        N("ReduceMax", ["q_cells_masked"], ["q_cells_max"], axes=[1], keepdims=0),
+        N("Greater", ["q_cells_max", "neg_inf"], ["can_probe"]),          # = any(probe_mask): q_cells is finite
+        N("GreaterOrEqual", ["gate", "eps"], ["gate_fires"]),
+        N("And", ["gate_fires", "can_probe"], ["probe"]),
+        N("ArgMax", ["q_cells_masked"], ["cell"], axis=1, keepdims=0),
+        N("Add", ["cell", "first_probe"], ["probe_action"]),
+        N("ArgMax", ["q_configs"], ["best"], axis=1, keepdims=0),
+        N("ReduceMax", ["q_configs"], ["q_max"], axes=[1], keepdims=0),
+        N("Greater", ["q_max", "zero"], ["drive"]),
+        N("Where", ["drive", "best", "stop"], ["drive_or_stop"]),
+        N("Where", ["probe", "probe_action", "drive_or_stop"], ["action"]),
+    ]
+    inp = helper.make_tensor_value_info("sense", TensorProto.FLOAT, ["batch", n])
+    outs = [helper.make_tensor_value_info("q_configs", TensorProto.FLOAT, ["batch", n_conf]),
+            helper.make_tensor_value_info("gate", TensorProto.FLOAT, ["batch"]),
+            helper.make_tensor_value_info("q_cells", TensorProto.FLOAT, ["batch", na]),
+            helper.make_tensor_value_info("probe_mask", TensorProto.BOOL, ["batch", na]),
+            helper.make_tensor_value_info("action", TensorProto.INT64, ["batch"])]
+    graph = helper.make_graph(nodes, "jaxtrav_student", [inp], outs,
+                              initializer=[numpy_helper.from_array(v, k) for k, v in inits.items()])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="jaxtrav",
+                              producer_version=jaxtrav.__version__)
+    model.ir_version = 8
+    model.doc_string = ("jaxtrav distilled student: raw sensed vector (NaN = unknown DEM cell) -> Q of the "
+                        "configurations, NaN gate, probe-cell Q, probe mask and the decision; see policy.json")
+    onnx.checker.check_model(model, full_check=True)
+    return model
+
+
+def onnx_session(path, threads: int = 1):
+    import onnxruntime as ort
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.log_severity_level = 3
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def export(checkpoint, out, log=print, with_onnx: bool = True) -> dict:
+    """Write the files; returns {"files": [...], "parity": {...}} (parity of numpy and onnxruntime against
+    the JAX student on the test vectors; onnxruntime where installed). ``with_onnx=False`` skips
+    policy.onnx (the numpy runtime needs only policy.npz and policy.json)."""
+    from jaxtrav.distill.dagger import load_student
+    from jaxtrav.distill.student import flat_arrays
+    checkpoint, out = Path(checkpoint), Path(out)
+    student, net, norm, record = load_student(checkpoint)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    if with_onnx:
+        import onnx
+        onnx.save(build_onnx(student, net, norm), str(out / "policy.onnx"))
+        files.append("policy.onnx")
+    np.savez(out / "policy.npz", **flat_arrays(net, norm))
+    (out / "policy.json").write_text(json.dumps(policy_meta(student, norm, record, checkpoint), indent=1))
+    files += ["policy.npz", "policy.json"]
+    x = _test_inputs(student, checkpoint)
+    ref = _jax_outputs(student, net, norm, x)
+    np.savez(out / "policy_test_vectors.npz", x=x, **ref)
+    files.append("policy_test_vectors.npz")
+    parity = check_parity(out, x, ref)
+    log(f"exported {checkpoint} ({student.n_params()} parameters) to {out}/: {', '.join(files)}")
+    for k, v in parity.items():
+        log(f"  parity {k}: {v}")
+    return {"files": [str(out / f) for f in files], "parity": parity}
+
+
+def _test_inputs(student, checkpoint: Path) -> np.ndarray:
+    """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown."""
+    from jaxtrav.distill.testvec import synthetic_inputs
+    rec = checkpoint / "recorded_inputs.npz"
+    parts = []
+    if rec.exists():
+        with np.load(rec) as z:
+            parts.append(np.asarray(z["x"], np.float32))
+    parts.append(synthetic_inputs(student.layout, 64, seed=0))
+    return np.concatenate(parts)
+
+
+def _jax_outputs(student, net, norm, x) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from jaxtrav.agents.qat import decide
+    q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(x)))
+    return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
+            "action": np.asarray(decide(q, g, qc, m, student.eps))}
+
+
+def check_parity(out: Path, x: np.ndarray, ref: dict) -> dict:
+    """Max abs differences to the JAX outputs ``ref`` and decision agreement, for the numpy runtime and (if
+    installed) onnxruntime."""
+    from jaxtrav.deploy import Policy
+    res = {}
+    pol = Policy.load(out)
+    got = pol.forward(x)
+    res["numpy"] = _compare(got, ref)
+    if not (out / "policy.onnx").exists():
+        return res
+    try:
+        sess = onnx_session(out / "policy.onnx")
+    except ImportError:
+        res["onnxruntime"] = "not installed (pip install -e '.[export]')"
+        return res
+    names = [o.name for o in sess.get_outputs()]
+    vals = dict(zip(names, sess.run(None, {"sense": x})))
+    res["onnxruntime"] = _compare(vals, ref)
+    return res
+
+
+def _compare(got: dict, ref: dict) -> dict:
+    err = max(float(np.max(np.abs(np.asarray(got[k], np.float64) - ref[k]))) for k in ("q_configs", "gate", "q_cells"))
+    return {"max_abs_err": err, "same_actions": bool(np.array_equal(np.asarray(got["action"]), ref["action"])),
+            "same_probe_mask": bool(np.array_equal(np.asarray(got["probe_mask"]), ref["probe_mask"])),
+            "n": len(ref["action"])}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxtrav.distill.export",
+                                description="export a distilled student: policy.onnx, policy.npz, policy.json")
+    p.add_argument("--checkpoint", required=True, help="a student run directory (checkpoints/RUN_student)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--json", default=None, help="also write the result (files, parity) as JSON here")
+    args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
+    from jaxtrav.distill.dagger import DistillError
+    try:
+        import onnx  # noqa: F401
+    except ImportError:
+        print("error: exporting needs onnx: pip install -e '.[export]'", file=sys.stderr)
+        return 2
+    try:
+        res = export(args.checkpoint, args.out)
+    except DistillError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    bad = [k for k, v in res["parity"].items() if isinstance(v, dict)
+           and (v["max_abs_err"] > 1e-5 or not v["same_actions"])]
+    if bad:
+        print(f"error: parity check failed for {bad}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

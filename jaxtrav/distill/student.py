@@ -1,0 +1,148 @@
+"""The student: a small MLP on the raw sensed vector (``jaxtrav.distill.sense``), NaN handled inside.
+
+    x [..., n]                       raw input, NaN where the DEM is unknown
+    nan  = isnan(x)
+    v    = where(nan, 0, (clip(x, clip_low, clip_high) - shift) / scale)        [..., n]
+    m    = float(nan[..., :n_dem])                                             [..., n_dem] (unknown-cell mask)
+    z    = concat(v, m)                                                         [..., n + n_dem]
+    h    = relu(z @ W_0 + b_0) ... relu(. @ W_{k-1} + b_{k-1})
+    out  = h @ W_k + b_k = (q_configs [4], gate [1], q_cells [n_arm])
+
+``clip``/``shift``/``scale`` (the normalisation, per input) are fixed constants, not trained: heights are
+clipped to +-1 m like the teacher's observation; shift and scale are the mean and standard deviation of
+the first DAgger round's data (known values only). The decision is the teacher's rule
+(:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
+(unknown and not failed arm cells). ``jaxtrav.deploy`` (numpy) and the exported ONNX graph compute exactly
+this, in float32.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtrav.agents.qat import EPS, decide
+from jaxtrav.distill.sense import SenseLayout
+from jaxtrav.env.traverse import N_CONFIGS
+
+HEIGHT_CLIP = 1.0        # m, as the teacher's observation
+F32_MAX = float(np.finfo(np.float32).max)
+
+
+@dataclasses.dataclass(frozen=True)
+class Student:
+    layout: SenseLayout
+    hidden: tuple = (64, 32)
+    eps: float = EPS
+
+    @property
+    def n_out(self) -> int:
+        return N_CONFIGS + 1 + self.layout.n_arm
+
+    @property
+    def n_net_in(self) -> int:
+        return self.layout.n_inputs + self.layout.n_dem
+
+    def sizes(self) -> list:
+        return [self.n_net_in, *self.hidden, self.n_out]
+
+    def n_params(self) -> int:
+        s = self.sizes()
+        return sum(a * b + b for a, b in itertools.pairwise(s))
+
+    def init(self, key: jax.Array) -> dict:
+        """He-uniform weights, zero biases: {"layers": [{"w": [in, out], "b": [out]}, ...]}."""
+        s = self.sizes()
+        keys = jax.random.split(key, len(s) - 1)
+        layers = []
+        for k, a, b in zip(keys, s[:-1], s[1:]):
+            lim = np.sqrt(6.0 / a) if b != self.n_out else np.sqrt(1.0 / a)
+            layers.append({"w": jax.random.uniform(k, (a, b), jnp.float32, -lim, lim), "b": jnp.zeros(b, jnp.float32)})
+        return {"layers": layers}
+
+    def default_norm(self) -> dict:
+        """Normalisation before any data: heights clipped to +-1 m, nothing shifted or scaled."""
+        n, nd = self.layout.n_inputs, self.layout.n_dem
+        low = np.full(n, -F32_MAX, np.float32)
+        high = np.full(n, F32_MAX, np.float32)
+        low[:nd], high[:nd] = -HEIGHT_CLIP, HEIGHT_CLIP
+        return {"clip_low": low, "clip_high": high, "shift": np.zeros(n, np.float32), "scale": np.ones(n, np.float32)}
+
+    def fit_norm(self, x: np.ndarray, min_scale: float = 0.01) -> dict:
+        """Normalisation from raw inputs x [N, n]: per-input mean and std of the (clipped) known values;
+        flags and one-hots keep shift 0, scale 1; a constant input gets scale 1."""
+        lay = self.layout
+        norm = self.default_norm()
+        xc = np.clip(np.asarray(x, np.float64), norm["clip_low"], norm["clip_high"])
+        known = ~np.isnan(xc)
+        cnt = known.sum(0)
+        mean = np.where(cnt > 0, np.nansum(xc, 0) / np.maximum(cnt, 1), 0.0)
+        var = np.where(cnt > 0, np.nansum((xc - mean) ** 2, 0) / np.maximum(cnt, 1), 1.0)
+        std = np.sqrt(var)
+        scale = np.where(std > 1e-6, np.maximum(std, min_scale), 1.0)
+        binary = np.zeros(lay.n_inputs, bool)
+        binary[lay.failed_slice] = True
+        names = lay.input_names()
+        for i, nm in enumerate(names):
+            if nm.startswith("config_"):
+                binary[i] = True
+        mean[binary], scale[binary] = 0.0, 1.0
+        norm["shift"] = mean.astype(np.float32)
+        norm["scale"] = scale.astype(np.float32)
+        return norm
+
+    def net_input(self, norm: dict, x: jax.Array) -> jax.Array:
+        nan = jnp.isnan(x)
+        xc = jnp.clip(x, norm["clip_low"], norm["clip_high"])
+        v = jnp.where(nan, 0.0, (xc - norm["shift"]) / norm["scale"])
+        m = nan[..., :self.layout.n_dem].astype(jnp.float32)
+        return jnp.concatenate([v, m], axis=-1)
+
+    def heads(self, params: dict, norm: dict, x: jax.Array):
+        """x [..., n] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], probe mask [..., n_arm])."""
+        h = self.net_input(norm, x)
+        layers = params["layers"]
+        for layer in layers[:-1]:
+            h = jax.nn.relu(h @ layer["w"] + layer["b"])
+        out = h @ layers[-1]["w"] + layers[-1]["b"]
+        return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.probe_mask(x)
+
+    def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
+        q, g, qc, m = self.heads(params, norm, x)
+        return decide(q, g, qc, m, self.eps)
+
+    def policy(self, env):
+        """An eval ParamPolicy ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:
+        builds the raw input from ``state.pipeline_state`` (NaN and all); ignores the env's observation."""
+        from jaxtrav.distill.sense import sense_batch
+
+        def pol(params, obs, state, key):
+            return self.act(params["net"], params["norm"], sense_batch(env, state.pipeline_state))
+        return pol
+
+
+def to_numpy(tree):
+    return jax.tree.map(lambda a: np.array(a), tree)
+
+
+def flat_arrays(net: dict, norm: dict) -> dict:
+    """The npz form: layer{i}.weight [in, out], layer{i}.bias [out], norm.<name> [n]."""
+    out = {}
+    for i, layer in enumerate(net["layers"]):
+        out[f"layer{i}.weight"] = np.asarray(layer["w"], np.float32)
+        out[f"layer{i}.bias"] = np.asarray(layer["b"], np.float32)
+    for k, v in norm.items():
+        out[f"norm.{k}"] = np.asarray(v, np.float32)
+    return out
+
+
+def from_flat(arrays) -> tuple[dict, dict]:
+    """Inverse of :func:`flat_arrays`: (net, norm) as numpy arrays."""
+    n = len([k for k in arrays if k.startswith("layer") and k.endswith(".weight")])
+    net = {"layers": [{"w": np.asarray(arrays[f"layer{i}.weight"]), "b": np.asarray(arrays[f"layer{i}.bias"])}
+                      for i in range(n)]}
+    norm = {k.split(".", 1)[1]: np.asarray(arrays[k]) for k in arrays if k.startswith("norm.")}
+    return net, norm

@@ -1,0 +1,220 @@
+"""Export and the numpy runtime: the JAX student, onnxruntime and jaxtrav.deploy agree to 1e-5 and decide the
+same on random and recorded inputs (NaN-heavy ones included); the runtime imports neither jax nor flax and
+rejects wrong shapes and dtypes clearly."""
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrav.agents.qat import decide
+from jaxtrav.config import SimConfig, to_dict
+from jaxtrav.deploy import Policy
+from jaxtrav.distill.dagger import save_student
+from jaxtrav.distill.export import build_onnx, export
+from jaxtrav.distill.export import main as export_main
+from jaxtrav.distill.sense import SenseLayout, sense_batch
+from jaxtrav.distill.student import Student, to_numpy
+from jaxtrav.distill.testvec import synthetic_inputs
+from jaxtrav.env.traverse import FIRST_PROBE, PROPRIO_NAMES, STOP
+
+SIM = SimConfig()
+LAY = SenseLayout.of(SIM.sensing)
+TOL = 1e-5
+
+
+def _student_params():
+    """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
+    st = Student(LAY, (64, 32))
+    net = to_numpy(st.init(jax.random.PRNGKey(3)))
+    net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
+    net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
+    norm = st.fit_norm(synthetic_inputs(LAY, 256, seed=5))
+    return st, net, norm
+
+
+@pytest.fixture(scope="module")
+def recorded(native_env):
+    """Raw inputs recorded from the env: reset on every terrain, then drives towards the obstacles and
+    probes (occlusion behind edges and failed probes make them NaN-heavy)."""
+    env = native_env.env
+    b = len(env.bank)
+    sense = jax.jit(lambda s: sense_batch(env, s))
+    st = native_env.vreset(jax.random.split(jax.random.PRNGKey(0), b))
+    xs = [np.asarray(sense(st.pipeline_state))]
+    for a in (0, 0, 0, 0, 0, 0, FIRST_PROBE + 7, FIRST_PROBE + 12, 3):
+        st = native_env.vstep(st, jnp.full(b, a, jnp.int32))
+        xs.append(np.asarray(sense(st.pipeline_state)))
+    return np.concatenate(xs)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, recorded):
+    st, net, norm = _student_params()
+    ck = tmp_path_factory.mktemp("student")
+    rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
+           "student": {"hidden": list(st.hidden), "eps": st.eps}}
+    save_student(ck, net, norm, rec)
+    np.savez(ck / "recorded_inputs.npz", x=recorded)
+    out = tmp_path_factory.mktemp("export")
+    pytest.importorskip("onnx", reason="onnx not installed (pip install -e '.[test]')")
+    res = export(ck, out, log=lambda m: None)
+    return {"student": st, "net": net, "norm": norm, "dir": out, "ckpt": ck, "result": res}
+
+
+def _inputs(recorded):
+    x = synthetic_inputs(LAY, 256, seed=11)
+    all_nan = x[:8].copy()
+    all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
+    return {"random": x, "all_unknown": all_nan, "recorded": recorded}
+
+
+def _jax(exported, x):
+    st = exported["student"]
+    q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
+    return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
+            "action": np.asarray(decide(q, g, qc, m, st.eps))}
+
+
+def _err(a, b):
+    return max(float(np.max(np.abs(np.asarray(a[k], np.float64) - b[k]))) for k in ("q_configs", "gate", "q_cells"))
+
+
+def test_recorded_inputs_are_nan_heavy(recorded):
+    dem = recorded[:, :LAY.n_dem]
+    n_unknown = np.isnan(dem).sum(1)
+    assert (n_unknown >= 25).sum() >= 5 and (n_unknown == 0).any()      # NaN-heavy ones, and fully known ones
+    assert (recorded[:, LAY.failed_slice] > 0).any()                    # a failed probe
+    assert not np.isnan(recorded[:, LAY.n_dem:]).any()  # flags and proprioception never NaN
+
+
+def test_numpy_runtime_matches_jax(exported, recorded):
+    pol = Policy.load(exported["dir"])
+    kinds = set()
+    for name, x in _inputs(recorded).items():
+        ref = _jax(exported, x)
+        got = pol.forward(x)
+        assert _err(got, ref) <= TOL, name
+        np.testing.assert_array_equal(got["action"], ref["action"], err_msg=name)
+        np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
+        a = ref["action"]
+        kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
+    assert kinds == {"drive", "stop", "probe"}          # every branch of the rule is exercised
+
+
+def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    from jaxtrav.distill.export import onnx_session
+    sess = onnx_session(exported["dir"] / "policy.onnx")
+    names = [o.name for o in sess.get_outputs()]
+    assert names == ["q_configs", "gate", "q_cells", "probe_mask", "action"]
+    pol = Policy.load(exported["dir"])
+    for name, x in _inputs(recorded).items():
+        ref = _jax(exported, x)
+        got = dict(zip(names, sess.run(None, {"sense": x})))
+        assert _err(got, ref) <= TOL, name
+        assert _err(got, pol.forward(x)) <= TOL, name
+        np.testing.assert_array_equal(got["action"], ref["action"], err_msg=name)
+        np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
+        one = dict(zip(names, sess.run(None, {"sense": x[:1]})))      # single sample, as on the robot
+        assert int(one["action"][0]) == pol.decide(x[0]).action
+    assert exported["result"]["parity"]["onnxruntime"]["same_actions"]
+
+
+def test_export_files_and_metadata(exported):
+    d = exported["dir"]
+    for f in ("policy.onnx", "policy.npz", "policy.json", "policy_test_vectors.npz"):
+        assert (d / f).exists(), f
+    meta = json.loads((d / "policy.json").read_text())
+    names = meta["input"]["names"]
+    assert len(names) == LAY.n_inputs == 143
+    assert names[0] == "dem_h_l01_c1" and names[99] == "dem_h_l20_c5" and names[100] == "arm_failed_l11_c1"
+    assert tuple(names[-18:]) == PROPRIO_NAMES        # the same proprioception, in the env's order
+    assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
+    assert meta["configurations"] == ["I", "V", "L", "U"]
+    assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
+    assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
+    assert meta["cells"][7] == {"index": 7, "name": "l12_c3", "line": 12, "col": 3, "dem_index": 57, "action": 12}
+    assert meta["source_checkpoint"] == str(exported["ckpt"]) and meta["jaxtrav_version"]
+    assert len(meta["normalisation"]["shift"]) == 143
+    assert Policy.load(d).check_test_vectors()["ok"]
+    assert meta["network"]["params"] == exported["student"].n_params() == Policy.load(d).n_params
+
+
+def test_export_cli(exported, tmp_path):
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    out = tmp_path / "cli"
+    assert export_main(["--checkpoint", str(exported["ckpt"]), "--out", str(out)]) == 0
+    assert (out / "policy.onnx").exists() and (out / "policy.json").exists()
+    assert export_main(["--checkpoint", str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def test_onnx_graph_is_valid_and_small(exported):
+    import onnx
+    m = build_onnx(exported["student"], exported["net"], exported["norm"])
+    onnx.checker.check_model(m, full_check=True)
+    assert len(m.graph.node) < 60
+
+
+def test_decide_one_sample(exported, recorded):
+    pol = Policy.load(exported["dir"])
+    for x in recorded[:20]:
+        d = pol.decide(x)
+        assert d.name == pol.actions[d.action]
+        if d.kind == "probe":
+            assert d.probe_cell == d.action - FIRST_PROBE and d.probe_mask[d.probe_cell]
+            assert d.name == f"probe_{d.probe_cell_name}"
+        elif d.kind == "drive":
+            assert d.configuration == "IVLU"[d.action] and d.q_configs.max() > 0
+        else:
+            assert d.action == STOP
+    assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
+
+
+def test_wrong_inputs_give_clear_errors(exported):
+    pol = Policy.load(exported["dir"])
+    x = synthetic_inputs(LAY, 1, seed=0)[0]
+    with pytest.raises(TypeError, match="numpy.ndarray"):
+        pol.decide(list(x))
+    with pytest.raises(TypeError, match="float32"):
+        pol.decide(x.astype(np.int32))
+    with pytest.raises(ValueError, match=r"\(143,\) or \(N, 143\).*got \(142,\)"):
+        pol.decide(x[:-1])
+    with pytest.raises(ValueError, match="143"):
+        pol.forward(np.zeros((2, 3, 143), np.float32))
+    with pytest.raises(ValueError, match="one sample"):
+        pol.decide(np.stack([x, x]))
+    bad = x.copy()
+    bad[LAY.proprio_slice.start] = np.nan
+    with pytest.raises(ValueError, match="outside the DEM heights.*pitch"):
+        pol.decide(bad)
+    bad = x.copy()
+    bad[3] = np.inf
+    with pytest.raises(ValueError, match="infinite DEM height"):
+        pol.decide(bad)
+
+
+def test_runtime_imports_neither_jax_nor_flax(exported):
+    code = ("import sys, numpy as np\n"
+            "from jaxtrav.deploy import Policy\n"
+            f"p = Policy.load({str(exported['dir'])!r})\n"
+            "r = p.check_test_vectors()\n"
+            "x = np.load(p.source + '/policy_test_vectors.npz')['x'][0]\n"
+            "d = p.decide(x)\n"
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'flax'))\n"
+            "print(r['ok'], d.name, bad)\n"
+            "assert r['ok'] and not bad, bad\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr + out.stdout
+
+
+def test_bench_deploy_prints_one_json_line(exported):
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    out = subprocess.run([sys.executable, "-m", "jaxtrav.bench", "deploy", "--policy", str(exported["dir"]),
+                          "--calls", "20", "--repeats", "1"], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["onnx_us"] > 0 and res["numpy_us"] > 0 and res["same_decisions"] and not res["jax_imported"]

@@ -1,0 +1,195 @@
+"""Distillation: the student's raw input is the robot's sensing (NaN where unknown) and carries the same
+information as the teacher's observation; DAgger labels the states the student itself visits; a tiny
+end-to-end run writes the run directory with closed-loop teacher-vs-student results."""
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrav.agents.qat import Agent
+from jaxtrav.config import ConfigError, SimConfig, load
+from jaxtrav.distill.dagger import (
+    DistillConfig,
+    DistillError,
+    Teacher,
+    decision_stats,
+    distill,
+    load_student,
+    make_collect,
+)
+from jaxtrav.distill.sense import SenseLayout, hide_cells, sense_batch, teacher_obs
+from jaxtrav.distill.student import Student, to_numpy
+from jaxtrav.env.traverse import FIRST_PROBE, STOP
+
+SIM = SimConfig()
+LAY = SenseLayout.of(SIM.sensing)
+TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
+        "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
+        "save_dataset": True, "eval": {"per_family": 1, "suite": "test"}}
+
+
+def _teacher():
+    """A random teacher (small networks): the mechanics do not depend on its quality."""
+    from jaxtrav.agents.runner import RLConfig
+    agent = Agent.make(SIM.sensing, (32,), (16,))
+    params = agent.init(jax.random.PRNGKey(1), 2 * LAY.n_dem + LAY.n_arm + 18)
+    return Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), agent, params, {})
+
+
+def test_config_file_loads_and_errors_name_the_key():
+    cfg = load(DistillConfig, "configs/distill.yaml")
+    assert cfg.job == "distill" and cfg.teacher == "checkpoints/rl_quick"
+    assert Student(LAY, cfg.hidden).n_params() <= cfg.max_params <= 20000
+    with pytest.raises(ConfigError, match="'hidden'.*parameters"):
+        load(DistillConfig, None, ["hidden=[256, 256]"])
+    with pytest.raises(ConfigError, match="'bogus'"):
+        load(DistillConfig, None, ["bogus=1"])
+    with pytest.raises(ConfigError, match="'beta_decay'"):
+        load(DistillConfig, None, ["beta_decay=2"])
+    with pytest.raises(ConfigError, match="'eval.suite'"):
+        load(DistillConfig, None, ["eval.suite=nope"])
+    assert load(DistillConfig, None, ["teacher=checkpoints/x"]).out_dir().as_posix() == "checkpoints/x_student"
+
+
+def test_student_size_and_nan_handling():
+    st = Student(LAY, (64, 32))
+    assert st.n_params() == 18686 and st.sizes() == [243, 64, 32, 30]
+    net = st.init(jax.random.PRNGKey(0))
+    x = jnp.full((3, LAY.n_inputs), jnp.nan).at[:, LAY.n_dem:].set(0.0)    # nothing known
+    q, g, qc, m = st.heads(net, st.default_norm(), x)
+    assert np.isfinite(np.asarray(q)).all() and np.isfinite(np.asarray(g)).all() and np.isfinite(np.asarray(qc)).all()
+    assert np.asarray(m).all()                                               # every arm cell probeable
+    x = x.at[:, LAY.failed_slice.start + 2].set(1.0)                         # cell 2 failed: not probeable
+    assert not np.asarray(st.heads(net, st.default_norm(), x)[3])[:, 2].any()
+
+
+def test_raw_input_is_the_sensing_and_rebuilds_the_teachers_observation(native_env):
+    env = native_env.env
+    b = len(env.bank)
+    sense = jax.jit(lambda s: sense_batch(env, s))
+    st = native_env.vreset(jax.random.split(jax.random.PRNGKey(4), b))
+    for a in (None, FIRST_PROBE + 12, 2):
+        if a is not None:
+            st = native_env.vstep(st, jnp.full(b, a, jnp.int32))
+        x = np.asarray(sense(st.pipeline_state))
+        obs = np.asarray(st.obs)
+        assert x.shape == (b, 143)
+        known = obs[:, LAY.n_dem:2 * LAY.n_dem] > 0.5
+        np.testing.assert_array_equal(~np.isnan(x[:, :LAY.n_dem]), known)      # NaN exactly where unknown
+        np.testing.assert_array_equal(x[:, LAY.failed_slice], obs[:, 2 * LAY.n_dem:2 * LAY.n_dem + LAY.n_arm])
+        np.testing.assert_allclose(np.asarray(teacher_obs(env.cfg, jnp.asarray(x))), obs, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(LAY.probe_mask(x)),
+                                      np.asarray(Agent.make(SIM.sensing).layout.probe_mask(jnp.asarray(obs))))
+        assert np.isnan(x).any()
+
+
+def test_hide_cells_only_adds_unknown_cells():
+    from jaxtrav.distill.testvec import synthetic_inputs
+    x = synthetic_inputs(LAY, 64, seed=2)
+    hide = jax.jit(lambda x, k: hide_cells(LAY, SIM.sensing.front_first_line, x, k))
+    xa = np.asarray(hide(jnp.asarray(x), jax.random.PRNGKey(0)))
+    was, now = np.isnan(x[:, :LAY.n_dem]), np.isnan(xa[:, :LAY.n_dem])
+    assert (now | ~was).all() and (now & ~was).any(1).mean() > 0.5      # never reveals, usually hides more
+    keep = ~now
+    np.testing.assert_array_equal(xa[:, :LAY.n_dem][keep], x[:, :LAY.n_dem][keep])
+    np.testing.assert_array_equal(xa[:, LAY.n_dem:], x[:, LAY.n_dem:])
+
+
+def test_decision_stats():
+    t = np.array([0, 1, STOP, FIRST_PROBE, FIRST_PROBE + 3, FIRST_PROBE])
+    s = np.array([0, 2, STOP, FIRST_PROBE, FIRST_PROBE + 1, 3])
+    d = decision_stats(s, t)
+    assert d["agreement"] == pytest.approx(3 / 6)
+    assert d["probe_recall"] == pytest.approx(2 / 3) and d["probe_precision"] == pytest.approx(1.0)
+    assert d["same_cell_when_both_probe"] == pytest.approx(0.5) and d["stop_recall"] == 1.0
+
+
+@pytest.fixture(scope="module")
+def tiny_run(native_env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("student")
+    cfg = load(DistillConfig, None, [f"{k}={json.dumps(v)}" for k, v in TINY.items()] + [f"out={out}"])
+    teacher = _teacher()
+    summary = distill(cfg, teacher=teacher, out=out, log=lambda m: None, env=native_env.env)
+    return {"cfg": cfg, "out": out, "summary": summary, "teacher": teacher, "env": native_env.env}
+
+
+def test_dagger_labels_the_states_the_student_visits(tiny_run):
+    """Round 0 is the teacher's (beta 1), round 1 the student's own (beta 0): the dataset grows by each
+    round's visited states plus their augmented copies, and in round 1 every decision taken was the
+    student's, on exactly the states recorded, each labelled by the teacher."""
+    out, cfg = tiny_run["out"], tiny_run["cfg"]
+    d = np.load(out / "dataset.npz")
+    per_round = cfg.num_envs * cfg.steps_per_round
+    n_aug = round(cfg.augment * per_round)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["dataset"] for r in rows] == [per_round + n_aug, 2 * (per_round + n_aug)]
+    visited = ~d["augmented"]
+    r0, r1 = visited & (d["round"] == 0), visited & (d["round"] == 1)
+    assert r0.sum() == r1.sum() == per_round
+    assert not d["student_acted"][r0].any() and d["student_acted"][r1].all()
+    np.testing.assert_array_equal(d["action"][r0], d["a_teacher"][r0])
+    np.testing.assert_array_equal(d["action"][r1], d["a_student"][r1])
+    assert (d["action"][~visited] == -1).all()
+    # teacher labels of the recorded states: recompute them from the raw inputs
+    t = tiny_run["teacher"]
+    q, g, qc, _ = t.agent.heads(t.params, teacher_obs(SIM, jnp.asarray(d["x"])))
+    np.testing.assert_allclose(np.asarray(q), d["q"], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(g), d["gate"], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(qc), d["q_cells"], atol=1e-5)
+    assert rows[1]["student_share"] == 1.0 and rows[0]["student_share"] == 0.0
+
+
+def test_collect_with_beta_zero_runs_the_students_decisions(tiny_run):
+    env, teacher = tiny_run["env"], tiny_run["teacher"]
+    st, net, norm, _ = load_student(tiny_run["out"])
+    cfg = tiny_run["cfg"]
+    n_aug = round(cfg.augment * cfg.num_envs * cfg.steps_per_round)
+    reset, collect = make_collect(env, teacher.agent, st, cfg.num_envs, cfg.steps_per_round, n_aug)   # cached
+    s0 = reset(jax.random.PRNGKey(9))
+    _, data, aug, _ = collect(net, norm, teacher.params, s0, jax.random.PRNGKey(1), 0.0)
+    assert aug["x"].shape == (n_aug, LAY.n_inputs)
+    again = np.asarray(st.act(net, norm, jnp.asarray(data["x"])))
+    np.testing.assert_array_equal(np.asarray(data["action"]), again)        # the student drove ...
+    assert np.asarray(data["student_acted"]).all()
+    assert float(np.max(np.asarray(data["obs_gap"]))) < 1e-5                 # ... and the teacher saw the same
+
+
+def test_run_directory_and_side_by_side_eval(tiny_run):
+    out, s = tiny_run["out"], tiny_run["summary"]
+    for f in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz"):
+        assert (out / f).exists(), f
+    rec = json.loads((out / "config.json").read_text())
+    assert rec["student"]["params"] == 18686 and rec["teacher"]["run"] == "tests/random_teacher"
+    assert rec["config"]["job"] == "distill" and "versions" in rec
+    ev = json.loads((out / "eval.json").read_text())
+    assert set(ev) >= {"teacher", "student", "retention"}
+    assert ev["teacher"]["overall"]["episodes"] == ev["student"]["overall"]["episodes"] == 11
+    r = ev["retention"]
+    assert r["unsafe_student"] == ev["student"]["overall"]["unsafe_moves"] and "success_ratio" in r
+    assert r["success_teacher"] == ev["teacher"]["overall"]["success_rate"]
+    assert s["retention"] == r
+    st, net, norm, _ = load_student(out)
+    z = np.load(out / "recorded_inputs.npz")
+    np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
+    with pytest.raises(DistillError, match="already holds a run"):
+        distill(tiny_run["cfg"], teacher=tiny_run["teacher"], out=out, log=lambda m: None)
+
+
+def test_student_policy_reads_the_pipeline_state_not_the_obs(native_env):
+    env = native_env.env
+    b = len(env.bank)
+    st = Student(LAY, (64, 32))
+    params = {"net": to_numpy(st.init(jax.random.PRNGKey(2))), "norm": st.default_norm()}
+    state = native_env.vreset(jax.random.split(jax.random.PRNGKey(5), b))
+    pol = jax.jit(st.policy(env))
+    a = pol(params, state.obs, state, jax.random.PRNGKey(0))
+    a_garbage = pol(params, jnp.full_like(state.obs, 7.0), state, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(a_garbage))
+
+
+def test_missing_teacher_is_a_clear_error(tmp_path):
+    cfg = load(DistillConfig, None, [f"teacher={tmp_path / 'nope'}", f"out={tmp_path / 'o'}"])
+    with pytest.raises(DistillError, match="teacher: .*no config.json"):
+        distill(cfg, log=lambda m: None)
