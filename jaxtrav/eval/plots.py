@@ -64,7 +64,7 @@ def probes_histogram(hists: dict[str, dict], path: Path, title: str = "") -> Pat
         frac = 100 * h / max(h.sum(), 1)
         mean = hists[m]["probes_to_safe_mean"]
         ax.bar(np.arange(len(h)) + (i - (len(methods) - 1) / 2) * w, frac, w, color=COLORS.get(m),
-               label=f"{m}: mean {mean:.2f}, safe {hists[m]['safe_pct']:.0f} % (n={hists[m]['needing_probes']})")
+               label=f"{m}: mean {mean:.2f}, safe {hists[m]['safe_pct']:.0f} % (n={hists[m]['needing_probes']:.0f})")
     ax.set_xlabel("probes to a safe decision")
     ax.set_ylabel("% of the DEMs made safe")
     ax.legend(fontsize=8)
