@@ -167,7 +167,7 @@ def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """configs/tiny.yaml trained for two seeds at once (vmapped), without the end-of-run eval."""
+    """configs/tiny.yaml (flat and pits) trained for two seeds at once (vmapped), without the end-of-run eval."""
     from jaxtrav.agents.runner import RLConfig, train
     from jaxtrav.config import load
     cfg = load(RLConfig, "configs/tiny.yaml")
@@ -179,22 +179,26 @@ def tiny_run(tmp_path_factory):
 def test_training_learns(tiny_run):
     """The greedy policy after training does measurably better than the initial parameters on a fixed
     set of evaluation episodes (both seeds)."""
-    from jaxtrav.agents.runner import load_params, seed_slice
+    from jaxtrav.agents.runner import load_params, seed_keys, seed_slice
     from jaxtrav.env.traverse import TraverseEnv
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
     cfg, out, _ = tiny_run
     _, _seeds, params, _ = load_params(out)
     agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
-    init_params = jax.vmap(lambda k: agent.init(k, N_OBS))(jax.random.split(jax.random.PRNGKey(9), 2))
-    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "train", 2, seed=777))
+    # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
+    init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
+    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "train", 4, seed=777))   # not the training terrains
     pol = agent.policy()
     res = {}
     for name, p in (("init", init_params), ("trained", params)):
-        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i)) for i in range(2)]
-    for i in range(2):
-        before, after = res["init"][i]["overall"], res["trained"][i]["overall"]
-        assert after["progress_m_mean"] > before["progress_m_mean"] + 0.5, (before, after)
-        assert after["success_rate"] >= before["success_rate"] + 0.2, (before, after)
+        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i))["overall"]
+                     for i in range(2)]
+    # Measured: 0.56 / 0.50 success before (drives into every pit), 1.0 / 1.0 after (stops before them).
+    for before, after in zip(res["init"], res["trained"]):
+        keys = ("success_rate", "falls", "flipovers", "unsafe_moves")
+        msg = {k: (before[k], after[k]) for k in keys}
+        assert after["success_rate"] >= before["success_rate"] + 0.25, msg
+        assert after["falls"] + after["flipovers"] < before["falls"] + before["flipovers"], msg
 
 
 def test_run_dir_is_complete_and_not_overwritten(tiny_run):
@@ -205,7 +209,7 @@ def test_run_dir_is_complete_and_not_overwritten(tiny_run):
     for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
         assert (out / f).exists(), f
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [20, 40, 60]
+    assert [r["iteration"] for r in rows] == [20, 40, 60, 80, 100]
     assert len(rows[-1]["return_per_seed"]) == 2
     with pytest.raises(RunError, match="already holds a run"):
         train(cfg, out, seeds=(0, 1), progress=False, evaluate=False)
