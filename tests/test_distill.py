@@ -193,3 +193,9 @@ def test_missing_teacher_is_a_clear_error(tmp_path):
     cfg = load(DistillConfig, None, [f"teacher={tmp_path / 'nope'}", f"out={tmp_path / 'o'}"])
     with pytest.raises(DistillError, match="teacher: .*no config.json"):
         distill(cfg, log=lambda m: None)
+
+
+def test_evaluate_cli_names_a_missing_teacher(tiny_run, capsys):
+    from jaxtrav.distill.evaluate import main
+    assert main(["--checkpoint", str(tiny_run["out"])]) == 2          # its teacher was not a run directory
+    assert "teacher:" in capsys.readouterr().err

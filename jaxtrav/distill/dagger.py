@@ -359,7 +359,7 @@ def side_by_side_policy(env: TraverseEnv, agent: Agent, student: Student):
 
 
 def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net, norm, n_steps: int = 0,
-              env: TraverseEnv | None = None) -> dict:
+              env: TraverseEnv | None = None, episodes_per_terrain: int = 1) -> dict:
     """Teacher and student side by side on the eval suite (same key: same start configurations, speeds
     and sensing noise). Returns {"teacher": result, "student": result, "retention": {...}}."""
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
@@ -370,7 +370,7 @@ def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net
     res = {}
     for name, flag in (("teacher", False), ("student", True)):
         params = {"teacher": teacher.params, "student": {"net": net, "norm": norm}, "use_student": jnp.asarray(flag)}
-        res[name] = evaluate_policy(env, pol, key, n_steps=n_steps or None, params=params)
+        res[name] = evaluate_policy(env, pol, key, episodes_per_terrain, n_steps=n_steps or None, params=params)
     t, s = res["teacher"]["overall"], res["student"]["overall"]
     ratio = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None   # None: teacher never succeeds
     res["retention"] = {"success_teacher": t["success_rate"], "success_student": s["success_rate"],
@@ -378,7 +378,8 @@ def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net
                         "goal_success_ratio_0.98": None if ratio is None else bool(ratio >= 0.98),
                         "goal_no_more_unsafe": bool(s["unsafe_moves"] <= t["unsafe_moves"]),
                         "suite": eval_cfg.suite, "per_family": eval_cfg.per_family, "episodes": t["episodes"],
-                        "terrain_seed": eval_cfg.terrain_seed, "seed": eval_cfg.seed}
+                        "terrain_seed": eval_cfg.terrain_seed, "seed": eval_cfg.seed,
+                        "episodes_per_terrain": episodes_per_terrain}
     return res
 
 
@@ -511,9 +512,12 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
             f"loss {aux['loss']:.4f} (q {aux['loss/q']:.4f} gate {aux['loss/gate']:.4f} cells "
             f"{aux['loss/cells']:.4f} agree {aux['loss/agree']:.4f}), {row['round_s']:.1f} s")
     net_np, norm_np = to_numpy(net), to_numpy(norm)
-    final = decision_stats(student_actions(student, net, norm, data.x[:data.size]), data.a_teacher[:data.size])
+    a_final = student_actions(student, net, norm, data.x[:data.size])
+    final = decision_stats(a_final, data.a_teacher[:data.size])
     final_agree = final["agreement"]
     visited = ~data.augmented[:data.size]
+    final["visited"] = decision_stats(a_final[visited], data.a_teacher[:data.size][visited])
+    final["augmented"] = decision_stats(a_final[~visited], data.a_teacher[:data.size][~visited])
     student_states = data.student_acted[:data.size][visited]
     summary = {"student_params": student.n_params(), "dataset": data.size, "visited": int(visited.sum()),
                "student_visited_share": float(np.mean(student_states)),
@@ -537,6 +541,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     if cfg.save_dataset:
         data.save(out / "dataset.npz")
     log(f"student agrees with the teacher on {100 * final_agree:.1f} % of the {data.size} dataset states "
+        f"({100 * final['visited']['agreement']:.1f} % of the visited, {100 * final['augmented']['agreement']:.1f} % "
+        f"of the augmented) "
         f"({100 * summary['student_visited_share']:.0f} % visited under the student's own decisions); probe recall "
         f"{final['probe_recall']:.3f}, precision {final['probe_precision']:.3f}, same cell {final['same_cell_when_both_probe']:.3f}")
     if cfg.evaluate:

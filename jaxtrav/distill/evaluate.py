@@ -2,7 +2,7 @@
 
     python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
                                        [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
-                                       [--json OUT.json]
+                                       [--episodes-per-terrain K] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -28,6 +28,7 @@ def main(argv=None) -> int:
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--terrain-seed", type=int, default=12345)
     p.add_argument("--seed", type=int, default=0, help="episode key")
+    p.add_argument("--episodes-per-terrain", type=int, default=1)
     p.add_argument("--max-decisions", type=int, default=0, help="decisions per episode (0: the env's limit)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
@@ -46,13 +47,14 @@ def main(argv=None) -> int:
     except DistillError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.per_family < 1:
-        print("error: --per-family must be >= 1", file=sys.stderr)
+    if args.per_family < 1 or args.episodes_per_terrain < 1:
+        print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
     jaxtrav.enable_compilation_cache()
     ev = EvalConfig(suite=args.suite, per_family=args.per_family, terrain_seed=args.terrain_seed, seed=args.seed)
     t0 = time.time()
-    res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions)
+    res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions,
+                    episodes_per_terrain=args.episodes_per_terrain)
     res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "wall_s": round(time.time() - t0, 1)}
     print(format_retention(res))
     if args.json:
