@@ -49,6 +49,12 @@ def main(argv=None) -> int:
     p.add_argument("--resume", action="store_true", help="rl / sweep: continue the run in checkpoints/<run>/")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
     p.add_argument("--json", default=None, help="also write the job's result as JSON here")
+    p.add_argument("--launcher", choices=("local", "ray"), default=None,
+                   help="sweep: run the trials here one after another, or as Ray Tune trials (default: the "
+                        "config's launcher)")
+    p.add_argument("--address", default=None, metavar="ADDRESS",
+                   help="sweep --launcher ray: join this Ray cluster ('auto', or HOST:PORT of 'ray start --head'); "
+                        "without it a local Ray instance is started")
     args = p.parse_args(argv)
     try:
         job = job_of(args.config, args.set)
@@ -68,6 +74,10 @@ def main(argv=None) -> int:
             raise ConfigError(f"config key 'job': unknown job {job!r}; known: {', '.join(JOBS)}")
         if seeds is not None and job not in ("rl", "sweep"):
             raise ConfigError(f"--seeds: only for the rl and sweep jobs, not {job!r}")
+        if args.launcher is not None and job != "sweep":
+            raise ConfigError(f"--launcher: only for the sweep job, not {job!r}")
+        if args.address is not None and (job != "sweep" or (args.launcher or cfg.launcher) != "ray"):
+            raise ConfigError("--address: only for a sweep with --launcher ray")
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -87,7 +97,7 @@ def main(argv=None) -> int:
         if job == "sweep":
             from jaxtrav.agents.sweep import run_sweep
             result = run_sweep(cfg, Path("checkpoints"), seeds=seeds, resume=args.resume, log=log,
-                               progress=not args.no_progress)
+                               progress=not args.no_progress, launcher=args.launcher, address=args.address)
         else:
             from jaxtrav.agents.runner import format_summary, train
             out = Path("checkpoints") / cfg.run

@@ -260,8 +260,9 @@ def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv |
 # ------------------------------------------------------------------------------------------ the job
 
 def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print, progress: bool = True,
-          evaluate: bool = True) -> dict:
-    """Train ``cfg`` for every seed at once (vmapped) under ``out``; returns the summary (also eval.json)."""
+          evaluate: bool = True, on_chunk=None) -> dict:
+    """Train ``cfg`` for every seed at once (vmapped) under ``out``; returns the summary (also eval.json).
+    ``on_chunk(row)``, if given, is called with each chunk's metrics row once its checkpoint is saved."""
     seeds = tuple(seeds) if seeds else (cfg.seed,)
     prepare_run_dir(out, cfg, seeds, resume, log)
     t0 = time.time()
@@ -290,6 +291,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         rows.append(row)
         save_state(mngr, it, ts, rows)
         write_jsonl(out / "metrics.jsonl", rows)
+        if on_chunk is not None:
+            on_chunk(row)
         if bar is not None:
             bar.update(cfg.chunk_iters)
             bar.set_postfix(ret=f"{row['return']:.2f}", success=f"{row['success_rate']:.2f}",

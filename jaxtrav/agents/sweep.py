@@ -29,6 +29,7 @@ class SweepConfig:
     grid: dict = dataclasses.field(default_factory=dict)   # key.sub -> [values]; trials = their product
     seeds: tuple = (0, 1)
     launcher: str = "local"             # "local" (one after another here) or "ray" (Ray Tune trials)
+    ray_cpus_per_trial: int = 2         # launcher ray: CPUs each trial reserves (one process, all seeds vmapped)
 
     def validate(self, p: str = "") -> None:
         _check(self.job == "sweep", "job", "must be 'sweep' for this config")
@@ -38,6 +39,8 @@ class SweepConfig:
                "must be a non-empty list of integers")
         _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must be distinct")
         _check(self.launcher in ("local", "ray"), "launcher", "must be 'local' or 'ray'")
+        _check(isinstance(self.ray_cpus_per_trial, int) and self.ray_cpus_per_trial >= 1, "ray_cpus_per_trial",
+               "must be an integer >= 1")
         for k, v in self.grid.items():
             _check(isinstance(v, list) and len(v) >= 1, f"grid.{k}", "must be a non-empty list of values")
         for k in self.set:
@@ -128,7 +131,7 @@ def run_sweep(cfg: SweepConfig, root: Path, seeds=None, resume: bool = False, lo
     trials = trial_configs(cfg)
     if launcher == "ray":
         from jaxtrav.agents.ray_launcher import run_ray
-        rows = run_ray(cfg, trials, root, address=address, log=log)
+        rows = run_ray(cfg, trials, root, address=address, log=log, resume=resume)
     else:
         from jaxtrav.agents.runner import train
         rows = []
