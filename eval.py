@@ -9,6 +9,8 @@
                    [--episodes-per-terrain K] [--terrain FILE.npz ...] [--random-probe] [--json OUT.json]
     python eval.py --baseline tree --offline [--checkpoint checkpoints/tree_baseline] --json OUT.json
     python eval.py behaviour [--config FILE] [--set key=value ...] [--json OUT.json]
+    python eval.py export --checkpoint checkpoints/RUN_student --out DIR
+        policy.onnx, policy.npz and policy.json of a distilled student (jaxtrav/distill/export.py)
 """
 import argparse
 import json
@@ -144,6 +146,9 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["behaviour"]:
         return behaviour(argv[1:])
+    if argv[:1] == ["export"]:           # python eval.py export --checkpoint checkpoints/RUN_student --out DIR
+        from jaxtrav.distill.export import main as export_main
+        return export_main(argv[1:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--baseline", choices=["tree"], default=None,
                    help="alone (no RL --checkpoint, no --report): the tree baseline's own closed loop or --offline")

@@ -5,7 +5,8 @@
 
 Jobs: ``rl`` (configs/quick.yaml, configs/full.yaml): Q_AT with the NaN gate and the probe network, saved
 under ``checkpoints/<run>/``; ``sweep`` (configs/sweep.yaml): a grid of rl runs over hyperparameters and
-seeds with one results table; ``tree_baseline`` (configs/tree_baseline.yaml): the thesis's trees-plus-labels
+seeds with one results table; ``distill`` (configs/distill.yaml, ``--set teacher=checkpoints/RUN``): the
+student network, DAgger from the RL teacher; ``tree_baseline`` (configs/tree_baseline.yaml): the thesis's trees-plus-labels
 pipeline; ``demo`` (configs/demo.yaml): the behaviour matrix of the fixed configurations.
 """
 import argparse
@@ -18,7 +19,7 @@ import yaml
 import jaxtrav
 from jaxtrav.config import ConfigError, DemoConfig, apply_overrides, load
 
-JOBS = ("rl", "sweep", "tree_baseline", "demo")
+JOBS = ("rl", "sweep", "distill", "tree_baseline", "demo")
 
 
 def job_of(path: str | None, overrides: list) -> str:
@@ -56,6 +57,13 @@ def main(argv=None) -> int:
                    help="sweep --launcher ray: join this Ray cluster ('auto', or HOST:PORT of 'ray start --head'); "
                         "without it a local Ray instance is started")
     args = p.parse_args(argv)
+    try:
+        if job_of(args.config, args.set) == "distill":   # its own front end, the same arguments
+            from jaxtrav.distill.__main__ import main as distill_main
+            return distill_main(list(sys.argv[1:] if argv is None else argv))
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         job = job_of(args.config, args.set)
         seeds = parse_seeds(args.seeds)
