@@ -11,6 +11,8 @@
     python eval.py behaviour [--config FILE] [--set key=value ...] [--json OUT.json]
     python eval.py export --checkpoint checkpoints/RUN_student --out DIR
         policy.onnx, policy.npz and policy.json of a distilled student (jaxtrav/distill/export.py)
+    python eval.py distill --checkpoint checkpoints/RUN_student [--seed S] [--episodes-per-terrain K]
+        the student and its teacher side by side on the held-out suite
 """
 import argparse
 import json
@@ -149,6 +151,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["export"]:           # python eval.py export --checkpoint checkpoints/RUN_student --out DIR
         from jaxtrav.distill.export import main as export_main
         return export_main(argv[1:])
+    if argv[:1] == ["distill"]:          # python eval.py distill --checkpoint checkpoints/RUN_student
+        from jaxtrav.distill.evaluate import main as distill_eval_main
+        return distill_eval_main(argv[1:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--baseline", choices=["tree"], default=None,
                    help="alone (no RL --checkpoint, no --report): the tree baseline's own closed loop or --offline")

@@ -47,11 +47,15 @@ def test_every_config_file_in_the_repo_loads_for_its_job():
     import yaml
 
     from jaxtrav.baseline.pipeline import TreeBaselineConfig
-    jobs = {"demo": DemoConfig, "tree_baseline": TreeBaselineConfig}
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.agents.sweep import SweepConfig
+    from jaxtrav.distill.dagger import DistillConfig
+    jobs = {"demo": DemoConfig, "tree_baseline": TreeBaselineConfig, "rl": RLConfig, "sweep": SweepConfig,
+            "distill": DistillConfig}
     paths = sorted(pathlib.Path(__file__).parent.parent.joinpath("configs").glob("*.yaml"))
     assert paths
     for path in paths:
-        job = (yaml.safe_load(path.read_text()) or {}).get("job", "demo")
+        job = (yaml.safe_load(path.read_text()) or {}).get("job", "rl")
         assert job in jobs, path
         load(jobs[job], path)
 
