@@ -7,7 +7,8 @@
   completes: Tune retries the trial, which resumes from that checkpoint, with the same numbers again;
 - without Ray, ``--launcher ray`` exits with code 2 and says how to install it, before any training.
 
-The tests that need Ray are skipped when it is not installed (``pip install -e '.[ray]'``).
+The tests that need Ray take 5-7 minutes on 2 cores and carry the ``ray`` marker: the default run deselects
+them, ``pip install -e '.[ray]' && python -m pytest -m ray`` runs them (skipped if Ray is not installed).
 """
 import csv
 import importlib.util
@@ -24,11 +25,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 600              # per subprocess; a hang fails the test
 HAVE_RAY = importlib.util.find_spec("ray") is not None
-needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install -e '.[ray]')")
+_skip = pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install -e '.[ray]')")
+
+
+def needs_ray(fn):
+    """Needs ray, and takes minutes: deselected by default, run with ``pytest -m ray`` (README)."""
+    return pytest.mark.ray(_skip(fn))
 NAME = "ray_tiny"
 SETTINGS = ["lr=0.0003", "lr=0.001"]
 
-pytestmark = pytest.mark.repro
+
 
 # A driver that starts a local Ray instance with 2 CPUs itself, then runs train.py's main in-process (the
 # sweep's launcher finds Ray started and uses it).
