@@ -127,3 +127,21 @@ def test_corrupt_run_config_is_reported(two_runs, tmp_path):
     res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
     assert res.returncode == 2 and "config.json" in res.stderr and "corrupt" in res.stderr, res.stderr[-2000:]
     assert sorted(p.name for p in (run / "state").iterdir()) == before       # nothing touched
+
+
+def test_tree_baseline_same_bits_in_two_processes(tmp_path):
+    """The tree pipeline (record, annotate, fit forests, Q_EX) at a tiny size, twice, in two processes."""
+    sets = ["per_family=1", "repeats=1", "record_decisions=12", "qex_episodes=4096", "forest.n_trees=3",
+            "forest.max_depth=5", "raw_forest.n_trees=2", "raw_forest.max_depth=5"]
+    for name in ("ta", "tb"):
+        cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
+               "--set", f"run={name}", *sets]
+        _run(cmd, tmp_path)
+    a, b = tmp_path / "checkpoints" / "ta", tmp_path / "checkpoints" / "tb"
+    files = sorted(p.name for p in a.glob("*.npz"))
+    assert "trees_model4.npz" in files and files == sorted(p.name for p in b.glob("*.npz"))
+    for f in files:
+        with np.load(a / f) as x, np.load(b / f) as y:
+            assert sorted(x.files) == sorted(y.files), f
+            for k in x.files:
+                np.testing.assert_array_equal(x[k], y[k], err_msg=f"{f}:{k}")
