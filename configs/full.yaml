@@ -1,16 +1,17 @@
-# The full RL run: 2.7 times the experience of quick.yaml and a twice larger training bank.
+# The full RL run: quick.yaml's learner for 2000 iterations on a twice larger training bank, two seeds
+# trained at once (vmapped), evaluated on twice the held-out suite; mean and spread over the seeds.
 # Budget: at most 60 minutes on 2 cores (README, "Training").
 job: rl
 run: rl_full
-seed: 0
+seeds: [0, 1]
 train_per_family: 48
 chunk_iters: 100
 agent:
   num_envs: 256
-  iterations: 4000            # 1.02M decisions
+  iterations: 2000            # 512k decisions per seed
   updates_per_iter: 4
   batch_size: 256
-  buffer_size: 131072
+  buffer_size: 65536
   learning_starts: 8192
   lr: 3.0e-4
   gamma: 0.95

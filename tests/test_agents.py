@@ -217,3 +217,38 @@ def test_run_dir_is_complete_and_not_overwritten(tiny_run):
         train(dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, lr=1e-2)), out, seeds=(0, 1),
               resume=True, progress=False, evaluate=False)
     assert isinstance(cfg, RLConfig)
+
+
+def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
+    import json
+    import shutil
+
+    from jaxtrav.agents.runner import prepare_run_dir
+    cfg, out, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    rec = json.loads((run / "config.json").read_text())
+    rec["versions"]["jax"] = "0.0.1"
+    (run / "config.json").write_text(json.dumps(rec))
+    logged = []
+    prepare_run_dir(run, cfg, (0, 1), resume=True, log=logged.append)
+    assert any("jax" in m and "0.0.1" in m for m in logged), logged
+
+
+def test_divergence_in_one_env_does_not_poison_training():
+    """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
+    parameters stay finite and the other envs carry on."""
+    from jaxtrav.agents.runner import RLConfig, build
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8"])
+    _, _, init, run = build(cfg)
+    ts = jax.jit(init)(jax.random.PRNGKey(0))
+    ps = ts.env_state.pipeline_state
+    ps = ps.replace(qvel=ps.qvel.at[3].set(1e6)) if hasattr(ps, "replace") else dataclasses.replace(
+        ps, qvel=ps.qvel.at[3].set(1e6))
+    ts = ts.replace(env_state=ts.env_state.replace(pipeline_state=ps))
+    ts2, m = jax.jit(lambda t: run(t, 3))(ts)
+    assert float(np.sum(m["diverged"])) >= 1
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts2.params))
+    assert bool(jnp.all(jnp.isfinite(ts2.env_state.obs)))
+    assert float(np.sum(m["updates"])) > 0          # it learned on that batch too

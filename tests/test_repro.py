@@ -1,7 +1,9 @@
 """Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
 
-- the same config and seed give bit-identical metrics, checkpoints and evaluation in two processes;
-- a run killed with SIGKILL mid-way and continued with ``--resume`` ends bit-identical to an uninterrupted one;
+- a run killed with SIGKILL mid-way and continued with ``--resume`` (another process) ends with metrics,
+  checkpoint contents and evaluation bit-identical to an uninterrupted run in a separate process: the same
+  config and seed give the same bits across processes;
+- the tree baseline gives bit-identical files in two processes;
 - a corrupt newest checkpoint falls back to the previous one; a corrupt run config fails with a message.
 Every subprocess runs under a timeout: a hang is a failure.
 """
@@ -50,31 +52,18 @@ def _params(run_dir: Path):
 
 def _eval(run_dir: Path) -> dict:
     d = json.loads((run_dir / "eval.json").read_text())
-    for k in ("train_time_s", "wall_s", "eval_time_s"):
+    for k in ("train_time_s", "wall_s", "eval_time_s", "run"):
         d.pop(k)
     return d
 
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
-    """The tiny config trained twice from scratch, each in its own process."""
+    """The tiny config trained from scratch in one process (``a``), and again in a second process that is
+    killed with SIGKILL once its first checkpoint exists and then resumed in a third (``killed``)."""
     cwd = tmp_path_factory.mktemp("repro")
-    for name in ("a", "b"):
-        _run(_train_cmd(name), cwd)
-    return cwd / "checkpoints"
-
-
-def test_same_seed_same_bits_in_two_processes(two_runs):
-    a, b = two_runs / "a", two_runs / "b"
-    assert _rows(a) == _rows(b)
-    for x, y in zip(_params(a), _params(b)):
-        np.testing.assert_array_equal(x, y)
-    assert _eval(a) == _eval(b)
-
-
-def test_sigkill_then_resume_matches_an_uninterrupted_run(two_runs):
-    cwd = two_runs.parent
-    run_dir = two_runs / "killed"
+    _run(_train_cmd("a"), cwd)
+    run_dir = cwd / "checkpoints" / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(_train_cmd("killed"), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
@@ -90,12 +79,21 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(two_runs):
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
     assert not (run_dir / "eval.json").exists(), "the run finished before the kill"
+    assert len(_rows(run_dir)) < 5, "the run finished before the kill"
     _run(_train_cmd("killed", "--resume"), cwd)
-    ref = two_runs / "a"
-    assert _rows(run_dir) == _rows(ref)
-    for x, y in zip(_params(run_dir), _params(ref)):
+    return cwd / "checkpoints"
+
+
+def test_sigkill_then_resume_matches_an_uninterrupted_run_bit_for_bit(two_runs):
+    """Also the two-process check: the reference and the resumed run never shared a process, so equal
+    metrics, checkpoint contents and evaluations mean the same config and seed give the same bits."""
+    a, k = two_runs / "a", two_runs / "killed"
+    assert _rows(k) == _rows(a)
+    pa, pk = _params(a), _params(k)
+    assert len(pa) == len(pk) > 0
+    for x, y in zip(pa, pk):
         np.testing.assert_array_equal(x, y)
-    assert _eval(run_dir)["eval"] == _eval(ref)["eval"]
+    assert _eval(k) == _eval(a)
 
 
 def test_corrupt_newest_checkpoint_falls_back_to_the_previous(two_runs, tmp_path):

@@ -51,7 +51,8 @@ class RLConfig:
     """Top-level config of the RL job."""
     job: str = "rl"
     run: str = "rl_quick"              # checkpoints/<run>/
-    seed: int = 0                      # seeds: --seeds 0,1,2 overrides (then vmapped)
+    seed: int = 0                      # the run's seed when ``seeds`` is empty
+    seeds: tuple = ()                  # several seeds, trained at once (vmapped); --seeds 0,1,2 overrides
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     train_per_family: int = 24         # train-range terrains per family in the training bank
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
@@ -69,6 +70,8 @@ class RLConfig:
         _check(self.agent.iterations % self.chunk_iters == 0, "agent.iterations",
                f"must be a multiple of chunk_iters ({self.chunk_iters})")
         _check(self.keep_checkpoints >= 1, "keep_checkpoints", "must be >= 1")
+        _check(all(isinstance(x, int) for x in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
+               "must be distinct integers")
         _check(self.agent.eps > -1e9, "agent.eps", "must be a number")
 
 
@@ -263,7 +266,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
           evaluate: bool = True, on_chunk=None) -> dict:
     """Train ``cfg`` for every seed at once (vmapped) under ``out``; returns the summary (also eval.json).
     ``on_chunk(row)``, if given, is called with each chunk's metrics row once its checkpoint is saved."""
-    seeds = tuple(seeds) if seeds else (cfg.seed,)
+    seeds = tuple(seeds) if seeds else (tuple(cfg.seeds) or (cfg.seed,))
     prepare_run_dir(out, cfg, seeds, resume, log)
     t0 = time.time()
     _, agent, init, run = build(cfg)
