@@ -31,7 +31,7 @@ def _train_cmd(run: str, *extra) -> list:
 
 def _run(cmd, cwd) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT, check=False)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return res
 
@@ -44,8 +44,9 @@ def _rows(run_dir: Path) -> list:
 
 
 def _params(run_dir: Path):
-    from jaxtrav.agents.runner import load_params
     import jax
+
+    from jaxtrav.agents.runner import load_params
     _, _, params, _ = load_params(run_dir)
     return [np.asarray(x) for x in jax.tree.leaves(params)]
 
@@ -122,7 +123,8 @@ def test_corrupt_run_config_is_reported(two_runs, tmp_path):
     with pytest.raises(RunError, match="config.json"):
         load_params(run)
     before = sorted(p.name for p in (run / "state").iterdir())
-    res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+    res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT,
+                         check=False)
     assert res.returncode == 2 and "config.json" in res.stderr and "corrupt" in res.stderr, res.stderr[-2000:]
     assert sorted(p.name for p in (run / "state").iterdir()) == before       # nothing touched
 
