@@ -1,5 +1,5 @@
 # A grid over hyperparameters x seeds; one results table in checkpoints/sweep_quick/results.md (and .csv).
-# python train.py --config configs/sweep.yaml          (4 settings x 2 seeds, about 25 minutes on 2 cores)
+# python train.py --config configs/sweep.yaml          (4 settings x 2 seeds x 600 iterations; not timed yet)
 job: sweep
 name: sweep_quick
 base: configs/quick.yaml

@@ -252,3 +252,29 @@ def test_divergence_in_one_env_does_not_poison_training():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts2.params))
     assert bool(jnp.all(jnp.isfinite(ts2.env_state.obs)))
     assert float(np.sum(m["updates"])) > 0          # it learned on that batch too
+
+
+def test_sweep_grid_and_results_table(tmp_path):
+    """Every grid point becomes one rl config with its overrides; the table has mean ± std per setting."""
+    from jaxtrav.agents.sweep import SweepConfig, result_row, results_table, trial_configs
+    cfg = SweepConfig(name="s", base="configs/tiny.yaml", set={"agent.iterations": 40}, seeds=(0, 1),
+                      grid={"agent.lr": [1e-3, 3e-4], "agent.updates_per_iter": [1, 2]})
+    cfg.validate()
+    trials = trial_configs(cfg)
+    assert [s for s, _ in trials] == [{"agent.lr": 1e-3, "agent.updates_per_iter": 1},
+                                      {"agent.lr": 1e-3, "agent.updates_per_iter": 2},
+                                      {"agent.lr": 3e-4, "agent.updates_per_iter": 1},
+                                      {"agent.lr": 3e-4, "agent.updates_per_iter": 2}]
+    assert all(t.agent.iterations == 40 for _, t in trials)
+    assert trials[3][1].agent.lr == 3e-4 and trials[3][1].agent.updates_per_iter == 2
+    assert len({t.run for _, t in trials}) == 4 and all(t.run.startswith("s/") for _, t in trials)
+    ev = {"success_rate": 0.75, "success_rate_std": 0.25, "unsafe_moves": 2.0, "unsafe_moves_std": 1.0,
+          "flipovers": 0.0, "flipovers_std": 0.0, "falls": 1.0, "falls_std": 0.0, "probes_per_episode": 1.5,
+          "probes_per_episode_std": 0.5}
+    row = result_row(trials[0][0], {"eval": ev, "seeds": [0, 1], "train_time_s": 12.0})
+    md, text = results_table([row])
+    assert "0.750 ± 0.250" in md and "lr=0.001" in md and "success_rate_mean" in text.splitlines()[0]
+    with pytest.raises(ConfigError, match="agent.lrr"):
+        SweepConfig(name="s", base="configs/tiny.yaml", grid={"agent.lrr": [1]}).validate()
+    with pytest.raises(ConfigError, match="grid.agent.lr"):
+        SweepConfig(name="s", base="configs/tiny.yaml", grid={"agent.lr": []}).validate()

@@ -135,7 +135,7 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     k_on, k_kind, k_cell, k_conf, k_len, k_stop, k_pick = jax.random.split(key, 7)
     b = obs.shape[0]
     can_probe = jnp.any(mask, -1)
-    u = lambda k: jax.random.uniform(k, (b,))  # noqa: E731
+    u = lambda k: jax.random.uniform(k, (b,))
     explore_now = u(k_on) < explore
     start = can_probe & ((explore_now & (u(k_kind) < cfg.explore_probe_share))
                          | ((greedy == STOP) & (u(k_stop) < cfg.explore_stop_probe)))
