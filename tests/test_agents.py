@@ -233,6 +233,9 @@ def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
     logged = []
     prepare_run_dir(run, cfg, (0, 1), resume=True, log=logged.append)
     assert any("jax" in m and "0.0.1" in m for m in logged), logged
+    from jaxtrav.agents.runner import load_params
+    with pytest.warns(RuntimeWarning, match="0.0.1"):          # evaluation loads through load_params
+        load_params(run)
 
 
 def test_divergence_in_one_env_does_not_poison_training():

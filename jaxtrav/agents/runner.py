@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -334,6 +335,9 @@ def load_params(run_dir: Path):
     except (json.JSONDecodeError, KeyError, ConfigError) as e:
         raise RunError(f"{cfg_path}: unreadable run config ({e})") from None
     seeds = rec["seeds"]
+    for w in version_warnings(rec.get("versions", {})):
+        warnings.warn(f"{run_dir}: version differs from the run's (results may not match bit for bit): {w}",
+                      RuntimeWarning, stacklevel=2)
     agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
     n_obs = 2 * cfg.sim.sensing.dem_lines * cfg.sim.sensing.dem_cols + cfg.sim.sensing.arm_cells + len(PROPRIO_NAMES)
     template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
