@@ -138,22 +138,18 @@ class Policy:
         raise ValueError("input has a value too large to process (the finite sum overflows float32)")
 
     # ------------------------------------------------------------------------------------------ compute
-    def forward(self, x, check: bool = True) -> dict:
-        """x [n] or [N, n] -> {"q_configs" [N, 4], "gate" [N], "q_cells" [N, n_arm], "probe_mask" [N, n_arm],
-        "action" [N] int64} (always batched). ``check``: reject NaN outside the DEM heights and infinities."""
-        x = self._as_input(x)
-        nan = np.isnan(x)
-        if check and (nan[:, self.n_dem:].any() or not np.isfinite(np.sum(x, where=~nan))):
-            self._invalid(x, nan)
+    def _net(self, x, nan):
+        """x [..., n] with its NaN mask -> network outputs [..., 30]: normalise in place into one buffer
+        (values, NaN -> 0, then the unknown mask), then the MLP. Serves the batch and the 1-D path."""
         n = self.n_inputs
-        z = np.empty((x.shape[0], n + self.n_dem), np.float32)
-        v = z[:, :n]
+        z = np.empty(x.shape[:-1] + (n + self.n_dem,), np.float32)
+        v = z[..., :n]
         np.maximum(x, self.clip_low, out=v)
         np.minimum(v, self.clip_high, out=v)
         np.subtract(v, self.shift, out=v)
         np.divide(v, self.scale, out=v)
         np.copyto(v, 0.0, where=nan)
-        z[:, n:] = nan[:, :self.n_dem]
+        z[..., n:] = nan[..., :self.n_dem]
         h = z
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
@@ -161,6 +157,16 @@ class Policy:
             h += b
             if i < last:
                 np.maximum(h, 0.0, out=h)
+        return h
+
+    def forward(self, x, check: bool = True) -> dict:
+        """x [n] or [N, n] -> {"q_configs" [N, 4], "gate" [N], "q_cells" [N, n_arm], "probe_mask" [N, n_arm],
+        "action" [N] int64} (always batched). ``check``: reject NaN outside the DEM heights and infinities."""
+        x = self._as_input(x)
+        nan = np.isnan(x)
+        if check and (nan[:, self.n_dem:].any() or not np.isfinite(np.sum(x, where=~nan))):
+            self._invalid(x, nan)
+        h = self._net(x, nan)
         nc = self.n_conf
         q, gate, qc = h[:, :nc], h[:, nc], h[:, nc + 1:]
         mask = nan[:, self.arm] & (x[:, self.failed] < 0.5)
@@ -178,24 +184,9 @@ class Policy:
             raise ValueError(f"decide takes one sample ({self.n_inputs},); use forward for a batch of {x.shape[0]}")
         x = x[0]
         nan = np.isnan(x)
-        nd, n = self.n_dem, self.n_inputs
-        if check and (nan[nd:].any() or not np.isfinite(np.sum(x, where=~nan))):
+        if check and (nan[self.n_dem:].any() or not np.isfinite(np.sum(x, where=~nan))):
             self._invalid(x[None], nan[None])
-        z = np.empty(n + nd, np.float32)
-        v = z[:n]
-        np.maximum(x, self.clip_low, out=v)
-        np.minimum(v, self.clip_high, out=v)
-        np.subtract(v, self.shift, out=v)
-        np.divide(v, self.scale, out=v)
-        np.copyto(v, 0.0, where=nan)
-        z[n:] = nan[:nd]
-        h = z
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w
-            h += b
-            if i < last:
-                np.maximum(h, 0.0, out=h)
+        h = self._net(x, nan)
         nc = self.n_conf
         q, gate, qc = h[:nc], float(h[nc]), h[nc + 1:]
         mask = nan[self.arm] & (x[self.failed] < 0.5)

@@ -23,6 +23,7 @@ from jaxtrav.baseline.decision import decide
 from jaxtrav.baseline.pipeline import TreeBaseline, TreeBaselineConfig, perturb_dem, probe_problem
 from jaxtrav.config import from_dict
 from jaxtrav.env.traverse import STOP
+from jaxtrav.eval.metrics import incorrect_in_a_row  # noqa: F401  (same 0 = incorrect encoding; re-exported)
 
 THESIS = {"optimal_pct": 75.0, "suboptimal_pct": 15.0, "incorrect_pct": 10.0, "model4_incorrect_pct": 7.8,
           "incorrect3_pct": 0.8, "probes_mean_qex": 8.8, "probes_mean_random": 12.8}
@@ -35,19 +36,6 @@ def categorise(q_conf: np.ndarray, q_nan: np.ndarray, labels: np.ndarray, eps: f
     chosen = labels[np.arange(len(labels)), np.argmax(q_conf, 1)]
     cat = np.where(chosen >= 1.0, 2, np.where(chosen >= 0.5, 1, 0))
     return np.where(nothing_ok, np.where(action == STOP, 2, 0), cat)
-
-
-def incorrect_in_a_row(cat: np.ndarray, episode: np.ndarray, step: np.ndarray, k: int = 3) -> np.ndarray:
-    """bool [n]: this decision and the k-1 before it in the same episode are incorrect."""
-    order = np.lexsort((step, episode))
-    c, e, s = cat[order] == 0, episode[order], step[order]
-    run = np.zeros(len(c), np.int32)
-    for i in range(len(c)):
-        prev = i > 0 and e[i - 1] == e[i] and s[i - 1] == s[i] - 1
-        run[i] = (run[i - 1] + 1 if prev else 1) if c[i] else 0
-    out = np.zeros(len(c), bool)
-    out[order] = run >= k
-    return out
 
 
 def quality(model: TreeBaseline, f, labels, episode, step) -> dict:

@@ -32,7 +32,7 @@ import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
 from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
-from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv, where_batch
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.sensing.dem import quat_to_rpy
 
@@ -117,7 +117,6 @@ def sim_differences(a: SimConfig, b: SimConfig) -> list[str]:
 
 # ------------------------------------------------------------------------------------------ rollouts
 
-_CACHE: dict = {}
 _ENVS: dict = {}
 
 
@@ -131,37 +130,22 @@ def suite_env(sim: SimConfig, suite: str, per_family: int, seed: int, files=()) 
     return _ENVS[key]
 
 
-def run_logged(env: TraverseEnv, policy, key, terrain_ids, configs, n_steps: int | None = None, params=None) -> dict:
-    """One episode per slot, as :func:`jaxtrav.eval.rollout.run_episodes` (same key use, so the same episodes),
-    logging every decision: the env's metrics [T, B], ``alive``, ``action``, ``config`` and signed ``pitch``,
-    ``roll`` (rad) after the step, the state before it (``obs``, ``qpos0``, ``qvel0``, ``servo0``,
-    ``config0``, ``time0``, ``speed``: what the plots and the replay need), and ``terrain_id`` [B]."""
-    n_steps = n_steps or env.cfg.env.max_decisions
-    with_params = params is not None
-    k = (id(env), id(policy), n_steps, with_params)
-    if k not in _CACHE:
-        def run(params, key, tids, configs):
-            b = tids.shape[0]
-            k0, key = jax.random.split(key)
-            state = jax.vmap(env.reset)(jax.random.split(k0, b), tids, configs)
+def _record(state, action, nxt) -> dict:
+    """What :func:`run_logged` keeps of every decision besides the env's metrics."""
+    sim, new = state.pipeline_state, nxt.pipeline_state
+    roll, pitch, _ = jax.vmap(quat_to_rpy)(new.qpos[:, 3:7])
+    return dict(action=action, config=new.config, pitch=pitch, roll=roll, obs=state.obs, qpos0=sim.qpos,
+                qvel0=sim.qvel, servo0=sim.servo, config0=sim.config, time0=sim.time, speed=sim.speed)
 
-            def body(carry, _):
-                state, done, key = carry
-                key, ka = jax.random.split(key)
-                action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
-                nxt = jax.vmap(env.step)(state, action)
-                sim, new = state.pipeline_state, nxt.pipeline_state
-                roll, pitch, _ = jax.vmap(quat_to_rpy)(new.qpos[:, 3:7])
-                rec = dict(nxt.metrics, alive=~done, action=action, config=new.config, pitch=pitch, roll=roll,
-                           obs=state.obs, qpos0=sim.qpos, qvel0=sim.qvel, servo0=sim.servo, config0=sim.config,
-                           time0=sim.time, speed=sim.speed)
-                state = where_batch(done, state, nxt)
-                return (state, done | nxt.done.astype(bool), key), rec
-            _, rec = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
-            return rec
-        _CACHE[k] = jax.jit(run)
-    rec = _CACHE[k](params, key, jnp.asarray(terrain_ids, jnp.int32), jnp.asarray(configs, jnp.int32))
-    out = {k: np.asarray(v) for k, v in rec.items()}
+
+def run_logged(env: TraverseEnv, policy, key, terrain_ids, configs, n_steps: int | None = None, params=None) -> dict:
+    """One episode per slot, by :func:`jaxtrav.eval.rollout.run_episodes` (so the same episodes), logging every
+    decision: the env's metrics [T, B], ``alive``, ``action``, ``config`` and signed ``pitch``, ``roll`` (rad)
+    after the step, the state before it (``obs``, ``qpos0``, ``qvel0``, ``servo0``, ``config0``, ``time0``,
+    ``speed``: what the plots and the replay need), and ``terrain_id`` [B]."""
+    from jaxtrav.eval.rollout import run_episodes
+    out, alive = run_episodes(env, policy, key, terrain_ids, configs, n_steps, params=params, record=_record)
+    out["alive"] = alive
     out["terrain_id"] = np.asarray(terrain_ids)
     return out
 

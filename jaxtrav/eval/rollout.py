@@ -25,17 +25,18 @@ def fixed_config_policy(configs: jax.Array) -> Policy:
 
 
 def run_episodes(env: TraverseEnv, policy: Policy | ParamPolicy, key: jax.Array, terrain_ids, configs,
-                 n_steps: int | None = None, params=None):
+                 n_steps: int | None = None, params=None, record: Callable | None = None):
     """Run one episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B]. With ``params``, the
-    policy is a ParamPolicy called with them.
+    policy is a ParamPolicy called with them. ``record(state, action, next_state) -> dict`` (keep the same
+    function object to reuse the compiled rollout) adds per-step arrays to the metrics.
 
-    Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B], done-step index [B]); step t
-    of slot b counts when ``alive[t, b]`` (it happened before or at the slot's terminal step).
+    Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B]); step t of slot b counts when
+    ``alive[t, b]`` (it happened before or at the slot's terminal step).
     """
     n_steps = n_steps or env.cfg.env.max_decisions
     terrain_ids = jnp.asarray(terrain_ids, jnp.int32)
     configs = jnp.asarray(configs, jnp.int32)
-    fn = _compiled(env, policy, n_steps, params is not None)
+    fn = _compiled(env, policy, n_steps, params is not None, record)
     metrics, alive = fn(params, key, terrain_ids, configs)
     metrics = {k: np.asarray(v) for k, v in metrics.items()}
     alive = np.asarray(alive)
@@ -45,8 +46,8 @@ def run_episodes(env: TraverseEnv, policy: Policy | ParamPolicy, key: jax.Array,
 _CACHE: dict = {}
 
 
-def _compiled(env, policy, n_steps, with_params: bool):
-    k = (id(env), id(policy), n_steps, with_params)
+def _compiled(env, policy, n_steps, with_params: bool, record=None):
+    k = (id(env), id(policy), n_steps, with_params, id(record))
     if k not in _CACHE:
         def run(params, key, terrain_ids, configs):
             b = terrain_ids.shape[0]
@@ -59,9 +60,10 @@ def _compiled(env, policy, n_steps, with_params: bool):
                 action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
                 nxt = jax.vmap(env.step)(state, action)
                 alive = ~done
+                out = nxt.metrics if record is None else dict(nxt.metrics, **record(state, action, nxt))
                 # Frozen once done: keep the terminal state.
                 state = where_batch(done, state, nxt)
-                return (state, done | nxt.done.astype(bool), key), (nxt.metrics, alive)
+                return (state, done | nxt.done.astype(bool), key), (out, alive)
             _, (metrics, alive) = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
             return metrics, alive
         _CACHE[k] = jax.jit(run)
