@@ -118,6 +118,9 @@ class PhysicsConfig:
     cone: str = "pyramidal"
     mjx_max_contacts: int = 32     # MJX only: keep the N deepest contacts (-1: all); native ignores it
     native_threads: int = 2        # threads of the native backend's pool (0: os.cpu_count())
+    # Native only: storage of the constraint Jacobian. The same equations; MuJoCo's "auto" picks dense below
+    # 60 dofs, but sparse solved this 34-dof model's contacts 1.3x faster (python -m jaxtrav.bench sim).
+    native_jacobian: str = "sparse"
 
     def validate(self, p: str) -> None:
         _check(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
@@ -129,6 +132,8 @@ class PhysicsConfig:
         _check(self.mjx_max_contacts == -1 or self.mjx_max_contacts >= 4, f"{p}.mjx_max_contacts",
                "must be -1 (all) or >= 4")
         _check(self.native_threads >= 0, f"{p}.native_threads", "must be >= 0")
+        _check(self.native_jacobian in ("auto", "dense", "sparse"), f"{p}.native_jacobian",
+               f"must be 'auto', 'dense' or 'sparse', got {self.native_jacobian!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,7 +10,7 @@ from jaxtrav.config import DemoConfig, SimConfig
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import behaviour
 from jaxtrav.physics.backends import MJXPhysics
-from jaxtrav.physics.validate import compare
+from jaxtrav.physics.validate import compare, record_states
 from jaxtrav.terrain import make_bank
 
 
@@ -45,6 +45,36 @@ def test_short_rollouts_agree_between_backends():
     assert res["diverged_mjx"] == 0 and res["diverged_native"] == 0
     assert res["pos_cm"]["median"] < 0.2 and res["ang_deg"]["median"] < 0.2, res
     assert res["within_1cm_1deg_pct"] >= 85.0, res
+
+
+def test_recorded_states_span_whole_episodes():
+    cfg = SimConfig()
+    env = TraverseEnv(cfg, make_bank(cfg.terrain, "train", 1, 0, families=("flat", "stairs")))
+    sims = record_states(env, n_states=48, batch=8, seed=0, horizon=24)
+    assert sims.qpos.shape[0] == 48
+    # Drawn from all 24 decisions, not only the first ones: late-episode clocks are there too.
+    assert float(sims.time.max()) >= 8.0 and float(sims.time.min()) <= 2.0, sims.time
+    with pytest.raises(ValueError, match="n_states"):
+        record_states(env, n_states=500, batch=8, seed=0, horizon=24)
+
+
+def test_native_sparse_jacobian_is_the_same_physics():
+    """The native backend's Jacobian storage (a speed option) does not change the dynamics beyond rounding,
+    on calm states (a robot settling and driving on flat ground)."""
+    cfg = SimConfig()
+    bank = make_bank(cfg.terrain, "train", 1, 0, families=("flat",))
+    out = {}
+    for jac in ("dense", "sparse"):
+        sim = dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, native_jacobian=jac))
+        env = TraverseEnv(sim, bank)
+        st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 4), jnp.zeros(4, jnp.int32))
+        x0 = np.asarray(st.pipeline_state.qpos[:, 0])
+        step = jax.jit(jax.vmap(env.step))
+        for _ in range(3):
+            st = step(st, jnp.zeros(4, jnp.int32))
+        out[jac] = np.asarray(st.pipeline_state.qpos)
+        assert np.all(out[jac][:, 0] > x0 + 0.2), (jac, x0, out[jac][:, 0])       # the robots drove
+    np.testing.assert_allclose(out["dense"], out["sparse"], atol=1e-4)
 
 
 @pytest.fixture(scope="module")

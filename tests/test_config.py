@@ -22,6 +22,8 @@ def test_impossible_value_is_named():
         load(DemoConfig, None, ["sim.physics.backend=gpu"])
     with pytest.raises(ConfigError, match=r"sim\.physics\.timestep"):
         load(DemoConfig, None, ["sim.physics.timestep=0.03"])
+    with pytest.raises(ConfigError, match=r"sim\.physics\.native_jacobian"):
+        load(DemoConfig, None, ["sim.physics.native_jacobian=csr"])
     with pytest.raises(ConfigError, match=r"sim\.robot\.configs\.Q"):
         load(DemoConfig, None, ["sim.robot.configs={Q: {front_angle: 0}}"])
 

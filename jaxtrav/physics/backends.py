@@ -88,16 +88,22 @@ class MJXPhysics(Physics):
         fr = self.model.actuator_forcerange.at[:4].set(
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
         model = self.model.replace(hfield_data=self.hfield_bank_j[terrain_id], actuator_forcerange=fr)
-        data = self.data0.replace(qpos=qpos, qvel=qvel)
+        # MJX computes in its model's precision (float64 under jax_enable_x64); results keep the env's dtype.
+        out_dtype = qpos.dtype
+        data = self.data0.replace(qpos=qpos.astype(self.data0.qpos.dtype), qvel=qvel.astype(self.data0.qvel.dtype))
 
         def substep(carry, u):
             d, fsum, wmax = carry
             d = mjx.step(model, d.replace(ctrl=u))
             return (d, fsum + d.actuator_force, jnp.maximum(wmax, jnp.linalg.norm(d.qvel[3:6]))), None
 
-        (data, fsum, wmax), _ = jax.lax.scan(substep, (data, jnp.zeros(self.mj_model.nu), jnp.zeros(())), ctrl)
-        return DecisionResult(qpos=data.qpos, qvel=data.qvel, actuator_force=fsum / self.substeps,
-                              max_ang_speed=wmax, diverged=_diverged(data.qpos, data.qvel, self.div_speed))
+        zero = jnp.zeros((), data.qvel.dtype)
+        (data, fsum, wmax), _ = jax.lax.scan(substep, (data, jnp.zeros(self.mj_model.nu, zero.dtype), zero),
+                                             ctrl.astype(zero.dtype))
+        return DecisionResult(qpos=data.qpos.astype(out_dtype), qvel=data.qvel.astype(out_dtype),
+                              actuator_force=(fsum / self.substeps).astype(out_dtype),
+                              max_ang_speed=wmax.astype(out_dtype),
+                              diverged=_diverged(data.qpos, data.qvel, self.div_speed))
 
 
 class NativePhysics(Physics):
@@ -109,6 +115,8 @@ class NativePhysics(Physics):
         super().__init__(cfg, bank)
         from mujoco import rollout
         m = self.mj_model
+        self._jacobian = {"dense": mujoco.mjtJacobian.mjJAC_DENSE, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
+                          "auto": mujoco.mjtJacobian.mjJAC_AUTO}[cfg.physics.native_jacobian]
         self.nthread = cfg.physics.native_threads or os.cpu_count() or 1
         self._rollout = rollout.Rollout(nthread=self.nthread)
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
@@ -132,7 +140,9 @@ class NativePhysics(Physics):
 
     def _slot_models(self, n: int) -> list[mujoco.MjModel]:
         while len(self._models) < n:
-            self._models.append(mujoco.MjModel.from_xml_string(self.xml))
+            model = mujoco.MjModel.from_xml_string(self.xml)
+            model.opt.jacobian = self._jacobian
+            self._models.append(model)
             self._model_terrain.append(-1)
         return self._models[:n]
 
@@ -155,8 +165,12 @@ class NativePhysics(Physics):
             state0 = np.zeros((b, self.nstate))
             state0[:, self._i_qpos:self._i_qpos + qpos.shape[1]] = qpos
             state0[:, self._i_qvel:self._i_qvel + qvel.shape[1]] = qvel
-            states, sens = self._rollout.rollout(models, self._datas, state0, ctrl,
-                                                 initial_warmstart=np.zeros((b, qvel.shape[1])))
+            # Inputs are built here with the right shapes, so rollout's checks and allocations are skipped.
+            states = np.empty((b, self.substeps, self.nstate))
+            sens = np.empty((b, self.substeps, self.mj_model.nsensordata))
+            self._rollout.rollout(models, self._datas, state0, np.ascontiguousarray(ctrl), skip_checks=True,
+                                  nstep=self.substeps, initial_warmstart=np.zeros((b, qvel.shape[1])),
+                                  state=states, sensordata=sens, chunk_size=max(1, b // (4 * self.nthread)))
         last = states[:, -1]
         qp = last[:, self._i_qpos:self._i_qpos + qpos.shape[1]]
         qv = last[:, self._i_qvel:self._i_qvel + qvel.shape[1]]
