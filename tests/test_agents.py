@@ -130,6 +130,32 @@ def test_rule_value_uses_the_target_net_and_zero_for_stop():
     np.testing.assert_allclose(dqn.rule_value(agent, on_stop, tgt, obs), 0.0)
 
 
+def test_max_value_picks_with_online_and_values_with_target():
+    agent = Agent.make(SENS)
+    base = agent.init(jax.random.PRNGKey(0), N_OBS)
+    nothing_probeable = jnp.stack([_obs(known_arm=range(25))] * 2)
+    some_probeable = jnp.stack([_obs(known_arm=range(10))] * 2)
+
+    def with_bias(params, qat_bias, cell_bias):
+        p = jax.tree.map(lambda x: x, params)
+        for net, bias in (("qat", qat_bias), ("probe", cell_bias)):
+            layers = p[net]["params"]["MLP_0"]
+            last = layers[max(k for k in layers if k.startswith("Dense"))]
+            last["kernel"] = jnp.zeros_like(last["kernel"])
+            last["bias"] = jnp.broadcast_to(jnp.asarray(bias, jnp.float32), last["bias"].shape)
+        return p
+    # Probing is the online nets' best (1.0 > 0.3), even with the gate far below eps: valued by the target.
+    on = with_bias(base, [0.1, 0.2, 0.3, 0.0, -5.0], 1.0)
+    tgt = with_bias(base, [9.0, 9.0, 2.0, 9.0, 9.0], 4.0)
+    np.testing.assert_allclose(dqn.max_value(agent, on, tgt, some_probeable), 4.0)
+    np.testing.assert_allclose(dqn.rule_value(agent, on, tgt, some_probeable), 2.0)   # the rule drives L
+    # Nothing probeable: the best drive (L), valued by the target.
+    np.testing.assert_allclose(dqn.max_value(agent, on, tgt, nothing_probeable), 2.0)
+    # Nothing worth anything: STOP, 0.
+    none = with_bias(base, [-0.1, -0.2, -0.3, -0.4, -5.0], -1.0)
+    np.testing.assert_allclose(dqn.max_value(agent, none, tgt, some_probeable), 0.0)
+
+
 def test_gate_target_is_the_advantage_of_probing():
     """With the gate the only trainable error, its TD target is y - D(o)."""
     agent = Agent.make(SENS)
@@ -143,6 +169,48 @@ def test_gate_target_is_the_advantage_of_probing():
     expect = jnp.mean(optax.huber_loss(g, batch["reward"] - no_probe_value(q)))
     np.testing.assert_allclose(aux["loss/gate"], expect, rtol=1e-5)
     assert float(aux["loss/drive"]) == 0.0                             # no drive in the batch
+
+
+def _ring(actions, rewards, done, steps, n_obs=2):
+    """A replay ring of len(actions) rows (obs row i = [i, i], next_obs = i + 0.5); every episode end here is
+    terminal (discount 0), the rest discount 0.9."""
+    n = len(actions)
+    rows = jnp.arange(n, dtype=jnp.float32)[:, None] * jnp.ones((1, n_obs))
+    done = jnp.asarray(done)
+    return dqn.Buffer(obs=rows, action=jnp.asarray(actions, jnp.int32), reward=jnp.asarray(rewards, jnp.float32),
+                      next_obs=rows + 0.5, discount=jnp.where(done, 0.0, 0.9), done=done,
+                      step=jnp.asarray(steps, jnp.int32), ptr=jnp.zeros((), jnp.int32), size=jnp.asarray(n, jnp.int32))
+
+
+def test_probe_targets_run_through_the_chain_of_probes():
+    P, D = FIRST_PROBE, 0                   # a probe, a drive
+    # Two envs, written in blocks of 2: row 2t + e is env e at iteration t.
+    # env 0: probe, probe, probe, drive      env 1: probe, drive, probe (episode ends), probe
+    actions = [P, P, P, D, P, P, D, P]
+    rewards = [-1.0, -2.0, -1.0, 5.0, -1.0, -9, 7.0, -1.0]
+    done = [False, False, False, False, False, True, False, False]
+    steps = [0, 0, 1, 1, 2, 2, 3, 3]
+    buf = _ring(actions, rewards, done, steps)
+    b = dqn.sample_batch(buf, jnp.array([0, 1, 2, 3, 5, 6]), num_envs=2, max_chain=8)
+    g = 0.9
+    # env 0 from its first probe: rows 0, 2, 4 are probes, row 6 a drive: the chain ends at row 4.
+    np.testing.assert_allclose(b["reward"][0], -1 + g * -1 + g * g * -1, rtol=1e-6)
+    np.testing.assert_allclose(b["discount"][0], g ** 3, rtol=1e-6)
+    assert float(b["next_obs"][0, 0]) == 4.5
+    # env 1 from its first probe: row 3 is a drive, so it is a one-step target.
+    assert float(b["reward"][1]) == -2.0 and float(b["next_obs"][1, 0]) == 1.5
+    # env 0's second probe: rows 2, 4.
+    np.testing.assert_allclose(b["reward"][2], -1 + g * -1, rtol=1e-6)
+    # A drive keeps its one-step target.
+    assert float(b["reward"][3]) == 5.0 and float(b["next_obs"][3, 0]) == 3.5
+    # A terminal probe does not bootstrap and does not run into the next episode (row 7).
+    assert float(b["reward"][4]) == -9 and float(b["discount"][4]) == 0.0 and float(b["next_obs"][4, 0]) == 5.5
+    # max_chain=1 is the plain one-step target.
+    one = dqn.sample_batch(buf, jnp.array([0]), num_envs=2, max_chain=1)
+    assert float(one["reward"][0]) == -1.0 and float(one["next_obs"][0, 0]) == 0.5
+    # An overwritten successor (another iteration's entry) ends the chain.
+    stale = _ring(actions, rewards, done, [0, 0, 5, 5, 2, 2, 3, 3])
+    assert float(dqn.sample_batch(stale, jnp.array([0]), num_envs=2, max_chain=8)["reward"][0]) == -1.0
 
 
 def test_agent_config_errors_name_the_key():

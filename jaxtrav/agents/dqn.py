@@ -17,7 +17,9 @@ One iteration, all inside ``lax.scan`` (no Python in the hot loop):
   2. the B transitions go into a ring replay buffer;
   3. ``updates_per_iter`` gradient steps on uniform minibatches of ``batch_size``:
        y = r + discount * V_target(o'),  V(o') = the value of what the rule would do in o'
-           (drive c: q_c; probe k: q_cells[k]; STOP: 0, since standing still changes nothing and earns 0);
+           (drive c: q_c; probe k: q_cells[k]; STOP: 0, since standing still changes nothing and earns 0;
+           ``bootstrap: max`` takes the best of these without eq. 6.4's margin instead, :func:`max_value`);
+           for a probe, r and o' run through the probes that followed it (:func:`sample_batch`);
        drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o)
      (D(o) = max(0, max_c q_c(o)) held fixed), so the gate learns the advantage of probing first;
   4. Polyak update of the target networks.
@@ -62,6 +64,8 @@ class AgentConfig:
     explore_probe_share: float = 0.5   # share of random decisions that start a probe burst (when possible)
     probe_burst: int = 8               # longest exploratory probe burst
     explore_stop_probe: float = 0.2    # prob. of a probe burst where the rule stops before probeable ground
+    chain_targets: bool = True         # a probe's TD target runs through the probes that followed it (below)
+    bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
     qat_hidden: tuple = (256, 256)
     probe_hidden: tuple = (128, 128)
@@ -77,6 +81,7 @@ class AgentConfig:
         _check(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
         _check(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
         _check(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
+        _check(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
             _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         _check(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
@@ -94,6 +99,8 @@ class Buffer:
     reward: jax.Array     # [N]
     next_obs: jax.Array   # [N, n_obs]
     discount: jax.Array   # [N] gamma, or 0 after a terminal transition
+    done: jax.Array       # [N] bool: the episode ended here (terminal, time limit or divergence)
+    step: jax.Array       # [N] int32 iteration that wrote the entry (-1: never), to follow an env in time
     ptr: jax.Array        # [] int32 next write position
     size: jax.Array       # [] int32 filled entries
 
@@ -157,10 +164,28 @@ def rule_value(agent: Agent, online, target, next_obs):
     return jnp.where(a >= FIRST_PROBE, probe_v, jnp.where(a < N_CONFIGS, drive_v, 0.0))
 
 
-def td_loss(agent: Agent, params, target, batch: dict):
+def max_value(agent: Agent, online, target, next_obs):
+    """V(o') [n]: the target networks' value of the best action by the online networks among driving in a
+    configuration, standing still (0) and probing a probeable cell, without eq. 6.4's margin eps
+    (``bootstrap: max``). With the rule's own choice (:func:`rule_value`) a state where the gate has not
+    reached eps is valued as if the robot would never probe there, so the worth of the rest of a probe chain
+    cannot flow back through it; this lets it. Measured (README, Training) it did not stabilise the gate."""
+    q_o, _, qc_o, mask = agent.heads(online, next_obs)
+    q_t, _, qc_t, _ = agent.heads(target, next_obs)
+    best_c = jnp.argmax(q_o, -1)
+    best_k = masked_argmax(qc_o, mask)
+    probe_o = jnp.where(jnp.any(mask, -1), jnp.take_along_axis(qc_o, best_k[:, None], 1)[:, 0], -jnp.inf)
+    drive_o = jnp.max(q_o, -1)
+    drive_t = jnp.take_along_axis(q_t, best_c[:, None], 1)[:, 0]
+    probe_t = jnp.take_along_axis(qc_t, best_k[:, None], 1)[:, 0]
+    return jnp.where((probe_o > drive_o) & (probe_o > 0), probe_t, jnp.where(drive_o > 0, drive_t, 0.0))
+
+
+def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):
     """Huber TD losses of the three heads on a minibatch; returns (loss, aux metrics)."""
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
-    y = r + batch["discount"] * jax.lax.stop_gradient(rule_value(agent, params, target, batch["next_obs"]))
+    value = max_value if bootstrap == "max" else rule_value
+    y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
     q, g, qc, _ = agent.heads(params, obs)
     is_drive = (a < N_CONFIGS).astype(jnp.float32)
     is_probe = (a >= FIRST_PROBE).astype(jnp.float32)
@@ -174,6 +199,30 @@ def td_loss(agent: Agent, params, target, batch: dict):
     loss = l_drive + l_probe + l_gate
     return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate,
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}
+
+
+def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int) -> dict:
+    """Minibatch at buffer rows idx [n]. A drive or STOP keeps its one-step target. A probe's target runs
+    through the probes the same env made right after it (at most ``max_chain`` transitions, not past the
+    episode's end): reward = the discounted sum over that chain, next_obs = where the chain ended, discount =
+    gamma^length (0 if it ended in a terminal state). A single probe rarely makes driving safe; the worth
+    of probing shows only at the end of a chain, and a one-step target would bootstrap on the rule's choice
+    after one probe, so a gate that fell below eps everywhere could never learn what a chain buys.
+
+    The entry for the same env one iteration later is ``num_envs`` rows on (the ring is written in blocks
+    of num_envs); ``step`` tells whether it is that one or has been overwritten."""
+    n = buf.obs.shape[0]
+    reward, scale, last = buf.reward[idx], buf.discount[idx], idx
+    going = (buf.action[idx] >= FIRST_PROBE) & ~buf.done[idx]
+    for _ in range(max_chain - 1):                        # static and short: a loop over index arithmetic
+        nxt = (last + num_envs) % n
+        take = going & (buf.step[nxt] == buf.step[last] + 1) & (buf.action[nxt] >= FIRST_PROBE)
+        reward = jnp.where(take, reward + scale * buf.reward[nxt], reward)
+        scale = jnp.where(take, scale * buf.discount[nxt], scale)
+        last = jnp.where(take, nxt, last)
+        going = take & ~buf.done[nxt]
+    return {"obs": buf.obs[idx], "action": buf.action[idx], "reward": reward, "next_obs": buf.next_obs[last],
+            "discount": scale}
 
 
 def make_train(env, agent: Agent, cfg: AgentConfig):
@@ -191,16 +240,17 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         zeros = lambda *s, dt=jnp.float32: jnp.zeros(s, dt)
         buf = Buffer(obs=zeros(cfg.buffer_size, n_obs), action=zeros(cfg.buffer_size, dt=jnp.int32),
                      reward=zeros(cfg.buffer_size), next_obs=zeros(cfg.buffer_size, n_obs),
-                     discount=zeros(cfg.buffer_size), ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+                     discount=zeros(cfg.buffer_size), done=zeros(cfg.buffer_size, dt=jnp.bool_),
+                     step=jnp.full(cfg.buffer_size, -1, jnp.int32), ptr=jnp.zeros((), jnp.int32),
+                     size=jnp.zeros((), jnp.int32))
         return TrainState(params=params, target=params, opt_state=opt.init(params), env_state=venv.reset(k_env),
                           buffer=buf, ep_return=zeros(b), burst=zeros(b, dt=jnp.int32), iteration=jnp.zeros((), jnp.int32), key=k_next)
 
     def gradient_step(carry, key):
         params, target, opt_state, buf = carry
         idx = jax.random.randint(key, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
-        batch = {"obs": buf.obs[idx], "action": buf.action[idx], "reward": buf.reward[idx],
-                 "next_obs": buf.next_obs[idx], "discount": buf.discount[idx]}
-        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch), has_aux=True)(params)
+        batch = sample_batch(buf, idx, b, cfg.probe_burst if cfg.chain_targets else 1)
+        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
@@ -223,7 +273,8 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         buf = buf.replace(obs=buf.obs.at[pos].set(st.obs), action=buf.action.at[pos].set(action),
                           reward=buf.reward.at[pos].set(nxt.reward),
                           next_obs=buf.next_obs.at[pos].set(nxt.info["terminal_obs"]),
-                          discount=buf.discount.at[pos].set(discount),
+                          discount=buf.discount.at[pos].set(discount), done=buf.done.at[pos].set(done),
+                          step=buf.step.at[pos].set(ts.iteration),
                           ptr=(buf.ptr + b) % cfg.buffer_size, size=jnp.minimum(buf.size + b, cfg.buffer_size))
 
         def learn(args):
