@@ -208,6 +208,18 @@ def test_probe_targets_run_through_the_chain_of_probes():
     # max_chain=1 is the plain one-step target.
     one = dqn.sample_batch(buf, jnp.array([0]), num_envs=2, max_chain=1)
     assert float(one["reward"][0]) == -1.0 and float(one["next_obs"][0, 0]) == 0.5
+    # Through STOPs: a wait between probes is part of the chain, a drive still ends it.
+    S = STOP
+    waits = _ring([P, P, S, D, P, S, D, P], [-1.0, -1.0, 0.0, 5.0, -1.0, 0.0, 7.0, -1.0], [False] * 8,
+                  [0, 0, 1, 1, 2, 2, 3, 3])
+    w = dqn.sample_batch(waits, jnp.array([0, 1]), num_envs=2, max_chain=8, through_stops=True)
+    # env 0: probe (row 0), stop (2), probe (4), drive (6): the chain is rows 0, 2, 4.
+    np.testing.assert_allclose(w["reward"][0], -1 + g * 0.0 + g * g * -1, rtol=1e-6)
+    assert float(w["next_obs"][0, 0]) == 4.5 and abs(float(w["discount"][0]) - g ** 3) < 1e-6
+    # env 1: probe (row 1), drive (3): one step.
+    assert float(w["reward"][1]) == -1.0 and float(w["next_obs"][1, 0]) == 1.5
+    # Without through_stops the STOP at row 2 ends env 0's chain.
+    assert float(dqn.sample_batch(waits, jnp.array([0]), num_envs=2, max_chain=8)["next_obs"][0, 0]) == 0.5
     # An overwritten successor (another iteration's entry) ends the chain.
     stale = _ring(actions, rewards, done, [0, 0, 5, 5, 2, 2, 3, 3])
     assert float(dqn.sample_batch(stale, jnp.array([0]), num_envs=2, max_chain=8)["reward"][0]) == -1.0

@@ -64,7 +64,9 @@ class AgentConfig:
     explore_probe_share: float = 0.5   # share of random decisions that start a probe burst (when possible)
     probe_burst: int = 8               # longest exploratory probe burst
     explore_stop_probe: float = 0.2    # prob. of a probe burst where the rule stops before probeable ground
-    chain_targets: bool = True         # a probe's TD target runs through the probes that followed it (below)
+    chain_targets: str = "probes"      # a probe's TD target runs through what followed it: "none", "probes",
+                                       # or "probes+stops" (also the waits between probes) ...
+    chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
     qat_hidden: tuple = (256, 256)
@@ -81,6 +83,9 @@ class AgentConfig:
         _check(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
         _check(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
         _check(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
+        _check(self.chain_targets in ("none", "probes", "probes+stops"), f"{p}.chain_targets",
+               f"must be 'none', 'probes' or 'probes+stops', got {self.chain_targets!r}")
+        _check(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
         _check(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
             _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
@@ -201,7 +206,7 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}
 
 
-def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int) -> dict:
+def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, through_stops: bool = False) -> dict:
     """Minibatch at buffer rows idx [n]. A drive or STOP keeps its one-step target. A probe's target runs
     through the probes the same env made right after it (at most ``max_chain`` transitions, not past the
     episode's end): reward = the discounted sum over that chain, next_obs = where the chain ended, discount =
@@ -210,13 +215,15 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int) -> 
     after one probe, so a gate that fell below eps everywhere could never learn what a chain buys.
 
     The entry for the same env one iteration later is ``num_envs`` rows on (the ring is written in blocks
-    of num_envs); ``step`` tells whether it is that one or has been overwritten."""
+    of num_envs); ``step`` tells whether it is that one or has been overwritten. ``through_stops``: the chain
+    also runs through STOPs (waiting between probes) and ends at the first drive."""
     n = buf.obs.shape[0]
     reward, scale, last = buf.reward[idx], buf.discount[idx], idx
     going = (buf.action[idx] >= FIRST_PROBE) & ~buf.done[idx]
     for _ in range(max_chain - 1):                        # static and short: a loop over index arithmetic
         nxt = (last + num_envs) % n
-        take = going & (buf.step[nxt] == buf.step[last] + 1) & (buf.action[nxt] >= FIRST_PROBE)
+        follows = (buf.action[nxt] >= FIRST_PROBE) | (through_stops & (buf.action[nxt] == STOP))
+        take = going & (buf.step[nxt] == buf.step[last] + 1) & follows
         reward = jnp.where(take, reward + scale * buf.reward[nxt], reward)
         scale = jnp.where(take, scale * buf.discount[nxt], scale)
         last = jnp.where(take, nxt, last)
@@ -249,7 +256,8 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
     def gradient_step(carry, key):
         params, target, opt_state, buf = carry
         idx = jax.random.randint(key, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
-        batch = sample_batch(buf, idx, b, cfg.probe_burst if cfg.chain_targets else 1)
+        batch = sample_batch(buf, idx, b, 1 if cfg.chain_targets == "none" else cfg.chain_max,
+                             through_stops=cfg.chain_targets == "probes+stops")
         (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
