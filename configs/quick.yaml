@@ -1,9 +1,10 @@
 # Default config of `python train.py`: Q_AT + NaN gate + probe network, trained jointly by double DQN on
 # the native MuJoCo backend, then the greedy policy evaluated on the held-out test ranges.
-# Budget: at most 15 minutes on 2 cores (README, "Training").
+# Two seeds trained at once (vmapped): single runs of this learner vary by several points (README, Training),
+# so the run reports the mean and spread. Budget: at most 15 minutes on 2 cores.
 job: rl
 run: rl_quick
-seed: 0
+seeds: [0, 1]
 train_per_family: 24          # train-range terrains per family (x 11 families)
 chunk_iters: 50               # progress / metrics / checkpoint every 50 iterations
 agent:
