@@ -211,8 +211,9 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
     through the probes the same env made right after it (at most ``max_chain`` transitions, not past the
     episode's end): reward = the discounted sum over that chain, next_obs = where the chain ended, discount =
     gamma^length (0 if it ended in a terminal state). A single probe rarely makes driving safe; the worth
-    of probing shows only at the end of a chain, and a one-step target would bootstrap on the rule's choice
-    after one probe, so a gate that fell below eps everywhere could never learn what a chain buys.
+    of probing shows only at the end of a chain, and a one-step target bootstraps on the rule's choice after
+    one probe, which undervalues a chain wherever the gate is still below eps (it helps on average; it does
+    not make the gate stable: README, Training).
 
     The entry for the same env one iteration later is ``num_envs`` rows on (the ring is written in blocks
     of num_envs); ``step`` tells whether it is that one or has been overwritten. ``through_stops``: the chain
