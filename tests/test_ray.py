@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from jaxtrav.agents.runner import read_jsonl
+
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 600              # per subprocess; a hang fails the test
 HAVE_RAY = importlib.util.find_spec("ray") is not None
@@ -95,10 +97,7 @@ def _table(sweep_dir: Path) -> list:
 
 
 def _metrics(run_dir: Path) -> list:
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    for r in rows:
-        r.pop("time_s")
-    return rows
+    return read_jsonl(run_dir / "metrics.jsonl", drop=("time_s",))
 
 
 def _eval(run_dir: Path) -> dict:

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxtrav.agents.runner import read_jsonl
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
 TIMEOUT = 400
@@ -37,10 +39,7 @@ def _run(cmd, cwd) -> subprocess.CompletedProcess:
 
 
 def _rows(run_dir: Path) -> list:
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    for r in rows:
-        r.pop("time_s")
-    return rows
+    return read_jsonl(run_dir / "metrics.jsonl", drop=("time_s",))
 
 
 def _params(run_dir: Path):

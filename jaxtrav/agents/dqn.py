@@ -159,14 +159,19 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32)
 
 
+def target_value(agent: Agent, target, next_obs, action):
+    """The target networks' value [n] of env actions ``action`` [n] in o' (drive c: q_c; probe k:
+    q_cells[k]; STOP: 0, since standing still changes nothing and earns 0)."""
+    q_t, _, qc_t, _ = agent.heads(target, next_obs)
+    drive_v = jnp.take_along_axis(q_t, jnp.clip(action, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
+    probe_v = jnp.take_along_axis(qc_t, jnp.clip(action - FIRST_PROBE, 0, qc_t.shape[-1] - 1)[:, None], 1)[:, 0]
+    return jnp.where(action >= FIRST_PROBE, probe_v, jnp.where(action < N_CONFIGS, drive_v, 0.0))
+
+
 def rule_value(agent: Agent, online, target, next_obs):
     """V(o') [n]: the target networks' value of the action the online networks' rule takes in o'."""
     q_o, g_o, qc_o, mask = agent.heads(online, next_obs)
-    a = agent.decide(q_o, g_o, qc_o, mask)
-    q_t, _, qc_t, _ = agent.heads(target, next_obs)
-    drive_v = jnp.take_along_axis(q_t, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
-    probe_v = jnp.take_along_axis(qc_t, jnp.clip(a - FIRST_PROBE, 0, qc_t.shape[-1] - 1)[:, None], 1)[:, 0]
-    return jnp.where(a >= FIRST_PROBE, probe_v, jnp.where(a < N_CONFIGS, drive_v, 0.0))
+    return target_value(agent, target, next_obs, agent.decide(q_o, g_o, qc_o, mask))
 
 
 def max_value(agent: Agent, online, target, next_obs):
@@ -176,14 +181,12 @@ def max_value(agent: Agent, online, target, next_obs):
     reached eps is valued as if the robot would never probe there, so the worth of the rest of a probe chain
     cannot flow back through it; this lets it. Measured (README, Training) it did not stabilise the gate."""
     q_o, _, qc_o, mask = agent.heads(online, next_obs)
-    q_t, _, qc_t, _ = agent.heads(target, next_obs)
-    best_c = jnp.argmax(q_o, -1)
     best_k = masked_argmax(qc_o, mask)
     probe_o = jnp.where(jnp.any(mask, -1), jnp.take_along_axis(qc_o, best_k[:, None], 1)[:, 0], -jnp.inf)
     drive_o = jnp.max(q_o, -1)
-    drive_t = jnp.take_along_axis(q_t, best_c[:, None], 1)[:, 0]
-    probe_t = jnp.take_along_axis(qc_t, best_k[:, None], 1)[:, 0]
-    return jnp.where((probe_o > drive_o) & (probe_o > 0), probe_t, jnp.where(drive_o > 0, drive_t, 0.0))
+    action = jnp.where((probe_o > drive_o) & (probe_o > 0), FIRST_PROBE + best_k,
+                       jnp.where(drive_o > 0, jnp.argmax(q_o, -1), STOP))
+    return target_value(agent, target, next_obs, action)
 
 
 def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):

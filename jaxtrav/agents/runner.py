@@ -214,6 +214,13 @@ def write_jsonl(path: Path, rows: list) -> None:
     tmp.replace(path)
 
 
+def read_jsonl(path: Path, drop: tuple = ()) -> list:
+    """The rows of a JSONL file (blank lines skipped), without the keys in ``drop`` (e.g. wall-clock times,
+    which no two runs share)."""
+    rows = [json.loads(x) for x in Path(path).read_text().splitlines() if x.strip()]
+    return [{k: v for k, v in r.items() if k not in drop} for r in rows]
+
+
 def plot_learning_curve(rows: list, path: Path, title: str) -> None:
     import matplotlib
     matplotlib.use("Agg")

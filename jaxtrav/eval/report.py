@@ -594,8 +594,8 @@ def write_report(results: dict, art: dict, rc: ReportConfig, out: Path, log=prin
         p = Path(rc.checkpoint) / "metrics.jsonl"
         if not p.exists():
             raise FileNotFoundError(f"{p} not found")
-        from jaxtrav.agents.runner import plot_learning_curve
-        rows = [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+        from jaxtrav.agents.runner import plot_learning_curve, read_jsonl
+        rows = read_jsonl(p)
         if not rows:
             raise ValueError(f"{p} is empty")
         plot_learning_curve(rows, out / "learning_curves.png", f"{Path(rc.checkpoint).name}")
