@@ -138,25 +138,41 @@ class PhysicsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TerrainConfig:
-    """Height-field grid shared by all terrains (row index along +x)."""
+    """Height-field grid shared by all terrains (row index along +x), the layout distribution and the
+    geometric safety rule (:mod:`jaxtrav.terrain.safety`)."""
     cell_size: float = 0.05        # m; MJX blew up with cells finer than the rollers
     length: float = 6.0            # m along +x
     width: float = 2.0             # m along y, centred on y = 0
     start_x: float = 1.0           # robot start (m)
     goal_x: float = 4.6            # success when the body centre passes it (m)
-    obstacle_x: float = 2.4        # where the obstacle of a family begins (m)
+    obstacle_x: float = 2.4        # where the obstacle of a family begins, at the centre of its range (m)
+    obstacle_jitter: float = 0.4   # the obstacle begins at obstacle_x +- this, drawn per terrain (m)
+    start_yaw: float = 0.2         # start heading drawn per terrain in +- this (rad); the operator holds +x
+    hazard_drop: float = 0.45      # ground this far below its lip is a hazard (m; the env's fall_depth)
+    path_half_width: float = 0.35  # half-width of the robot's path for passability (m)
     families: tuple = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit",
                        "foil_flat", "foil_step_down", "foil_pit")
+    # Test-only compositions, added to the test split only (never trained on); see jaxtrav/terrain.
+    test_families: tuple = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
 
     def validate(self, p: str) -> None:
-        from jaxtrav.terrain import FAMILIES
+        from jaxtrav.terrain import FAMILIES, TEST_ONLY
         _check(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
         _check(self.length >= 3.0 and self.width >= 1.0, f"{p}.length", "terrain must be at least 3 x 1 m")
         _check(0 < self.start_x < self.obstacle_x < self.goal_x < self.length - 0.5, f"{p}.goal_x",
                "need 0 < start_x < obstacle_x < goal_x < length - 0.5")
+        _check(0 <= self.obstacle_jitter and self.start_x + 0.5 < self.obstacle_x - self.obstacle_jitter
+               and self.obstacle_x + self.obstacle_jitter < self.goal_x, f"{p}.obstacle_jitter",
+               "need start_x + 0.5 < obstacle_x - obstacle_jitter and obstacle_x + obstacle_jitter < goal_x")
+        _check(0 <= self.start_yaw <= 0.5, f"{p}.start_yaw", "must be in [0, 0.5] rad")
+        _check(self.hazard_drop > 0, f"{p}.hazard_drop", "must be > 0")
+        _check(self.path_half_width > 0, f"{p}.path_half_width", "must be > 0")
         _check(len(self.families) > 0, f"{p}.families", "must not be empty")
         for f in self.families:
-            _check(f in FAMILIES, f"{p}.families", f"unknown family {f!r}; known: {sorted(FAMILIES)}")
+            _check(f in FAMILIES and f not in TEST_ONLY, f"{p}.families",
+                   f"unknown or test-only family {f!r}; trainable: {sorted(set(FAMILIES) - set(TEST_ONLY))}")
+        for f in self.test_families:
+            _check(f in TEST_ONLY, f"{p}.test_families", f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY)}")
 
     @property
     def shape(self) -> tuple:
@@ -261,7 +277,8 @@ class SimConfig:
         self.terrain.validate(f"{p}.terrain")
         self.sensing.validate(f"{p}.sensing")
         self.env.validate(f"{p}.env")
-        banked = self.env.reward.progress * (self.terrain.obstacle_x + 0.5 - self.terrain.start_x)
+        t = self.terrain
+        banked = self.env.reward.progress * (t.obstacle_x + t.obstacle_jitter + 0.5 - t.start_x)
         _check(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
                f"must exceed the progress reward banked before an obstacle ({banked:.1f}), or a pit pays")
         n_sub = self.env.decision_dt / self.physics.timestep
@@ -279,14 +296,14 @@ class DemoConfig:
     job: str = "demo"
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     episodes_per_cell: int = 4     # episodes per (configuration, family) cell
-    split: str = "train"           # terrain parameter range: "train" or "test"
+    split: str = "train"           # terrain split: "train", "val" or "test"
     seed: int = 0
 
     def validate(self, p: str = "") -> None:
         self.sim.validate("sim")
         _check(self.job == "demo", "job", "must be 'demo' for this config")
         _check(self.episodes_per_cell >= 1, "episodes_per_cell", "must be >= 1")
-        _check(self.split in ("train", "test"), "split", "must be 'train' or 'test'")
+        _check(self.split in ("train", "val", "test"), "split", "must be 'train', 'val' or 'test'")
 
 
 # ----------------------------------------------------------------------------------------------- loading

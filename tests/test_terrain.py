@@ -2,15 +2,17 @@ import numpy as np
 import pytest
 
 from jaxtrav.config import TerrainConfig
-from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, TerrainFileError, generate, load_npz,
-                             make_bank, save_npz)
+from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_ONLY, TerrainFileError,
+                             derive_hazard, derive_passable, generate, load_npz, make_bank, save_npz,
+                             split_families)
 
 CFG = TerrainConfig()
 
 
 def test_generation_is_deterministic_in_the_seed():
     for fam in FAMILIES:
-        a, b = generate(CFG, fam, "train", 3), generate(CFG, fam, "train", 3)
+        split = "test" if fam in TEST_ONLY else "train"
+        a, b = generate(CFG, fam, split, 3), generate(CFG, fam, split, 3)
         np.testing.assert_array_equal(a.heights, b.heights)
         np.testing.assert_array_equal(a.reflective, b.reflective)
         assert a.params == b.params
@@ -18,32 +20,102 @@ def test_generation_is_deterministic_in_the_seed():
 
 
 def test_train_and_test_ranges_are_disjoint():
+    """Every family, every parameter: [lo, hi) intervals of train and test share no value."""
+    assert set(RANGES) | set(TEST_ONLY) == set(FAMILIES) and not set(RANGES) & set(TEST_ONLY)
     for fam, splits in RANGES.items():
+        assert set(splits) == {"train", "test"} and set(splits["train"]) == set(splits["test"]), fam
         for key, (lo, hi) in splits["test"].items():
             tlo, thi = splits["train"][key]
-            overlap = min(hi, thi) - max(lo, tlo)
-            # a test range may surround the train range (pallet offsets) but never sit inside it
-            assert overlap <= 0 or (lo < tlo and hi > thi), (fam, key)
-        for seed in range(5):
-            p = generate(CFG, fam, "test", seed).params
-            for key, (lo, hi) in splits["test"].items():
-                assert lo <= p[key] <= hi
+            assert lo < hi and tlo < thi, (fam, key)
+            assert max(lo, tlo) >= min(hi, thi), (fam, key, (tlo, thi), (lo, hi))
+        for split, ranges in (("train", splits["train"]), ("val", splits["train"]), ("test", splits["test"])):
+            for seed in range(20):
+                p = generate(CFG, fam, split, seed).params
+                for key, (lo, hi) in ranges.items():
+                    assert lo <= p[key] < hi, (fam, split, key, p[key])
+
+
+def test_splits_draw_their_own_terrains():
+    """val uses the train ranges on other terrains than any training bank; test-only families exist in the
+    test split only."""
+    for fam in CFG.families:
+        a, b = generate(CFG, fam, "train", 5), generate(CFG, fam, "val", 5)
+        assert a.params != b.params
+    train_params = {tuple(sorted(generate(CFG, "ramp", "train", s).params.items())) for s in range(200)}
+    assert not any(tuple(sorted(generate(CFG, "ramp", "val", s).params.items())) in train_params for s in range(200))
+    for fam in TEST_ONLY:
+        generate(CFG, fam, "test", 0)
+        for split in ("train", "val"):
+            with pytest.raises(ValueError, match="test-only"):
+                generate(CFG, fam, split, 0)
+    assert split_families(CFG, "train") == split_families(CFG, "val") == CFG.families
+    assert set(split_families(CFG, "test")) == set(CFG.families) | set(TEST_ONLY)
+    train_bank = make_bank(CFG, "train", 1, 0)
+    assert not set(train_bank.families) & set(TEST_ONLY)
+    with pytest.raises(ValueError, match="split"):
+        generate(CFG, "flat", "holdout", 0)
+
+
+def test_layouts_vary_within_bounds():
+    for split in SPLITS:
+        xs, yaws = [], []
+        for fam in split_families(CFG, split):
+            for seed in range(10):
+                t = generate(CFG, fam, split, seed)
+                xs.append(t.params["obstacle_x"])
+                yaws.append(float(t.start[2]))
+                assert abs(t.start[2]) <= CFG.start_yaw + 1e-6
+                assert t.start[0] + 0.5 < t.params["obstacle_x"] < t.goal_x
+        xs = np.array(xs)
+        assert xs.min() < CFG.obstacle_x - 0.2 and xs.max() > CFG.obstacle_x + 0.2, split
+        assert np.std(yaws) > 0.05, split
+
+
+def test_derived_safety_rule_matches_every_family():
+    """The one geometric rule (jaxtrav.terrain.safety) gives every procedural family's hazard cells and
+    passability, in every split."""
+    for split in SPLITS:
+        for fam in split_families(CFG, split):
+            for seed in range(8):
+                t = generate(CFG, fam, split, seed)
+                hz = derive_hazard(t.heights, CFG.cell_size, CFG.hazard_drop)
+                np.testing.assert_array_equal(hz, t.hazard, err_msg=f"{split} {fam} {seed}")
+                assert derive_passable(hz, CFG.cell_size, CFG.width, t.start, t.goal_x,
+                                       CFG.path_half_width) == t.passable, (split, fam, seed)
+                assert t.passable == (fam not in IMPASSABLE)
+
+
+def test_narrow_hazards_can_hide_from_one_column():
+    """hole / foil_hole: narrower than the DEM's 0.5 m, off the centre line, yet in the robot's path."""
+    for fam in ("hole", "foil_hole"):
+        for seed in range(10):
+            t = generate(CFG, fam, "test", seed)
+            cols = np.flatnonzero(t.hazard.any(0))
+            width = (cols.max() - cols.min() + 1) * CFG.cell_size
+            assert 0.15 <= width <= 0.4 and not t.passable
+    t = generate(CFG, "foil_hole", "test", 0)
+    assert (t.reflective[t.hazard]).all()                 # the laser sees none of the hole
 
 
 def test_family_shapes():
     x = np.arange(CFG.shape[0]) * CFG.cell_size
     step = generate(CFG, "step_up", "train", 0)
-    assert np.allclose(step.heights[x < CFG.obstacle_x], 0) and np.all(step.heights[x > CFG.obstacle_x + 0.1] > 0.07)
+    x0 = step.params["obstacle_x"]
+    assert np.allclose(step.heights[x < x0 - 0.05], 0) and np.all(step.heights[x > x0 + 0.1] > 0.07)
     pallet = generate(CFG, "pallet", "train", 0)
     assert np.isclose(pallet.heights.max(), PALLET[2])
     assert np.isclose((pallet.heights > 0).sum() * CFG.cell_size ** 2, PALLET[0] * PALLET[1], rtol=0.15)
     for fam in IMPASSABLE:
-        t = generate(CFG, fam, "train", 0)
+        t = generate(CFG, fam, "test", 0)
         assert not t.passable and t.hazard.any() and t.heights.min() <= -0.6
     foil = generate(CFG, "foil_pit", "train", 0)
     assert (foil.reflective & foil.hazard).any()          # the dangerous twin hides a pit
     harmless = generate(CFG, "foil_flat", "train", 0)
     assert harmless.reflective.any() and not harmless.hazard.any() and np.allclose(harmless.heights, 0)
+    two = generate(CFG, "two_obstacles", "test", 1)
+    rises = np.abs(np.diff(two.heights[:, CFG.shape[1] // 2])) > 0.05
+    assert rises.sum() >= 2 and two.passable          # two separate edges before the goal
+    assert x[np.flatnonzero(rises)].max() < two.goal_x
 
 
 def test_bank_stacks_families():
@@ -51,15 +123,55 @@ def test_bank_stacks_families():
     assert len(bank) == 2 * len(CFG.families)
     assert bank.heights.shape == (len(bank),) + CFG.shape
     assert set(bank.family_id) == set(range(len(CFG.families)))
+    test = make_bank(CFG, "test", 1, 0)
+    assert test.families == CFG.families + CFG.test_families
 
 
 def test_npz_round_trip(tmp_path):
-    t = generate(CFG, "foil_step_down", "train", 1)
-    path = tmp_path / "t.npz"
-    save_npz(path, t, CFG.cell_size, CFG.width)
-    back = load_npz(path, CFG)
-    np.testing.assert_allclose(back.heights, t.heights)
-    np.testing.assert_array_equal(back.reflective, t.reflective)
+    for fam in ("foil_step_down", "foil_pit"):
+        t = generate(CFG, fam, "train", 1)
+        path = tmp_path / "t.npz"
+        save_npz(path, t, CFG.cell_size, CFG.width)
+        back = load_npz(path, CFG)
+        np.testing.assert_allclose(back.heights, t.heights)
+        np.testing.assert_array_equal(back.reflective, t.reflective)
+        np.testing.assert_array_equal(back.hazard, t.hazard)
+        assert back.passable == t.passable
+
+
+def _hidden_hole_file(path, **extra):
+    """A 4 x 2 m scan with a 0.3 x 0.4 m hole, 0.8 m deep, under a reflective patch, off the centre line."""
+    h = np.zeros((81, 41), np.float32)              # 0.05 m cells: x 0..4 m, y -1..1 m
+    hole = (slice(50, 58), slice(22, 28))           # x 2.5-2.9 m, y 0.1-0.4 m
+    h[hole] = -0.8
+    refl = np.zeros(h.shape, bool)
+    refl[45:62] = True
+    np.savez(path, heights=h, cell_size=0.05, reflective=refl, start=np.array([1.0, 0.0, 0.0]), goal_x=3.6,
+             **extra)
+    return hole
+
+
+def test_npz_hidden_hole_without_labels_is_a_hazard(tmp_path):
+    """No hazard array: the derived rule marks the hidden hole, and the path across it is impassable."""
+    _hidden_hole_file(tmp_path / "hole.npz")
+    t = load_npz(tmp_path / "hole.npz", CFG)
+    x = np.arange(CFG.shape[0]) * CFG.cell_size
+    y = -CFG.width / 2 + np.arange(CFG.shape[1]) * CFG.cell_size
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    inside = (X > 2.5) & (X < 2.85) & (Y > 0.1) & (Y < 0.35)
+    assert t.hazard[inside].all() and not t.hazard[(X < 2.4) | (X > 3.0)].any()
+    assert (t.reflective & t.hazard).any()
+    assert not t.passable and t.params["hazard"] == "derived" and t.params["passable"] == "derived"
+    # Beside the path (start y = -0.6 m: the corridor reaches y = -0.25 m) it is passable.
+    np.savez(tmp_path / "beside.npz", **{k: v for k, v in np.load(tmp_path / "hole.npz").items() if k != "start"},
+             start=np.array([1.0, -0.6, 0.0]))
+    assert load_npz(tmp_path / "beside.npz", CFG).passable
+
+
+def test_npz_labels_from_the_file_win(tmp_path):
+    _hidden_hole_file(tmp_path / "h.npz", hazard=np.zeros((81, 41), bool), passable=np.bool_(True))
+    t = load_npz(tmp_path / "h.npz", CFG)
+    assert not t.hazard.any() and t.passable and t.params["hazard"] == "file"
 
 
 def test_npz_coarser_file_is_resampled(tmp_path):
@@ -81,6 +193,10 @@ def test_npz_coarser_file_is_resampled(tmp_path):
     ({"heights": np.zeros((500, 10), np.float32), "cell_size": 0.05}, "larger than the simulator grid"),
     ({"heights": np.zeros((10, 10), np.float32), "cell_size": 0.05, "colour": np.zeros(3)}, "unknown arrays"),
     ({"heights": np.zeros((100, 10), np.float32), "cell_size": 0.05, "goal_x": 99.0}, "goal_x"),
+    ({"heights": np.zeros((10, 10), np.float32), "cell_size": 0.05, "hazard": np.zeros((10, 10), np.int8)},
+     "'hazard' must be bool"),
+    ({"heights": np.zeros((10, 10), np.float32), "cell_size": 0.05, "passable": np.zeros(3, bool)},
+     "'passable' must be one bool"),
 ])
 def test_malformed_npz_fails_with_named_problem(tmp_path, arrays, message):
     path = tmp_path / "bad.npz"

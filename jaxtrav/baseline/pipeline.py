@@ -352,14 +352,20 @@ def build_dataset(env: TraverseEnv, cfg: TreeBaselineConfig, split_seed: int, lo
     return data
 
 
+def recording_bank(cfg: TreeBaselineConfig, dataset: str):
+    """The terrains a dataset is recorded on: ``train`` from the train split, ``test`` (the offline test set)
+    from the val split (unseen terrains of the train ranges; the test split stays for closed-loop reports)."""
+    split = {"train": "train", "test": "val"}[dataset]
+    return make_bank(cfg.sim.terrain, split, cfg.per_family, cfg.seed)
+
+
 def train(cfg: TreeBaselineConfig, out_dir: Path, log=print) -> dict:
     """Run the whole pipeline; save trees, Q_EX, datasets and the resolved config under ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     sim = cfg.sim
-    bank = make_bank(sim.terrain, "train", cfg.per_family, cfg.seed)
-    env = TraverseEnv(sim, bank)
+    env = TraverseEnv(sim, recording_bank(cfg, "train"))
     train_data = build_dataset(env, cfg, cfg.seed, log)
-    test_bank = make_bank(sim.terrain, "train", cfg.per_family, cfg.seed + 7919)
+    test_bank = recording_bank(cfg, "test")
     test_env = TraverseEnv(sim, test_bank)
     test_data = build_dataset(test_env, cfg, cfg.test_seed, log)
     results = {}

@@ -2,20 +2,25 @@
 
 Grid: ``heights[i, j]`` is the ground height (m) at ``x = i * cell_size``, ``y = -width/2 + j * cell_size``
 (row index along +x, as in user ``.npz`` files). The robot starts near ``start_x`` heading +x and should reach
-``goal_x``. Each family draws its parameters from a *train* range or a disjoint held-out *test* range.
+``goal_x``. Each family draws its parameters from a *train* range or a disjoint held-out *test* range, and
+its layout (where the obstacle begins, the start heading) from one distribution for every split; the test
+split adds test-only families (compositions never trained on). See SPLITS and TEST_ONLY below.
 
-``hazard`` marks the cells a robot must never drive onto (a pit or ditch too deep to cross): the ground
-truth for counting unsafe moves. ``passable`` is False when the right behaviour is to stop (pit families).
+``hazard`` marks the cells a robot must never drive onto (a pit, hole or ditch too deep to cross): the ground
+truth for counting unsafe moves. ``passable`` is False when the right behaviour is to stop. Both satisfy the
+geometric rule of :mod:`jaxtrav.terrain.safety`, which labels user terrains that lack them.
 """
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from jaxtrav.config import TerrainConfig
+from jaxtrav.terrain.safety import derive_hazard, derive_passable
 
 # EU pallet (EUR 1): 1.2 m along the heading, 0.8 m across, 0.144 m tall.
 PALLET = (1.2, 0.8, 0.144)
@@ -69,15 +74,23 @@ class TerrainBank:
             families=names, cell_size=float(cell_size))
 
 
-# --------------------------------------------------------------------------------------- parameter ranges
-# family -> split -> {param: (low, high)}. Train and test ranges are disjoint where a parameter matters.
+# --------------------------------------------------------------------------------------- splits and ranges
+# train: the train ranges (the training banks); val: the train ranges again, on terrain seeds of a stream of
+# its own (never a training bank), for every selection; test: the held-out ranges of every family plus the
+# test-only families below. Each split draws from its own random stream, so no two splits share a terrain.
+SPLITS = ("train", "val", "test")
+_STREAM = {"train": 0, "test": 1, "val": 2}
+
+# family -> "train" / "test" -> {param: (low, high)}. A value is drawn uniformly from [low, high); for every
+# family and parameter the train and test intervals are disjoint (tests/test_terrain.py asserts it).
+# ``val`` draws from "train". Pallet offsets are magnitudes; the side is drawn separately (SIDED).
 RANGES: dict[str, dict[str, dict[str, tuple]]] = {
     "flat": {"train": {"roughness": (0.0, 0.01)}, "test": {"roughness": (0.01, 0.02)}},
     "ramp": {"train": {"slope_deg": (6.0, 16.0)}, "test": {"slope_deg": (16.0, 22.0)}},
     "step_up": {"train": {"height": (0.08, 0.17)}, "test": {"height": (0.17, 0.23)}},
     "step_down": {"train": {"height": (0.10, 0.25)}, "test": {"height": (0.25, 0.33)}},
-    "pallet": {"train": {"offset_y": (-0.05, 0.05)}, "test": {"offset_y": (-0.12, 0.12)}},
-    # Sphere-roller tracks climb stairs up to about 22 degrees (rise 0.12 m on a 0.30 m run); see README.
+    "pallet": {"train": {"offset": (0.0, 0.05)}, "test": {"offset": (0.05, 0.12)}},
+    # Sphere-roller tracks climb stairs up to about 22 degrees (rise 0.12 m on a 0.30 m run); see docs.
     "stairs": {"train": {"rise": (0.08, 0.115), "run": (0.31, 0.36)},
                "test": {"rise": (0.115, 0.125), "run": (0.29, 0.31)}},
     "rubble": {"train": {"amplitude": (0.02, 0.06)}, "test": {"amplitude": (0.06, 0.09)}},
@@ -89,7 +102,29 @@ RANGES: dict[str, dict[str, dict[str, tuple]]] = {
     "foil_pit": {"train": {"patch": (0.4, 0.8), "depth": (0.6, 1.0), "length": (0.6, 1.0)},
                  "test": {"patch": (0.8, 1.1), "depth": (1.0, 1.3), "length": (1.0, 1.3)}},
 }
-IMPASSABLE = ("pit", "foil_pit")
+SIDED = {"pallet": "offset"}   # family -> parameter whose sign (the side) is drawn apart from its magnitude
+
+# Test-only families: compositions never met in training. Their parts (an obstacle, a patch, a hole's depth)
+# come from the train ranges, so that the composition itself is what is new:
+#   two_obstacles   a first obstacle (step up / down, ramp, pallet), then a step up or down after a gap
+#   foil_ramp       reflective ground over the foot of a ramp (hidden ground on sloped terrain)
+#   foil_step_up    reflective ground over a step up (hidden ground on stepped terrain)
+#   hole            a deep hole narrower than the map, off the centre line, in the robot's path
+#   foil_hole       the same hole under a full-width reflective patch: a probe on one column can miss it
+TEST_ONLY: dict[str, dict[str, tuple]] = {
+    "two_obstacles": {"gap": (0.5, 0.8)},
+    "foil_ramp": {"patch": (0.4, 0.8), "slope_deg": (6.0, 16.0)},
+    "foil_step_up": {"patch": (0.4, 0.8), "height": (0.08, 0.17)},
+    "hole": {"width": (0.2, 0.35), "length": (0.3, 0.6), "depth": (0.6, 1.0), "offset": (0.05, 0.2)},
+    "foil_hole": {"width": (0.2, 0.35), "length": (0.3, 0.6), "depth": (0.6, 1.0), "offset": (0.05, 0.2),
+                  "patch": (0.4, 0.8)},
+}
+IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole")
+TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
+TWO_SECOND = ("step_up", "step_down")                    # ... and the second (never two drops: see below)
+EXTENT = {"step_up": 0.0, "step_down": 0.0, "ramp": 1.0, "pallet": PALLET[0]}   # m along x of each first
+# two_obstacles starts earlier than the other families so that both obstacles lie before the goal.
+LAYOUT_X = {"two_obstacles": (1.9, 2.3)}
 
 
 def _grid(cfg: TerrainConfig):
@@ -99,112 +134,198 @@ def _grid(cfg: TerrainConfig):
     return np.meshgrid(x, y, indexing="ij")
 
 
+def _none(X):
+    return np.zeros_like(X, bool)
+
+
+# Each family: (cfg, params, rng, X, Y) -> (heights, reflective, hazard), all [nx, ny]; the obstacle begins
+# at params["obstacle_x"] (m).
 def _flat(cfg, p, rng, X, Y):
     h = rng.normal(0.0, p["roughness"], X.shape) if p["roughness"] > 0 else np.zeros_like(X)
-    return h, np.zeros_like(X, bool), np.zeros_like(X, bool)
+    return h, _none(X), _none(X)
 
 
 def _ramp(cfg, p, rng, X, Y):
-    x0, run = cfg.obstacle_x, 1.0
-    h = np.clip(X - x0, 0.0, run) * np.tan(np.deg2rad(p["slope_deg"]))
-    return h, np.zeros_like(X, bool), np.zeros_like(X, bool)
+    h = np.clip(X - p["obstacle_x"], 0.0, EXTENT["ramp"]) * np.tan(np.deg2rad(p["slope_deg"]))
+    return h, _none(X), _none(X)
 
 
 def _step_up(cfg, p, rng, X, Y):
-    return np.where(X >= cfg.obstacle_x, p["height"], 0.0), np.zeros_like(X, bool), np.zeros_like(X, bool)
+    return np.where(X >= p["obstacle_x"], p["height"], 0.0), _none(X), _none(X)
 
 
 def _step_down(cfg, p, rng, X, Y):
-    return np.where(X >= cfg.obstacle_x, -p["height"], 0.0), np.zeros_like(X, bool), np.zeros_like(X, bool)
+    return np.where(X >= p["obstacle_x"], -p["height"], 0.0), _none(X), _none(X)
 
 
 def _pallet(cfg, p, rng, X, Y):
     lx, ly, lz = PALLET
-    on = (X >= cfg.obstacle_x) & (X < cfg.obstacle_x + lx) & (np.abs(Y - p["offset_y"]) <= ly / 2)
-    return np.where(on, lz, 0.0), np.zeros_like(X, bool), np.zeros_like(X, bool)
+    x0, y0 = p["obstacle_x"], p["offset"] * p.get("side", 1.0)
+    on = (X >= x0) & (X < x0 + lx) & (np.abs(Y - y0) <= ly / 2)
+    return np.where(on, lz, 0.0), _none(X), _none(X)
 
 
 def _stairs(cfg, p, rng, X, Y):
     n_steps = 4
-    k = np.clip(np.floor((X - cfg.obstacle_x) / p["run"]) + 1, 0, n_steps)
-    return k * p["rise"], np.zeros_like(X, bool), np.zeros_like(X, bool)
+    k = np.clip(np.floor((X - p["obstacle_x"]) / p["run"]) + 1, 0, n_steps)
+    return k * p["rise"], _none(X), _none(X)
 
 
 def _rubble(cfg, p, rng, X, Y):
     h = np.zeros_like(X)
+    x0 = p["obstacle_x"]
     for _ in range(25):
-        cx = rng.uniform(cfg.obstacle_x, cfg.obstacle_x + 1.5)
+        cx = rng.uniform(x0, x0 + 1.5)
         cy = rng.uniform(-cfg.width / 2 + 0.2, cfg.width / 2 - 0.2)
         s = rng.uniform(0.08, 0.2)
         h += rng.uniform(0.5, 1.0) * p["amplitude"] * np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * s * s))
-    return h, np.zeros_like(X, bool), np.zeros_like(X, bool)
-
-
-def _pit_cells(cfg, p, X):
-    return (X >= cfg.obstacle_x) & (X < cfg.obstacle_x + p["length"])
+    return h, _none(X), _none(X)
 
 
 def _pit(cfg, p, rng, X, Y):
-    pit = _pit_cells(cfg, p, X)
-    return np.where(pit, -p["depth"], 0.0), np.zeros_like(X, bool), pit
+    pit = (X >= p["obstacle_x"]) & (X < p["obstacle_x"] + p["length"])
+    return np.where(pit, -p["depth"], 0.0), _none(X), pit
 
 
-def _foil(cfg, p, X, Y):
+def _foil(p, X, length=None):
     # The patch starts a little before the obstacle and spans the full width.
-    return (X >= cfg.obstacle_x - 0.15) & (X < cfg.obstacle_x - 0.15 + p["patch"])
+    x0 = p["obstacle_x"] - 0.15
+    return (X >= x0) & (X < x0 + (p["patch"] if length is None else length))
 
 
 def _foil_flat(cfg, p, rng, X, Y):
-    return np.zeros_like(X), _foil(cfg, p, X, Y), np.zeros_like(X, bool)
+    return np.zeros_like(X), _foil(p, X), _none(X)
 
 
 def _foil_step_down(cfg, p, rng, X, Y):
-    h = np.where(X >= cfg.obstacle_x, -p["height"], 0.0)
-    return h, _foil(cfg, p, X, Y), np.zeros_like(X, bool)
+    h, _, _ = _step_down(cfg, p, rng, X, Y)
+    return h, _foil(p, X), _none(X)
 
 
 def _foil_pit(cfg, p, rng, X, Y):
     h, _, pit = _pit(cfg, p, rng, X, Y)
-    return h, _foil(cfg, p, X, Y) | (pit & (X < cfg.obstacle_x - 0.15 + p["patch"])), pit
+    return h, _foil(p, X) | (pit & (X < p["obstacle_x"] - 0.15 + p["patch"])), pit
+
+
+def _two_obstacles(cfg, p, rng, X, Y):
+    first, second = p["first"], p["second"]
+    sub = lambda prefix, x0: {"obstacle_x": x0, **{k.split(".", 1)[1]: v for k, v in p.items()
+                                                   if k.startswith(prefix + ".")}}
+    h1, _, _ = FAMILIES[first](cfg, sub("first", p["obstacle_x"]), rng, X, Y)
+    x2 = p["obstacle_x"] + EXTENT[first] + p["gap"]
+    h2, _, _ = FAMILIES[second](cfg, sub("second", x2), rng, X, Y)
+    return h1 + h2, _none(X), _none(X)
+
+
+def _foil_ramp(cfg, p, rng, X, Y):
+    h, _, _ = _ramp(cfg, p, rng, X, Y)
+    return h, _foil(p, X), _none(X)
+
+
+def _foil_step_up(cfg, p, rng, X, Y):
+    h, _, _ = _step_up(cfg, p, rng, X, Y)
+    return h, _foil(p, X), _none(X)
+
+
+def _hole(cfg, p, rng, X, Y):
+    yc = p["offset"] * p.get("side", 1.0)
+    hole = ((X >= p["obstacle_x"]) & (X < p["obstacle_x"] + p["length"]) & (np.abs(Y - yc) < p["width"] / 2))
+    return np.where(hole, -p["depth"], 0.0), _none(X), hole
+
+
+def _foil_hole(cfg, p, rng, X, Y):
+    h, _, hole = _hole(cfg, p, rng, X, Y)
+    # The patch covers the whole hole (and a little beyond), so the laser sees none of it.
+    return h, _foil(p, X, max(p["patch"], p["length"] + 0.25)), hole
 
 
 FAMILIES: dict[str, Callable] = {
     "flat": _flat, "ramp": _ramp, "step_up": _step_up, "step_down": _step_down, "pallet": _pallet,
     "stairs": _stairs, "rubble": _rubble, "pit": _pit, "foil_flat": _foil_flat,
     "foil_step_down": _foil_step_down, "foil_pit": _foil_pit,
+    "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
+    "foil_hole": _foil_hole,
 }
+SIDED.update(hole="offset", foil_hole="offset")
+
+
+def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
+    return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()}
 
 
 def sample_params(family: str, split: str, rng: np.random.Generator) -> dict:
+    """A family's parameters for ``split`` (val draws from the train ranges); test-only families only in
+    ``test``."""
     if family not in FAMILIES:
         raise ValueError(f"unknown terrain family {family!r}; known: {sorted(FAMILIES)}")
-    if split not in ("train", "test"):
-        raise ValueError(f"unknown split {split!r}; use 'train' or 'test'")
-    return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[family][split].items()}
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; use one of {SPLITS}")
+    if family in TEST_ONLY:
+        if split != "test":
+            raise ValueError(f"terrain family {family!r} is test-only (a held-out composition); it has no "
+                             f"{split!r} range")
+        p = _uniform(TEST_ONLY[family], rng)
+    else:
+        p = _uniform(RANGES[family]["train" if split == "val" else split], rng)
+    if family == "two_obstacles":
+        first = TWO_FIRST[int(rng.integers(len(TWO_FIRST)))]
+        # Two drops in a row would sink the body below the env's fall depth without a fall.
+        seconds = [s for s in TWO_SECOND if not (first == s == "step_down")]
+        second = seconds[int(rng.integers(len(seconds)))]
+        p.update(first=first, second=second)
+        for role, fam in (("first", first), ("second", second)):
+            sub = _uniform(RANGES[fam]["train"], rng)
+            if fam in SIDED:
+                sub["side"] = float(rng.choice([-1.0, 1.0]))
+            p.update({f"{role}.{k}": v for k, v in sub.items()})
+    if family in SIDED:
+        p["side"] = float(rng.choice([-1.0, 1.0]))
+    return p
+
+
+def sample_layout(cfg: TerrainConfig, family: str, rng: np.random.Generator) -> dict:
+    """Where the obstacle begins (m) and the start heading (rad), drawn the same way in every split."""
+    lo, hi = LAYOUT_X.get(family, (cfg.obstacle_x - cfg.obstacle_jitter, cfg.obstacle_x + cfg.obstacle_jitter))
+    return {"obstacle_x": float(rng.uniform(lo, hi)), "start_yaw": float(rng.uniform(-cfg.start_yaw, cfg.start_yaw))}
 
 
 def make_terrain(cfg: TerrainConfig, family: str, params: dict, seed: int) -> Terrain:
-    """Build one terrain of ``family`` with explicit ``params``; ``seed`` drives its random details."""
+    """Build one terrain of ``family`` with explicit ``params``; ``seed`` drives its random details.
+    ``params`` may hold the layout (``obstacle_x`` m, ``start_yaw`` rad); without it the obstacle is at
+    ``cfg.obstacle_x`` and the heading jitters by +-0.04 rad."""
+    if family not in FAMILIES:
+        raise ValueError(f"unknown terrain family {family!r}; known: {sorted(FAMILIES)}")
     rng = np.random.default_rng(seed)
     X, Y = _grid(cfg)
-    h, refl, hazard = FAMILIES[family](cfg, params, rng, X, Y)
-    start = np.array([cfg.start_x + rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05),
-                      rng.uniform(-0.04, 0.04)], np.float32)
+    p = {"obstacle_x": cfg.obstacle_x, **params}
+    h, refl, hazard = FAMILIES[family](cfg, p, rng, X, Y)
+    jitter = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(-0.04, 0.04)
+    yaw = p.get("start_yaw", jitter[2])
+    start = np.array([cfg.start_x + jitter[0], jitter[1], yaw], np.float32)
     return Terrain(heights=h.astype(np.float32), reflective=refl, hazard=hazard, start=start,
-                   goal_x=float(cfg.goal_x), family=family, passable=family not in IMPASSABLE, params=params)
+                   goal_x=float(cfg.goal_x), family=family, passable=family not in IMPASSABLE, params=p)
 
 
 def generate(cfg: TerrainConfig, family: str, split: str, seed: int) -> Terrain:
-    """A terrain of ``family`` with parameters drawn from ``split``'s range, deterministic in ``seed``."""
-    rng = np.random.default_rng([seed, sorted(FAMILIES).index(family), 0 if split == "train" else 1])
+    """A terrain of ``family`` with parameters and layout drawn for ``split``, deterministic in ``seed``."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; use one of {SPLITS}")
+    rng = np.random.default_rng([seed, zlib.crc32(family.encode()), _STREAM[split]])
     params = sample_params(family, split, rng)
+    params.update(sample_layout(cfg, family, rng))
     return make_terrain(cfg, family, params, int(rng.integers(2**31)))
+
+
+def split_families(cfg: TerrainConfig, split: str) -> tuple:
+    """The families of a split: the config's families, and for ``test`` its test-only families too."""
+    return tuple(cfg.families) + (tuple(cfg.test_families) if split == "test" else ())
 
 
 def make_bank(cfg: TerrainConfig, split: str, per_family: int, seed: int,
               families: tuple | None = None) -> TerrainBank:
-    """``per_family`` terrains of every family (family-major order), deterministic in ``seed``."""
-    fams = tuple(families or cfg.families)
+    """``per_family`` terrains of every family of ``split`` (:func:`split_families`, or ``families``), in
+    family-major order, deterministic in ``seed``."""
+    fams = tuple(families or split_families(cfg, split))
     terrains = [generate(cfg, f, split, seed * 100003 + i) for f in fams for i in range(per_family)]
     return TerrainBank.stack(terrains, cfg.cell_size, fams)
 
@@ -219,8 +340,11 @@ def load_npz(path: str | Path, cfg: TerrainConfig) -> Terrain:
     """Load a user terrain and resample it (nearest cell) onto the simulator grid.
 
     The file holds ``heights`` (float [nrow, ncol], m, row along +x), ``cell_size`` (m), and optionally
-    ``reflective`` (bool [nrow, ncol]), ``start`` ([x, y, yaw]) and ``goal_x`` (m). Where the file covers less
-    than the simulator grid, the border is extended; the file must not be larger than the grid.
+    ``reflective`` (bool [nrow, ncol]), ``hazard`` (bool [nrow, ncol]: ground a robot must never drive onto),
+    ``passable`` (bool: False when the right behaviour is to stop), ``start`` ([x, y, yaw]) and ``goal_x``
+    (m). Without ``hazard`` or ``passable`` they are derived from the geometry by the rule of
+    :mod:`jaxtrav.terrain.safety`. Where the file covers less than the simulator grid, the border is
+    extended; the file must not be larger than the grid.
     """
     path = Path(path)
     try:
@@ -233,7 +357,7 @@ def load_npz(path: str | Path, cfg: TerrainConfig) -> Terrain:
     for k in ("heights", "cell_size"):
         if k not in data:
             raise TerrainFileError(f"{path}: missing required array '{k}' (has {sorted(data)})")
-    unknown = set(data) - {"heights", "cell_size", "reflective", "start", "goal_x"}
+    unknown = set(data) - {"heights", "cell_size", "reflective", "hazard", "passable", "start", "goal_x"}
     if unknown:
         raise TerrainFileError(f"{path}: unknown arrays {sorted(unknown)}")
     h = data["heights"]
@@ -254,6 +378,13 @@ def load_npz(path: str | Path, cfg: TerrainConfig) -> Terrain:
     if refl.shape != h.shape or refl.dtype != bool:
         raise TerrainFileError(f"{path}: 'reflective' must be bool with the shape of 'heights' {h.shape}, "
                                f"got {refl.dtype} {refl.shape}")
+    hazard = data.get("hazard")
+    if hazard is not None and (hazard.shape != h.shape or hazard.dtype != bool):
+        raise TerrainFileError(f"{path}: 'hazard' must be bool with the shape of 'heights' {h.shape}, "
+                               f"got {hazard.dtype} {hazard.shape}")
+    passable = data.get("passable")
+    if passable is not None and (passable.size != 1 or passable.dtype != bool):
+        raise TerrainFileError(f"{path}: 'passable' must be one bool, got {passable.dtype} {passable.shape}")
     extent = ((h.shape[0] - 1) * cs, (h.shape[1] - 1) * cs)
     if extent[0] > cfg.length + 1e-6 or extent[1] > cfg.width + 1e-6:
         raise TerrainFileError(f"{path}: terrain is {extent[0]:.2f} x {extent[1]:.2f} m, larger than the "
@@ -269,12 +400,19 @@ def load_npz(path: str | Path, cfg: TerrainConfig) -> Terrain:
     # File rows start at x = 0 and its columns are centred on y = 0.
     i = np.clip(np.rint(X / cs).astype(int), 0, h.shape[0] - 1)
     j = np.clip(np.rint((Y + extent[1] / 2) / cs).astype(int), 0, h.shape[1] - 1)
-    return Terrain(heights=h[i, j].astype(np.float32), reflective=refl[i, j], hazard=np.zeros(X.shape, bool),
-                   start=np.asarray(start, np.float32), goal_x=goal, family=f"file:{path.stem}",
-                   passable=True, params={"path": str(path)})
+    heights = h[i, j].astype(np.float32)
+    start = np.asarray(start, np.float32)
+    hz = hazard[i, j] if hazard is not None else derive_hazard(heights, cfg.cell_size, cfg.hazard_drop)
+    ok = (bool(passable) if passable is not None
+          else derive_passable(hz, cfg.cell_size, cfg.width, start, goal, cfg.path_half_width))
+    return Terrain(heights=heights, reflective=refl[i, j], hazard=hz, start=start, goal_x=goal,
+                   family=f"file:{path.stem}", passable=ok,
+                   params={"path": str(path), "hazard": "file" if hazard is not None else "derived",
+                           "passable": "file" if passable is not None else "derived"})
 
 
 def save_npz(path: str | Path, terrain: Terrain, cell_size: float, width: float) -> None:
     """Write a terrain in the user file format (the inverse of :func:`load_npz` on the simulator grid)."""
     np.savez(path, heights=terrain.heights, cell_size=np.float32(cell_size), reflective=terrain.reflective,
-             start=terrain.start, goal_x=np.float32(terrain.goal_x))
+             hazard=terrain.hazard, passable=np.bool_(terrain.passable), start=terrain.start,
+             goal_x=np.float32(terrain.goal_x))
