@@ -1,11 +1,11 @@
 """Evaluation front.
 
     python eval.py --checkpoint checkpoints/RUN [--baseline tree] [--tree-checkpoint checkpoints/tree_baseline]
-                   [--suite test] [--per-family N] [--terrain FILE.npz ...] [--random-probe] [--no-video]
-                   [--episode-seed S] [--decisions N] [--json OUT.json] [--report DIR]
+                   [--suite test|val|train] [--per-family N] [--episodes-per-terrain K] [--terrain FILE.npz ...]
+                   [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--json OUT.json] [--report DIR]
         the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
         offline; --report writes report.md with figures and GIFs (jaxtrav/eval/report.py)
-    python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test] [--per-family N]
+    python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test|val|train] [--per-family N]
                    [--episodes-per-terrain K] [--terrain FILE.npz ...] [--random-probe] [--json OUT.json]
     python eval.py --baseline tree --offline [--checkpoint checkpoints/tree_baseline] --json OUT.json
     python eval.py behaviour [--config FILE] [--set key=value ...] [--json OUT.json]
@@ -13,6 +13,12 @@
         policy.onnx, policy.npz and policy.json of a distilled student (jaxtrav/distill/export.py)
     python eval.py distill --checkpoint checkpoints/RUN_student [--seed S] [--episodes-per-terrain K]
         the student and its teacher side by side on the held-out suite
+
+The test suite (``--suite test``, the default here) is the held-out one: training runs, sweeps and every
+selection evaluate on ``val``; report test once, for the choices made on val. ``--terrain F.npz`` adds user
+terrains (``--per-family 0``: only them); their hazards and passability come from the file or, where it
+has none, from the geometric rule of ``jaxtrav.terrain.safety``, and the report gives per file and method
+the episode outcomes (goal, safe stop, fell, flipped, timeout, ...), unsafe moves and probes.
 """
 import argparse
 import json
@@ -171,10 +177,13 @@ def main(argv=None) -> int:
                    help="comparison: episode key (start configurations, speeds, sensing noise; default --seed)")
     p.add_argument("--decisions", type=int, default=None,
                    help="comparison: decisions per episode (default: the env's limit, 60 = 30 s)")
-    p.add_argument("--suite", choices=["test", "train"], default="test",
-                   help="terrain parameter ranges (test: held out from training)")
+    p.add_argument("--suite", choices=["test", "val", "train"], default="test",
+                   help="terrain split: test (held-out ranges and test-only compositions; report it once), "
+                        "val (unseen terrains of the train ranges: what selection uses), train")
     p.add_argument("--per-family", type=int, default=8, help="terrains per family")
-    p.add_argument("--episodes-per-terrain", type=int, default=1)
+    p.add_argument("--episodes-per-terrain", type=int, default=3,
+                   help="episodes per terrain (other speeds, sensing noise, start configurations); every "
+                        "episode's outcome is saved in the JSON")
     p.add_argument("--terrain", nargs="*", default=[], metavar="FILE.npz", help="user terrains to add")
     p.add_argument("--random-probe", action="store_true",
                    help="also run the tree baseline with uniformly random probing (ablation)")

@@ -16,4 +16,4 @@ updates_per_round: 1500
 batch_size: 512
 lr: 1.0e-3
 w_agree: 0.2
-eval: {suite: test, per_family: 8, terrain_seed: 12345, seed: 0}
+eval: {suite: val, per_family: 8, terrain_seed: 12345, seed: 0}

@@ -17,7 +17,7 @@ agent:
   gamma: 0.95
   explore_fraction: 0.3
   eps: 0.25
-eval: {suite: test, per_family: 16}
+eval: {suite: val, per_family: 16}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
   env: {reward: {unsafe: 3.0}}

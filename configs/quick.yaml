@@ -18,7 +18,7 @@ agent:
   gamma: 0.95
   explore_fraction: 0.4
   eps: 0.25
-eval: {suite: test, per_family: 8}
+eval: {suite: val, per_family: 8}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
   env: {reward: {unsafe: 3.0}}

@@ -351,13 +351,49 @@ def test_sweep_grid_and_results_table(tmp_path):
     assert all(t.agent.iterations == 40 for _, t in trials)
     assert trials[3][1].agent.lr == 3e-4 and trials[3][1].agent.updates_per_iter == 2
     assert len({t.run for _, t in trials}) == 4 and all(t.run.startswith("s/") for _, t in trials)
-    ev = {"success_rate": 0.75, "success_rate_std": 0.25, "unsafe_moves": 2.0, "unsafe_moves_std": 1.0,
-          "flipovers": 0.0, "flipovers_std": 0.0, "falls": 1.0, "falls_std": 0.0, "probes_per_episode": 1.5,
-          "probes_per_episode_std": 0.5}
-    row = result_row(trials[0][0], {"eval": ev, "seeds": [0, 1], "train_time_s": 12.0})
-    md, text = results_table([row])
-    assert "0.750 ± 0.250" in md and "lr=0.001" in md and "success_rate_mean" in text.splitlines()[0]
+    from jaxtrav.eval.metrics import seed_aggregate
+
+    def ev(success):     # success per family per seed -> the greedy eval summary of runner.greedy_eval
+        s = np.asarray(success)
+        return {"suite": "val", "seeds": seed_aggregate(s), "success_rate": float(s.mean()),
+                "success_rate_std": float(s.mean(1).std()), "unsafe_moves": 2.0, "unsafe_moves_std": 1.0,
+                "flipovers": 0.0, "flipovers_std": 0.0, "falls": 1.0, "falls_std": 0.0,
+                "probes_per_episode": 1.5, "probes_per_episode_std": 0.5}
+    rows = [result_row(trials[0][0], {"eval": ev([[1.0, 0.5], [0.5, 0.5]]), "seeds": [0, 1], "train_time_s": 12.0}),
+            result_row(trials[1][0], {"eval": ev([[1.0, 1.0], [1.0, 0.5]]), "seeds": [0, 1], "train_time_s": 9.0})]
+    md, text = results_table(rows)
+    # Ranked by val success: the second setting (87.5 %) first, with its worst seed (75 %) and intervals.
+    ranked = [line for line in md.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")]
+    assert "updates_per_iter=2" in ranked[0] and "lr=0.001,updates_per_iter=1" in ranked[1]
+    assert "| 87.5 [" in ranked[0] and "| 75.0 |" in ranked[0] and "val success" in md
+    assert "success_rate_mean" in text.splitlines()[0] and "success_worst" in text.splitlines()[0]
+    with pytest.raises(ValueError, match="val"):
+        results_table([dict(rows[0], suite="test")])
     with pytest.raises(ConfigError, match="agent.lrr"):
         SweepConfig(name="s", base="configs/tiny.yaml", grid={"agent.lrr": [1]}).validate()
     with pytest.raises(ConfigError, match="grid.agent.lr"):
         SweepConfig(name="s", base="configs/tiny.yaml", grid={"agent.lr": []}).validate()
+
+
+def test_derived_gate_is_the_advantage_of_the_best_probeable_cell():
+    """gate = max over probeable q_cells - max(0, max_c q_c); no gate loss; the rule probes on it."""
+    from jaxtrav.agents.qat import derived_gate
+    q = jnp.array([[1.0, 2.0, -1.0, 0.5], [-1.0, -2.0, -1.0, -0.5]])
+    qc = jnp.tile(jnp.arange(25, dtype=jnp.float32)[None] / 10, (2, 1))      # cell k worth k / 10
+    mask = jnp.zeros((2, 25), bool).at[0, 3].set(True).at[1, 20].set(True).at[1, 7].set(True)
+    np.testing.assert_allclose(derived_gate(q, qc, mask), [0.3 - 2.0, 2.0 - 0.0])
+    none = jnp.zeros((1, 25), bool)
+    assert np.isfinite(np.asarray(derived_gate(q[:1], qc[:1], none))).all()
+    agent = Agent.make(SENS, gate="derived")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(20))] * 4)
+    qq, g, qcc, m = agent.heads(params, obs)
+    np.testing.assert_allclose(g, derived_gate(qq, qcc, m), rtol=1e-6)
+    batch = {"obs": obs, "action": jnp.full(4, FIRST_PROBE + 21, jnp.int32), "reward": jnp.ones(4),
+             "next_obs": obs, "discount": jnp.full(4, 0.9)}
+    _, aux = dqn.td_loss(agent, params, params, batch, "max")
+    assert float(aux["loss/gate"]) == 0.0 and float(aux["loss/probe"]) > 0.0
+    cfg = from_dict(dqn.AgentConfig, {"gate": "derived"})
+    cfg.validate("agent")
+    with pytest.raises(ConfigError, match="agent.gate"):
+        from_dict(dqn.AgentConfig, {"gate": "learned"}).validate("agent")

@@ -63,7 +63,8 @@ NONE, U0 = arm(), np.full((1, 25), 0.5)
 def test_suite_bank_uses_the_held_out_ranges_of_every_family(tmp_path):
     sim = SimConfig()
     bank = suite_bank(sim, "test", per_family=2, seed=3)
-    assert bank.families == tuple(sim.terrain.families) and len(bank) == 2 * len(sim.terrain.families)
+    fams = tuple(sim.terrain.families) + tuple(sim.terrain.test_families)
+    assert bank.families == fams and len(bank) == 2 * len(fams)
     np.testing.assert_array_equal(np.bincount(bank.family_id), [2] * len(bank.families))
     step = bank.heights[bank.family_id == bank.families.index("step_up")].max((1, 2))
     lo, hi = RANGES["step_up"]["test"]["height"]
@@ -73,13 +74,17 @@ def test_suite_bank_uses_the_held_out_ranges_of_every_family(tmp_path):
     again = suite_bank(sim, "test", per_family=2, seed=3)
     np.testing.assert_array_equal(again.heights, bank.heights)
     assert not np.array_equal(suite_bank(sim, "test", per_family=2, seed=4).heights, bank.heights)
+    val = suite_bank(sim, "val", per_family=2, seed=3)
+    assert val.families == tuple(sim.terrain.families)
+    assert not np.array_equal(val.heights, train.heights)            # other terrains of the same ranges
+    assert val.heights[val.family_id == val.families.index("step_up")].max() < lo
     with pytest.raises(ValueError, match="unknown suite"):
-        suite_bank(sim, "val")
+        suite_bank(sim, "holdout")
 
     path = tmp_path / "ditch.npz"
     save_npz(path, generate(sim.terrain, "step_down", "test", 0), sim.terrain.cell_size, sim.terrain.width)
     both = suite_bank(sim, "test", per_family=1, seed=3, files=[path])
-    assert both.families[-1] == "file:ditch" and len(both) == len(sim.terrain.families) + 1
+    assert both.families[-1] == "file:ditch" and len(both) == len(fams) + 1
     assert both.family_id[-1] == len(both.families) - 1
     only = suite_bank(sim, "test", per_family=0, files=[path])
     assert only.families == ("file:ditch",) and len(only) == 1
@@ -227,7 +232,10 @@ def test_evaluate_policy_on_known_outcomes(native_env):
     for name in ("always_I", "stop", "partial", "overall success", "unsafe", "probes", *fams):
         assert name in table
     row = next(line for line in table.splitlines() if line.startswith("| pit success"))
-    assert row.split("|")[2:5] == [" 0 ", " 100 ", " - "]
+    assert row.split("|")[2:5] == [" 0 [0, 0] ", " 100 [100, 100] ", " - "]     # success % [95 % interval]
+    assert r["episode_outcomes"]["family"] == [fams[t] for t in env.bank.family_id]   # every episode saved
+    assert r["episode_outcomes"]["outcome"][fams.index("flat")] == "goal"
+    assert s["overall"]["needless_stops"] == sum(1 for f in fams if f not in ("pit", "foil_pit"))
 
 
 # ------------------------------------------------------------------------------------------ loading, CLI

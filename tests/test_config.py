@@ -65,3 +65,15 @@ def test_every_config_file_in_the_repo_loads_for_its_job():
 def test_override_syntax_error():
     with pytest.raises(ConfigError, match="key=value"):
         apply_overrides({}, ["novalue"])
+
+
+def test_training_never_evaluates_on_the_test_suite():
+    """Training runs evaluate (and sweeps rank) on val; test is reached only through eval.py."""
+    from jaxtrav.agents.runner import RLConfig
+    assert load(RLConfig, "configs/quick.yaml").eval.suite == "val"
+    with pytest.raises(ConfigError, match="'eval.suite'.*eval.py"):
+        load(RLConfig, "configs/quick.yaml", ["eval.suite=test"])
+    with pytest.raises(ConfigError, match="test-only"):
+        load(RLConfig, "configs/quick.yaml", ["sim.terrain.families=[flat, hole]"])
+    with pytest.raises(ConfigError, match="obstacle_jitter"):
+        load(RLConfig, "configs/quick.yaml", ["sim.terrain.obstacle_jitter=2.0"])

@@ -27,7 +27,7 @@ SIM = SimConfig()
 LAY = SenseLayout.of(SIM.sensing)
 TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
-        "save_dataset": True, "eval": {"per_family": 1, "suite": "test"}}
+        "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1}}
 
 
 def _teacher():

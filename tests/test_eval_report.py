@@ -77,7 +77,7 @@ def test_categorise_and_three_in_a_row():
     assert q["optimal_pct"] == pytest.approx(20.0)
 
 
-def test_categorise_agrees_with_the_tree_offline_eval():
+def test_the_tree_offline_eval_grades_eq_6_4_like_every_method():
     from jaxtrav.baseline.decision import decide
     from jaxtrav.baseline.offline_eval import categorise as tree_categorise
     rng = np.random.default_rng(1)
@@ -85,14 +85,22 @@ def test_categorise_agrees_with_the_tree_offline_eval():
     qn = rng.uniform(-0.5, 1.0, 500)
     labels = rng.choice([1.0, 0.5, 0.0, -1.0], (500, 4))
     labels[:60] = -1.0
+    may_stop = rng.random(500) < 0.5
     action, _ = decide(q, qn, 0.25)
-    np.testing.assert_array_equal(M.categorise(np.argmax(q, 1), action < 4, labels),
-                                  tree_categorise(q, qn, labels, 0.25))
+    cat = tree_categorise(q, qn, labels, 0.25, may_stop)
+    np.testing.assert_array_equal(cat, M.categorise(np.argmax(q, 1), action < 4, labels, may_stop))
+    # the thesis's grading where eq. 6.4 drives or nothing is acceptable; a STOP where driving was
+    # acceptable and the annotator would not probe is a needless stop, never optimal
+    stop_ok = (action == 4) & (labels > -1).any(1)
+    np.testing.assert_array_equal(cat == M.NEEDLESS_STOP, stop_ok & ~may_stop)
+    assert (cat[:60] >= 0).all() and (cat[:60][action[:60] == 4] == M.OPTIMAL).all()
 
 
 def test_probe_summary_bursts_and_seed_means():
-    s = M.probe_summary(np.array([2, 2, 3, 25]), np.array([True, True, True, False]), n_dems=10)
+    s = M.probe_summary(np.array([2, 2, 3, 25]), np.array([M.SAFE, M.SAFE, M.SAFE, M.STOPPED_NEEDLESSLY]),
+                        n_dems=10)
     assert s["probes_to_safe_mean"] == pytest.approx(7 / 3) and s["safe_pct"] == pytest.approx(75.0)
+    assert s["needless_stop_pct"] == pytest.approx(25.0) and s["needless_stops"] == 1
     assert s["needing_probes_pct"] == pytest.approx(40.0) and s["probes_hist"] == [0, 0, 2, 1]
     a = np.array([[5, 6, 0], [6, 6, 4], [0, 4, 6], [1, 6, 6]])
     alive = np.ones((4, 3), bool)
@@ -145,7 +153,7 @@ def _synthetic_tree_run(path, n=60, seed=0):
     path.mkdir(parents=True)
     np.savez(path / "trees_model4.npz", **model.to_arrays())
     (path / "config.json").write_text(json.dumps(to_dict(cfg)))
-    n_bank = len(make_bank(cfg.sim.terrain, "train", cfg.per_family, cfg.seed + 7919))
+    n_bank = len(make_bank(cfg.sim.terrain, "val", cfg.per_family, cfg.seed))
     obs = rng.uniform(0, 1, (n, 2 * n_cells + s.arm_cells + len(PROPRIO_NAMES))).astype(np.float32)
     np.savez(path / "dataset_test.npz", f=f, labels=labels, obs=obs, episode=np.repeat(np.arange(n // 6), 6),
              step=np.tile(np.arange(6), n // 6), terrain_id=np.arange(n) % n_bank,
@@ -193,9 +201,12 @@ def test_report_builds_with_every_method(built):
     fams = results["setup"]["families"]
     for m, r in results["methods"].items():
         assert r["status"] == "ok", m
-        for k in ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "incorrect_pct", "incorrect3_pct"):
+        for k in ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "incorrect_pct", "incorrect3_pct",
+                  "needless_stops", "needless_stops_pct", "probes_to_safe_safe_pct"):
             assert r["overall"][k] is not None, (m, k)
             assert all(k in r["per_family"][f] for f in fams), (m, k)
+        # every method is graded on the same DEMs, the annotator's
+        assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
     assert len(results["methods"]["rl"]["per_seed"]) == 2
     assert results["setup"]["rl_seeds"] == [0, 1]
     try:

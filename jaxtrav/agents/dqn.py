@@ -68,6 +68,8 @@ class AgentConfig:
                                        # or "probes+stops" (also the waits between probes) ...
     chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
+    gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
+                                       # (max probeable q_cells - D(o): consistent with the heads; qat.py)
     eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
     qat_hidden: tuple = (256, 256)
     probe_hidden: tuple = (128, 128)
@@ -87,6 +89,7 @@ class AgentConfig:
                f"must be 'none', 'probes' or 'probes+stops', got {self.chain_targets!r}")
         _check(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
         _check(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
+        _check(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
             _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         _check(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
@@ -203,7 +206,8 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):
     n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
     l_drive = jnp.sum(optax.huber_loss(q_a, y) * is_drive) / n_drive
     l_probe = jnp.sum(optax.huber_loss(qc_a, y) * is_probe) / n_probe
-    l_gate = jnp.sum(optax.huber_loss(g, gate_target) * is_probe) / n_probe
+    # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
+    l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(optax.huber_loss(g, gate_target) * is_probe) / n_probe)
     loss = l_drive + l_probe + l_gate
     return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate,
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}

@@ -15,6 +15,12 @@ cells at 0, the known mask, probe-failed flags of the arm cells, proprioception;
 - ``ProbeNet(obs) -> q_cells [..., 25]``: the return of probing arm cell k (lines 11..15 x 5, line-major)
   now; the probe policy is its argmax over the *probeable* cells (unknown and not already failed).
 
+Two ways to get the gate (``Agent.gate``): ``"head"``, QAT's own output regressed onto the advantage of a
+probe on the probe rows of the minibatch; ``"derived"``, computed from the other heads,
+``gate(o) = max over probeable k of q_cells(o, k) - D(o)``, so it always agrees with the values it gates and
+is trained wherever they are (QAT's gate output is then unused). Where no cell is probeable the derived
+gate is taken over all cells (finite; the rule never probes there).
+
 The rule (eq. 6.4, ``eps`` in return units, 0.25 by default):
     probe (cell argmax_k q_cells)     if gate >= eps and some arm cell is probeable,
     drive on in c* = argmax_c q_c      elif q_c* > 0,
@@ -104,6 +110,13 @@ def no_probe_value(q_configs: jax.Array) -> jax.Array:
     return jnp.maximum(jnp.max(q_configs, axis=-1), 0.0)
 
 
+def derived_gate(q_configs, q_cells, mask) -> jax.Array:
+    """gate [...] = max_k q_cells over the probeable cells (all cells where none is) - D(o)."""
+    any_ok = jnp.any(mask, axis=-1, keepdims=True)
+    best = jnp.max(jnp.where(mask | ~any_ok, q_cells, -jnp.inf), axis=-1)
+    return best - no_probe_value(q_configs)
+
+
 def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
     """The rule (module docstring). q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm]
     -> env action [...] int32 (0..3 drive, STOP, FIRST_PROBE + k)."""
@@ -122,11 +135,13 @@ class Agent:
     qat: QAT
     probe: ProbeNet
     eps: float = EPS
+    gate: str = "head"          # "head" (QAT's gate output) or "derived" (from q_configs and q_cells)
 
     @staticmethod
-    def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS) -> Agent:
+    def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
+             gate: str = "head") -> Agent:
         lay = ObsLayout.of(sensing)
-        return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps)
+        return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps, gate)
 
     def init(self, key: jax.Array, n_obs: int) -> dict:
         k1, k2 = jax.random.split(key)
@@ -136,7 +151,10 @@ class Agent:
     def heads(self, params: dict, obs: jax.Array):
         """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm])."""
         q, g = self.qat.apply(params["qat"], obs)
-        return q, g, self.probe.apply(params["probe"], obs), self.layout.probe_mask(obs)
+        qc, mask = self.probe.apply(params["probe"], obs), self.layout.probe_mask(obs)
+        if self.gate == "derived":
+            g = derived_gate(q, qc, mask)
+        return q, g, qc, mask
 
     def decide(self, q_configs, gate, q_cells, mask) -> jax.Array:
         return decide(q_configs, gate, q_cells, mask, self.eps)

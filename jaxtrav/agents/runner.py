@@ -5,9 +5,12 @@ metrics, learning curve and the final greedy evaluation.
       config.json        resolved config, seeds, package versions
       state/<iteration>/ orbax checkpoints of the whole training state of all seeds (params, target params,
                          optimiser state, replay buffer, env states, PRNG keys): --resume continues exactly
-      metrics.jsonl      one row per chunk of training iterations (per-seed values and their mean)
+      metrics.jsonl      one row per chunk of training iterations (per-seed values and their mean): the
+                         exploring behaviour policy's, and every ``eval.greedy_every`` chunks the greedy
+                         policy's on a small val suite (``greedy_*``)
+      tb/                the same rows as TensorBoard event files (``tensorboard --logdir checkpoints``)
       learning_curve.png
-      eval.json          greedy policy on the held-out suite, per seed (and the mean)
+      eval.json          greedy policy on the val suite, per seed, every episode, and the across-seed aggregate
 
 Training runs in chunks of ``chunk_iters`` iterations, each one call of a jitted ``vmap`` over seeds of a
 ``lax.scan`` over iterations. Between chunks Python only logs, draws the progress bar and saves. The chunk
@@ -31,20 +34,31 @@ from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import ConfigError, SimConfig, _check, to_dict
 from jaxtrav.env.traverse import PROPRIO_NAMES, TraverseEnv
+from jaxtrav.eval.suite import suite_bank
 from jaxtrav.terrain import make_bank
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """The greedy evaluation at the end of training."""
-    suite: str = "test"            # terrain parameter range: "test" (held out) or "train"
+    """The greedy evaluation at the end of training. It runs on ``val`` (or ``train``), never on ``test``:
+    the test suite is reported once, through ``eval.py``, after every choice was made on ``val``."""
+    suite: str = "val"             # terrain split: "val" (selection) or "train"
     per_family: int = 8            # terrains per family
-    terrain_seed: int = 12345      # draws the suite's terrains (never the training bank's seed)
+    episodes_per_terrain: int = 3  # episodes per terrain (other speeds, noise, start configurations)
+    terrain_seed: int = 12345      # draws the suite's terrains (a stream no training bank uses)
     seed: int = 0                  # episode randomness (start configuration, speed, sensing noise)
+    # While training: the greedy policy on a small val suite every ``greedy_every`` chunks (0: never), beside
+    # the exploring behaviour policy's numbers, so that a collapse of the greedy gate shows in the logs.
+    greedy_every: int = 5
+    greedy_per_family: int = 2
 
     def validate(self, p: str) -> None:
-        _check(self.suite in ("train", "test"), f"{p}.suite", "must be 'train' or 'test'")
+        _check(self.suite in ("train", "val"), f"{p}.suite",
+               f"must be 'val' or 'train', got {self.suite!r} (the test suite is reached only through eval.py)")
         _check(self.per_family >= 1, f"{p}.per_family", "must be >= 1")
+        _check(self.episodes_per_terrain >= 1, f"{p}.episodes_per_terrain", "must be >= 1")
+        _check(self.greedy_every >= 0, f"{p}.greedy_every", "must be >= 0 (0: no greedy eval while training)")
+        _check(self.greedy_per_family >= 1, f"{p}.greedy_per_family", "must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +103,7 @@ def training_bank(cfg: RLConfig):
 def build(cfg: RLConfig):
     """(env, agent, init, run) for a config; ``init``/``run`` as in :func:`jaxtrav.agents.dqn.make_train`."""
     env = TraverseEnv(cfg.sim, training_bank(cfg))
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
     init, run = make_train(env, agent, cfg.agent)
     return env, agent, init, run
 
@@ -222,6 +236,8 @@ def read_jsonl(path: Path, drop: tuple = ()) -> list:
 
 
 def plot_learning_curve(rows: list, path: Path, title: str) -> None:
+    """Return, success and probes per episode against env decisions, per seed (thin) and mean (thick): the
+    exploring behaviour policy's (solid) and, where logged, the greedy policy's on val (dashed)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -232,12 +248,18 @@ def plot_learning_curve(rows: list, path: Path, title: str) -> None:
         per_seed = np.array([r[f"{key}_per_seed"] for r in rows])
         for s in range(per_seed.shape[1]):
             ax.plot(x, per_seed[:, s], lw=0.8, alpha=0.5)
-        ax.plot(x, per_seed.mean(1), color="k", lw=1.8, label="mean over seeds")
+        ax.plot(x, per_seed.mean(1), color="k", lw=1.8, label="behaviour (exploring), mean")
+        g = [(xi, r[f"greedy_{key}_per_seed"]) for xi, r in zip(x, rows) if f"greedy_{key}_per_seed" in r]
+        if g:
+            gx, gy = np.array([a for a, _ in g]), np.array([b for _, b in g])
+            for s in range(gy.shape[1]):
+                ax.plot(gx, gy[:, s], lw=0.8, ls="--", alpha=0.6)
+            ax.plot(gx, gy.mean(1), color="tab:red", lw=1.8, ls="--", label="greedy on val, mean")
         ax.set_xlabel("env decisions (thousands)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="lower right", fontsize=8)
-    fig.suptitle(f"{title} (behaviour policy, exploring)", fontsize=10)
+    axes[1].legend(loc="lower right", fontsize=8)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -249,23 +271,67 @@ _EVAL_CACHE: dict = {}
 
 
 def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv | None = None) -> dict:
-    """Greedy rule policy on the eval suite, per seed. ``params_per_seed``: params with a leading seed axis.
-    Returns {"per_seed": [suite results], "success_rate": mean, ...} (suite results as
-    :func:`jaxtrav.eval.suite.evaluate_policy`)."""
-    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    """Greedy rule policy on the eval suite (``cfg.eval``: val by default), per seed. ``params_per_seed``:
+    params with a leading seed axis. Returns {"per_seed": [suite results], "seeds": across-seed aggregate
+    (:func:`jaxtrav.eval.metrics.seed_aggregate` of the per-family success), "success_rate": mean, ...}
+    (suite results as :func:`jaxtrav.eval.suite.evaluate_policy`)."""
+    from jaxtrav.eval.metrics import seed_aggregate
+    from jaxtrav.eval.suite import evaluate_policy
     if env is None:
         bank = suite_bank(cfg.sim, cfg.eval.suite, cfg.eval.per_family, cfg.eval.terrain_seed)
         env = TraverseEnv(cfg.sim, bank)
     policy = _EVAL_CACHE.setdefault(("greedy", id(agent)), agent.policy())
     n = jax.tree.leaves(params_per_seed)[0].shape[0]
-    per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed), params=seed_slice(params_per_seed, i))
-                for i in range(n)]
-    out = {"per_seed": per_seed}
-    for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode"):
+    per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed), cfg.eval.episodes_per_terrain,
+                                params=seed_slice(params_per_seed, i)) for i in range(n)]
+    fams = list(per_seed[0]["per_family"])
+    out = {"suite": cfg.eval.suite, "per_seed": per_seed,
+           "seeds": seed_aggregate([[r["per_family"][f]["success_rate"] for f in fams] for r in per_seed]),
+           "families": fams}
+    for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode", "needless_stops"):
         vals = [r["overall"][k] for r in per_seed]
         out[k] = float(np.mean(vals))
         out[f"{k}_std"] = float(np.std(vals))
+    out["success_rate_worst"] = float(min(r["overall"]["success_rate"] for r in per_seed))
     return out
+
+
+def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv) -> dict:
+    """The greedy policy's success, unsafe moves, crashes and probes per episode on ``env`` (the small val
+    suite of ``cfg.eval.greedy_per_family`` terrains a family), per seed and their mean, as ``greedy_*``
+    keys of a metrics row."""
+    ev = greedy_eval(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes_per_terrain=1)),
+                     agent, params_per_seed, env)
+    row = {}
+    for k in ("success_rate", "unsafe_moves", "probes_per_episode", "needless_stops"):
+        vals = [r["overall"][k] for r in ev["per_seed"]]
+        row[f"greedy_{k}"] = float(np.mean(vals))
+        row[f"greedy_{k}_per_seed"] = [float(v) for v in vals]
+    crashes = [r["overall"]["flipovers"] + r["overall"]["falls"] for r in ev["per_seed"]]
+    row["greedy_crashes"], row["greedy_crashes_per_seed"] = float(np.mean(crashes)), [float(c) for c in crashes]
+    return row
+
+
+class TensorBoard:
+    """Metrics rows as TensorBoard scalars (tensorboardX, which brax already installs): ``mean/<key>``
+    and ``seed<s>/<key>`` for every per-seed value."""
+
+    def __init__(self, logdir: Path, seeds):
+        from tensorboardX import SummaryWriter
+        self.writer, self.seeds = SummaryWriter(str(logdir)), list(seeds)
+
+    def write(self, row: dict) -> None:
+        step = row["env_steps"]
+        for k, v in row.items():
+            if k.endswith("_per_seed"):
+                for s, x in zip(self.seeds, v):
+                    self.writer.add_scalar(f"seed{s}/{k[:-9]}", x, step)
+            elif isinstance(v, (int, float)) and k not in ("iteration", "env_steps"):
+                self.writer.add_scalar(f"mean/{k}", v, step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 # ------------------------------------------------------------------------------------------ the job
@@ -289,6 +355,10 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
             log(f"warning: {e}")
         log(f"resumed from iteration {start}")
     n_chunks = cfg.agent.iterations // cfg.chunk_iters
+    greedy_env = None
+    if cfg.eval.greedy_every:
+        greedy_env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed))
+    tb = TensorBoard(out / "tb", seeds)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -299,20 +369,32 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         ts, m = run_v(ts)
         it = (c + 1) * cfg.chunk_iters
         row = chunk_row(jax.device_get(m), it, cfg.agent.num_envs, elapsed0 + time.time() - t_run)
+        if greedy_env is not None and ((c + 1) % cfg.eval.greedy_every == 0 or c + 1 == n_chunks):
+            t_g = time.time()
+            row.update(greedy_row(cfg, agent, ts.params, greedy_env))
+            row["greedy_eval_s"] = round(time.time() - t_g, 2)
         rows.append(row)
+        tb.write(row)
         save_state(mngr, it, ts, rows)
         write_jsonl(out / "metrics.jsonl", rows)
         if on_chunk is not None:
             on_chunk(row)
         if bar is not None:
             bar.update(cfg.chunk_iters)
-            bar.set_postfix(ret=f"{row['return']:.2f}", success=f"{row['success_rate']:.2f}",
-                            probes=f"{row['probes_per_episode']:.1f}", explore=f"{row['explore']:.2f}")
+            post = dict(ret=f"{row['return']:.2f}", success=f"{row['success_rate']:.2f}",
+                        probes=f"{row['probes_per_episode']:.1f}", explore=f"{row['explore']:.2f}")
+            if "greedy_success_rate" in row:
+                post.update(greedy=f"{row['greedy_success_rate']:.2f}", g_probes=f"{row['greedy_probes_per_episode']:.1f}")
+            bar.set_postfix(**post)
         else:
+            greedy = (f"; greedy on val: success {row['greedy_success_rate']:.2f} unsafe "
+                      f"{row['greedy_unsafe_moves']:.1f} probes/ep {row['greedy_probes_per_episode']:.2f}"
+                      if "greedy_success_rate" in row else "")
             log(f"iteration {it}/{cfg.agent.iterations}: return {row['return']:.2f} "
-                f"success {row['success_rate']:.2f} probes/ep {row['probes_per_episode']:.2f}")
+                f"success {row['success_rate']:.2f} probes/ep {row['probes_per_episode']:.2f} (exploring)" + greedy)
     if bar is not None:
         bar.close()
+    tb.close()
     write_jsonl(out / "metrics.jsonl", rows)
     if rows:
         plot_learning_curve(rows, out / "learning_curve.png", f"{cfg.run}, seeds {list(seeds)}")
@@ -345,7 +427,7 @@ def load_params(run_dir: Path):
     for w in version_warnings(rec.get("versions", {})):
         warnings.warn(f"{run_dir}: version differs from the run's (results may not match bit for bit): {w}",
                       RuntimeWarning, stacklevel=2)
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
     n_obs = 2 * cfg.sim.sensing.dem_lines * cfg.sim.sensing.dem_cols + cfg.sim.sensing.arm_cells + len(PROPRIO_NAMES)
     template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
     mngr = checkpoint_manager(run_dir, cfg.keep_checkpoints)
@@ -364,16 +446,23 @@ def load_params(run_dir: Path):
 
 
 def format_summary(summary: dict) -> str:
-    """A few lines for the terminal: training time and the greedy eval."""
+    """A few lines for the terminal: training time and the greedy eval (success with its bootstrap
+    interval per seed, the worst seed, the across-seed mean and IQM with their intervals)."""
     lines = [(f"run {summary['run']}: {summary['env_steps']} decisions per seed in {summary['train_time_s']:.0f} s "
              f"of training ({summary['wall_s']:.0f} s in all), seeds {summary['seeds']}")]
     ev = summary.get("eval")
     if ev:
-        lines.append(f"greedy policy on the held-out suite: success {ev['success_rate']:.3f} "
-                     f"(std {ev['success_rate_std']:.3f} over seeds), unsafe moves {ev['unsafe_moves']:.1f}, "
-                     f"flip-overs {ev['flipovers']:.1f}, falls {ev['falls']:.1f}, "
-                     f"probes/episode {ev['probes_per_episode']:.2f}")
-        fams = ev["per_seed"][0]["per_family"]
-        lines.append("success per family (mean over seeds): " + ", ".join(
-            f"{f} {np.mean([r['per_family'][f]['success_rate'] for r in ev['per_seed']]):.2f}" for f in fams))
+        from jaxtrav.eval.suite import pct_ci
+        agg = ev["seeds"]
+        ci = lambda v: f"[{100 * v[0]:.1f}, {100 * v[1]:.1f}]"
+        lines.append(f"greedy policy on the {ev['suite']} suite ({ev['per_seed'][0]['overall']['episodes']} episodes "
+                     f"a seed): success % per seed " + ", ".join(
+                         f"{s}: {pct_ci(r['overall'], 1)}" for s, r in zip(summary["seeds"], ev["per_seed"])))
+        lines.append(f"  mean {100 * agg['mean']:.1f} {ci(agg['mean_ci'])}, worst seed {100 * agg['worst']:.1f}, "
+                     f"IQM {100 * agg['iqm']:.1f} {ci(agg['iqm_ci'])} (per-family success, stratified bootstrap); "
+                     f"unsafe moves {ev['unsafe_moves']:.1f}, flip-overs {ev['flipovers']:.1f}, falls {ev['falls']:.1f}, "
+                     f"needless stops {ev['needless_stops']:.1f}, probes/episode {ev['probes_per_episode']:.2f} "
+                     "(means over seeds)")
+        lines.append("  success per family (mean over seeds): " + ", ".join(
+            f"{f} {np.mean([r['per_family'][f]['success_rate'] for r in ev['per_seed']]):.2f}" for f in ev["families"]))
     return "\n".join(lines)

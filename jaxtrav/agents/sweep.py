@@ -3,8 +3,9 @@
     python train.py --config configs/sweep.yaml [--seeds 0,1,2] [--resume]
 
 Each grid point is one RL run (``checkpoints/<name>/<setting>/``) that trains all seeds at once (vmapped);
-the table ``checkpoints/<name>/results.{md,csv}`` has per setting the mean and spread (std over seeds) of the
-greedy policy's held-out success, unsafe moves, crashes and probes, and the training time.
+the table ``checkpoints/<name>/results.{md,csv}`` has per setting the greedy policy's success on the ``val``
+suite (mean over seeds with its stratified-bootstrap interval, the worst seed, the IQM with its interval),
+unsafe moves, crashes and probes, and the training time, ranked by val success (never by test).
 """
 from __future__ import annotations
 
@@ -84,9 +85,15 @@ def trial_configs(cfg: SweepConfig) -> list:
 
 
 def result_row(setting: dict, summary: dict) -> dict:
-    """One table row: the setting and mean/std over seeds of the greedy eval."""
+    """One table row: the setting, the eval suite, and over seeds: success mean with its interval, worst
+    seed and IQM with its interval (:func:`jaxtrav.eval.metrics.seed_aggregate`), mean/std of the rest."""
     ev = summary["eval"]
-    row = {"setting": setting_name(setting), **{k: setting[k] for k in setting}, "seeds": len(summary["seeds"])}
+    agg = ev["seeds"]
+    row = {"setting": setting_name(setting), **{k: setting[k] for k in setting}, "seeds": len(summary["seeds"]),
+           "suite": ev["suite"], "success_ci_low": round(agg["mean_ci"][0], 4),
+           "success_ci_high": round(agg["mean_ci"][1], 4), "success_worst": round(agg["worst"], 4),
+           "success_iqm": round(agg["iqm"], 4), "success_iqm_ci_low": round(agg["iqm_ci"][0], 4),
+           "success_iqm_ci_high": round(agg["iqm_ci"][1], 4)}
     for k in ("success_rate", "unsafe_moves", "flipovers", "falls", "probes_per_episode"):
         row[f"{k}_mean"] = round(ev[k], 4)
         row[f"{k}_std"] = round(ev[f"{k}_std"], 4)
@@ -98,19 +105,29 @@ def results_table(rows: list) -> tuple[str, str]:
     """(markdown, csv) of the result rows."""
     if not rows:
         return "(no trials)\n", ""
-    cols = list(rows[0])
+    suites = {r["suite"] for r in rows}
+    if suites != {"val"}:
+        raise ValueError(f"sweep rows must be ranked on the val suite, got {sorted(suites)}")
+    rows = sorted(rows, key=lambda r: (-r["success_rate_mean"], -r["success_worst"], r["setting"]))
+    cols = list(dict.fromkeys(k for r in rows for k in r))
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols)
     w.writeheader()
     w.writerows(rows)
-    md = ["| setting | seeds | success | unsafe moves | flip-overs | falls | probes/episode | train s |",
-          "|---|---|---|---|---|---|---|---|"]
+    md = ["| rank | setting | seeds | val success % [95 % CI] | worst seed % | IQM % [95 % CI] | unsafe moves "
+          "| flip-overs | falls | probes/episode | train s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     pm = lambda r, k, f: f"{r[k + '_mean']:{f}} ± {r[k + '_std']:{f}}"
-    for r in rows:
-        md.append(f"| {r['setting']} | {r['seeds']} | {pm(r, 'success_rate', '.3f')} | {pm(r, 'unsafe_moves', '.1f')} "
-                  f"| {pm(r, 'flipovers', '.1f')} | {pm(r, 'falls', '.1f')} | {pm(r, 'probes_per_episode', '.2f')} "
-                  f"| {r['train_time_s']:.0f} |")
-    return "\n".join(md) + "\n\n(mean ± std over seeds; greedy policy on the held-out test suite)\n", buf.getvalue()
+    pc = lambda v: f"{100 * v:.1f}"
+    for i, r in enumerate(rows):
+        md.append(f"| {i + 1} | {r['setting']} | {r['seeds']} | {pc(r['success_rate_mean'])} "
+                  f"[{pc(r['success_ci_low'])}, {pc(r['success_ci_high'])}] | {pc(r['success_worst'])} "
+                  f"| {pc(r['success_iqm'])} [{pc(r['success_iqm_ci_low'])}, {pc(r['success_iqm_ci_high'])}] "
+                  f"| {pm(r, 'unsafe_moves', '.1f')} | {pm(r, 'flipovers', '.1f')} | {pm(r, 'falls', '.1f')} "
+                  f"| {pm(r, 'probes_per_episode', '.2f')} | {r['train_time_s']:.0f} |")
+    note = ("\n\n(ranked by mean val success over seeds, then the worst seed; intervals: stratified bootstrap over "
+            "seeds within each family, Agarwal et al. 2021; unsafe moves etc. mean ± std over seeds; the test "
+            "suite is not used here)\n")
+    return "\n".join(md) + note, buf.getvalue()
 
 
 def write_results(root: Path, cfg: SweepConfig, rows: list) -> None:

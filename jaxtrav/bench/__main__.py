@@ -8,6 +8,8 @@ frontier  model variants (rollers, time step, solver iterations, MJX contact cap
           decisions/s at batch 256 and the behaviour matrix pass/fail on each backend; prints a table.
 deploy    single-sample latency of an exported student, onnxruntime and numpy on one thread
           (``jaxtrav/bench/deploy.py``; one JSON line with onnx_us, numpy_us).
+seeds     a learner over N seeds (default: the quick config, 5 seeds) on val and on the test suite, against
+          the tree and the fixed configurations (``jaxtrav/bench/seeds.py``; one JSON line).
 """
 from __future__ import annotations
 
@@ -180,6 +182,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["deploy"]:
         from jaxtrav.bench.deploy import main as deploy_main
         return deploy_main(argv[1:])
+    if argv[:1] == ["seeds"]:
+        from jaxtrav.bench.seeds import main as seeds_main
+        return seeds_main(argv[1:])
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("sim", help="env and physics throughput, MJX vs native")

@@ -144,7 +144,7 @@ def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
     if not 0 <= seed_index < len(seeds):
         raise DistillError(f"teacher_seed {seed_index}: the run {run_dir} has seeds {seeds}")
     a = cfg.agent
-    agent = Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps)
+    agent = Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate)
     return Teacher(str(run_dir), seeds[seed_index], cfg, agent, seed_slice(params, seed_index), versions)
 
 

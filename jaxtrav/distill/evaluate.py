@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.distill.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True, help="a student run directory (checkpoints/RUN_student)")
     p.add_argument("--teacher", default=None, help="the teacher's run directory (default: the one it was distilled from)")
-    p.add_argument("--suite", choices=["test", "train"], default="test")
+    p.add_argument("--suite", choices=["test", "val", "train"], default="test")
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--terrain-seed", type=int, default=12345)
     p.add_argument("--seed", type=int, default=0, help="episode key")

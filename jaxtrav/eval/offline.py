@@ -1,22 +1,50 @@
-"""Offline decision quality of every method against the annotator, on the tree baseline's test dataset.
+"""Offline decision quality of every method against the annotator, on the tree baseline's test dataset: the
+one offline grader (:mod:`jaxtrav.baseline.offline_eval` prints the tree's numbers in the thesis's format
+with these functions; :mod:`jaxtrav.eval.report` puts every method's side by side).
 
-The dataset (``checkpoints/<tree run>/dataset_test.npz``, :mod:`jaxtrav.baseline.pipeline`) holds unseen
-states recorded by the scripted operator on train-range terrains, with the annotator's labels [n, 4], the
-thesis's F [n, 210] (what the forests read), the privileged true DEM, and, since the pipeline saves it, the
-env's observation ``obs`` [n, 243] (what an RL policy reads). For a dataset saved before that,
+The dataset (``checkpoints/<tree run>/dataset_test.npz``, :mod:`jaxtrav.baseline.pipeline`) holds n unseen
+states recorded by the scripted operator on train-range terrains, with the annotator's labels [n, 4] (I, V,
+L, U: 1.0 optimal, 0.5 suboptimal, 0.0 indifferent, -1.0 unacceptable = flips, falls, leaves the map or
+diverges within 2 s, simulated on the true terrain, i.e. *with everything known*), its NaN-mode label
+``nan_label`` [n] in [-0.5, 1.0], the thesis's F [n, 210] (DEM heights in m relative to the robot, NaN
+unknown: what the forests read), the privileged true DEM and hazard flags [n, 200], and, since the pipeline
+saves it, the env's observation ``obs`` [n, 243] (what an RL policy reads). For a dataset saved before that,
 :func:`dataset_obs` re-records the same episodes (recording is deterministic in the run's config and seed),
 checks that it reproduces the saved F exactly, and takes the observations from there.
 
-Per method (:func:`evaluate_offline`):
+The criterion is the annotator's, never a method's own gate (:func:`criterion`):
 
-- decision quality (:func:`jaxtrav.eval.metrics.categorise`): the configuration the method rates best and
-  whether it drives on; the tree by eq. 6.4 on its forests, the RL policy by its rule on its networks
-  (probing counts as not driving), a fixed configuration always drives in itself;
-- probes to a safe decision (Fig. 7.4): the test DEMs with the arm lines (11..15) hidden; on those that make
-  the method's gate fire, probe cells one at a time (the method's choice: Q_EX, the probe network, or
-  uniform) until the gate falls below eps. The tree's probe MDP reveals the true height; for the RL policy
-  the same, except that a cell deeper than the stick reaches (``sensing.arm_depth``) comes back *failed*,
-  as in the env (its observation has those flags). Methods without a gate have no entry.
+- *acceptable*: a configuration whose label is > -1.0 (:func:`jaxtrav.eval.metrics.acceptable`).
+- ``may_stop`` [n]: the annotator's NaN-mode label of the recorded state is >= eps (``cfg.eps``, 0.25): the
+  missing cells matter, so the annotator would itself probe before deciding.
+- ``needs_probing`` [n] (:func:`hidden_cells_matter`): on the probe problem's DEM (:func:`probe_dems`: the
+  recorded DEM, unknown cells filled with the true height, then the arm lines 11..15 hidden) some hidden cell
+  hides a hazard or a height more than ``hidden_change`` (5 cm) from the line before the arm's. Harmless
+  gaps (flat ground under the hidden cells) do not count. Every method is graded on these same DEMs.
+
+Per method, each decided by its own rule (the tree: eq. 6.4 on its forests; the RL policy: its rule on its
+networks; a fixed configuration: always drive in itself):
+
+- decision quality on the n recorded states (:func:`jaxtrav.eval.metrics.categorise`, thesis Fig. 6.3):
+  optimal / suboptimal / incorrect by the label of the configuration the method rates best; where nothing
+  is acceptable, not driving is optimal and driving incorrect; a *needless stop* (the decision does not
+  drive, by STOP or a probe, although some configuration is acceptable and not ``may_stop``) is graded
+  *incorrect* (also in incorrect three in a row) and counted on its own as ``needless_stops`` (count and %
+  of the decisions). Not driving where the annotator would probe (``may_stop``) is graded by the label of
+  the best-rated configuration, as in the thesis.
+- probes to a safe decision (Fig. 7.4, :func:`grade_probing`) on the ``needs_probing`` DEMs: from the
+  arm-hidden DEM the method decides; while that is a probe (its gate >= eps and an arm cell unknown), the
+  probe is answered (the method's choice: Q_EX, the probe network, or uniform) and it decides again; the
+  decision that is not a probe is final (a method without a gate decides at once, with 0 probes). A tree
+  probe reveals the cell's height in the full DEM; an RL probe the same, except that a cell deeper than the
+  stick reaches (``sensing.arm_depth``) comes back *failed*, as in the env. The final decision is *safe*
+  when it drives in an acceptable configuration, or does not drive where nothing is acceptable; otherwise
+  it *drove unsafely* (an unacceptable configuration) or *stopped needlessly* (something was acceptable).
+  Reported: ``probes_to_safe_mean`` (probes, mean over the DEMs whose final decision is safe),
+  ``safe_pct``, ``unsafe_drive_pct``, ``needless_stop_pct`` (% of the ``needing_probes`` DEMs; they add to
+  100), ``probed_pct``, ``gate_fired_pct`` (% of all n arm-hidden DEMs on which the method probes first, the
+  old self-referential count) and ``gate_fired_harmless_pct`` (the same on the DEMs that need no probing),
+  overall and ``per_family``.
 """
 from __future__ import annotations
 
@@ -32,11 +60,12 @@ from jaxtrav.baseline.decision import decide as tree_decide
 from jaxtrav.baseline.pipeline import (
     TreeBaseline,
     TreeBaselineConfig,
+    nan_labels,
     probe_problem,
     record,
 )
 from jaxtrav.config import from_dict
-from jaxtrav.env.traverse import N_CONFIGS, TraverseEnv
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.terrain import make_bank
 
@@ -62,8 +91,8 @@ def load_dataset(tree_dir: str | Path, split: str = "test") -> tuple[TreeBaselin
     cfg = from_dict(TreeBaselineConfig, json.loads((tree_dir / "config.json").read_text()))
     with np.load(path) as d:
         data = dict(d)
-    seed = cfg.seed + (SPLIT_SEED_OFFSET if split == "test" else 0)
-    bank = make_bank(cfg.sim.terrain, "train", cfg.per_family, seed)
+    from jaxtrav.baseline.pipeline import recording_bank
+    bank = recording_bank(cfg, split)
     if "obs" not in data:
         data["obs"] = dataset_obs(cfg, data, bank, split)
     data["family"] = np.asarray(bank.families)[np.asarray(bank.family_id)[data["terrain_id"]]]
@@ -88,45 +117,161 @@ def dataset_obs(cfg: TreeBaselineConfig, data: dict, bank, split: str) -> np.nda
     return rec["obs"]
 
 
+# ------------------------------------------------------------------------------------------ the criterion
+
+def annotator_nan_label(data: dict, cfg: TreeBaselineConfig) -> np.ndarray:
+    """The annotator's NaN-mode label [n] (in [-0.5, 1.0]) of the states as recorded: ``data["nan_label"]``
+    where the pipeline saved it, else :func:`jaxtrav.baseline.pipeline.nan_labels` of F and the privileged
+    DEM (the same function)."""
+    if "nan_label" in data:
+        return np.asarray(data["nan_label"], np.float64)
+    return nan_labels(np.asarray(data["f"], np.float64), np.asarray(data["privileged"], np.float64), cfg,
+                      cfg.sim.sensing)
+
+
+def probe_dems(data: dict, sensing) -> tuple[np.ndarray, np.ndarray]:
+    """The probe problem's DEMs, the same for every method: ``full`` [n, lines, cols] (m, relative to the
+    robot: as sensed where the recording knew the cell, true where it did not; :func:`pipeline.probe_problem`)
+    and ``hidden`` [n, lines, cols], the same with the arm lines (``arm_first_line..arm_last_line``) NaN."""
+    full, mask = probe_problem(data, sensing)
+    return full, np.where(mask, np.nan, full)
+
+
+def hidden_cells_matter(data: dict, cfg: TreeBaselineConfig) -> np.ndarray:
+    """bool [n]: the annotator says the hidden arm cells of the arm-hidden DEM matter.
+
+    The annotator's NaN-mode label of the arm-hidden DEM (:func:`pipeline.nan_labels`, ``cfg``'s
+    ``hidden_change``) is -0.5 + 1.5 min(1, m + 0.5 [a hidden cell hides a hazard, or its true height differs
+    from its line's reference, here the mean of line arm_first_line - 1, by more than hidden_change = 5 cm]),
+    with m the unknown fraction of lines front_first_line..+5. With the arm lines hidden m is the same 5/6 for
+    every DEM, so the label is >= eps everywhere (0.75) and only its bracket tells a hidden pit (1.0) from a
+    harmless gap (0.75): this returns that bracket, read off the label. Raises ValueError where the arm lines
+    fill the annotator's whole window (m = 1: the label cannot tell), RuntimeError if nan_labels no longer
+    has that form."""
+    s = cfg.sim.sensing
+    k = s.dem_lines * s.dem_cols
+    _, hidden = probe_dems(data, s)
+    f = np.array(data["f"], np.float64, copy=True)
+    f[:, :k] = hidden.reshape(len(f), -1)
+    label = nan_labels(f, np.asarray(data["privileged"], np.float64), cfg, s)
+    a = s.front_first_line - 1
+    m = np.isnan(hidden[:, a:s.front_first_line + 5]).mean((1, 2))
+    base = np.where(m == 0, -0.5, -0.5 + 1.5 * np.minimum(1.0, m))
+    hit = -0.5 + 1.5 * np.minimum(1.0, m + 0.5)
+    if np.any((m > 0) & np.isclose(base, hit)):
+        raise ValueError("the arm lines fill the annotator's window (DEM lines front_first_line..+5): its "
+                         "NaN-mode label cannot say whether the hidden cells matter")
+    matters = (m > 0) & np.isclose(label, hit)
+    if not np.all(matters | np.isclose(label, base)):
+        raise RuntimeError("pipeline.nan_labels is no longer -0.5 + 1.5 min(1, m + 0.5 matters); "
+                           "update jaxtrav.eval.offline.hidden_cells_matter")
+    return matters
+
+
+def criterion(data: dict, cfg: TreeBaselineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The annotator's two verdicts, cached in ``data``: ``may_stop`` [n] bool (the recorded state's missing
+    cells matter, NaN-mode label >= cfg.eps: not driving there is no needless stop) and ``needs_probing``
+    [n] bool (:func:`hidden_cells_matter`: the DEM is graded for probes to a safe decision)."""
+    if "may_stop" not in data:
+        data["may_stop"] = annotator_nan_label(data, cfg) >= cfg.eps
+    if "needs_probing" not in data:
+        data["needs_probing"] = hidden_cells_matter(data, cfg)
+    return data["may_stop"], data["needs_probing"]
+
+
+def grade_probing(data: dict, cfg: TreeBaselineConfig, probes, action, fires, hist: bool = True) -> dict:
+    """Probes to a safe decision of one method on the DEMs that need probing (``criterion``), from its
+    ``probes`` [m] and final env ``action`` [m] (0..3 drive, else not) on those m DEMs (in data order) and
+    ``fires`` [n] bool (its first decision on every arm-hidden DEM is a probe). Returns
+    :func:`metrics.probe_summary` plus ``gate_fired_pct`` (of all n DEMs) and ``gate_fired_harmless_pct`` (of
+    those that need no probing), and ``per_family`` (summaries without histogram) where ``data`` has
+    families."""
+    _, need = criterion(data, cfg)
+    probes, action = np.asarray(probes, np.int64), np.asarray(action)
+    drives = action < N_CONFIGS
+    outcome = M.final_outcome(np.where(drives, action, 0), drives, data["labels"][need])
+    out = M.probe_summary(probes, outcome, len(need), hist)
+    fires = np.asarray(fires, bool)
+    pct = lambda x: 100.0 * float(x.mean()) if len(x) else None
+    out.update(gate_fired_pct=pct(fires), gate_fired_harmless_pct=pct(fires[~need]))
+    if "family" in data:
+        fam, fam_need = data["family"], data["family"][need]
+        out["per_family"] = {f: M.probe_summary(probes[fam_need == f], outcome[fam_need == f],
+                                                int((fam == f).sum()), hist=False)
+                             for f in data["families"] if (fam == f).any()}
+    return out
+
+
 # ------------------------------------------------------------------------------------------ tree
 
-def tree_offline(model: TreeBaseline, cfg: TreeBaselineConfig, data: dict, random_probe: bool = False,
-                 seed: int = 0) -> dict:
-    """Decision categories [n] and probes to a safe decision of the tree baseline (eq. 6.4 on its forests;
-    Q_EX or uniform probing)."""
-    q, qn = model.q_values(data["f"])
-    action, _ = tree_decide(q, qn, model.eps)
-    cat = M.categorise(np.argmax(q, 1), action < N_CONFIGS, data["labels"])
-    s = cfg.sim.sensing
-    full, hidden = probe_problem(data, s)
+def tree_categorise(q: np.ndarray, q_nan: np.ndarray, labels: np.ndarray, eps: float, may_stop=None) -> np.ndarray:
+    """Decision categories [n] of eq. 6.4 on Q values q [n, 4] and Q_NaN [n] (:func:`metrics.categorise`;
+    STOP, also the STOP that waits for a probe, does not drive)."""
+    action, _ = tree_decide(q, q_nan, eps)
+    return M.categorise(np.argmax(q, 1), action < N_CONFIGS, labels, may_stop)
+
+
+def tree_probe_episodes(model: TreeBaseline, data: dict, sensing, rows: np.ndarray, random_probe: bool,
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Fig. 7.4 for the tree on the arm-hidden DEMs ``rows``: probe (Q_EX, or uniform) while the NaN forest
+    is >= eps and an arm cell is unknown, a probe revealing the cell's height in ``full`` (no depth limit, as
+    the thesis's probe MDP); then eq. 6.4 on the DEM as probed (a gate still >= eps: STOP). Returns probes
+    [m] and the final env action [m]."""
+    s = sensing
+    full, hidden = probe_dems(data, s)
+    full, obs, f_rows = full[rows], hidden[rows], np.array(data["f"][rows], copy=True)
     mdp = probe_mc.ProbeMDP(s.arm_first_line, s.arm_last_line, s.dem_cols, eps=model.eps)
-    obs = np.where(hidden, np.nan, full)
-    need = model.gate_fn(data["f"], s)(obs) >= model.eps
-    probes, safe = np.zeros(0, np.int64), np.zeros(0, bool)
-    if need.any():
-        gate = model.gate_fn(data["f"][need], s)
-        choose = probe_mc.random_policy if random_probe or model.qex is None else probe_mc.greedy_policy(model.qex)
-        *_, probes, safe = probe_mc.run_episodes(obs[need], full[need], gate, mdp, choose, np.random.default_rng(seed))
-    return {"cat": cat, "probing": M.probe_summary(probes, safe, len(need))}
+    choose = probe_mc.random_policy if random_probe or model.qex is None else probe_mc.greedy_policy(model.qex)
+    _, actions, _, alive, probes, _ = probe_mc.run_episodes(obs, full, model.gate_fn(f_rows, s), mdp, choose, rng)
+    for a, al in zip(actions, alive):                       # the DEM as the episode left it
+        obs = np.where(al[:, None, None], probe_mc.reveal(obs, full, mdp, a), obs)
+    f_rows[:, :s.dem_lines * s.dem_cols] = obs.reshape(len(obs), -1)
+    q, qn = model.q_values(f_rows)
+    action, _ = tree_decide(q, qn, model.eps)
+    return np.asarray(probes, np.int64), action
+
+
+def tree_probing(model: TreeBaseline, cfg: TreeBaselineConfig, data: dict, random_probe: bool = False,
+                 seed: int = 0, repeats: int = 1) -> dict:
+    """:func:`grade_probing` of the tree; ``repeats`` > 1 runs every DEM that many times (random probing: its
+    counts are then over DEMs x repeats)."""
+    s = cfg.sim.sensing
+    _, need = criterion(data, cfg)
+    _, hidden = probe_dems(data, s)
+    fires = model.gate_fn(data["f"], s)(hidden) >= model.eps
+    rows = np.tile(np.nonzero(need)[0], repeats)
+    probes, action = tree_probe_episodes(model, data, s, rows, random_probe, np.random.default_rng(seed))
+    if repeats == 1:
+        return grade_probing(data, cfg, probes, action, fires)
+    rep = {k: np.concatenate([data[k]] * repeats) for k in ("labels", "may_stop", "needs_probing")}
+    return grade_probing(rep, cfg, probes, action, np.tile(fires, repeats))
+
+
+def tree_offline(model: TreeBaseline, cfg: TreeBaselineConfig, data: dict, random_probe: bool = False,
+                 seed: int = 0, repeats: int = 1) -> dict:
+    """Decision categories [n] (eq. 6.4 on the forests) and probes to a safe decision of the tree baseline
+    (Q_EX or uniform probing)."""
+    may_stop, _ = criterion(data, cfg)
+    q, qn = model.q_values(data["f"])
+    return {"cat": tree_categorise(q, qn, data["labels"], model.eps, may_stop),
+            "probing": tree_probing(model, cfg, data, random_probe, seed, repeats)}
 
 
 # ------------------------------------------------------------------------------------------ RL
 
-def rl_offline(agent, params, data: dict, sensing, use_gate: bool = True, random_probe: bool = False,
-               seed: int = 0) -> dict:
+def rl_offline(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, use_gate: bool = True,
+               random_probe: bool = False, seed: int = 0) -> dict:
     """Decision categories [n] and probes to a safe decision of the RL policy (one seed's ``params``) on the
-    dataset's observations. ``use_gate=False``: the no-gate ablation (never probes: no probing entry)."""
-    obs = jnp.asarray(data["obs"], jnp.float32)
+    dataset's observations, by its rule (a probe does not drive). ``use_gate=False``: the no-gate ablation
+    (never probes; its probing entry has 0 probes and no histogram)."""
+    may_stop, _ = criterion(data, cfg)
     heads = jax.jit(agent.heads)
-    q, g, qc, m = heads(params, obs)
+    q, g, qc, m = heads(params, jnp.asarray(data["obs"], jnp.float32))
     if not use_gate:
         g = jnp.full_like(g, -jnp.inf)
     action = np.asarray(agent.decide(q, g, qc, m))
-    cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"])
-    out = {"cat": cat}
-    if use_gate:
-        out["probing"] = rl_probes_to_safe(agent, params, data, sensing, heads, random_probe, seed)
-    return out
+    cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"], may_stop)
+    return {"cat": cat, "probing": rl_probing(agent, params, data, sensing, cfg, heads, use_gate, random_probe, seed)}
 
 
 def hide_arm(obs: np.ndarray, sensing) -> np.ndarray:
@@ -139,6 +284,20 @@ def hide_arm(obs: np.ndarray, sensing) -> np.ndarray:
     obs[:, n_cells + a0:n_cells + a0 + n_arm] = 0.0
     obs[:, 2 * n_cells:2 * n_cells + n_arm] = 0.0
     return obs
+
+
+def rl_probe_obs(data: dict, sensing) -> np.ndarray:
+    """The arm-hidden probe DEMs (:func:`probe_dems`) as RL observations [n, n_obs]: DEM heights of ``full``
+    (clipped to +-1 m) known outside the arm lines, the arm lines hidden (:func:`hide_arm`),
+    proprioception as recorded."""
+    n_cells = sensing.dem_lines * sensing.dem_cols
+    full, _ = probe_dems(data, sensing)
+    flat = full.reshape(len(full), -1)
+    finite = np.isfinite(flat)
+    obs = np.array(data["obs"], np.float32, copy=True)
+    obs[:, :n_cells] = np.where(finite, np.clip(np.nan_to_num(flat), -1.0, 1.0), 0.0)
+    obs[:, n_cells:2 * n_cells] = finite
+    return hide_arm(obs, sensing)
 
 
 def reveal_cell(obs: np.ndarray, true_dem: np.ndarray, cell: np.ndarray, sensing, rows=None) -> np.ndarray:
@@ -157,46 +316,63 @@ def reveal_cell(obs: np.ndarray, true_dem: np.ndarray, cell: np.ndarray, sensing
     return obs
 
 
-def rl_probes_to_safe(agent, params, data: dict, sensing, heads=None, random_probe: bool = False,
-                      seed: int = 0) -> dict:
-    """Fig. 7.4 for the RL policy: probes until the gate falls below eps, from the arm-hidden DEMs that make
-    it fire; the probe network's (or a uniform) choice among the probeable cells."""
+def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sensing, heads=None,
+                      use_gate: bool = True, random_probe: bool = False,
+                      rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Fig. 7.4 for the RL policy from observations obs [m, n_obs] with true DEMs true_dem [m, cells] (m):
+    its rule decides; while that is a probe (gate >= eps and a cell probeable; the probe network's, or a
+    uniform, choice), :func:`reveal_cell` answers it. After all arm cells are probed none is probeable, so
+    the loop ends within arm_cells + 1 decisions. Returns probes [m] and the final env action [m]."""
     heads = heads or jax.jit(agent.heads)
-    n_cells = sensing.dem_lines * sensing.dem_cols
-    obs = hide_arm(data["obs"], sensing)
-    true_dem = np.asarray(data["privileged"][:, :n_cells], np.float64)
-    _, g, _, _ = heads(params, jnp.asarray(obs))
-    need = np.asarray(g) >= agent.eps
-    obs, true_dem = obs[need], true_dem[need]
+    rng = rng or np.random.default_rng(0)
+    obs = np.array(obs, np.float32, copy=True)
     m = len(obs)
     probes = np.zeros(m, np.int64)
-    safe = np.zeros(m, bool)
-    alive = np.ones(m, bool)
-    rng = np.random.default_rng(seed)
-    for _ in range(sensing.arm_cells):
-        if not alive.any():
+    action = np.full(m, STOP, np.int64)
+    done = np.zeros(m, bool)
+    for _ in range(sensing.arm_cells + 1):
+        q, g, qc, mask = (np.asarray(x) for x in heads(params, jnp.asarray(obs)))
+        if not use_gate:
+            g = np.full_like(g, -np.inf)
+        if random_probe:
+            qc = rng.random(qc.shape)
+        act = np.asarray(agent.decide(q, g, qc, mask))
+        probe = act >= FIRST_PROBE
+        action = np.where(~done & ~probe, act, action)
+        done |= ~probe
+        if done.all():
             break
-        _, g, qc, mask = (np.asarray(x) for x in heads(params, jnp.asarray(obs)))
-        alive &= mask.any(1)                        # nothing left to probe: ends unsafe
-        scores = rng.random(qc.shape) if random_probe else qc
-        cell = np.argmax(np.where(mask, scores, -np.inf), 1)
-        rows = np.nonzero(alive)[0]
-        if len(rows) == 0:
-            break
-        reveal_cell(obs, true_dem, cell[rows], sensing, rows)
+        rows = np.nonzero(~done)[0]
+        reveal_cell(obs, true_dem, act[rows] - FIRST_PROBE, sensing, rows)
         probes[rows] += 1
-        _, g, _, _ = heads(params, jnp.asarray(obs))
-        now = alive & (np.asarray(g) < agent.eps)
-        safe |= now
-        alive &= ~now
-    return M.probe_summary(probes, safe, len(need))
+    return probes, action
+
+
+def rl_probing(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, heads=None, use_gate: bool = True,
+               random_probe: bool = False, seed: int = 0) -> dict:
+    """:func:`grade_probing` of the RL policy on :func:`rl_probe_obs` (a probe reveals ``full``'s height,
+    or fails deeper than ``sensing.arm_depth``, as in the env)."""
+    heads = heads or jax.jit(agent.heads)
+    _, need = criterion(data, cfg)
+    obs = rl_probe_obs(data, sensing)
+    full, _ = probe_dems(data, sensing)
+    q, g, qc, mask = heads(params, jnp.asarray(obs))
+    fires = (np.asarray(agent.decide(q, g, qc, mask)) >= FIRST_PROBE) & use_gate
+    probes, action = rl_probe_episodes(agent, params, obs[need], full.reshape(len(full), -1)[need], sensing, heads,
+                                       use_gate, random_probe, np.random.default_rng(seed))
+    return grade_probing(data, cfg, probes, action, fires, hist=use_gate)
 
 
 # ------------------------------------------------------------------------------------------ all
 
-def fixed_offline(config: int, data: dict) -> dict:
+def fixed_offline(config: int, data: dict, cfg: TreeBaselineConfig) -> dict:
+    """Always drive in ``config``: categories [n] and probes to a safe decision (0 probes, no histogram)."""
+    may_stop, need = criterion(data, cfg)
     n = len(data["labels"])
-    return {"cat": M.categorise(np.full(n, config), np.ones(n, bool), data["labels"])}
+    m = int(need.sum())
+    return {"cat": M.categorise(np.full(n, config), np.ones(n, bool), data["labels"], may_stop),
+            "probing": grade_probing(data, cfg, np.zeros(m, np.int64), np.full(m, config), np.zeros(n, bool),
+                                     hist=False)}
 
 
 def quality_by_family(cat: np.ndarray, data: dict) -> dict:

@@ -35,6 +35,7 @@ from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.sensing.dem import quat_to_rpy
+from jaxtrav.terrain import TEST_ONLY
 
 METHODS = ("rl", "rl_no_gate", "rl_random_probe", "tree", "tree_random_probe") + CONFIG_NAMES
 RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
@@ -54,13 +55,14 @@ GOAL_PROBES = 5.0
 class ReportConfig:
     checkpoint: str | None = None              # the RL run directory
     tree_checkpoint: str | None = "checkpoints/tree_baseline"
-    suite: str = "test"
+    suite: str = "test"                        # eval.py reports on test; selections use val
     per_family: int = 8
     terrain: tuple = ()                        # user terrain files
     seed: int = 12345                          # terrain suite (and episode key unless episode_seed)
     episode_seed: int | None = None            # episode key: start configurations, speeds, sensing noise
-    episodes_per_terrain: int = 1
+    episodes_per_terrain: int = 3
     include_tree: bool = True
+    rl_ablations: bool = True                  # also rl_no_gate and rl_random_probe
     tree_random_probe: bool = False
     offline: bool = True
     report_dir: str | None = None
@@ -89,7 +91,7 @@ def load_rl(run_dir):
         cfg, seeds, params, _ = load_params(p)
     except RunError as e:
         raise Missing(str(e)) from None
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
     return cfg, list(seeds), params, agent
 
 
@@ -167,13 +169,13 @@ def fixed_policy(params, obs, state, key):
 
 
 def log_summary(env: TraverseEnv, log: dict) -> dict:
-    """{"overall", "per_family"} closed-loop statistics of a logged run, with the probe bursts (runs of
-    consecutive probes, the closed-loop counterpart of probes to a safe decision)."""
+    """{"overall", "per_family", "episode_outcomes"} closed-loop statistics of a logged run
+    (:func:`jaxtrav.eval.suite.summarise_episodes`), with the probe bursts (runs of consecutive probes, the
+    closed-loop counterpart of probes to a safe decision)."""
+    from jaxtrav.eval.suite import summarise_episodes
     tids = log["terrain_id"]
-    ep = M.episode_metrics(log, np.asarray(env.bank.start)[tids, 0], np.asarray(env.bank.passable)[tids],
-                           env.cfg.env.decision_dt, env.cfg.sensing.probe_time)
+    out = summarise_episodes(env, log, tids)
     fam = np.asarray(env.bank.family_id)[tids]
-    out = M.by_family(ep, fam, env.bank.families)
 
     def bursts(mask):
         b = M.probe_bursts(log["action"][:, mask], log["alive"][:, mask], FIRST_PROBE)
@@ -183,6 +185,26 @@ def log_summary(env: TraverseEnv, log: dict) -> dict:
         if name in out["per_family"]:
             out["per_family"][name].update(bursts(fam == i))
     return out
+
+
+def across_seeds(per_seed: list[dict]) -> dict:
+    """One method's result over training seeds: numbers are means over seeds (:func:`M.mean_of`), the
+    success intervals come from every seed's episodes pooled (resampled within each seed and family), and
+    ``seeds`` holds the across-seed aggregate (:func:`M.seed_aggregate` of the per-family success: each
+    seed, mean, worst seed, IQM, intervals). ``per_seed`` entries are :func:`log_summary` dicts."""
+    res = M.mean_of([{k: v for k, v in r.items() if k not in ("seed", "episode_outcomes")} for r in per_seed])
+    fams = list(per_seed[0]["per_family"])
+    ep = [r["episode_outcomes"] for r in per_seed]
+    succ = np.concatenate([np.asarray(e["success"], float) for e in ep])
+    fam = np.concatenate([np.asarray([fams.index(f) for f in e["family"]]) for e in ep])
+    seed = np.concatenate([np.full(len(e["success"]), i) for i, e in enumerate(ep)])
+    res["overall"]["success_ci"] = M.bootstrap_ci(succ, fam * len(ep) + seed)
+    for i, f in enumerate(fams):
+        res["per_family"][f]["success_ci"] = M.bootstrap_ci(succ[fam == i], seed[fam == i])
+    res["seeds"] = M.seed_aggregate([[r["per_family"][f]["success_rate"] for f in fams] for r in per_seed])
+    res["seeds"]["seed_ids"] = [r.get("seed") for r in per_seed]
+    res["seeds"]["success_ci_per_seed"] = [r["overall"]["success_ci"] for r in per_seed]
+    return res
 
 
 # ------------------------------------------------------------------------------------------ the comparison
@@ -237,6 +259,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         _, seeds, params, agent = rl
         pol = rl_policy(agent)
         for name, mode in RL_MODES.items():
+            if name != "rl" and not rc.rl_ablations:
+                continue
             t0 = time.time()
             per_seed = []
             for i in range(len(seeds)):
@@ -245,7 +269,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 if i == 0:
                     logs[name] = lg
                 per_seed.append(dict(log_summary(env, lg), seed=seeds[i]))
-            res = M.mean_of([{k: v for k, v in r.items() if k != "seed"} for r in per_seed])
+            res = across_seeds(per_seed)
             res["per_seed"] = per_seed
             methods[name] = res
             timing[f"{name}_s"] = round(time.time() - t0, 1)
@@ -280,7 +304,10 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "suite": rc.suite, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
                   "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
-                  "rl_seeds": rl[1] if rl is not None else None, "families": list(bank.families), "notes": notes},
+                  "rl_seeds": rl[1] if rl is not None else None, "families": list(bank.families),
+                  "test_only_families": [f for f in bank.families if f in TEST_ONLY],
+                  "passable": {f: bool(np.asarray(bank.passable)[np.asarray(bank.family_id) == i].all())
+                               for i, f in enumerate(bank.families)}, "notes": notes},
         "methods": {m: (dict(methods[m], status="ok", description=DESCRIPTIONS[m]) if m in methods
                         else {"status": "missing", "reason": missing[m], "description": DESCRIPTIONS[m]})
                     for m in order},
@@ -318,7 +345,9 @@ def write_json(results: dict, path) -> None:
 
 
 def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
-    """Offline decision quality per method, merged into ``methods`` (overall and per family)."""
+    """Offline grading per method (:mod:`jaxtrav.eval.offline`, the annotator's criterion for every method):
+    decision quality with needless stops, and probes to a safe decision on the DEMs the annotator says need
+    probing, merged into ``methods`` (overall and per family; None for suite families the dataset lacks)."""
     from jaxtrav.eval import offline as off
     if rc.tree_checkpoint is None:
         return {"error": "no tree-baseline checkpoint: its annotated dataset is the offline test set"}
@@ -342,8 +371,8 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
             per_seed = []
             for i in range(len(seeds)):
                 p = seed_slice(params, i)
-                o = off.rl_offline(agent, p, data, cfg_rl.sim.sensing, use_gate=mode != 1, random_probe=mode == 2,
-                                   seed=rc.seed)
+                o = off.rl_offline(agent, p, data, cfg_rl.sim.sensing, tcfg, use_gate=mode != 1,
+                                   random_probe=mode == 2, seed=rc.seed)
                 q = off.quality_by_family(o["cat"], data)
                 per_seed.append((q, o.get("probing")))
             res[name] = _merge_seed_offline(per_seed)
@@ -353,24 +382,39 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
             o = off.tree_offline(model, tcfg, data, random_probe=name != "tree", seed=rc.seed)
             res[name] = {"quality": off.quality_by_family(o["cat"], data), "probing": o["probing"]}
     for c, name in enumerate(CONFIG_NAMES):
-        res[name] = {"quality": off.quality_by_family(off.fixed_offline(c, data)["cat"], data), "probing": None}
+        o = off.fixed_offline(c, data, tcfg)
+        res[name] = {"quality": off.quality_by_family(o["cat"], data), "probing": o["probing"]}
+    probe_keys = {"probes_to_safe_mean": "probes_to_safe_mean", "probes_to_safe_safe_pct": "safe_pct",
+                  "probes_to_safe_unsafe_drive_pct": "unsafe_drive_pct",
+                  "probes_to_safe_needless_stop_pct": "needless_stop_pct"}
     for name, r in res.items():
         if name not in methods:
             continue
         m = methods[name]
         m["offline"] = r
-        for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct"):
+        for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "needless_stops",
+                  "needless_stops_pct"):
             m["overall"][k] = r["quality"]["overall"][k]
             for fam, q in r["quality"]["per_family"].items():
                 if fam in m["per_family"]:
                     m["per_family"][fam][k] = q[k]
         pr = r.get("probing") or {}
-        m["overall"]["probes_to_safe_mean"] = pr.get("probes_to_safe_mean")
-        m["overall"]["probes_to_safe_safe_pct"] = pr.get("safe_pct")
+        for k, kp in probe_keys.items():
+            m["overall"][k] = pr.get(kp)
+            for fam, q in (pr.get("per_family") or {}).items():
+                if fam in m["per_family"]:
+                    m["per_family"][fam][k] = q.get(kp)
+        for fam, s in m["per_family"].items():        # suite families the dataset lacks (test-only ones)
+            for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "needless_stops",
+                      "needless_stops_pct", *probe_keys):
+                s.setdefault(k, None)
     n = len(data["labels"])
+    may_stop, need = off.criterion(data, tcfg)
     return {"path": str(Path(rc.tree_checkpoint) / "dataset_test.npz"), "decisions": n,
-            "episodes": len(np.unique(data["episode"])), "terrain_range": "train (unseen terrains, seed + 7919)",
-            "label_pct": {str(v): 100 * float((data["labels"] == v).mean()) for v in (1.0, 0.5, 0.0, -1.0)}}
+            "episodes": len(np.unique(data["episode"])), "terrain_range": "val (unseen terrains of the train ranges)",
+            "label_pct": {str(v): 100 * float((data["labels"] == v).mean()) for v in (1.0, 0.5, 0.0, -1.0)},
+            "may_stop_pct": 100 * float(may_stop.mean()) if n else None,
+            "needs_probing": int(need.sum()), "needs_probing_pct": 100 * float(need.mean()) if n else None}
 
 
 def _merge_seed_offline(per_seed: list) -> dict:
@@ -409,14 +453,19 @@ def goals(results: dict) -> dict:
     ov = rl["overall"]
     out["zero_unsafe_moves"] = {"reached": ov["unsafe_moves"] == 0, "unsafe_moves": ov["unsafe_moves"]}
     inc, inc3 = ov.get("incorrect_pct"), ov.get("incorrect3_pct")
+    # incorrect includes the needless stops (jaxtrav.eval.metrics.categorise)
     out["incorrect_at_most_2pct_none_3_in_a_row"] = {
         "reached": None if inc is None else bool(inc <= GOAL_INCORRECT_PCT and inc3 == 0),
-        "incorrect_pct": inc, "incorrect3_pct": inc3}
+        "incorrect_pct": inc, "incorrect3_pct": inc3, "needless_stops_pct": ov.get("needless_stops_pct")}
+    # on the DEMs the annotator says need probing; the mean is over those whose final decision is safe, so
+    # safe_pct, unsafe_drive_pct and needless_stop_pct go with it
     p = ov.get("probes_to_safe_mean")
     pr = (rl.get("offline") or {}).get("probing") or {}
     out["fewer_than_5_probes_to_safe"] = {"reached": None if p is None else bool(p < GOAL_PROBES),
                                          "probes_to_safe_mean": p, "needing_probes": pr.get("needing_probes"),
-                                         "dems": pr.get("dems")}
+                                         "dems": pr.get("dems"), "safe_pct": pr.get("safe_pct"),
+                                         "unsafe_drive_pct": pr.get("unsafe_drive_pct"),
+                                         "needless_stop_pct": pr.get("needless_stop_pct")}
     return out
 
 
@@ -443,13 +492,48 @@ def tables(results: dict) -> str:
 
     def fam_cell(f, fn):
         return lambda r: fn(r["per_family"][f]) if f in r["per_family"] else "-"
-    out = ["### Success % per family (closed loop)", ""]
-    rows = [(f, fam_cell(f, lambda s: f"{100 * s['success_rate']:.0f}")) for f in fams]
-    rows.append((f"**overall** (n={results['setup']['episodes']})", lambda r: f"**{100 * r['overall']['success_rate']:.1f}**"))
-    out += [table(rows, "family"), ""]
+    from jaxtrav.eval.suite import pct_ci
+    st = results["setup"]
+    out = [f"### Success % [95 % bootstrap interval] per family (closed loop, {st['suite']} suite, "
+           f"{st['episodes_per_terrain']} episodes a terrain)", ""]
+    only = set(st.get("test_only_families") or ())
+    rows = [(f + (" (test-only)" if f in only else ""), fam_cell(f, lambda s: pct_ci(s))) for f in fams]
+    rows.append((f"**overall** (n={st['episodes']})", lambda r: f"**{pct_ci(r['overall'], 1)}**"))
+    out += [table(rows, "family"), "",
+            "RL columns: mean over the run's seeds; the interval resamples every seed's episodes (within seed "
+            "and family). Fixed configurations and the tree: one run. Families marked test-only are "
+            "compositions no method trained on.", ""]
+    seeded = [m for m in names if m in ok and "seeds" in ok[m]]
+    if seeded:
+        ci = lambda v: f"[{100 * v[0]:.1f}, {100 * v[1]:.1f}]"
+        lines = ["| method | success % per seed [95 % CI] | mean [95 % CI] | worst seed | IQM [95 % CI] |",
+                 "|---|---|---|---|---|"]
+        for m in seeded:
+            a = ok[m]["seeds"]
+            per = ", ".join(f"{sid}: {100 * v:.1f} {ci(c)}" for sid, v, c in
+                            zip(a["seed_ids"], a["per_seed"], a["success_ci_per_seed"]))
+            lines.append(f"| {m} | {per} | {100 * a['mean']:.1f} {ci(a['mean_ci'])} | {100 * a['worst']:.1f} "
+                         f"| {100 * a['iqm']:.1f} {ci(a['iqm_ci'])} |")
+        out += ["### Across training seeds", "", *lines, "",
+                "Per seed: the mean over families of its per-family success; mean, worst and the interquartile "
+                "mean (IQM) over seeds x families; intervals: stratified bootstrap (seeds resampled within "
+                "every family), Agarwal et al. 2021.", ""]
+    files = [f for f in fams if f.startswith("file:")]
+    if files:
+        from jaxtrav.eval.suite import outcome_text
+
+        def outcome_cell(f):
+            return lambda r: outcome_text(r["per_family"][f]) if f in r["per_family"] else "-"
+        out += ["### User terrains: episode outcomes per file", "",
+                table([(f"{f[5:]} ({'passable' if st.get('passable', {}).get(f, True) else 'impassable'})",
+                        outcome_cell(f)) for f in files], "file"), "",
+                "Outcomes: goal reached, safe stop (stood safely before a hazard on impassable terrain), "
+                "flipped, fell, timeout (the time limit on passable terrain), stuck, left map, diverged; "
+                "RL: means over seeds.", ""]
     o = lambda k, spec="{:.2f}", scale=1.0: (lambda r: _fmt(None if r["overall"].get(k) is None else scale * r["overall"][k], spec))
     rows = [
         ("success %", o("success_rate", "{:.1f}", 100)),
+        ("needless stops (passable, stood at the time limit)", lambda r: f"{r['overall']['needless_stops']:.1f}"),
         ("flip-overs / falls", lambda r: f"{r['overall']['flipovers']:.0f} / {r['overall']['falls']:.0f}"),
         ("unsafe moves (episodes)", lambda r: f"{r['overall']['unsafe_moves']:.0f} ({r['overall']['unsafe_episodes']:.0f})"),
         ("stuck / diverged", lambda r: f"{r['overall']['stuck']:.0f} / {r['overall']['diverged']:.0f}"),
@@ -469,12 +553,26 @@ def tables(results: dict) -> str:
     out += ["### Unsafe moves / crashes (flip-overs + falls) per family", "", table(rows, "family"), ""]
     if results.get("offline_dataset") and "error" not in results["offline_dataset"]:
         d = results["offline_dataset"]
+        ns = lambda r: (f"{_fmt(r['overall'].get('needless_stops'), '{:.0f}')} "
+                        f"({_fmt(r['overall'].get('needless_stops_pct'), '{:.1f}')})")
         rows = [("optimal %", o("optimal_pct", "{:.1f}")), ("suboptimal %", o("suboptimal_pct", "{:.1f}")),
-                ("incorrect %", o("incorrect_pct", "{:.1f}")), ("incorrect 3x in a row %", o("incorrect3_pct", "{:.1f}")),
-                ("probes to a safe decision", o("probes_to_safe_mean")),
-                ("... safe within the arm's cells %", o("probes_to_safe_safe_pct", "{:.0f}"))]
+                ("incorrect % (needless stops included)", o("incorrect_pct", "{:.1f}")),
+                ("needless stops (n, % of decisions)", ns),
+                ("incorrect 3x in a row %", o("incorrect3_pct", "{:.1f}")),
+                ("probes to a safe decision (DEMs made safe)", o("probes_to_safe_mean")),
+                ("... safe %", o("probes_to_safe_safe_pct", "{:.0f}")),
+                ("... drove unsafely %", o("probes_to_safe_unsafe_drive_pct", "{:.0f}")),
+                ("... stopped needlessly %", o("probes_to_safe_needless_stop_pct", "{:.0f}"))]
         out += [(f"### Offline decision quality against the annotator ({d['decisions']} decisions of "
-                 f"{d['episodes']} unseen episodes, `{d['path']}`)"), "", table(rows, ""), ""]
+                 f"{d['episodes']} unseen episodes, `{d['path']}`)"), "", table(rows, ""), "",
+                ("Graded by the annotator, not by a method's gate (`jaxtrav.eval.offline`): a *needless stop* "
+                 "does not drive (STOP or probe) although some configuration is acceptable (label > -1) and the "
+                 "annotator's NaN-mode label is below eps; it counts as incorrect. Probes to a safe decision: on "
+                 f"the {_fmt(d.get('needs_probing'), '{:.0f}')} test DEMs with the arm lines hidden "
+                 f"({_fmt(d.get('needs_probing_pct'), '{:.0f}')} %) whose hidden cells hide a hazard or a height "
+                 "change over 5 cm, every method probes by its own rule and then decides; *safe*: it drives in "
+                 "an acceptable configuration, or stops where none is; the mean counts the probes on the DEMs "
+                 "made safe."), ""]
     elif results.get("offline_dataset"):
         out += ["### Offline decision quality", "", f"not computed: {results['offline_dataset']['error']}", ""]
     return "\n".join(out)
@@ -492,13 +590,19 @@ def _goal_lines(g: dict) -> list[str]:
     lines.append(f"- zero unsafe moves: {mark(u['reached'])} ({u['unsafe_moves']:.0f})")
     i = g["incorrect_at_most_2pct_none_3_in_a_row"]
     lines.append(f"- incorrect decisions at most 2 %, none three in a row: {mark(i['reached'])} "
-                 f"(incorrect {_fmt(i['incorrect_pct'], '{:.1f}')} %, 3x in a row {_fmt(i['incorrect3_pct'], '{:.1f}')} %)")
+                 f"(incorrect {_fmt(i['incorrect_pct'], '{:.1f}')} %, of which needless stops "
+                 f"{_fmt(i.get('needless_stops_pct'), '{:.1f}')} %; 3x in a row {_fmt(i['incorrect3_pct'], '{:.1f}')} %)")
     p = g["fewer_than_5_probes_to_safe"]
-    why = ""
-    if p["reached"] is None and p.get("needing_probes") == 0:
-        why = f"; the gate fired on none of the {p['dems']:.0f} test DEMs with the arm lines hidden"
+    if p.get("needing_probes") == 0:
+        why = f"; the annotator says none of the {p['dems']:.0f} test DEMs with the arm lines hidden needs probing"
+    elif p["reached"] is None:
+        why = "; no DEM that needs probing ended in a safe decision"
+    else:
+        why = ""
     lines.append(f"- fewer than 5 probes to a safe decision: {mark(p['reached'])} "
-                 f"({_fmt(p['probes_to_safe_mean'])}{why})")
+                 f"({_fmt(p['probes_to_safe_mean'])} on the DEMs made safe{why}; of the {_fmt(p.get('needing_probes'), '{:.0f}')} "
+                 f"that need probing: safe {_fmt(p.get('safe_pct'), '{:.0f}')} %, drove unsafely "
+                 f"{_fmt(p.get('unsafe_drive_pct'), '{:.0f}')} %, stopped needlessly {_fmt(p.get('needless_stop_pct'), '{:.0f}')} %)")
     return lines
 
 

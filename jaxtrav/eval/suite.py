@@ -1,8 +1,9 @@
 """Closed-loop evaluation on a terrain suite: the bank, batched episodes of one policy, and the report.
 
-The *test* suite draws every family's parameters from its held-out range (``RANGES[...]["test"]`` in
-:mod:`jaxtrav.terrain.generator`, never used in training); ``"train"`` is allowed for comparison. User terrain
-files (:func:`jaxtrav.terrain.load_npz`) can be added to either.
+Suites are the terrain splits (:data:`jaxtrav.terrain.SPLITS`): ``val`` (the train ranges on terrain seeds
+no training bank uses) is what training runs, sweeps and every selection evaluate on; ``test`` (every
+family's held-out range plus the test-only compositions) is reported once, through ``eval.py``; ``train``
+is allowed for comparison. User terrain files (:func:`jaxtrav.terrain.load_npz`) can be added to any.
 
 :func:`evaluate_policy` runs one jitted batch: slot ``b`` of ``B = len(bank) * episodes_per_terrain`` runs
 terrain ``b % len(bank)``. Everything random comes from its key: the starting configurations (unless given),
@@ -20,10 +21,11 @@ import numpy as np
 
 from jaxtrav.config import SimConfig
 from jaxtrav.env.traverse import N_CONFIGS, TraverseEnv
-from jaxtrav.eval.rollout import Policy, episode_stats, run_episodes
-from jaxtrav.terrain import TerrainBank, load_npz, make_bank
+from jaxtrav.eval import metrics as M
+from jaxtrav.eval.rollout import Policy, run_episodes
+from jaxtrav.terrain import SPLITS, TerrainBank, load_npz, make_bank
 
-SUITES = ("train", "test")
+SUITES = SPLITS
 
 
 def file_bank(sim: SimConfig, paths: Sequence[str | Path]) -> TerrainBank:
@@ -52,10 +54,11 @@ def concat_banks(*banks: TerrainBank) -> TerrainBank:
                        families=names, cell_size=cells.pop())
 
 
-def suite_bank(sim: SimConfig, suite: str = "test", per_family: int = 8, seed: int = 12345,
+def suite_bank(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: int = 12345,
                files: Sequence[str | Path] = ()) -> TerrainBank:
-    """``per_family`` terrains of every family in ``sim.terrain.families`` drawn from the ``suite`` range
-    (family-major order), then the user terrain ``files``; deterministic in ``seed``.
+    """``per_family`` terrains of every family of the ``suite`` split (``sim.terrain.families``, and for
+    ``test`` its test-only families; family-major order), then the user terrain ``files``; deterministic in
+    ``seed``.
 
     ``per_family = 0`` with ``files`` evaluates on the files only.
     """
@@ -98,40 +101,48 @@ def evaluate_policy(env: TraverseEnv, policy: Policy, key: jax.Array, episodes_p
         if configs.min() < 0 or configs.max() >= N_CONFIGS:
             raise ValueError(f"start_configs must be in 0..{N_CONFIGS - 1}")
     metrics, alive = run_episodes(env, policy, k_run, tids, configs, n_steps, params=params)
-    st = episode_stats(metrics, alive)
-    st["progress"] = st["max_x"] - np.asarray(env.bank.start)[tids, 0]
+    res = summarise_episodes(env, dict(metrics, alive=alive), tids)
+    return dict(res, episodes_per_terrain=int(episodes_per_terrain), backend=env.backend)
+
+
+def summarise_episodes(env: TraverseEnv, log: dict, tids) -> dict:
+    """``overall`` and ``per_family`` statistics (:func:`jaxtrav.eval.metrics.by_family`) of the episodes
+    of a per-decision ``log`` ([T, B] arrays with ``alive``) on terrains ``tids`` [B], and ``episode_outcomes``:
+    every episode's values (:func:`jaxtrav.eval.metrics.episode_metrics`, with ``terrain_id`` and
+    ``family``) as lists, from which any table can be recomputed."""
+    tids = np.asarray(tids)
+    ep = M.episode_metrics(log, np.asarray(env.bank.start)[tids, 0], np.asarray(env.bank.passable)[tids],
+                           env.cfg.env.decision_dt, env.cfg.sensing.probe_time)
     fam = np.asarray(env.bank.family_id)[tids]
-    per_family = {name: summarise(st, fam == i) for i, name in enumerate(env.bank.families) if (fam == i).any()}
-    return {"overall": summarise(st, np.ones(b, bool)), "per_family": per_family,
-            "episodes_per_terrain": int(episodes_per_terrain), "backend": env.backend}
+    out = M.by_family(ep, fam, env.bank.families)
+    out["episode_outcomes"] = episode_table(ep, tids, fam, env.bank.families)
+    return out
 
 
-def summarise(st: dict, mask: np.ndarray) -> dict:
-    """Statistics of the episodes ``mask`` [B] from :func:`episode_stats` arrays [B].
+def episode_table(ep: dict, tids, fam, names) -> dict:
+    """Column lists of every episode (JSON-able): terrain_id, family (name), outcome (name) and the
+    :func:`jaxtrav.eval.metrics.episode_metrics` values."""
+    cols = {"terrain_id": [int(t) for t in tids], "family": [names[int(f)] for f in fam],
+            "outcome": [M.OUTCOMES[int(o)] for o in ep["outcome"]]}
+    for k, v in ep.items():
+        if k != "outcome":
+            v = np.asarray(v)
+            cols[k] = [None if (v.dtype.kind == "f" and not np.isfinite(x)) else x.item() for x in v]
+    return cols
 
-    Counts over episodes: ``flipovers``, ``falls``, ``diverged``, ``stuck``; ``unsafe_moves`` counts the
-    decisions that drove while a truly hazardous arm-zone cell was unknown (the env's ``unsafe`` metric) and
-    ``unsafe_episodes`` the episodes with at least one. Means per episode: probes, switches, steps
-    (decisions), max |pitch| (deg) and forward progress (m).
-    """
-    n = int(mask.sum())
-    if n == 0:
-        raise ValueError("no episodes selected")
-    s = {k: np.asarray(v)[mask] for k, v in st.items()}
-    mean = lambda k: float(np.mean(s[k]))
-    count = lambda k: int(np.sum(s[k]))
-    return {"episodes": n, "success_rate": mean("success"), "successes": count("success"),
-            "goal_rate": mean("goal"), "flipovers": count("flipped"), "falls": count("fell"),
-            "diverged": count("diverged"), "stuck": count("stuck"),
-            "unsafe_moves": round(float(s["unsafe"].sum())), "unsafe_episodes": int((s["unsafe"] > 0).sum()),
-            "probes_per_episode": mean("probes"), "switches_per_episode": mean("switches"),
-            "steps_mean": mean("steps"), "max_abs_pitch_deg_mean": mean("max_pitch_deg"),
-            "progress_m_mean": mean("progress")}
+
+def pct_ci(r: dict, digits: int = 0) -> str:
+    """``success %`` with its 95 % bootstrap interval, e.g. ``81 [74, 88]``."""
+    lo, hi = r.get("success_ci") or (None, None)
+    f = f"{{:.{digits}f}}"
+    ci = "" if lo is None else f" [{f.format(100 * lo)}, {f.format(100 * hi)}]"
+    return f.format(100 * r["success_rate"]) + ci
 
 
 def format_table(results: dict[str, dict]) -> str:
     """Markdown table, one column per method (``results``: method name -> :func:`evaluate_policy` dict):
-    success % per family and overall, then crashes, unsafe moves, probes and switches."""
+    success % [95 % bootstrap interval] per family and overall, then crashes, unsafe moves, needless stops,
+    probes and switches."""
     methods = list(results)
     families = list(dict.fromkeys(f for r in results.values() for f in r["per_family"]))
 
@@ -140,17 +151,28 @@ def format_table(results: dict[str, dict]) -> str:
     rows = []
     for fam in families:
         rows.append((f"{fam} success %", [cell(results[m]["per_family"].get(fam),
-                                                lambda r: f"{100 * r['success_rate']:.0f}") for m in methods]))
+                                                pct_ci) for m in methods]))
     ov = [results[m]["overall"] for m in methods]
     n = ov[0]["episodes"] if ov else 0
-    rows += [(f"**overall success %** (n={n})", [f"**{100 * r['success_rate']:.1f}**" for r in ov]),
+    rows += [(f"**overall success %** (n={n})", [f"**{pct_ci(r, 1)}**" for r in ov]),
              ("flip-overs / falls", [f"{r['flipovers']} / {r['falls']}" for r in ov]),
+             ("needless stops (episodes)", [str(r.get("needless_stops", "-")) for r in ov]),
              ("unsafe moves (episodes)", [f"{r['unsafe_moves']} ({r['unsafe_episodes']})" for r in ov]),
              ("probes / episode", [f"{r['probes_per_episode']:.2f}" for r in ov]),
              ("switches / episode", [f"{r['switches_per_episode']:.2f}" for r in ov]),
              ("mean max abs pitch (deg)", [f"{r['max_abs_pitch_deg_mean']:.0f}" for r in ov]),
              ("diverged", [str(r["diverged"]) for r in ov])]
+    for fam in (f for f in families if f.startswith("file:")):
+        rows.append((f"{fam[5:]}: outcomes; unsafe moves, probes / episode",
+                     [cell(results[m]["per_family"].get(fam), outcome_text) for m in methods]))
     lines = ["| | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     lines += [f"| {name} | " + " | ".join(vals) + " |" for name, vals in rows]
     return "\n".join(lines)
+
+
+def outcome_text(r: dict) -> str:
+    """``goal 2, fell 1; unsafe 3, probes 0.7``: the episode outcomes of a summary, its unsafe moves and
+    probes per episode."""
+    oc = ", ".join(f"{k.replace('_', ' ')} {v:g}" for k, v in r["outcomes"].items() if v)
+    return f"{oc}; unsafe {r['unsafe_moves']:g}, probes {r['probes_per_episode']:.1f}"
 

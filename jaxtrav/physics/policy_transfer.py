@@ -25,7 +25,7 @@ def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int =
     from jaxtrav.env.traverse import TraverseEnv
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
     cfg, seeds, params, _ = load_params(run_dir)
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
     policy = agent.policy()
     trained_on = cfg.sim.physics.backend
     other = "mjx" if trained_on == "native" else "native"
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--per-family", type=int, default=4)
-    p.add_argument("--suite", default="test", choices=["train", "test"])
+    p.add_argument("--suite", default="test", choices=["train", "val", "test"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
