@@ -6,7 +6,7 @@ seed: 0
 train_per_family: 4
 chunk_iters: 20
 agent: {num_envs: 32, iterations: 100, updates_per_iter: 2, batch_size: 64, buffer_size: 4096, learning_starts: 256}
-eval: {suite: val, per_family: 1, episodes_per_terrain: 1}
+eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 3.0}}
   physics: {backend: native}

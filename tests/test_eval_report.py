@@ -202,12 +202,22 @@ def test_report_builds_with_every_method(built):
     for m, r in results["methods"].items():
         assert r["status"] == "ok", m
         for k in ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "incorrect_pct", "incorrect3_pct",
-                  "needless_stops", "needless_stops_pct", "probes_to_safe_safe_pct"):
+                  "needless_stops", "offline_needless_stops", "offline_needless_stops_pct",
+                  "probes_to_safe_safe_pct", "falls", "episodes"):
             assert r["overall"][k] is not None, (m, k)
             assert all(k in r["per_family"][f] for f in fams), (m, k)
         # every method is graded on the same DEMs, the annotator's
         assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
+        for stats in [r["overall"], *r["per_family"].values()]:       # every rate with its interval
+            lo, hi = stats["success_ci"]
+            assert lo <= stats["success_rate"] <= hi, m
+        assert len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"] or m.startswith("rl"), m
     assert len(results["methods"]["rl"]["per_seed"]) == 2
+    agg = results["methods"]["rl"]["seeds"]
+    assert agg["runs"] == 2 and agg["worst"] <= agg["mean"] and len(agg["per_seed"]) == 2
+    assert all("episode_outcomes" in r for r in results["methods"]["rl"]["per_seed"])
+    assert set(results["setup"]["test_only_families"]) == set(results["setup"]["families"]) & {
+        "two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole"} != set()
     assert results["setup"]["rl_seeds"] == [0, 1]
     try:
         render.gl_backend()

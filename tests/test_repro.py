@@ -1,14 +1,31 @@
 """Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
 
-- a run killed with SIGKILL mid-way and continued with ``--resume`` (another process) ends with metrics,
-  checkpoint contents and evaluation bit-identical to an uninterrupted run in a separate process: the same
-  config and seed give the same bits across processes;
-- the tree baseline gives bit-identical files in two processes;
-- a corrupt newest checkpoint falls back to the previous one; a corrupt run config fails with a message.
+One module fixture trains ``configs/tiny.yaml`` three times, each in its own process (run concurrently to
+save wall time; results do not depend on the load):
+
+- ``a`` and ``b``: uninterrupted;
+- ``killed``: SIGKILLed once its first two checkpoints exist, its newest checkpoint then damaged (every
+  data file truncated, as a torn write or a bad disk would leave it), then continued with ``--resume`` in
+  a fourth process, which must say that checkpoint N is unreadable and that it resumed from N - chunk.
+
+The checks:
+
+- ``a`` and ``b`` are bit-identical, and so is ``killed`` after the kill, the damaged checkpoint and the
+  resume: the WHOLE saved training state of every retained checkpoint (params, target params, optimiser
+  state, replay buffer, env states, PRNG keys: every leaf of the orbax pytree under ``state/<iteration>/``,
+  compared leaf by leaf: same tree, dtype, shape and bytes; a failure names the leaf paths), the metric rows
+  saved with each checkpoint, ``metrics.jsonl`` and ``eval.json`` (wall-clock times aside);
+- a damaged newest checkpoint: ``--resume`` falls back to the previous one and says which (above); in
+  process, ``restore_state`` and ``load_params`` on a copy of ``a`` with its final checkpoint damaged return
+  exactly the state saved at the step before;
+- a corrupt run config fails with a message naming the file, and touches nothing;
+- the tree baseline gives bit-identical files in two processes.
 Every subprocess runs under a timeout: a hang is a failure.
 """
+import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,7 +39,11 @@ from jaxtrav.agents.runner import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
-TIMEOUT = 400
+TIMEOUT = 600        # seconds per subprocess (a tiny run takes 1.5 to 3 min here, three at once on 2 cores)
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+# Wall-clock seconds in metric rows and eval.json, which no two runs share; every other key must match. A new
+# wall-clock key makes the test fail naming it: add it here.
+WALL_CLOCK = ("time_s", "greedy_eval_s", "train_time_s", "wall_s", "eval_time_s")
 
 pytestmark = pytest.mark.repro
 
@@ -32,98 +53,276 @@ def _train_cmd(run: str, *extra) -> list:
 
 
 def _run(cmd, cwd) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    res = subprocess.run(cmd, cwd=cwd, env=ENV, capture_output=True, text=True, timeout=TIMEOUT, check=False)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return res
 
 
-def _rows(run_dir: Path) -> list:
-    return read_jsonl(run_dir / "metrics.jsonl", drop=("time_s",))
+class _Proc:
+    """A subprocess in its own session, its output in a log file (no pipe to fill), under ``TIMEOUT``."""
+
+    def __init__(self, cmd, cwd: Path, name: str):
+        self.name, self.log = name, cwd / f"{name}.log"
+        self._f = open(self.log, "w")
+        self.p = subprocess.Popen(cmd, cwd=cwd, env=ENV, stdout=self._f, stderr=subprocess.STDOUT,
+                                  start_new_session=True)
+        self.t0 = time.monotonic()
+
+    def output(self) -> str:
+        self._f.flush()
+        return self.log.read_text()
+
+    def check_alive(self) -> None:
+        assert self.p.poll() is None, f"{self.name} ended early (rc {self.p.returncode}):\n{self.output()[-3000:]}"
+        if time.monotonic() - self.t0 > TIMEOUT:
+            self.kill()
+            pytest.fail(f"{self.name}: still running after {TIMEOUT} s (a hang?)\n{self.output()[-3000:]}")
+
+    def kill(self) -> None:
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGKILL)
+        self.p.wait(timeout=60)
+        self._f.close()
+
+    def finish(self) -> str:
+        """Wait for a successful exit; the process's output."""
+        try:
+            rc = self.p.wait(timeout=max(1.0, TIMEOUT - (time.monotonic() - self.t0)))
+        except subprocess.TimeoutExpired:
+            self.kill()
+            pytest.fail(f"{self.name}: still running after {TIMEOUT} s (a hang?)\n{self.output()[-3000:]}")
+        self._f.close()
+        out = self.log.read_text()
+        assert rc == 0, f"{self.name}: exit status {rc}\n{out[-3000:]}"
+        return out
 
 
-def _params(run_dir: Path):
+# ------------------------------------------------------------------------------------------ saved state
+
+def _steps(run_dir: Path) -> list:
+    """The finished checkpoint steps of a run (orbax writes a step under a temporary name, then renames it)."""
+    return sorted(int(p.name) for p in (run_dir / "state").iterdir() if p.name.isdigit())
+
+
+def _checkpoint(run_dir: Path, step: int) -> tuple:
+    """(state, metric rows) saved at ``step``, restored without a template: the pytree as orbax saved it."""
+    import orbax.checkpoint as ocp
+
+    from jaxtrav.agents.runner import checkpoint_manager
+    mngr = checkpoint_manager(run_dir, 100)
+    try:
+        got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
+                                                         rows=ocp.args.JsonRestore()))
+    finally:
+        mngr.close()
+    return got["state"], _untimed(list(got["rows"]))
+
+
+def _tree_diffs(x, y) -> list:
+    """Every difference between two pytrees of arrays, by leaf path: missing leaves, tree structure, dtype,
+    shape, and values (np.array_equal, NaN equal to NaN) or, where those are equal, bits."""
     import jax
+    fx, tx = jax.tree_util.tree_flatten_with_path(x)
+    fy, ty = jax.tree_util.tree_flatten_with_path(y)
+    lx = {jax.tree_util.keystr(p): np.asarray(v) for p, v in fx}
+    ly = {jax.tree_util.keystr(p): np.asarray(v) for p, v in fy}
+    out = [f"{p}: only in the first" for p in sorted(lx.keys() - ly.keys())]
+    out += [f"{p}: only in the second" for p in sorted(ly.keys() - lx.keys())]
+    if not out and tx != ty:
+        out.append(f"tree structure differs:\n  {tx}\n  {ty}")
+    for p in sorted(lx.keys() & ly.keys()):
+        u, v = lx[p], ly[p]
+        if u.dtype != v.dtype or u.shape != v.shape:
+            out.append(f"{p}: {u.dtype}{list(u.shape)} vs {v.dtype}{list(v.shape)}")
+        elif not np.array_equal(u, v, equal_nan=bool(np.issubdtype(u.dtype, np.inexact))):
+            same = u == v
+            if np.issubdtype(u.dtype, np.inexact):
+                same |= np.isnan(u) & np.isnan(v)
+            out.append(f"{p}: {int(same.size - same.sum())} of {u.size} values differ")
+        elif u.tobytes() != v.tobytes():
+            out.append(f"{p}: equal values, different bits (signed zeros or NaN payloads)")
+    return out
 
-    from jaxtrav.agents.runner import load_params
-    _, _, params, _ = load_params(run_dir)
-    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+def _assert_same_tree(x, y, what: str) -> None:
+    d = _tree_diffs(x, y)
+    assert not d, f"{what}: {len(d)} differences:\n" + "\n".join(d[:40])
+
+
+def _assert_whole_train_state(state, step: int, what: str) -> None:
+    """The saved pytree holds every field of the train state (nothing left out of the comparison)."""
+    from jaxtrav.agents.dqn import TrainState
+    assert sorted(state) == sorted(f.name for f in dataclasses.fields(TrainState)), what
+    assert np.all(np.asarray(state["iteration"]) == step), f"{what}: iteration {state['iteration']}"
+
+
+def _damage(step_dir: Path) -> None:
+    """Truncate every data file of a checkpoint step to a third, as a torn write or a bad disk would."""
+    for f in step_dir.rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 3])
+
+
+def _untimed(x):
+    """JSON data without its wall-clock keys (at any depth)."""
+    if isinstance(x, dict):
+        return {k: _untimed(v) for k, v in x.items() if k not in WALL_CLOCK}
+    if isinstance(x, list):
+        return [_untimed(v) for v in x]
+    return x
+
+
+def _json_diffs(x, y, path="") -> list:
+    """Every difference between two JSON values, by path (NaN equal to NaN)."""
+    if isinstance(x, dict) and isinstance(y, dict):
+        out = [f"{path}.{k}: only in the {'first' if k in x else 'second'}" for k in sorted(x.keys() ^ y.keys())]
+        return out + [d for k in sorted(x.keys() & y.keys()) for d in _json_diffs(x[k], y[k], f"{path}.{k}")]
+    if isinstance(x, list) and isinstance(y, list):
+        if len(x) != len(y):
+            return [f"{path}: {len(x)} vs {len(y)} items"]
+        return [d for i, (u, v) in enumerate(zip(x, y)) for d in _json_diffs(u, v, f"{path}[{i}]")]
+    nan = isinstance(x, float) and isinstance(y, float) and x != x and y != y
+    return [] if x == y or nan else [f"{path}: {x!r} vs {y!r}"]
+
+
+def _assert_same_json(x, y, what: str) -> None:
+    d = _json_diffs(x, y)
+    assert not d, f"{what}: {len(d)} differences:\n" + "\n".join(d[:40])
+
+
+def _rows(run_dir: Path) -> list:
+    return _untimed(read_jsonl(run_dir / "metrics.jsonl"))
 
 
 def _eval(run_dir: Path) -> dict:
-    d = json.loads((run_dir / "eval.json").read_text())
-    for k in ("train_time_s", "wall_s", "eval_time_s", "run"):
-        d.pop(k)
+    d = _untimed(json.loads((run_dir / "eval.json").read_text()))
+    d.pop("run", None)          # the run's name
     return d
 
 
+def _assert_same_run(x: Path, y: Path) -> None:
+    """Two finished runs are bit-identical: the whole saved state and rows of every retained checkpoint,
+    metrics.jsonl and eval.json."""
+    steps = _steps(x)
+    assert steps and steps == _steps(y), (steps, _steps(y))
+    for step in steps:
+        (sx, rx), (sy, ry) = _checkpoint(x, step), _checkpoint(y, step)
+        _assert_whole_train_state(sx, step, f"{x.name} step {step}")
+        _assert_same_tree(sx, sy, f"state/{step}: {x.name} vs {y.name}")
+        _assert_same_json(rx, ry, f"state/{step} metric rows: {x.name} vs {y.name}")
+    _assert_same_json(_rows(x), _rows(y), f"metrics.jsonl: {x.name} vs {y.name}")
+    _assert_same_json(_eval(x), _eval(y), f"eval.json: {x.name} vs {y.name}")
+
+
+# ------------------------------------------------------------------------------------------ the runs
+
+@dataclasses.dataclass
+class Runs:
+    root: Path               # .../checkpoints
+    iterations: int
+    chunk: int
+    killed_at: int           # newest checkpoint when the run was killed (then damaged)
+    resume_log: str
+
+
 @pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
-    """The tiny config trained from scratch in one process (``a``), and again in a second process that is
-    killed with SIGKILL once its first checkpoint exists and then resumed in a third (``killed``)."""
+def runs(tmp_path_factory) -> Runs:
+    """``a`` and ``b`` trained from scratch in two processes; ``killed`` in a third, SIGKILLed once two
+    checkpoints exist, its newest checkpoint damaged, then resumed in a fourth. All run at once."""
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.config import load
+    cfg = load(RLConfig, TINY)
+    chunk, iters = cfg.chunk_iters, cfg.agent.iterations
+    assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml no longer suits this test"
     cwd = tmp_path_factory.mktemp("repro")
-    _run(_train_cmd("a"), cwd)
     run_dir = cwd / "checkpoints" / "killed"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(_train_cmd("killed"), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    t0 = time.time()
+    procs = []
     try:
-        # Kill it mid-way: once the first checkpoint exists and before the last one.
-        while not (run_dir / "state" / "20").exists():
-            assert proc.poll() is None, "training ended before it could be killed"
-            assert time.time() - t0 < TIMEOUT, "no checkpoint appeared"
+        killed = _Proc(_train_cmd("killed"), cwd, "killed")
+        procs += [killed, _Proc(_train_cmd("a"), cwd, "a"), _Proc(_train_cmd("b"), cwd, "b")]
+        # Kill it mid-way: once its first two checkpoints exist (the second to damage, the first to fall
+        # back on), and before its last.
+        while not (run_dir / "state" / str(2 * chunk)).exists():
+            killed.check_alive()
             time.sleep(0.2)
         time.sleep(1.0)
+        killed.kill()
+        steps = _steps(run_dir)
+        newest = steps[-1]
+        assert newest < iters and not (run_dir / "eval.json").exists(), f"the run finished before the kill: {steps}"
+        assert len(_rows(run_dir)) < iters // chunk
+        assert newest - chunk in steps, steps
+        # The kill left the newest checkpoint whole ...
+        state, rows = _checkpoint(run_dir, newest)
+        _assert_whole_train_state(state, newest, f"killed step {newest}")
+        assert [r["iteration"] for r in rows] == list(range(chunk, newest + 1, chunk))
+        del state
+        # ... which is now damaged: the resume must fall back to the one before.
+        _damage(run_dir / "state" / str(newest))
+        procs.append(_Proc(_train_cmd("killed", "--resume"), cwd, "resume"))
+        logs = [p.finish() for p in procs[1:]]
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-    assert not (run_dir / "eval.json").exists(), "the run finished before the kill"
-    assert len(_rows(run_dir)) < 5, "the run finished before the kill"
-    _run(_train_cmd("killed", "--resume"), cwd)
-    return cwd / "checkpoints"
+        for p in procs:
+            p.kill()
+    return Runs(cwd / "checkpoints", iters, chunk, newest, logs[-1])
 
 
-def test_sigkill_then_resume_matches_an_uninterrupted_run_bit_for_bit(two_runs):
-    """Also the two-process check: the reference and the resumed run never shared a process, so equal
-    metrics, checkpoint contents and evaluations mean the same config and seed give the same bits."""
-    a, k = two_runs / "a", two_runs / "killed"
-    assert _rows(k) == _rows(a)
-    pa, pk = _params(a), _params(k)
-    assert len(pa) == len(pk) > 0
-    for x, y in zip(pa, pk):
-        np.testing.assert_array_equal(x, y)
-    assert _eval(k) == _eval(a)
+def test_two_uninterrupted_runs_are_bit_identical(runs):
+    """The same config and seed in two processes give the same bits: every leaf of the saved train state."""
+    _assert_same_run(runs.root / "a", runs.root / "b")
 
 
-def test_corrupt_newest_checkpoint_falls_back_to_the_previous(two_runs, tmp_path):
-    import shutil
+def test_sigkill_damaged_checkpoint_and_resume_match_an_uninterrupted_run_bit_for_bit(runs):
+    """Killed mid-way, its newest checkpoint damaged, resumed from the one before in another process: it ends
+    bit-identical to the uninterrupted runs (so it replayed exactly the chunks it had lost)."""
+    _assert_same_run(runs.root / "a", runs.root / "killed")
+    assert _steps(runs.root / "killed")[-1] == runs.iterations
 
-    from jaxtrav.agents.runner import checkpoint_manager, load_params
-    run = tmp_path / "copy"
-    shutil.copytree(two_runs / "a", run)
+
+def test_resume_from_a_damaged_checkpoint_uses_the_previous_and_says_so(runs):
+    n, log = runs.killed_at, runs.resume_log
+    assert f"warning: checkpoint {n} unreadable" in log, log[-3000:]
+    resumed = [line for line in log.splitlines() if line.startswith("resumed from iteration")]
+    assert resumed == [f"resumed from iteration {n - runs.chunk}"], log[-3000:]
+
+
+def test_damaged_final_checkpoint_falls_back_to_the_previous_in_process(runs, tmp_path):
+    """restore_state (what --resume uses) and load_params (what evaluation uses) on a copy of ``a`` whose
+    final checkpoint is damaged: both return exactly the state saved one chunk earlier."""
+    from jaxtrav.agents.runner import checkpoint_manager, load_params, restore_state
+    run = tmp_path / "a"
+    shutil.copytree(runs.root / "a", run)
+    last, prev = runs.iterations, runs.iterations - runs.chunk
+    assert _steps(run)[-2:] == [prev, last]
+    saved_prev, rows_prev = _checkpoint(run, prev)
+    saved_last, _ = _checkpoint(run, last)
+    assert _tree_diffs(saved_prev["params"], saved_last["params"]), "the last chunk changed no parameter"
+    _damage(run / "state" / str(last))
+
     mngr = checkpoint_manager(run, 2)
-    newest = max(mngr.all_steps())
-    # Damage every data file of the newest step, as a kill during a non-atomic write would.
-    for f in (run / "state" / str(newest)).rglob("*"):
-        if f.is_file() and f.stat().st_size > 0:
-            f.write_bytes(f.read_bytes()[: f.stat().st_size // 3])
-    _, _, params, _ = load_params(run)       # falls back to the previous step
-    assert params is not None
+    try:
+        step, state, rows, errors = restore_state(mngr, saved_prev)    # the template gives shapes and dtypes
+    finally:
+        mngr.close()
+    assert step == prev
+    assert len(errors) == 1 and errors[0].startswith(f"checkpoint {last} unreadable"), errors
+    _assert_same_tree(state, saved_prev, f"restore_state vs state/{prev}")
+    _assert_same_json(_untimed(rows), rows_prev, f"restore_state vs state/{prev} metric rows")
+
+    _, _, params, _ = load_params(run)
+    _assert_same_tree(params, saved_prev["params"], f"load_params vs state/{prev} params")
 
 
-def test_corrupt_run_config_is_reported(two_runs, tmp_path):
-    import shutil
-
+def test_corrupt_run_config_is_reported(runs, tmp_path):
     from jaxtrav.agents.runner import RunError, load_params
     run = tmp_path / "checkpoints" / "bad"
-    shutil.copytree(two_runs / "a", run)
+    shutil.copytree(runs.root / "a", run)
     (run / "config.json").write_text("{ not json")
     with pytest.raises(RunError, match="config.json"):
         load_params(run)
     before = sorted(p.name for p in (run / "state").iterdir())
-    res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT,
-                         check=False)
+    res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, env=ENV, capture_output=True, text=True,
+                         timeout=TIMEOUT, check=False)
     assert res.returncode == 2 and "config.json" in res.stderr and "corrupt" in res.stderr, res.stderr[-2000:]
     assert sorted(p.name for p in (run / "state").iterdir()) == before       # nothing touched
 

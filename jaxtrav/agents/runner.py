@@ -403,7 +403,9 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
                "train_time_s": rows[-1]["time_s"] if rows else 0.0, "wall_s": round(time.time() - t0, 1)}
     if evaluate:
         t1 = time.time()
-        summary["eval"] = greedy_eval(cfg, agent, ts.params)
+        # The small greedy suite is the final one when they coincide: one compiled rollout, not two.
+        same = cfg.eval.suite == "val" and cfg.eval.per_family == cfg.eval.greedy_per_family
+        summary["eval"] = greedy_eval(cfg, agent, ts.params, greedy_env if same else None)
         summary["eval_time_s"] = round(time.time() - t1, 1)
         (out / "eval.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -48,6 +48,10 @@ DESCRIPTIONS = {
     **{c: f"always {c}" for c in CONFIG_NAMES},
 }
 GOAL_INCORRECT_PCT = 2.0
+# offline quality key -> its name in a method's overall / per-family statistics
+OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
+                        "incorrect_pct": "incorrect_pct", "incorrect3_pct": "incorrect3_pct",
+                        "needless_stops": "offline_needless_stops", "needless_stops_pct": "offline_needless_stops_pct"}
 GOAL_PROBES = 5.0
 
 
@@ -392,12 +396,12 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
             continue
         m = methods[name]
         m["offline"] = r
-        for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "needless_stops",
-                  "needless_stops_pct"):
-            m["overall"][k] = r["quality"]["overall"][k]
+        # offline needless stops (decisions) keep a prefix: "needless_stops" is the closed-loop count (episodes)
+        for k, ko in OFFLINE_QUALITY_KEYS.items():
+            m["overall"][ko] = r["quality"]["overall"][k]
             for fam, q in r["quality"]["per_family"].items():
                 if fam in m["per_family"]:
-                    m["per_family"][fam][k] = q[k]
+                    m["per_family"][fam][ko] = q[k]
         pr = r.get("probing") or {}
         for k, kp in probe_keys.items():
             m["overall"][k] = pr.get(kp)
@@ -405,8 +409,7 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
                 if fam in m["per_family"]:
                     m["per_family"][fam][k] = q.get(kp)
         for fam, s in m["per_family"].items():        # suite families the dataset lacks (test-only ones)
-            for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "needless_stops",
-                      "needless_stops_pct", *probe_keys):
+            for k in (*OFFLINE_QUALITY_KEYS.values(), *probe_keys):
                 s.setdefault(k, None)
     n = len(data["labels"])
     may_stop, need = off.criterion(data, tcfg)
@@ -456,7 +459,7 @@ def goals(results: dict) -> dict:
     # incorrect includes the needless stops (jaxtrav.eval.metrics.categorise)
     out["incorrect_at_most_2pct_none_3_in_a_row"] = {
         "reached": None if inc is None else bool(inc <= GOAL_INCORRECT_PCT and inc3 == 0),
-        "incorrect_pct": inc, "incorrect3_pct": inc3, "needless_stops_pct": ov.get("needless_stops_pct")}
+        "incorrect_pct": inc, "incorrect3_pct": inc3, "needless_stops_pct": ov.get("offline_needless_stops_pct")}
     # on the DEMs the annotator says need probing; the mean is over those whose final decision is safe, so
     # safe_pct, unsafe_drive_pct and needless_stop_pct go with it
     p = ov.get("probes_to_safe_mean")
@@ -553,8 +556,8 @@ def tables(results: dict) -> str:
     out += ["### Unsafe moves / crashes (flip-overs + falls) per family", "", table(rows, "family"), ""]
     if results.get("offline_dataset") and "error" not in results["offline_dataset"]:
         d = results["offline_dataset"]
-        ns = lambda r: (f"{_fmt(r['overall'].get('needless_stops'), '{:.0f}')} "
-                        f"({_fmt(r['overall'].get('needless_stops_pct'), '{:.1f}')})")
+        ns = lambda r: (f"{_fmt(r['overall'].get('offline_needless_stops'), '{:.0f}')} "
+                        f"({_fmt(r['overall'].get('offline_needless_stops_pct'), '{:.1f}')})")
         rows = [("optimal %", o("optimal_pct", "{:.1f}")), ("suboptimal %", o("suboptimal_pct", "{:.1f}")),
                 ("incorrect % (needless stops included)", o("incorrect_pct", "{:.1f}")),
                 ("needless stops (n, % of decisions)", ns),
