@@ -11,7 +11,7 @@ from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import behaviour
 from jaxtrav.physics.backends import MJXPhysics
 from jaxtrav.physics.validate import compare, record_states
-from jaxtrav.terrain import make_bank
+from jaxtrav.terrain import TerrainBank, make_bank, make_terrain
 
 
 def _sim(backend, **env):
@@ -80,7 +80,9 @@ def test_native_sparse_jacobian_is_the_same_physics():
 @pytest.fixture(scope="module")
 def two_terrains():
     cfg = SimConfig()
-    bank = make_bank(cfg.terrain, "train", 1, 0, families=("flat", "step_up"))
+    # Explicit parameters: the step begins at the nominal obstacle_x (2.4 m), not at a drawn layout.
+    bank = TerrainBank.stack([make_terrain(cfg.terrain, "flat", {"roughness": 0.0}, 0),
+                              make_terrain(cfg.terrain, "step_up", {"height": 0.15}, 0)], cfg.terrain.cell_size)
     env = TraverseEnv(cfg, bank)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2), jnp.array([0, 1]), jnp.array([2, 2]))
     sim = jax.tree.map(np.asarray, states.pipeline_state)

@@ -1,8 +1,8 @@
 """``python -m jaxtrav.bench seeds``: a learner over several seeds, on val and on the test suite.
 
     python -m jaxtrav.bench seeds [--config configs/quick.yaml] [--seeds 0,1,2,3,4] [--set key=value ...]
-                                  [--run NAME | --checkpoint checkpoints/RUN] [--tree-checkpoint DIR]
-                                  [--episodes-per-terrain 3] [--json OUT.json]
+                                  [--run NAME | --checkpoint checkpoints/RUN [--from-json EVAL.json]]
+                                  [--tree-checkpoint DIR] [--episodes-per-terrain 3] [--json OUT.json]
 
 Trains every seed of the config at once (vmapped; the run's own ``eval.json`` is its val evaluation), or
 with ``--checkpoint`` takes a finished run, then evaluates each seed, the tree baseline and the fixed
@@ -104,6 +104,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     p.add_argument("--run", default=None, help="run name (default: <config's run>_seeds)")
     p.add_argument("--checkpoint", default=None, help="evaluate this finished run instead of training")
+    p.add_argument("--from-json", default=None, metavar="EVAL.json",
+                   help="with --checkpoint: take the test results from this `eval.py --json` output of that "
+                        "run (same suite and episodes) instead of evaluating again")
     p.add_argument("--tree-checkpoint", default="checkpoints/tree_baseline")
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--per-family", type=int, default=8)
@@ -135,7 +138,13 @@ def main(argv=None) -> int:
     rc = report.ReportConfig(checkpoint=str(out), tree_checkpoint=args.tree_checkpoint, suite="test",
                              per_family=args.per_family, episodes_per_terrain=args.episodes_per_terrain,
                              offline=False, render=False, rl_ablations=False)
-    results, _ = report.compare(rc, log=lambda m: print(m, file=sys.stderr))
+    if args.from_json:
+        results = json.loads(Path(args.from_json).read_text())
+        if results["setup"]["checkpoint"] != str(out) or results["setup"]["suite"] != "test":
+            print(f"error: {args.from_json} is not the test-suite comparison of {out}", file=sys.stderr)
+            return 2
+    else:
+        results, _ = report.compare(rc, log=lambda m: print(m, file=sys.stderr))
     res = summary(results, ev.get("eval"), ev["train_time_s"] / n if n else None)
     print(f"{out}: test suite, {res['episodes_per_seed']} episodes a seed\n")
     print(table(results))
