@@ -267,7 +267,7 @@ def test_training_learns(tiny_run):
     agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
     # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
     init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
-    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "train", 4, seed=777))   # not the training terrains
+    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
     pol = agent.policy()
     res = {}
     for name, p in (("init", init_params), ("trained", params)):
