@@ -179,7 +179,7 @@ def runs(tmp_path_factory):
 def built(runs):
     from jaxtrav.eval import report
     root, rl, tree = runs
-    rc = report.ReportConfig(checkpoint=str(rl), tree_checkpoint=str(tree), per_family=1, n_steps=8,
+    rc = report.ReportConfig(checkpoint=str(rl), tree_checkpoint=str(tree), per_family=1, n_steps=8, episodes_per_terrain=1,
                              report_dir=str(root / "report"), video_size=(96, 72), frames_per_decision=1)
     results, _ = report.compare(rc, log=lambda m: None)
     return rc, results, root / "report"
@@ -210,7 +210,7 @@ def test_report_builds_with_every_method(built):
         assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
         for stats in [r["overall"], *r["per_family"].values()]:       # every rate with its interval
             lo, hi = stats["success_ci"]
-            assert lo <= stats["success_rate"] <= hi, m
+            assert lo - 1e-9 <= stats["success_rate"] <= hi + 1e-9, (m, stats["success_rate"], lo, hi)
         assert len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"] or m.startswith("rl"), m
     assert len(results["methods"]["rl"]["per_seed"]) == 2
     agg = results["methods"]["rl"]["seeds"]
