@@ -211,7 +211,7 @@ def test_report_builds_with_every_method(built):
         for stats in [r["overall"], *r["per_family"].values()]:       # every rate with its interval
             lo, hi = stats["success_ci"]
             assert lo - 1e-9 <= stats["success_rate"] <= hi + 1e-9, (m, stats["success_rate"], lo, hi)
-        assert len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"] or m.startswith("rl"), m
+        assert m.startswith("rl") or len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"], m
     assert len(results["methods"]["rl"]["per_seed"]) == 2
     agg = results["methods"]["rl"]["seeds"]
     assert agg["runs"] == 2 and agg["worst"] <= agg["mean"] and len(agg["per_seed"]) == 2
