@@ -92,7 +92,7 @@ def test_narrow_hazards_can_hide_from_one_column():
             t = generate(CFG, fam, "test", seed)
             cols = np.flatnonzero(t.hazard.any(0))
             width = (cols.max() - cols.min() + 1) * CFG.cell_size
-            assert 0.15 <= width <= 0.4 and not t.passable
+            assert 0.35 <= width < 0.5 and not t.passable       # the DEM is 5 x 0.1 m wide
     t = generate(CFG, "foil_hole", "test", 0)
     assert (t.reflective[t.hazard]).all()                 # the laser sees none of the hole
 

@@ -115,8 +115,11 @@ TEST_ONLY: dict[str, dict[str, tuple]] = {
     "two_obstacles": {"gap": (0.5, 0.8)},
     "foil_ramp": {"patch": (0.4, 0.8), "slope_deg": (6.0, 16.0)},
     "foil_step_up": {"patch": (0.4, 0.8), "height": (0.08, 0.17)},
-    "hole": {"width": (0.2, 0.35), "length": (0.3, 0.6), "depth": (0.6, 1.0), "offset": (0.05, 0.2)},
-    "foil_hole": {"width": (0.2, 0.35), "length": (0.3, 0.6), "depth": (0.6, 1.0), "offset": (0.05, 0.2),
+    # Wide and long enough that one track and its flippers are over the hole in every configuration: a
+    # scripted check of always-I/V/L/U (docs/evaluation.md) flips or falls, where a shorter or narrower hole
+    # is bridged.
+    "hole": {"width": (0.4, 0.45), "length": (1.1, 1.4), "depth": (0.6, 1.0), "offset": (0.15, 0.2)},
+    "foil_hole": {"width": (0.4, 0.45), "length": (1.1, 1.4), "depth": (0.6, 1.0), "offset": (0.15, 0.2),
                   "patch": (0.4, 0.8)},
 }
 IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole")
