@@ -1,5 +1,5 @@
 # Default config of `python train.py`: Q_AT + NaN gate + probe network, trained jointly by double DQN on
-# the native MuJoCo backend, then the greedy policy evaluated on the held-out test ranges.
+# the native MuJoCo backend, then the greedy policy evaluated on the val split (test: eval.py only).
 # Two seeds trained at once (vmapped): single runs of this learner vary by several points (README, Training),
 # so the run reports the mean and spread. Budget: at most 15 minutes on 2 cores.
 job: rl

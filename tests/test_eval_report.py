@@ -30,6 +30,25 @@ def _log(**over):
     return log
 
 
+def _goal_results(probes_mean, safe_pct):
+    fam = {"pit": {"success_rate": 0.9}}
+    rl = {"status": "ok", "per_family": fam,
+          "overall": {"unsafe_moves": 0.0, "incorrect_pct": 1.0, "incorrect3_pct": 0.0, "probes_to_safe_mean": probes_mean},
+          "offline": {"probing": {"needing_probes": 40, "dems": 100, "safe_pct": safe_pct,
+                                  "unsafe_drive_pct": 0.0, "needless_stop_pct": None if safe_pct is None else 100.0 - safe_pct}}}
+    return {"methods": {"rl": rl, "tree": {"status": "ok", "per_family": {"pit": {"success_rate": 0.8}}}}}
+
+
+def test_probe_goal_needs_the_probing_to_end_safe():
+    from jaxtrav.eval.report import goals
+    # a policy that never probes and stops at every hidden cell: 0 probes on the few DEMs where stopping is
+    # acceptable, but most DEMs needing probes end in a needless stop
+    assert goals(_goal_results(0.0, 30.0))["fewer_than_5_probes_to_safe"]["reached"] is False
+    assert goals(_goal_results(2.5, 100.0))["fewer_than_5_probes_to_safe"]["reached"] is True
+    assert goals(_goal_results(6.0, 100.0))["fewer_than_5_probes_to_safe"]["reached"] is False
+    assert goals(_goal_results(None, None))["fewer_than_5_probes_to_safe"]["reached"] is None
+
+
 def test_episode_metrics_known_answers():
     ep = M.episode_metrics(_log(), x0=np.array([1.0, 1.0]), passable=np.array([True, True]), dt=0.5, probe_time=1.0)
     np.testing.assert_array_equal(ep["steps"], [4, 2])

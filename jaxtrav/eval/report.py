@@ -53,6 +53,9 @@ OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "subopti
                         "incorrect_pct": "incorrect_pct", "incorrect3_pct": "incorrect3_pct",
                         "needless_stops": "offline_needless_stops", "needless_stops_pct": "offline_needless_stops_pct"}
 GOAL_PROBES = 5.0
+# a probe count is only a goal when the probing ends safe: the share of the DEMs needing probes that must
+# end in a safe decision (the same 2 % slack as the incorrect-decision goal)
+GOAL_PROBES_SAFE_PCT = 100.0 - GOAL_INCORRECT_PCT
 
 
 @dataclasses.dataclass
@@ -464,7 +467,10 @@ def goals(results: dict) -> dict:
     # safe_pct, unsafe_drive_pct and needless_stop_pct go with it
     p = ov.get("probes_to_safe_mean")
     pr = (rl.get("offline") or {}).get("probing") or {}
-    out["fewer_than_5_probes_to_safe"] = {"reached": None if p is None else bool(p < GOAL_PROBES),
+    safe = pr.get("safe_pct")
+    # without the safe share a policy that never probes and stops at every hidden cell would pass with 0
+    reached = None if p is None or safe is None else bool(p < GOAL_PROBES and safe >= GOAL_PROBES_SAFE_PCT)
+    out["fewer_than_5_probes_to_safe"] = {"reached": reached,
                                          "probes_to_safe_mean": p, "needing_probes": pr.get("needing_probes"),
                                          "dems": pr.get("dems"), "safe_pct": pr.get("safe_pct"),
                                          "unsafe_drive_pct": pr.get("unsafe_drive_pct"),
@@ -602,7 +608,8 @@ def _goal_lines(g: dict) -> list[str]:
         why = "; no DEM that needs probing ended in a safe decision"
     else:
         why = ""
-    lines.append(f"- fewer than 5 probes to a safe decision: {mark(p['reached'])} "
+    lines.append(f"- fewer than 5 probes to a safe decision, safe on at least {GOAL_PROBES_SAFE_PCT:.0f} % of the "
+                 f"DEMs that need probing: {mark(p['reached'])} "
                  f"({_fmt(p['probes_to_safe_mean'])} on the DEMs made safe{why}; of the {_fmt(p.get('needing_probes'), '{:.0f}')} "
                  f"that need probing: safe {_fmt(p.get('safe_pct'), '{:.0f}')} %, drove unsafely "
                  f"{_fmt(p.get('unsafe_drive_pct'), '{:.0f}')} %, stopped needlessly {_fmt(p.get('needless_stop_pct'), '{:.0f}')} %)")
