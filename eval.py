@@ -124,7 +124,8 @@ def comparison(args) -> int:
     from jaxtrav.eval import report
     from jaxtrav.terrain import TerrainFileError
     jaxtrav.enable_compilation_cache()
-    rc = report.ReportConfig(checkpoint=args.checkpoint, tree_checkpoint=args.tree_checkpoint, suite=args.suite,
+    rc = report.ReportConfig(checkpoint=args.checkpoint, tree_checkpoint=args.tree_checkpoint,
+                             oracle_checkpoint=args.oracle_checkpoint, suite=args.suite,
                              per_family=args.per_family, terrain=tuple(args.terrain), seed=args.seed,
                              episodes_per_terrain=args.episodes_per_terrain, tree_random_probe=args.random_probe,
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
@@ -187,10 +188,12 @@ def main(argv=None) -> int:
     p.add_argument("--terrain", nargs="*", default=[], metavar="FILE.npz", help="user terrains to add")
     p.add_argument("--random-probe", action="store_true",
                    help="also run the tree baseline with uniformly random probing (ablation)")
+    p.add_argument("--oracle-checkpoint", default=None, metavar="DIR",
+                   help="an RL run trained with --set sim.sensing.oracle=true: the oracle column (upper bound)")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    compare = (args.baseline is None or args.report or args.tree_checkpoint
+    compare = (args.baseline is None or args.report or args.tree_checkpoint or args.oracle_checkpoint
                or (args.checkpoint is not None and _is_rl_run(args.checkpoint)))
     if compare and not args.offline:
         if args.checkpoint is None and args.baseline is None:

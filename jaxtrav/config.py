@@ -196,6 +196,9 @@ class SensingConfig:
     arm_depth: float = 0.35        # m below the tracks' contact plane the stick can reach
     probe_noise: float = 0.01      # m, std of a probed height
     probe_time: float = 1.0        # s the robot halts for one probe
+    # The oracle upper bound: the laser returns every DEM cell (no reflective, occluded or out-of-range
+    # cells), so nothing is unknown and nothing is probed. For the oracle learner only, never deployed.
+    oracle: bool = False
 
     def validate(self, p: str) -> None:
         _check(self.dem_lines >= 4 and self.dem_cols >= 1, f"{p}.dem_lines", "DEM too small")

@@ -39,6 +39,9 @@ def test_summary_takes_the_worst_seed_and_hidden_ground_probes():
     assert r["probes_per_episode_min"] == 0.0                  # seed 1 never probes on the foil
     assert r["beats_tree_every_family"] is False               # seed 1: foil_flat 50 % < the tree's 62.5 %
     assert r["oracle_success"] is None and r["train_s_per_seed"] == 300.0
+    res = _results(seeds, tree)
+    res["methods"]["oracle"] = {"status": "ok", "overall": {"success_rate": 0.97}}
+    assert summary(res, None, None)["oracle_success"] == 0.97
     seeds[1]["foil_flat"] = _fam(0.625, probes=1.0)
     assert summary(_results(seeds, tree), None, None)["beats_tree_every_family"] is True
     md = table(_results(seeds, tree))

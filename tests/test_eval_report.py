@@ -3,6 +3,7 @@ missing-method handling, the CLI dispatch, and that the whole report builds from
 synthetic tree-baseline checkpoint."""
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,11 +195,23 @@ def runs(tmp_path_factory):
     return root, root / "rl", _synthetic_tree_run(root / "tree")
 
 
+def _as_oracle_run(rl: Path, out: Path) -> Path:
+    """A copy of the run whose config says it was trained with oracle sensing (the same networks: the
+    report's oracle column only needs a run of that kind)."""
+    import shutil
+    shutil.copytree(rl, out)
+    meta = json.loads((out / "config.json").read_text())
+    meta["config"]["sim"]["sensing"]["oracle"] = True
+    (out / "config.json").write_text(json.dumps(meta))
+    return out
+
+
 @pytest.fixture(scope="module")
 def built(runs):
     from jaxtrav.eval import report
     root, rl, tree = runs
     rc = report.ReportConfig(checkpoint=str(rl), tree_checkpoint=str(tree), per_family=1, n_steps=8, episodes_per_terrain=1,
+                             oracle_checkpoint=str(_as_oracle_run(rl, root / "oracle")),
                              report_dir=str(root / "report"), video_size=(96, 72), frames_per_decision=1)
     results, _ = report.compare(rc, log=lambda m: None)
     return rc, results, root / "report"
@@ -220,17 +233,21 @@ def test_report_builds_with_every_method(built):
     fams = results["setup"]["families"]
     for m, r in results["methods"].items():
         assert r["status"] == "ok", m
-        for k in ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "incorrect_pct", "incorrect3_pct",
-                  "needless_stops", "offline_needless_stops", "offline_needless_stops_pct",
-                  "probes_to_safe_safe_pct", "falls", "episodes"):
+        closed = ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "needless_stops", "falls", "episodes")
+        offline = ("incorrect_pct", "incorrect3_pct", "offline_needless_stops", "offline_needless_stops_pct",
+                   "probes_to_safe_safe_pct")
+        for k in closed + (() if m == "oracle" else offline):      # the oracle sees no hidden cells to grade
             assert r["overall"][k] is not None, (m, k)
             assert all(k in r["per_family"][f] for f in fams), (m, k)
-        # every method is graded on the same DEMs, the annotator's
-        assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
+        if m != "oracle":
+            # every method is graded on the same DEMs, the annotator's
+            assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
         for stats in [r["overall"], *r["per_family"].values()]:       # every rate with its interval
             lo, hi = stats["success_ci"]
             assert lo - 1e-9 <= stats["success_rate"] <= hi + 1e-9, (m, stats["success_rate"], lo, hi)
-        assert m.startswith("rl") or len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"], m
+        assert m.startswith("rl") or m == "oracle" or len(r["episode_outcomes"]["outcome"]) == r["overall"]["episodes"], m
+    oracle = results["methods"]["oracle"]
+    assert len(oracle["per_seed"]) == 2 and oracle["overall"]["probes_per_episode"] == 0   # nothing is unknown
     assert len(results["methods"]["rl"]["per_seed"]) == 2
     agg = results["methods"]["rl"]["seeds"]
     assert agg["runs"] == 2 and agg["worst"] <= agg["mean"] and len(agg["per_seed"]) == 2

@@ -58,6 +58,20 @@ def test_reflective_cells_are_nan_with_zero_count():
     assert np.all(front(n)[np.isnan(front(h))] == 0)
 
 
+def test_oracle_sensing_sees_the_true_ground_under_foil_and_in_shadow():
+    """sensing.oracle (the oracle upper bound): reflective and occluded cells return their true height."""
+    import dataclasses
+    oracle = dataclasses.replace(S, oracle=True)
+    for t, q in ((make_terrain(T, "foil_pit", {"patch": 0.6, "depth": 0.8, "length": 0.8}, 0), pose(T.obstacle_x - 0.6)),
+                 (make_terrain(T, "step_down", {"height": 0.3}, 0), pose(T.obstacle_x - 0.8))):
+        mem = D.scan(T, oracle, D.empty_memory(T, oracle), jnp.asarray(t.heights), jnp.asarray(t.reflective), q, KEY)
+        h, n, _ = D.read_dem(T, oracle, mem, q)
+        assert not np.isnan(front(h)).any() and np.all(front(n) > 0)
+        _, (h_laser, _, _) = scan_at(t, q)
+        assert np.isnan(front(h_laser)).any()            # the same pose with the real laser has unknown cells
+    assert np.nanmin(front(h)) < -0.25                    # the lower ground behind the step, seen
+
+
 def test_ground_behind_a_step_down_is_occluded():
     t = make_terrain(T, "step_down", {"height": 0.3}, 0)
     _, (h, _, _) = scan_at(t, pose(T.obstacle_x - 0.8))

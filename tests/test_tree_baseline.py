@@ -66,12 +66,8 @@ def test_tree_config_file_loads_and_bad_keys_fail():
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tree")
-    cfg = TreeBaselineConfig(per_family=1, repeats=1, record_decisions=16, qex_episodes=8192,
-                             forest=TreeBaselineConfig().forest.__class__(n_trees=5, max_depth=6, min_leaf=3))
-    res = train(cfg, out, log=lambda m: None)
-    return out, res
+def small_run(tree_small_run):
+    return tree_small_run
 
 
 def test_small_fit_beats_a_random_choice_on_held_out_states(small_run):

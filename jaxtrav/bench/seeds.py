@@ -2,7 +2,8 @@
 
     python -m jaxtrav.bench seeds [--config configs/quick.yaml] [--seeds 0,1,2,3,4] [--set key=value ...]
                                   [--run NAME | --checkpoint checkpoints/RUN [--from-json EVAL.json]]
-                                  [--tree-checkpoint DIR] [--episodes-per-terrain 3] [--json OUT.json]
+                                  [--tree-checkpoint DIR] [--oracle-checkpoint DIR] [--episodes-per-terrain 3]
+                                  [--json OUT.json]
 
 Trains every seed of the config at once (vmapped; the run's own ``eval.json`` is its val evaluation), or
 with ``--checkpoint`` takes a finished run, then evaluates each seed, the tree baseline and the fixed
@@ -11,7 +12,8 @@ per-seed and per-family table and, last, one JSON line: ``seeds``, ``success_mea
 ``success_ci`` (test, pooled over seeds, 95 % bootstrap), ``unsafe_moves_max``, ``crashes_max`` (flip-overs +
 falls of the worst seed), ``probes_per_episode_min`` (the least-probing seed, on the families with hidden
 ground), ``beats_tree_every_family`` (every seed at least the tree's success on every family),
-``oracle_success`` (null: no oracle learner is built yet), ``train_s_per_seed`` and the val numbers.
+``oracle_success`` (the oracle upper bound's test success with ``--oracle-checkpoint``, an RL run trained
+with ``sim.sensing.oracle``; else null), ``train_s_per_seed`` and the val numbers.
 Selection belongs to the val columns; the test columns are the report.
 """
 from __future__ import annotations
@@ -56,7 +58,8 @@ def summary(results: dict, val: dict | None, train_s_per_seed: float | None) -> 
            "probes_per_episode_min": min((probes_hidden(r) for r in per_seed), default=None),
            "beats_tree_every_family": beats,
            "tree_success": tree.get("overall", {}).get("success_rate"),
-           "oracle_success": None,
+           "oracle_success": (ms["oracle"]["overall"]["success_rate"]
+                              if ms.get("oracle", {}).get("status") == "ok" else None),
            "train_s_per_seed": train_s_per_seed}
     if val is not None:
         out["val_success_per_seed"] = [r["overall"]["success_rate"] for r in val["per_seed"]]
@@ -108,6 +111,8 @@ def main(argv=None) -> int:
                    help="with --checkpoint: take the test results from this `eval.py --json` output of that "
                         "run (same suite and episodes) instead of evaluating again")
     p.add_argument("--tree-checkpoint", default="checkpoints/tree_baseline")
+    p.add_argument("--oracle-checkpoint", default=None, metavar="DIR",
+                   help="an RL run trained with --set sim.sensing.oracle=true: the oracle upper bound")
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--json", default=None)
@@ -135,7 +140,8 @@ def main(argv=None) -> int:
     ev_path = out / "eval.json"
     ev = json.loads(ev_path.read_text()) if ev_path.exists() else {}
     n = len(ev.get("seeds", [])) or None
-    rc = report.ReportConfig(checkpoint=str(out), tree_checkpoint=args.tree_checkpoint, suite="test",
+    rc = report.ReportConfig(checkpoint=str(out), tree_checkpoint=args.tree_checkpoint,
+                             oracle_checkpoint=args.oracle_checkpoint, suite="test",
                              per_family=args.per_family, episodes_per_terrain=args.episodes_per_terrain,
                              offline=False, render=False, rl_ablations=False)
     if args.from_json:

@@ -143,6 +143,9 @@ def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
         raise DistillError(f"teacher: {e}") from None
     if not 0 <= seed_index < len(seeds):
         raise DistillError(f"teacher_seed {seed_index}: the run {run_dir} has seeds {seeds}")
+    if cfg.sim.sensing.oracle:
+        # its inputs are privileged (the true DEM): an upper bound to compare with, never a robot's policy
+        raise DistillError(f"teacher {run_dir}: an oracle run (sim.sensing.oracle) cannot be distilled or deployed")
     a = cfg.agent
     agent = Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate)
     return Teacher(str(run_dir), seeds[seed_index], cfg, agent, seed_slice(params, seed_index), versions)

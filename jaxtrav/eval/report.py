@@ -7,7 +7,8 @@ closed loop and offline, written as JSON and as a markdown report with figures a
 Methods (:data:`METHODS`): ``rl`` (the run's greedy rule policy: probe while the gate >= eps and a cell is
 probeable, else drive in argmax Q if Q > 0, else STOP), ``rl_no_gate`` (the same networks, never probing),
 ``rl_random_probe`` (probing a uniformly random probeable cell), ``tree`` (Model 4 forests, eq. 6.4, Q_EX
-probing), optionally ``tree_random_probe``, and ``I``, ``V``, ``L``, ``U`` (always that configuration). RL
+probing), optionally ``tree_random_probe`` and ``oracle`` (an RL run trained with ``sim.sensing.oracle``, evaluated
+with the true DEM on the same terrains and keys: how much of the gap is missing data), and ``I``, ``V``, ``L``, ``U`` (always that configuration). RL
 numbers are means over the run's training seeds, each seed's in ``per_seed``. A method whose checkpoint is
 missing or unreadable is in the table and the JSON as ``missing``, with the reason.
 
@@ -37,12 +38,13 @@ from jaxtrav.eval import metrics as M
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
 
-METHODS = ("rl", "rl_no_gate", "rl_random_probe", "tree", "tree_random_probe") + CONFIG_NAMES
+METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe") + CONFIG_NAMES
 RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
 DESCRIPTIONS = {
     "rl": "RL policy, greedy: probe while gate >= eps, else argmax Q_AT if > 0, else STOP",
     "rl_no_gate": "RL networks without the gate (never probes)",
     "rl_random_probe": "RL policy probing a uniformly random probeable cell",
+    "oracle": "upper bound: the learner trained and evaluated seeing the true DEM (no unknown cells; not deployable)",
     "tree": "tree baseline: Model 4 forests, eq. 6.4, Q_EX probing",
     "tree_random_probe": "tree baseline probing uniformly random unknown cells",
     **{c: f"always {c}" for c in CONFIG_NAMES},
@@ -61,6 +63,7 @@ GOAL_PROBES_SAFE_PCT = 100.0 - GOAL_INCORRECT_PCT
 @dataclasses.dataclass
 class ReportConfig:
     checkpoint: str | None = None              # the RL run directory
+    oracle_checkpoint: str | None = None       # an RL run trained with sim.sensing.oracle: the oracle column
     tree_checkpoint: str | None = "checkpoints/tree_baseline"
     suite: str = "test"                        # eval.py reports on test; selections use val
     per_family: int = 8
@@ -281,6 +284,26 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             methods[name] = res
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes x {len(seeds)} seed(s) in {time.time() - t0:.1f} s")
+    if rc.oracle_checkpoint is not None:
+        t0 = time.time()
+        try:
+            orc = load_rl(rc.oracle_checkpoint)
+            if not orc[0].sim.sensing.oracle:
+                raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
+        except Missing as e:
+            missing["oracle"] = str(e)
+        else:
+            # the same terrains and episode key; only the laser differs
+            o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
+                              rc.suite, rc.per_family, rc.seed, rc.terrain)
+            _, o_seeds, o_params, o_agent = orc
+            o_pol = rl_policy(o_agent)
+            per_seed = [dict(log_summary(o_env, run_logged(o_env, o_pol, k_run, tids, drawn, rc.n_steps,
+                                                           params={"net": seed_slice(o_params, i), "mode": jnp.int32(0)})),
+                             seed=o_seeds[i]) for i in range(len(o_seeds))]
+            methods["oracle"] = dict(across_seeds(per_seed), per_seed=per_seed)
+            timing["oracle_s"] = round(time.time() - t0, 1)
+            log(f"oracle: {b} episodes x {len(o_seeds)} seed(s) in {time.time() - t0:.1f} s")
     if tree is not None:
         model, _ = tree
         for name in tree_names:

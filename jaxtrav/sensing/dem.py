@@ -131,7 +131,7 @@ def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, q
     occluded = jnp.any(terrain_height(heights, t.cell_size, t.width, rx, ry) > rz + 0.005, axis=0)
     refl = nearest(reflective, t.cell_size, t.width, px, py)
     ix, iy, inside = memory_index(t, s, px, py)
-    ok = (~occluded) & (~refl) & (d <= s.scanner_range) & inside
+    ok = inside if s.oracle else (~occluded) & (~refl) & (d <= s.scanner_range) & inside
     z = pz + s.height_noise * jax.random.normal(key, pz.shape)
     shape = mem.height.shape
     flat = (ix * shape[1] + iy).reshape(-1)
