@@ -290,3 +290,11 @@ def test_missing_checkpoints_are_reported_not_skipped(built, tmp_path, capsys):
     assert "missing: rl" in capsys.readouterr().out
     assert cli.main(["--baseline", "tree", "--checkpoint", str(tmp_path / "no_tree")]) == 2
     assert "no such checkpoint directory" in capsys.readouterr().err
+
+
+def test_an_oracle_run_cannot_be_distilled_or_deployed(runs, tmp_path):
+    from jaxtrav.distill.dagger import DistillError, load_teacher
+    _root, rl, _tree = runs
+    assert load_teacher(rl).seed == 0
+    with pytest.raises(DistillError, match="oracle run"):
+        load_teacher(_as_oracle_run(rl, tmp_path / "oracle"))
