@@ -236,10 +236,11 @@ def test_report_builds_with_every_method(built):
         closed = ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "needless_stops", "falls", "episodes")
         offline = ("incorrect_pct", "incorrect3_pct", "offline_needless_stops", "offline_needless_stops_pct",
                    "probes_to_safe_safe_pct")
-        for k in closed + (() if m == "oracle" else offline):      # the oracle sees no hidden cells to grade
+        graded = m not in ("oracle", "scripted")     # the oracle sees no hidden cells; the script has no offline form
+        for k in closed + (offline if graded else ()):
             assert r["overall"][k] is not None, (m, k)
             assert all(k in r["per_family"][f] for f in fams), (m, k)
-        if m != "oracle":
+        if graded:
             # every method is graded on the same DEMs, the annotator's
             assert r["offline"]["probing"]["needing_probes"] == results["offline_dataset"]["needs_probing"], m
         for stats in [r["overall"], *r["per_family"].values()]:       # every rate with its interval

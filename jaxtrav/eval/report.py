@@ -7,7 +7,8 @@ closed loop and offline, written as JSON and as a markdown report with figures a
 Methods (:data:`METHODS`): ``rl`` (the run's greedy rule policy: probe while the gate >= eps and a cell is
 probeable, else drive in argmax Q if Q > 0, else STOP), ``rl_no_gate`` (the same networks, never probing),
 ``rl_random_probe`` (probing a uniformly random probeable cell), ``tree`` (Model 4 forests, eq. 6.4, Q_EX
-probing), optionally ``tree_random_probe`` and ``oracle`` (an RL run trained with ``sim.sensing.oracle``, evaluated
+probing), ``scripted`` (:mod:`jaxtrav.baseline.scripted`, a hand-written prober), optionally
+``tree_random_probe`` and ``oracle`` (an RL run trained with ``sim.sensing.oracle``, evaluated
 with the true DEM on the same terrains and keys: how much of the gap is missing data), and ``I``, ``V``, ``L``, ``U`` (always that configuration). RL
 numbers are means over the run's training seeds, each seed's in ``per_seed``. A method whose checkpoint is
 missing or unreadable is in the table and the JSON as ``missing``, with the reason.
@@ -38,7 +39,7 @@ from jaxtrav.eval import metrics as M
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
 
-METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe") + CONFIG_NAMES
+METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe", "scripted") + CONFIG_NAMES
 RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
 DESCRIPTIONS = {
     "rl": "RL policy, greedy: probe while gate >= eps, else argmax Q_AT if > 0, else STOP",
@@ -47,6 +48,7 @@ DESCRIPTIONS = {
     "oracle": "upper bound: the learner trained and evaluated seeing the true DEM (no unknown cells; not deployable)",
     "tree": "tree baseline: Model 4 forests, eq. 6.4, Q_EX probing",
     "tree_random_probe": "tree baseline probing uniformly random unknown cells",
+    "scripted": "hand-written prober: a centre-line probe per 0.2 m of hidden ground, STOP at a failed probe or drop, else I",
     **{c: f"always {c}" for c in CONFIG_NAMES},
 }
 GOAL_INCORRECT_PCT = 2.0
@@ -223,6 +225,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     """Run every method; returns (results for the JSON, artefacts: env, logs, loaded models) and writes the
     report if ``rc.report_dir``."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
+    from jaxtrav.baseline.scripted import scripted_policy
     from jaxtrav.eval.suite import terrain_layout
     t_start = time.time()
     timing = {}
@@ -313,6 +316,11 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             methods[name] = log_summary(env, lg)
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
+    t0 = time.time()
+    lg = run_logged(env, scripted_policy(env.cfg.sensing), k_run, tids, drawn, rc.n_steps)
+    logs["scripted"], methods["scripted"] = lg, log_summary(env, lg)
+    timing["scripted_s"] = round(time.time() - t0, 1)
+    log(f"scripted: {b} episodes in {time.time() - t0:.1f} s")
     for c, name in enumerate(CONFIG_NAMES):
         t0 = time.time()
         lg = run_logged(env, fixed_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,
