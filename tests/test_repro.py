@@ -19,7 +19,6 @@ The checks:
   process, ``restore_state`` and ``load_params`` on a copy of ``a`` with its final checkpoint damaged return
   exactly the state saved at the step before;
 - a corrupt run config fails with a message naming the file, and touches nothing;
-- the tree baseline gives bit-identical files through train.py in a subprocess and in the test process.
 Every subprocess runs under a timeout: a hang is a failure.
 """
 import dataclasses
@@ -325,20 +324,3 @@ def test_corrupt_run_config_is_reported(runs, tmp_path):
                          timeout=TIMEOUT, check=False)
     assert res.returncode == 2 and "config.json" in res.stderr and "corrupt" in res.stderr, res.stderr[-2000:]
     assert sorted(p.name for p in (run / "state").iterdir()) == before       # nothing touched
-
-
-def test_tree_baseline_same_bits_in_two_processes(tree_small_run, tmp_path):
-    """The tiny tree pipeline (record, annotate, fit forests, Q_EX) through train.py in a subprocess gives the
-    same files, bit for bit, as the same config trained in this process (the session's fixture)."""
-    from conftest import TREE_SMALL_SETS
-    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
-           "--set", "run=tb", *TREE_SMALL_SETS]
-    _run(cmd, tmp_path)
-    a, b = tree_small_run[0], tmp_path / "checkpoints" / "tb"
-    files = sorted(p.name for p in a.glob("*.npz"))
-    assert "trees_model4.npz" in files and files == sorted(p.name for p in b.glob("*.npz"))
-    for f in files:
-        with np.load(a / f) as x, np.load(b / f) as y:
-            assert sorted(x.files) == sorted(y.files), f
-            for k in x.files:
-                np.testing.assert_array_equal(x[k], y[k], err_msg=f"{f}:{k}")

@@ -1,4 +1,7 @@
-"""The tree baseline: annotator rules, and a small end-to-end fit that beats a random choice."""
+"""The tree baseline: annotator rules, a small end-to-end fit that beats a random choice, and the same fit
+bit for bit through train.py in a subprocess."""
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +10,10 @@ import pytest
 from jaxtrav.baseline.pipeline import TreeBaselineConfig, label_outcomes, nan_labels, train
 from jaxtrav.config import ConfigError, SensingConfig, load
 
+from conftest import TREE_SMALL_SETS
+
 CFG = TreeBaselineConfig()
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_labels_follow_the_thesis_scheme():
@@ -96,3 +102,21 @@ def test_incorrect_three_in_a_row_counts_runs_within_an_episode():
     step = np.array([0, 1, 2, 3, 4, 0, 1, 0, 1])
     np.testing.assert_array_equal(incorrect_in_a_row(cat, episode, step),
                                   [0, 0, 1, 1, 0, 0, 0, 0, 0])
+
+
+@pytest.mark.repro
+def test_tree_baseline_same_bits_in_two_processes(tree_small_run, tmp_path):
+    """The tiny tree pipeline (record, annotate, fit forests, Q_EX) through train.py in a subprocess gives the
+    same files, bit for bit, as the same config trained in this process (the session's fixture)."""
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
+           "--set", "run=tb", *TREE_SMALL_SETS]
+    res = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    a, b = tree_small_run[0], tmp_path / "checkpoints" / "tb"
+    files = sorted(p.name for p in a.glob("*.npz"))
+    assert "trees_model4.npz" in files and files == sorted(p.name for p in b.glob("*.npz"))
+    for f in files:
+        with np.load(a / f) as x, np.load(b / f) as y:
+            assert sorted(x.files) == sorted(y.files), f
+            for k in x.files:
+                np.testing.assert_array_equal(x[k], y[k], err_msg=f"{f}:{k}")
