@@ -18,6 +18,9 @@ agent:
   gamma: 0.95
   explore_fraction: 0.4
   eps: 0.25
+  # Selected on val over 5 seeds against the head gate with rule bootstrapping (README, Training)
+  gate: derived
+  bootstrap: max
 eval: {suite: val, per_family: 8}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
