@@ -1,5 +1,5 @@
 # The full RL run: quick.yaml's learner for 2000 iterations on a twice larger training bank, two seeds
-# trained at once (vmapped), evaluated on twice the held-out suite; mean and spread over the seeds.
+# trained at once (vmapped), evaluated on twice the val suite; mean and spread over the seeds.
 # Budget: at most 60 minutes on 2 cores (README, "Training").
 job: rl
 run: rl_full
@@ -17,6 +17,8 @@ agent:
   gamma: 0.95
   explore_fraction: 0.3
   eps: 0.25
+  gate: derived               # as quick.yaml (selected on val; README, Training)
+  bootstrap: max
 eval: {suite: val, per_family: 16}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
