@@ -4,7 +4,7 @@ import numpy as np
 
 from jaxtrav.agents.qat import ObsLayout
 from jaxtrav.baseline.scripted import DRIVE, scripted_policy
-from jaxtrav.config import SensingConfig
+from jaxtrav.config import SensingConfig, TerrainConfig
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 S = SensingConfig()
@@ -28,7 +28,7 @@ def _obs(unknown=(), failed=(), heights=None):
 
 
 def test_probes_the_centre_then_stops_at_a_failed_probe_or_a_drop_else_drives():
-    pol = scripted_policy(S)
+    pol = scripted_policy(S, TerrainConfig().hazard_drop)
     c, cols = S.dem_cols // 2, S.dem_cols
     obs = jnp.asarray(np.stack([
         _obs(unknown=(c, cols + c)),                      # nothing known ahead on the centre line: probe

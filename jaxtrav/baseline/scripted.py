@@ -25,16 +25,16 @@ from jaxtrav.env.traverse import FIRST_PROBE, STOP
 DRIVE = CONFIG_NAMES.index("I")
 
 
-def scripted_policy(sensing: SensingConfig, drop: float = 0.45):
+def scripted_policy(sensing: SensingConfig, drop: float):
     """A policy ``(obs [B, n_obs], state, key) -> env action [B]`` (:data:`jaxtrav.eval.rollout.Policy`).
-    ``drop`` (m): a known arm cell this far below the tracks is a hazard (the env's fall depth)."""
+    ``drop`` (m): a known arm cell this far below the tracks is a hazard (``terrain.hazard_drop``)."""
     lay = ObsLayout.of(sensing)
     cols, centre = sensing.dem_cols, sensing.dem_cols // 2
 
     def policy(obs: jax.Array, state, key) -> jax.Array:
         known, failed, can = lay.known_arm(obs), lay.failed_arm(obs), lay.probe_mask(obs)
         height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]           # 0 where unknown
-        probe = can[..., centre] & ~known[..., centre] & ~known[..., cols + centre]
+        probe = can[..., centre] & ~known[..., cols + centre]           # can: unknown, not failed
         hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
         return jnp.where(probe, FIRST_PROBE + centre, jnp.where(hazard, STOP, DRIVE)).astype(jnp.int32)
     return policy

@@ -164,6 +164,18 @@ def run_logged(env: TraverseEnv, policy, key, terrain_ids, configs, n_steps: int
     return out
 
 
+def _rl_seeds(env, policy, params, seeds, mode: int, key, tids, configs, n_steps) -> tuple[dict, dict]:
+    """One RL method (``mode``: :data:`RL_MODES`) for every seed of a run on the same episodes: its
+    :func:`across_seeds` result with ``per_seed``, and the first seed's decision log."""
+    per_seed, first = [], None
+    for i in range(len(seeds)):
+        lg = run_logged(env, policy, key, tids, configs, n_steps,
+                        params={"net": seed_slice(params, i), "mode": jnp.int32(mode)})
+        first = lg if first is None else first
+        per_seed.append(dict(log_summary(env, lg), seed=seeds[i]))
+    return dict(across_seeds(per_seed), per_seed=per_seed), first
+
+
 def rl_policy(agent):
     """One ParamPolicy for the three RL methods: params = {"net": one seed's params, "mode": 0 greedy,
     1 no gate, 2 random probing} (:meth:`jaxtrav.agents.qat.Agent.policy`), so one compilation serves all."""
@@ -275,16 +287,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             if name != "rl" and not rc.rl_ablations:
                 continue
             t0 = time.time()
-            per_seed = []
-            for i in range(len(seeds)):
-                p = {"net": seed_slice(params, i), "mode": jnp.int32(mode)}
-                lg = run_logged(env, pol, k_run, tids, drawn, rc.n_steps, params=p)
-                if i == 0:
-                    logs[name] = lg
-                per_seed.append(dict(log_summary(env, lg), seed=seeds[i]))
-            res = across_seeds(per_seed)
-            res["per_seed"] = per_seed
-            methods[name] = res
+            methods[name], logs[name] = _rl_seeds(env, pol, params, seeds, mode, k_run, tids, drawn, rc.n_steps)
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes x {len(seeds)} seed(s) in {time.time() - t0:.1f} s")
     if rc.oracle_checkpoint is not None:
@@ -300,11 +303,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
                               rc.suite, rc.per_family, rc.seed, rc.terrain)
             _, o_seeds, o_params, o_agent = orc
-            o_pol = rl_policy(o_agent)
-            per_seed = [dict(log_summary(o_env, run_logged(o_env, o_pol, k_run, tids, drawn, rc.n_steps,
-                                                           params={"net": seed_slice(o_params, i), "mode": jnp.int32(0)})),
-                             seed=o_seeds[i]) for i in range(len(o_seeds))]
-            methods["oracle"] = dict(across_seeds(per_seed), per_seed=per_seed)
+            methods["oracle"], _ = _rl_seeds(o_env, rl_policy(o_agent), o_params, o_seeds, RL_MODES["rl"], k_run,
+                                             tids, drawn, rc.n_steps)
             timing["oracle_s"] = round(time.time() - t0, 1)
             log(f"oracle: {b} episodes x {len(o_seeds)} seed(s) in {time.time() - t0:.1f} s")
     if tree is not None:
@@ -317,7 +317,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
     t0 = time.time()
-    lg = run_logged(env, scripted_policy(env.cfg.sensing), k_run, tids, drawn, rc.n_steps)
+    lg = run_logged(env, scripted_policy(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn, rc.n_steps)
     logs["scripted"], methods["scripted"] = lg, log_summary(env, lg)
     timing["scripted_s"] = round(time.time() - t0, 1)
     log(f"scripted: {b} episodes in {time.time() - t0:.1f} s")
@@ -503,7 +503,7 @@ def goals(results: dict) -> dict:
     reached = None if p is None or safe is None else bool(p < GOAL_PROBES and safe >= GOAL_PROBES_SAFE_PCT)
     out["fewer_than_5_probes_to_safe"] = {"reached": reached,
                                          "probes_to_safe_mean": p, "needing_probes": pr.get("needing_probes"),
-                                         "dems": pr.get("dems"), "safe_pct": pr.get("safe_pct"),
+                                         "dems": pr.get("dems"), "safe_pct": safe,
                                          "unsafe_drive_pct": pr.get("unsafe_drive_pct"),
                                          "needless_stop_pct": pr.get("needless_stop_pct")}
     return out
