@@ -10,25 +10,6 @@ import pytest  # noqa: E402
 from jaxtrav.config import DemoConfig, SimConfig  # noqa: E402
 
 
-# A tiny tree-baseline pipeline (record, annotate, fit forests, Q_EX): --set overrides of
-# configs/tree_baseline.yaml, so that train.py in a subprocess can rerun exactly this run (tests/test_repro.py).
-TREE_SMALL_SETS = ("per_family=1", "repeats=1", "record_decisions=16", "qex_episodes=8192", "forest.n_trees=5",
-                   "forest.max_depth=6", "forest.min_leaf=3", "raw_forest.n_trees=2", "raw_forest.max_depth=5")
-
-
-@pytest.fixture(scope="session")
-def tree_small_run(tmp_path_factory):
-    """(run dir, train result) of the tiny tree pipeline, trained in this process."""
-    from pathlib import Path
-
-    from jaxtrav.baseline.pipeline import TreeBaselineConfig, train
-    from jaxtrav.config import load
-    cfg = load(TreeBaselineConfig, Path(__file__).resolve().parents[1] / "configs" / "tree_baseline.yaml",
-               list(TREE_SMALL_SETS))
-    out = tmp_path_factory.mktemp("tree") / "small"
-    return out, train(cfg, out, log=lambda m: None)
-
-
 @pytest.fixture(scope="session")
 def sim_cfg() -> SimConfig:
     return SimConfig()

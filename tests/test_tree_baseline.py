@@ -10,10 +10,12 @@ import pytest
 from jaxtrav.baseline.pipeline import TreeBaselineConfig, label_outcomes, nan_labels, train
 from jaxtrav.config import ConfigError, SensingConfig, load
 
-from conftest import TREE_SMALL_SETS
-
 CFG = TreeBaselineConfig()
 ROOT = Path(__file__).resolve().parents[1]
+# A tiny pipeline as --set overrides of configs/tree_baseline.yaml, so that train.py in a subprocess can
+# rerun exactly the run of the small_run fixture.
+TREE_SMALL_SETS = ("per_family=1", "repeats=1", "record_decisions=16", "qex_episodes=8192", "forest.n_trees=5",
+                   "forest.max_depth=6", "forest.min_leaf=3", "raw_forest.n_trees=2", "raw_forest.max_depth=5")
 
 
 def test_labels_follow_the_thesis_scheme():
@@ -72,8 +74,11 @@ def test_tree_config_file_loads_and_bad_keys_fail():
 
 
 @pytest.fixture(scope="module")
-def small_run(tree_small_run):
-    return tree_small_run
+def small_run(tmp_path_factory):
+    """(run dir, train result) of the tiny tree pipeline, trained in this process."""
+    cfg = load(TreeBaselineConfig, ROOT / "configs" / "tree_baseline.yaml", list(TREE_SMALL_SETS))
+    out = tmp_path_factory.mktemp("tree") / "small"
+    return out, train(cfg, out, log=lambda m: None)
 
 
 def test_small_fit_beats_a_random_choice_on_held_out_states(small_run):
@@ -105,14 +110,14 @@ def test_incorrect_three_in_a_row_counts_runs_within_an_episode():
 
 
 @pytest.mark.repro
-def test_tree_baseline_same_bits_in_two_processes(tree_small_run, tmp_path):
+def test_tree_baseline_same_bits_in_two_processes(small_run, tmp_path):
     """The tiny tree pipeline (record, annotate, fit forests, Q_EX) through train.py in a subprocess gives the
-    same files, bit for bit, as the same config trained in this process (the session's fixture)."""
+    same files, bit for bit, as the same config trained in this process (small_run)."""
     cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
            "--set", "run=tb", *TREE_SMALL_SETS]
     res = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    a, b = tree_small_run[0], tmp_path / "checkpoints" / "tb"
+    a, b = small_run[0], tmp_path / "checkpoints" / "tb"
     files = sorted(p.name for p in a.glob("*.npz"))
     assert "trees_model4.npz" in files and files == sorted(p.name for p in b.glob("*.npz"))
     for f in files:
