@@ -96,11 +96,16 @@ RANGES: dict[str, dict[str, dict[str, tuple]]] = {
     "rubble": {"train": {"amplitude": (0.02, 0.06)}, "test": {"amplitude": (0.06, 0.09)}},
     "pit": {"train": {"depth": (0.6, 1.0), "length": (0.6, 1.0)},
             "test": {"depth": (1.0, 1.3), "length": (1.0, 1.3)}},
-    "foil_flat": {"train": {"patch": (0.4, 0.8)}, "test": {"patch": (0.8, 1.1)}},
-    "foil_step_down": {"train": {"patch": (0.4, 0.8), "height": (0.10, 0.25)},
-                       "test": {"patch": (0.8, 1.1), "height": (0.25, 0.30)}},
-    "foil_pit": {"train": {"patch": (0.4, 0.8), "depth": (0.6, 1.0), "length": (0.6, 1.0)},
-                 "test": {"patch": (0.8, 1.1), "depth": (1.0, 1.3), "length": (1.0, 1.3)}},
+    # Hidden ground: the patch hides what lies under it, and nothing beyond it gives that away. A patch
+    # longer than the DEM's 1 m front view hides its far edge on the approach; a foil_pit's pit lies wholly
+    # under its patch (the far bank is visible flat ground, as behind a foil_flat patch), so the laser sees
+    # the same in the dangerous twin as in the harmless ones, and only a probe tells them apart. A
+    # full-width pit of 0.55 m or more is a hazard in every configuration (scripted check: docs/evaluation.md).
+    "foil_flat": {"train": {"patch": (0.75, 1.05)}, "test": {"patch": (1.05, 1.35)}},
+    "foil_step_down": {"train": {"patch": (0.75, 1.05), "height": (0.10, 0.25)},
+                       "test": {"patch": (1.05, 1.35), "height": (0.25, 0.30)}},
+    "foil_pit": {"train": {"patch": (0.75, 1.05), "depth": (0.6, 1.0), "length": (0.55, 0.85)},
+                 "test": {"patch": (1.05, 1.35), "depth": (1.0, 1.3), "length": (0.85, 1.15)}},
 }
 SIDED = {"pallet": "offset"}   # family -> parameter whose sign (the side) is drawn apart from its magnitude
 
@@ -113,14 +118,14 @@ SIDED = {"pallet": "offset"}   # family -> parameter whose sign (the side) is dr
 #   foil_hole       the same hole under a full-width reflective patch: a probe on one column can miss it
 TEST_ONLY: dict[str, dict[str, tuple]] = {
     "two_obstacles": {"gap": (0.5, 0.8)},
-    "foil_ramp": {"patch": (0.4, 0.8), "slope_deg": (6.0, 16.0)},
-    "foil_step_up": {"patch": (0.4, 0.8), "height": (0.08, 0.17)},
+    "foil_ramp": {"patch": (0.75, 1.05), "slope_deg": (6.0, 16.0)},
+    "foil_step_up": {"patch": (0.75, 1.05), "height": (0.08, 0.17)},
     # Wide and long enough that one track and its flippers are over the hole in every configuration: a
     # scripted check of always-I/V/L/U (docs/evaluation.md) flips or falls, where a shorter or narrower hole
     # is bridged.
     "hole": {"width": (0.4, 0.45), "length": (1.1, 1.4), "depth": (0.6, 1.0), "offset": (0.15, 0.2)},
     "foil_hole": {"width": (0.4, 0.45), "length": (1.1, 1.4), "depth": (0.6, 1.0), "offset": (0.15, 0.2),
-                  "patch": (0.4, 0.8)},
+                  "patch": (0.75, 1.05)},
 }
 IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
@@ -205,9 +210,14 @@ def _foil_step_down(cfg, p, rng, X, Y):
     return h, _foil(p, X), _none(X)
 
 
+FOIL_BEYOND_PIT = 0.05   # m of hidden flat ground between a foil_pit's pit and the end of its patch
+
+
 def _foil_pit(cfg, p, rng, X, Y):
+    # The pit ends inside the patch (its length is cut to fit; params records the length built).
+    p["length"] = min(p["length"], p["patch"] - 0.15 - FOIL_BEYOND_PIT)
     h, _, pit = _pit(cfg, p, rng, X, Y)
-    return h, _foil(p, X) | (pit & (X < p["obstacle_x"] - 0.15 + p["patch"])), pit
+    return h, _foil(p, X), pit
 
 
 def _two_obstacles(cfg, p, rng, X, Y):
