@@ -25,7 +25,10 @@ import json
 import sys
 
 import jaxtrav
-from jaxtrav.config import ConfigError, DemoConfig, load
+
+jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
+
+from jaxtrav.config import ConfigError, DemoConfig, load  # noqa: E402
 
 
 def behaviour(argv) -> int:

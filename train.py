@@ -17,7 +17,10 @@ from pathlib import Path
 import yaml
 
 import jaxtrav
-from jaxtrav.config import ConfigError, DemoConfig, apply_overrides, load
+
+jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
+
+from jaxtrav.config import ConfigError, DemoConfig, apply_overrides, load  # noqa: E402
 
 JOBS = ("rl", "sweep", "distill", "tree_baseline", "demo")
 

@@ -1,8 +1,9 @@
 """Shared fixtures: one small terrain bank and env per backend, compiled once for the whole session."""
 import os
 
-import jaxtrav  # noqa: F401  (sets the XLA flag before jax starts)
+import jaxtrav
 
+jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 jaxtrav.enable_compilation_cache(os.environ.get("JAXTRAV_XLA_CACHE"))
 
 import pytest  # noqa: E402

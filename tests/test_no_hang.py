@@ -4,7 +4,9 @@ import sys
 import textwrap
 
 SCRIPT = textwrap.dedent("""
-    import jaxtrav, jax, jax.numpy as jnp
+    import jaxtrav
+    jaxtrav.configure_xla()
+    import jax, jax.numpy as jnp
     from jaxtrav.config import SimConfig
     from jaxtrav.env.traverse import AutoReset, TraverseEnv
     from jaxtrav.terrain import make_bank

@@ -59,7 +59,8 @@ def _summary_if_done(out: Path):
 
 def _trainable(config: dict, trials: list, seeds: tuple, root: str) -> None:
     """One Tune trial: train (or resume) trial ``config["trial"]`` of the sweep and report its row."""
-    import jaxtrav as _jt  # first, in this worker process too: sets the XLA flag before jax starts
+    import jaxtrav as _jt
+    _jt.configure_xla()  # first, in this worker process too: before jax starts its backend
     _jt.enable_compilation_cache()
     from ray import tune
 

@@ -20,9 +20,11 @@ import os
 import sys
 import time
 
-import jaxtrav  # noqa: F401  (XLA flag before jax starts)
+import jaxtrav
 
-import jax
+jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
+
+import jax  # noqa: E402
 import numpy as np
 
 from jaxtrav.config import DemoConfig, SimConfig

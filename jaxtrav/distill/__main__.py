@@ -13,7 +13,10 @@ import json
 import sys
 
 import jaxtrav
-from jaxtrav.config import ConfigError, load
+
+jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
+
+from jaxtrav.config import ConfigError, load  # noqa: E402
 
 
 def parse(argv):

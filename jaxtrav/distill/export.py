@@ -299,4 +299,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    import jaxtrav
+    jaxtrav.configure_xla()  # before jax starts its backend
     sys.exit(main())

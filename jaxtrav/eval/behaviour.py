@@ -181,4 +181,6 @@ def run_and_print(cfg: DemoConfig, json_path: str | None = None) -> int:
 
 
 if __name__ == "__main__":
+    import jaxtrav
+    jaxtrav.configure_xla()  # before jax starts its backend
     sys.exit(main())
