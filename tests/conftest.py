@@ -48,3 +48,16 @@ def native_env():
     from jaxtrav.terrain import make_bank
     cfg = SimConfig()
     return Compiled(TraverseEnv(cfg, make_bank(cfg.terrain, "train", 1, 0)))
+
+
+@pytest.fixture(scope="session")
+def tiny_rl(tmp_path_factory):
+    """(config, run dir, summary) of configs/tiny.yaml (flat and pits) trained for two seeds at once
+    (vmapped), without the end-of-run eval: the one tiny RL run that the training, report and run-directory
+    tests read (tests that write into a run copy it first)."""
+    from jaxtrav.agents.runner import RLConfig, train
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml")
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    summary = train(cfg, out, seeds=(0, 1), progress=False, evaluate=False, log=lambda m: None)
+    return cfg, out, summary

@@ -246,14 +246,8 @@ def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    """configs/tiny.yaml (flat and pits) trained for two seeds at once (vmapped), without the end-of-run eval."""
-    from jaxtrav.agents.runner import RLConfig, train
-    from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml")
-    out = tmp_path_factory.mktemp("runs") / "tiny"
-    summary = train(cfg, out, seeds=(0, 1), progress=False, evaluate=False, log=lambda m: None)
-    return cfg, out, summary
+def tiny_run(tiny_rl):
+    return tiny_rl
 
 
 def test_training_learns(tiny_run):

@@ -1,7 +1,6 @@
 """The evaluation report: metrics on hand-made episode logs with known answers, decision grading, the
 missing-method handling, the CLI dispatch, and that the whole report builds from a tiny RL run and a small
 synthetic tree-baseline checkpoint."""
-import dataclasses
 import json
 from pathlib import Path
 
@@ -182,17 +181,10 @@ def _synthetic_tree_run(path, n=60, seed=0):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """A tiny RL run (runner.train, two seeds, a few iterations) and a synthetic tree checkpoint."""
-    from jaxtrav.agents.runner import RLConfig, train
-    from jaxtrav.config import load
+def runs(tiny_rl, tmp_path_factory):
+    """The session's tiny RL run (conftest.tiny_rl: two seeds) and a synthetic tree checkpoint."""
     root = tmp_path_factory.mktemp("eval_report")
-    cfg = load(RLConfig, "configs/tiny.yaml")
-    cfg = dataclasses.replace(cfg, train_per_family=1, chunk_iters=5, agent=dataclasses.replace(
-        cfg.agent, num_envs=8, iterations=10, updates_per_iter=1, batch_size=16, buffer_size=256, learning_starts=16,
-        qat_hidden=(32,), probe_hidden=(16,)))
-    train(cfg, root / "rl", seeds=(0, 1), progress=False, evaluate=False, log=lambda m: None)
-    return root, root / "rl", _synthetic_tree_run(root / "tree")
+    return root, tiny_rl[1], _synthetic_tree_run(root / "tree")
 
 
 def _as_oracle_run(rl: Path, out: Path) -> Path:

@@ -75,14 +75,26 @@ def test_tree_config_file_loads_and_bad_keys_fail():
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    """(run dir, train result) of the tiny tree pipeline, trained in this process."""
+    """The tiny tree pipeline twice: through train.py in a subprocess (started first, so that it runs while
+    this process trains; most of either run is single-threaded compilation) and in this process.
+    Returns (run dir, train result, subprocess, its run dir)."""
     cfg = load(TreeBaselineConfig, ROOT / "configs" / "tree_baseline.yaml", list(TREE_SMALL_SETS))
-    out = tmp_path_factory.mktemp("tree") / "small"
-    return out, train(cfg, out, log=lambda m: None)
+    root = tmp_path_factory.mktemp("tree")
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
+           "--set", "run=tb", *TREE_SMALL_SETS]
+    with open(root / "subprocess.log", "w") as log:
+        proc = subprocess.Popen(cmd, cwd=root, stdout=log, stderr=subprocess.STDOUT, text=True)
+    try:
+        res = train(cfg, root / "small", log=lambda m: None)
+        yield root / "small", res, proc, root
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_small_fit_beats_a_random_choice_on_held_out_states(small_run):
-    out, res = small_run
+    out, res = small_run[:2]
     model, test = res["models"]["model4"], res["test"]
     q, _ = model.q_values(test["f"])
     chosen = test["labels"][np.arange(len(q)), q.argmax(1)]
@@ -110,14 +122,18 @@ def test_incorrect_three_in_a_row_counts_runs_within_an_episode():
 
 
 @pytest.mark.repro
-def test_tree_baseline_same_bits_in_two_processes(small_run, tmp_path):
+def test_tree_baseline_same_bits_in_two_processes(small_run):
     """The tiny tree pipeline (record, annotate, fit forests, Q_EX) through train.py in a subprocess gives the
     same files, bit for bit, as the same config trained in this process (small_run)."""
-    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
-           "--set", "run=tb", *TREE_SMALL_SETS]
-    res = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    a, b = small_run[0], tmp_path / "checkpoints" / "tb"
+    a, _, proc, root = small_run
+    try:
+        proc.wait(timeout=600)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    log = (root / "subprocess.log").read_text()
+    assert proc.returncode == 0, log[-6000:]
+    b = root / "checkpoints" / "tb"
     files = sorted(p.name for p in a.glob("*.npz"))
     assert "trees_model4.npz" in files and files == sorted(p.name for p in b.glob("*.npz"))
     for f in files:
