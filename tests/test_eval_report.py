@@ -258,12 +258,16 @@ def test_report_builds_with_every_method(built):
             assert (out / p).stat().st_size > 1000
 
 
-def test_missing_checkpoints_are_reported_not_skipped(built, tmp_path, capsys):
+def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
+    """Through the CLI: exit 0, every method without a checkpoint is a ``missing`` column with its reason, the
+    fixed configurations still run; the tree-only mode refuses a missing checkpoint."""
     import eval as cli
     from jaxtrav.eval import report
-    rc = report.ReportConfig(checkpoint=str(tmp_path / "no_rl"), tree_checkpoint=str(tmp_path / "no_tree"),
-                             per_family=1, n_steps=8, offline=True, render=False)
-    results, _ = report.compare(rc, log=lambda m: None)
+    out = tmp_path / "r.json"
+    assert cli.main(["--checkpoint", str(tmp_path / "no_rl"), "--tree-checkpoint", str(tmp_path / "no_tree"),
+                     "--per-family", "1", "--decisions", "8", "--no-video", "--json", str(out)]) == 0
+    assert "missing: rl" in capsys.readouterr().out
+    results = json.loads(out.read_text())
     ms = results["methods"]
     for m in ("rl", "rl_no_gate", "rl_random_probe", "tree"):
         assert ms[m]["status"] == "missing" and "no_" in ms[m]["reason"], m
@@ -274,13 +278,6 @@ def test_missing_checkpoints_are_reported_not_skipped(built, tmp_path, capsys):
     cols = [c.strip() for c in rows[0].strip("|").split("|")]
     assert cols[1:5] == ["missing"] * 4 and cols[5] != "missing"
     assert "error" in results["offline_dataset"]
-    # the CLI: exit 0, the JSON says missing; the old tree-only mode still refuses a missing checkpoint
-    out = tmp_path / "r.json"
-    assert cli.main(["--checkpoint", str(tmp_path / "no_rl"), "--tree-checkpoint", str(tmp_path / "no_tree"),
-                     "--per-family", "1", "--decisions", "8", "--no-video", "--no-offline", "--json", str(out)]) == 0
-    d = json.loads(out.read_text())
-    assert d["methods"]["rl"]["status"] == "missing" and d["methods"]["U"]["status"] == "ok"
-    assert "missing: rl" in capsys.readouterr().out
     assert cli.main(["--baseline", "tree", "--checkpoint", str(tmp_path / "no_tree")]) == 2
     assert "no such checkpoint directory" in capsys.readouterr().err
 

@@ -7,6 +7,7 @@ from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_
                              split_families)
 
 CFG = TerrainConfig()
+X_GRID = np.arange(CFG.shape[0]) * CFG.cell_size       # x (m) of the grid's rows
 
 
 def test_generation_is_deterministic_in_the_seed():
@@ -116,6 +117,20 @@ def test_family_shapes():
     rises = np.abs(np.diff(two.heights[:, CFG.shape[1] // 2])) > 0.05
     assert rises.sum() >= 2 and two.passable          # two separate edges before the goal
     assert x[np.flatnonzero(rises)].max() < two.goal_x
+
+
+def test_hidden_hazards_look_like_their_harmless_twins():
+    """What the laser can see of a foil_pit is what it sees of a foil_flat: the pit lies wholly under the
+    patch, with flat visible ground beyond it, and both twins draw their patches from one range. Otherwise the
+    far side gives the answer away and probing is never learned."""
+    for split in ("train", "test"):
+        for seed in range(6):
+            pit, flat = generate(CFG, "foil_pit", split, seed), generate(CFG, "foil_flat", split, seed)
+            assert pit.hazard.any() and not (pit.hazard & ~pit.reflective).any(), (split, seed)
+            beyond = X_GRID[:, None] >= pit.params["obstacle_x"] - 0.15 + pit.params["patch"]
+            assert np.allclose(pit.heights[beyond[:, 0]], 0.0), (split, seed)    # the far bank is flat ground
+            assert pit.params["length"] >= 0.55, pit.params                       # still a hazard in every configuration
+        assert RANGES["foil_pit"][split]["patch"] == RANGES["foil_flat"][split]["patch"]
 
 
 def test_bank_stacks_families():

@@ -1,4 +1,4 @@
-"""Benchmarks, measured side by side in one run. ``python -m jaxtrav.bench {sim,frontier,deploy}``.
+"""Benchmarks, measured side by side in one run, and studies. ``python -m jaxtrav.bench {sim,frontier,deploy,hazards,seeds}``.
 
 sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends, and raw
           ``mujoco.rollout`` (2 threads) on the same MJCF, states and controls; the last line is one JSON
@@ -8,6 +8,8 @@ frontier  model variants (rollers, time step, solver iterations, MJX contact cap
           decisions/s at batch 256 and the behaviour matrix pass/fail on each backend; prints a table.
 deploy    single-sample latency of an exported student, onnxruntime and numpy on one thread
           (``jaxtrav/bench/deploy.py``; one JSON line with onnx_us, numpy_us).
+hazards   from what length a full-width pit (or a hole) defeats every fixed configuration: the check behind
+          the terrain ranges (``jaxtrav/bench/hazards.py``; one JSON line).
 seeds     a learner over N seeds (default: the quick config, 5 seeds) on val and on the test suite, against
           the tree and the fixed configurations (``jaxtrav/bench/seeds.py``; one JSON line).
 """
@@ -187,6 +189,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["seeds"]:
         from jaxtrav.bench.seeds import main as seeds_main
         return seeds_main(argv[1:])
+    if argv[:1] == ["hazards"]:
+        from jaxtrav.bench.hazards import main as hazards_main
+        return hazards_main(argv[1:])
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("sim", help="env and physics throughput, MJX vs native")

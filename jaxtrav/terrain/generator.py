@@ -96,11 +96,11 @@ RANGES: dict[str, dict[str, dict[str, tuple]]] = {
     "rubble": {"train": {"amplitude": (0.02, 0.06)}, "test": {"amplitude": (0.06, 0.09)}},
     "pit": {"train": {"depth": (0.6, 1.0), "length": (0.6, 1.0)},
             "test": {"depth": (1.0, 1.3), "length": (1.0, 1.3)}},
-    # Hidden ground: the patch hides what lies under it, and nothing beyond it gives that away. A patch
-    # longer than the DEM's 1 m front view hides its far edge on the approach; a foil_pit's pit lies wholly
-    # under its patch (the far bank is visible flat ground, as behind a foil_flat patch), so the laser sees
-    # the same in the dangerous twin as in the harmless ones, and only a probe tells them apart. A
-    # full-width pit of 0.55 m or more is a hazard in every configuration (scripted check: docs/evaluation.md).
+    # Hidden ground: the patch hides what lies under it, and nothing beyond it gives that away. A foil_pit's
+    # pit lies wholly under its patch (the far bank is visible flat ground, as behind a foil_flat patch) and
+    # the twins draw their patches from one range, so the laser sees the same in the dangerous twin as in the
+    # harmless ones and only a probe tells them apart. A full-width pit of 0.55 m or more is a hazard in
+    # every configuration (python -m jaxtrav.bench hazards).
     "foil_flat": {"train": {"patch": (0.75, 1.05)}, "test": {"patch": (1.05, 1.35)}},
     "foil_step_down": {"train": {"patch": (0.75, 1.05), "height": (0.10, 0.25)},
                        "test": {"patch": (1.05, 1.35), "height": (0.25, 0.30)}},
