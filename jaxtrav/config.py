@@ -21,7 +21,12 @@ class ConfigError(ValueError):
     """A configuration problem; the message names the offending key."""
 
 
-def _check(cond: bool, key: str, msg: str) -> None:
+# eq. 6.4's eps: the NaN gate's threshold (return units), the thesis's value. The one default of every rule.
+EPS = 0.25
+
+
+def check_key(cond: bool, key: str, msg: str) -> None:
+    """Raise ConfigError naming ``key`` unless ``cond``: every config's ``validate`` uses it."""
     if not cond:
         raise ConfigError(f"config key '{key}': {msg}")
 
@@ -84,22 +89,22 @@ class RobotConfig:
     configs: dict = dataclasses.field(default_factory=_default_flipper_configs)
 
     def validate(self, p: str) -> None:
-        _check(len(self.body_size) == 3 and all(v > 0 for v in self.body_size), f"{p}.body_size",
+        check_key(len(self.body_size) == 3 and all(v > 0 for v in self.body_size), f"{p}.body_size",
                "must be three positive lengths")
         for k in ("body_mass", "track_length", "main_roller_radius", "flipper_length", "flipper_radius_root",
                   "flipper_radius_tip", "flipper_mass", "roller_mass", "track_kv", "track_torque",
                   "flipper_kp", "flipper_rate", "friction"):
-            _check(getattr(self, k) > 0, f"{p}.{k}", f"must be > 0, got {getattr(self, k)}")
-        _check(self.chassis_collision in ("spheres", "box"), f"{p}.chassis_collision", "must be 'spheres' or 'box'")
-        _check(self.chassis_spheres >= 1, f"{p}.chassis_spheres", "must be >= 1")
-        _check(self.main_rollers >= 2, f"{p}.main_rollers", "must be >= 2")
-        _check(self.flipper_rollers >= 1, f"{p}.flipper_rollers", "must be >= 1")
-        _check(self.roller_armature > 0, f"{p}.roller_armature",
+            check_key(getattr(self, k) > 0, f"{p}.{k}", f"must be > 0, got {getattr(self, k)}")
+        check_key(self.chassis_collision in ("spheres", "box"), f"{p}.chassis_collision", "must be 'spheres' or 'box'")
+        check_key(self.chassis_spheres >= 1, f"{p}.chassis_spheres", "must be >= 1")
+        check_key(self.main_rollers >= 2, f"{p}.main_rollers", "must be >= 2")
+        check_key(self.flipper_rollers >= 1, f"{p}.flipper_rollers", "must be >= 1")
+        check_key(self.roller_armature > 0, f"{p}.roller_armature",
                "must be > 0 (without armature light rollers under velocity servos go unstable)")
-        _check(set(self.configs) == set(CONFIG_NAMES), f"{p}.configs",
+        check_key(set(self.configs) == set(CONFIG_NAMES), f"{p}.configs",
                f"must define exactly {CONFIG_NAMES}, got {sorted(self.configs)}")
         for name, c in self.configs.items():
-            _check(c.front_torque > 0 and c.rear_torque > 0, f"{p}.configs.{name}", "torques must be > 0")
+            check_key(c.front_torque > 0 and c.rear_torque > 0, f"{p}.configs.{name}", "torques must be > 0")
 
     @property
     def total_mass(self) -> float:
@@ -123,16 +128,16 @@ class PhysicsConfig:
     native_jacobian: str = "sparse"
 
     def validate(self, p: str) -> None:
-        _check(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
-        _check(0 < self.timestep <= 0.02, f"{p}.timestep", "must be in (0, 0.02] s")
-        _check(self.iterations >= 1, f"{p}.iterations", "must be >= 1")
-        _check(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
-        _check(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
-        _check(self.cone in ("pyramidal", "elliptic"), f"{p}.cone", "must be 'pyramidal' or 'elliptic'")
-        _check(self.mjx_max_contacts == -1 or self.mjx_max_contacts >= 4, f"{p}.mjx_max_contacts",
+        check_key(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
+        check_key(0 < self.timestep <= 0.02, f"{p}.timestep", "must be in (0, 0.02] s")
+        check_key(self.iterations >= 1, f"{p}.iterations", "must be >= 1")
+        check_key(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
+        check_key(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
+        check_key(self.cone in ("pyramidal", "elliptic"), f"{p}.cone", "must be 'pyramidal' or 'elliptic'")
+        check_key(self.mjx_max_contacts == -1 or self.mjx_max_contacts >= 4, f"{p}.mjx_max_contacts",
                "must be -1 (all) or >= 4")
-        _check(self.native_threads >= 0, f"{p}.native_threads", "must be >= 0")
-        _check(self.native_jacobian in ("auto", "dense", "sparse"), f"{p}.native_jacobian",
+        check_key(self.native_threads >= 0, f"{p}.native_threads", "must be >= 0")
+        check_key(self.native_jacobian in ("auto", "dense", "sparse"), f"{p}.native_jacobian",
                f"must be 'auto', 'dense' or 'sparse', got {self.native_jacobian!r}")
 
 
@@ -157,22 +162,22 @@ class TerrainConfig:
 
     def validate(self, p: str) -> None:
         from jaxtrav.terrain import FAMILIES, TEST_ONLY
-        _check(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
-        _check(self.length >= 3.0 and self.width >= 1.0, f"{p}.length", "terrain must be at least 3 x 1 m")
-        _check(0 < self.start_x < self.obstacle_x < self.goal_x < self.length - 0.5, f"{p}.goal_x",
+        check_key(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
+        check_key(self.length >= 3.0 and self.width >= 1.0, f"{p}.length", "terrain must be at least 3 x 1 m")
+        check_key(0 < self.start_x < self.obstacle_x < self.goal_x < self.length - 0.5, f"{p}.goal_x",
                "need 0 < start_x < obstacle_x < goal_x < length - 0.5")
-        _check(0 <= self.obstacle_jitter and self.start_x + 0.5 < self.obstacle_x - self.obstacle_jitter
+        check_key(0 <= self.obstacle_jitter and self.start_x + 0.5 < self.obstacle_x - self.obstacle_jitter
                and self.obstacle_x + self.obstacle_jitter < self.goal_x, f"{p}.obstacle_jitter",
                "need start_x + 0.5 < obstacle_x - obstacle_jitter and obstacle_x + obstacle_jitter < goal_x")
-        _check(0 <= self.start_yaw <= 0.5, f"{p}.start_yaw", "must be in [0, 0.5] rad")
-        _check(self.hazard_drop > 0, f"{p}.hazard_drop", "must be > 0")
-        _check(self.path_half_width > 0, f"{p}.path_half_width", "must be > 0")
-        _check(len(self.families) > 0, f"{p}.families", "must not be empty")
+        check_key(0 <= self.start_yaw <= 0.5, f"{p}.start_yaw", "must be in [0, 0.5] rad")
+        check_key(self.hazard_drop > 0, f"{p}.hazard_drop", "must be > 0")
+        check_key(self.path_half_width > 0, f"{p}.path_half_width", "must be > 0")
+        check_key(len(self.families) > 0, f"{p}.families", "must not be empty")
         for f in self.families:
-            _check(f in FAMILIES and f not in TEST_ONLY, f"{p}.families",
+            check_key(f in FAMILIES and f not in TEST_ONLY, f"{p}.families",
                    f"unknown or test-only family {f!r}; trainable: {sorted(set(FAMILIES) - set(TEST_ONLY))}")
         for f in self.test_families:
-            _check(f in TEST_ONLY, f"{p}.test_families", f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY)}")
+            check_key(f in TEST_ONLY, f"{p}.test_families", f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY)}")
 
     @property
     def shape(self) -> tuple:
@@ -201,16 +206,16 @@ class SensingConfig:
     oracle: bool = False
 
     def validate(self, p: str) -> None:
-        _check(self.dem_lines >= 4 and self.dem_cols >= 1, f"{p}.dem_lines", "DEM too small")
-        _check(self.dem_cell > 0, f"{p}.dem_cell", "must be > 0")
-        _check(1 <= self.front_first_line <= self.dem_lines, f"{p}.front_first_line", "out of the DEM")
-        _check(self.front_first_line <= self.arm_first_line <= self.arm_last_line <= self.dem_lines,
+        check_key(self.dem_lines >= 4 and self.dem_cols >= 1, f"{p}.dem_lines", "DEM too small")
+        check_key(self.dem_cell > 0, f"{p}.dem_cell", "must be > 0")
+        check_key(1 <= self.front_first_line <= self.dem_lines, f"{p}.front_first_line", "out of the DEM")
+        check_key(self.front_first_line <= self.arm_first_line <= self.arm_last_line <= self.dem_lines,
                f"{p}.arm_last_line", "need front_first_line <= arm_first_line <= arm_last_line <= dem_lines")
-        _check(self.scanner_range > 0 and self.scanner_height > 0, f"{p}.scanner_range", "must be > 0")
-        _check(self.points_per_cell >= 1 and self.rays_per_point >= 2, f"{p}.points_per_cell", "too few samples")
-        _check(self.height_noise >= 0 and self.probe_noise >= 0, f"{p}.probe_noise", "noise must be >= 0")
-        _check(self.arm_depth > 0, f"{p}.arm_depth", "must be > 0")
-        _check(self.probe_time > 0, f"{p}.probe_time", "must be > 0")
+        check_key(self.scanner_range > 0 and self.scanner_height > 0, f"{p}.scanner_range", "must be > 0")
+        check_key(self.points_per_cell >= 1 and self.rays_per_point >= 2, f"{p}.points_per_cell", "too few samples")
+        check_key(self.height_noise >= 0 and self.probe_noise >= 0, f"{p}.probe_noise", "noise must be >= 0")
+        check_key(self.arm_depth > 0, f"{p}.arm_depth", "must be > 0")
+        check_key(self.probe_time > 0, f"{p}.probe_time", "must be > 0")
 
     @property
     def arm_cells(self) -> int:
@@ -237,7 +242,7 @@ class RewardConfig:
 
     def validate(self, p: str) -> None:
         for f in dataclasses.fields(self):
-            _check(getattr(self, f.name) >= 0, f"{p}.{f.name}", "must be >= 0")
+            check_key(getattr(self, f.name) >= 0, f"{p}.{f.name}", "must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,14 +259,14 @@ class EnvConfig:
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
 
     def validate(self, p: str) -> None:
-        _check(self.decision_dt > 0, f"{p}.decision_dt", "must be > 0")
-        _check(self.max_decisions >= 1, f"{p}.max_decisions", "must be >= 1")
-        _check(len(self.speed_range) == 2 and 0 < self.speed_range[0] <= self.speed_range[1] <= 1.0,
+        check_key(self.decision_dt > 0, f"{p}.decision_dt", "must be > 0")
+        check_key(self.max_decisions >= 1, f"{p}.max_decisions", "must be >= 1")
+        check_key(len(self.speed_range) == 2 and 0 < self.speed_range[0] <= self.speed_range[1] <= 1.0,
                f"{p}.speed_range", "need 0 < low <= high <= 1 m/s")
-        _check(0 < self.flip_angle < 3.2, f"{p}.flip_angle", "must be in (0, pi)")
-        _check(self.fall_depth > 0, f"{p}.fall_depth", "must be > 0")
-        _check(self.stuck_patience >= 1, f"{p}.stuck_patience", "must be >= 1")
-        _check(self.divergence_speed > 0, f"{p}.divergence_speed", "must be > 0")
+        check_key(0 < self.flip_angle < 3.2, f"{p}.flip_angle", "must be in (0, pi)")
+        check_key(self.fall_depth > 0, f"{p}.fall_depth", "must be > 0")
+        check_key(self.stuck_patience >= 1, f"{p}.stuck_patience", "must be >= 1")
+        check_key(self.divergence_speed > 0, f"{p}.divergence_speed", "must be > 0")
         self.reward.validate(f"{p}.reward")
 
 
@@ -282,10 +287,10 @@ class SimConfig:
         self.env.validate(f"{p}.env")
         t = self.terrain
         banked = self.env.reward.progress * (t.obstacle_x + t.obstacle_jitter + 0.5 - t.start_x)
-        _check(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
+        check_key(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
                f"must exceed the progress reward banked before an obstacle ({banked:.1f}), or a pit pays")
         n_sub = self.env.decision_dt / self.physics.timestep
-        _check(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.timestep",
+        check_key(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.timestep",
                "env.decision_dt must be a whole number of physics time steps")
 
     @property
@@ -304,9 +309,9 @@ class DemoConfig:
 
     def validate(self, p: str = "") -> None:
         self.sim.validate("sim")
-        _check(self.job == "demo", "job", "must be 'demo' for this config")
-        _check(self.episodes_per_cell >= 1, "episodes_per_cell", "must be >= 1")
-        _check(self.split in ("train", "val", "test"), "split", "must be 'train', 'val' or 'test'")
+        check_key(self.job == "demo", "job", "must be 'demo' for this config")
+        check_key(self.episodes_per_cell >= 1, "episodes_per_cell", "must be >= 1")
+        check_key(self.split in ("train", "val", "test"), "split", "must be 'train', 'val' or 'test'")
 
 
 # ----------------------------------------------------------------------------------------------- loading
@@ -315,26 +320,26 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
     """Convert a YAML value to the annotated type, or fail naming the key."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
-        _check(isinstance(value, dict), key, f"expected a mapping, got {type(value).__name__}")
+        check_key(isinstance(value, dict), key, f"expected a mapping, got {type(value).__name__}")
         return from_dict(tp, value, key)
     if tp is bool:
-        _check(isinstance(value, bool), key, f"expected a bool, got {value!r}")
+        check_key(isinstance(value, bool), key, f"expected a bool, got {value!r}")
         return value
     if tp is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an int, got {value!r}")
+        check_key(isinstance(value, int) and not isinstance(value, bool), key, f"expected an int, got {value!r}")
         return value
     if tp is float:
-        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key,
+        check_key(isinstance(value, (int, float)) and not isinstance(value, bool), key,
                f"expected a number, got {value!r}")
         return float(value)
     if tp is str:
-        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        check_key(isinstance(value, str), key, f"expected a string, got {value!r}")
         return value
     if tp is tuple or origin is tuple:
-        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
+        check_key(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
         return tuple(value)
     if tp is dict or origin is dict:
-        _check(isinstance(value, dict), key, f"expected a mapping, got {value!r}")
+        check_key(isinstance(value, dict), key, f"expected a mapping, got {value!r}")
         return value
     if origin in (typing.Union, types.UnionType):
         return value
@@ -348,7 +353,7 @@ def from_dict(cls: type, data: dict | None, prefix: str = "") -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     for k in data:
         full = f"{prefix}.{k}" if prefix else k
-        _check(k in names, full, f"unknown key; known keys here: {sorted(names)}")
+        check_key(k in names, full, f"unknown key; known keys here: {sorted(names)}")
     kwargs = {}
     default = cls() if all(f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
                            for f in dataclasses.fields(cls)) else None
@@ -358,11 +363,11 @@ def from_dict(cls: type, data: dict | None, prefix: str = "") -> Any:
             continue
         value = data[f.name]
         if cls is RobotConfig and f.name == "configs":
-            _check(isinstance(value, dict), full, "expected a mapping of configuration name to settings")
+            check_key(isinstance(value, dict), full, "expected a mapping of configuration name to settings")
             base = default.configs if default is not None else {}
             merged = dict(base)
             for name, spec in value.items():
-                _check(name in CONFIG_NAMES, f"{full}.{name}", f"unknown configuration; known: {CONFIG_NAMES}")
+                check_key(name in CONFIG_NAMES, f"{full}.{name}", f"unknown configuration; known: {CONFIG_NAMES}")
                 prev = dataclasses.asdict(base[name]) if name in base else {}
                 prev.update(spec or {})
                 merged[name] = from_dict(FlipperConfig, prev, f"{full}.{name}")
@@ -372,7 +377,7 @@ def from_dict(cls: type, data: dict | None, prefix: str = "") -> Any:
         if dataclasses.is_dataclass(tp) and default is not None:
             # Nested sections merge over their defaults.
             base = dataclasses.asdict(getattr(default, f.name))
-            _check(isinstance(value, dict), full, f"expected a mapping, got {type(value).__name__}")
+            check_key(isinstance(value, dict), full, f"expected a mapping, got {type(value).__name__}")
             kwargs[f.name] = _merge_into(tp, getattr(default, f.name), value, full)
             continue
         kwargs[f.name] = _convert(value, tp, full)

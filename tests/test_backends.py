@@ -98,7 +98,7 @@ def two_terrains():
 def test_different_terrains_in_one_batch(two_terrains, backend):
     cfg, bank, env, args = two_terrains
     phys = env.physics if backend == "native" else MJXPhysics(cfg, bank)
-    f = jax.jit(jax.vmap(phys.decide))
+    f = jax.jit(jax.vmap(phys.advance))
     tid, rest = args[0], args[1:]
     mixed = f(tid, *rest)                                  # [flat, step_up]
     flat = f(jnp.array([0, 0]), *rest)
@@ -112,7 +112,7 @@ def test_different_terrains_in_one_batch(two_terrains, backend):
 
 def test_native_backend_is_deterministic(two_terrains):
     _, _, env, args = two_terrains
-    f = jax.jit(jax.vmap(env.physics.decide))
+    f = jax.jit(jax.vmap(env.physics.advance))
     a, b = f(*args), f(*args)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -20,6 +20,7 @@ import pytest
 
 from jaxtrav.agents import qat
 from jaxtrav.baseline.pipeline import TreeBaselineConfig
+from jaxtrav.config import EPS
 from jaxtrav.env.traverse import PROPRIO_NAMES, STOP
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval import offline as off
@@ -62,7 +63,7 @@ class CautiousAgent:
     """An RL policy by hand, through the real rule (qat.decide): the gate fires while an arm cell is probeable
     and no danger is seen; danger (a failed probe, or a known arm cell below -0.3 m) makes every Q negative
     (STOP); otherwise V. The probe network prefers the first probeable cell (line-major)."""
-    eps = qat.EPS
+    eps = EPS
 
     def __init__(self, timid: bool = False):
         self.layout = qat.ObsLayout.of(S)

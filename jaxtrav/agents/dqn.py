@@ -41,7 +41,7 @@ import optax
 from flax import struct
 
 from jaxtrav.agents.qat import Agent, masked_argmax, no_probe_value
-from jaxtrav.config import _check
+from jaxtrav.config import EPS, check_key
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
 
@@ -70,32 +70,32 @@ class AgentConfig:
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
-    eps: float = 0.25                  # the gate threshold of eq. 6.4, in return units
+    eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
     qat_hidden: tuple = (256, 256)
     probe_hidden: tuple = (128, 128)
 
     def validate(self, p: str) -> None:
         for name in ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size"):
-            _check(getattr(self, name) >= 1, f"{p}.{name}", "must be >= 1")
-        _check(self.learning_starts >= 0, f"{p}.learning_starts", "must be >= 0")
-        _check(self.buffer_size >= self.num_envs, f"{p}.buffer_size", "must hold at least one batch of envs")
-        _check(self.batch_size <= self.buffer_size, f"{p}.batch_size", "must not exceed buffer_size")
-        _check(self.lr > 0, f"{p}.lr", "must be > 0")
-        _check(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
-        _check(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
-        _check(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
-        _check(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
-        _check(self.chain_targets in ("none", "probes", "probes+stops"), f"{p}.chain_targets",
+            check_key(getattr(self, name) >= 1, f"{p}.{name}", "must be >= 1")
+        check_key(self.learning_starts >= 0, f"{p}.learning_starts", "must be >= 0")
+        check_key(self.buffer_size >= self.num_envs, f"{p}.buffer_size", "must hold at least one batch of envs")
+        check_key(self.batch_size <= self.buffer_size, f"{p}.batch_size", "must not exceed buffer_size")
+        check_key(self.lr > 0, f"{p}.lr", "must be > 0")
+        check_key(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
+        check_key(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
+        check_key(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
+        check_key(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
+        check_key(self.chain_targets in ("none", "probes", "probes+stops"), f"{p}.chain_targets",
                f"must be 'none', 'probes' or 'probes+stops', got {self.chain_targets!r}")
-        _check(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
-        _check(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
-        _check(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
+        check_key(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
+        check_key(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
+        check_key(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
-            _check(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
-        _check(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
+            check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
+        check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
         for name in ("qat_hidden", "probe_hidden"):
             h = getattr(self, name)
-            _check(len(h) >= 1 and all(isinstance(x, int) and x >= 1 for x in h), f"{p}.{name}",
+            check_key(len(h) >= 1 and all(isinstance(x, int) and x >= 1 for x in h), f"{p}.{name}",
                    "must be a non-empty list of positive layer widths")
 
 

@@ -21,7 +21,7 @@ probe on the probe rows of the minibatch; ``"derived"``, computed from the other
 is trained wherever they are (QAT's gate output is then unused). Where no cell is probeable the derived
 gate is taken over all cells (finite; the rule never probes there).
 
-The rule (eq. 6.4, ``eps`` in return units, 0.25 by default):
+The rule (eq. 6.4, ``eps`` in return units, ``jaxtrav.config.EPS`` by default):
     probe (cell argmax_k q_cells)     if gate >= eps and some arm cell is probeable,
     drive on in c* = argmax_c q_c      elif q_c* > 0,
     STOP                               otherwise.
@@ -34,10 +34,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jaxtrav.config import SensingConfig
+from jaxtrav.config import EPS, SensingConfig
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
 
-EPS = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +165,7 @@ class Agent:
         return decide(q, g, qc, m, self.eps)
 
     def policy(self, use_gate: bool = True, random_probe: bool = False):
-        """An eval policy ``(params, obs [B, n], state, key) -> action [B]`` (jaxtrav.eval.rollout.ParamPolicy).
+        """An eval policy ``(params, obs [B, n], state, key) -> action [B]`` (jaxtrav.eval.rollout.ParamPolicyFn).
         ``use_gate=False`` is the no-gate ablation (never probes, drives on what it sees); ``random_probe``
         replaces the probe network by a uniform choice among the probeable cells."""
         def pol(params, obs, state, key):

@@ -32,7 +32,7 @@ import numpy as np
 import jaxtrav
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import ConfigError, SimConfig, _check, to_dict
+from jaxtrav.config import ConfigError, SimConfig, check_key, to_dict
 from jaxtrav.env.traverse import PROPRIO_NAMES, TraverseEnv
 from jaxtrav.eval.suite import suite_bank
 from jaxtrav.terrain import make_bank
@@ -53,12 +53,12 @@ class EvalConfig:
     greedy_per_family: int = 2
 
     def validate(self, p: str) -> None:
-        _check(self.suite in ("train", "val"), f"{p}.suite",
+        check_key(self.suite in ("train", "val"), f"{p}.suite",
                f"must be 'val' or 'train', got {self.suite!r} (the test suite is reached only through eval.py)")
-        _check(self.per_family >= 1, f"{p}.per_family", "must be >= 1")
-        _check(self.episodes_per_terrain >= 1, f"{p}.episodes_per_terrain", "must be >= 1")
-        _check(self.greedy_every >= 0, f"{p}.greedy_every", "must be >= 0 (0: no greedy eval while training)")
-        _check(self.greedy_per_family >= 1, f"{p}.greedy_per_family", "must be >= 1")
+        check_key(self.per_family >= 1, f"{p}.per_family", "must be >= 1")
+        check_key(self.episodes_per_terrain >= 1, f"{p}.episodes_per_terrain", "must be >= 1")
+        check_key(self.greedy_every >= 0, f"{p}.greedy_every", "must be >= 0 (0: no greedy eval while training)")
+        check_key(self.greedy_per_family >= 1, f"{p}.greedy_per_family", "must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,18 +76,18 @@ class RLConfig:
     keep_checkpoints: int = 2
 
     def validate(self, p: str = "") -> None:
-        _check(self.job == "rl", "job", "must be 'rl' for this config")
+        check_key(self.job == "rl", "job", "must be 'rl' for this config")
         self.sim.validate("sim")
         self.agent.validate("agent")
         self.eval.validate("eval")
-        _check(self.train_per_family >= 1, "train_per_family", "must be >= 1")
-        _check(self.chunk_iters >= 1, "chunk_iters", "must be >= 1")
-        _check(self.agent.iterations % self.chunk_iters == 0, "agent.iterations",
+        check_key(self.train_per_family >= 1, "train_per_family", "must be >= 1")
+        check_key(self.chunk_iters >= 1, "chunk_iters", "must be >= 1")
+        check_key(self.agent.iterations % self.chunk_iters == 0, "agent.iterations",
                f"must be a multiple of chunk_iters ({self.chunk_iters})")
-        _check(self.keep_checkpoints >= 1, "keep_checkpoints", "must be >= 1")
-        _check(all(isinstance(x, int) for x in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
+        check_key(self.keep_checkpoints >= 1, "keep_checkpoints", "must be >= 1")
+        check_key(all(isinstance(x, int) for x in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
                "must be distinct integers")
-        _check(self.agent.eps > -1e9, "agent.eps", "must be a number")
+        check_key(self.agent.eps > -1e9, "agent.eps", "must be a number")
 
 
 class RunError(RuntimeError):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from jaxtrav.config import ConfigError, _check, apply_overrides, from_dict
+from jaxtrav.config import ConfigError, check_key, apply_overrides, from_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,19 +33,19 @@ class SweepConfig:
     ray_cpus_per_trial: int = 2         # launcher ray: CPUs each trial reserves (one process, all seeds vmapped)
 
     def validate(self, p: str = "") -> None:
-        _check(self.job == "sweep", "job", "must be 'sweep' for this config")
-        _check(bool(self.name) and "/" not in self.name, "name", "must be a non-empty name without '/'")
-        _check(Path(self.base).exists(), "base", f"file {self.base} not found")
-        _check(len(self.seeds) >= 1 and all(isinstance(s, int) for s in self.seeds), "seeds",
+        check_key(self.job == "sweep", "job", "must be 'sweep' for this config")
+        check_key(bool(self.name) and "/" not in self.name, "name", "must be a non-empty name without '/'")
+        check_key(Path(self.base).exists(), "base", f"file {self.base} not found")
+        check_key(len(self.seeds) >= 1 and all(isinstance(s, int) for s in self.seeds), "seeds",
                "must be a non-empty list of integers")
-        _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must be distinct")
-        _check(self.launcher in ("local", "ray"), "launcher", "must be 'local' or 'ray'")
-        _check(isinstance(self.ray_cpus_per_trial, int) and self.ray_cpus_per_trial >= 1, "ray_cpus_per_trial",
+        check_key(len(set(self.seeds)) == len(self.seeds), "seeds", "must be distinct")
+        check_key(self.launcher in ("local", "ray"), "launcher", "must be 'local' or 'ray'")
+        check_key(isinstance(self.ray_cpus_per_trial, int) and self.ray_cpus_per_trial >= 1, "ray_cpus_per_trial",
                "must be an integer >= 1")
         for k, v in self.grid.items():
-            _check(isinstance(v, list) and len(v) >= 1, f"grid.{k}", "must be a non-empty list of values")
+            check_key(isinstance(v, list) and len(v) >= 1, f"grid.{k}", "must be a non-empty list of values")
         for k in self.set:
-            _check(k not in self.grid, f"set.{k}", "is also swept in grid")
+            check_key(k not in self.grid, f"set.{k}", "is also swept in grid")
         trial_configs(self)   # every trial config must load: errors name the key
 
 
@@ -64,7 +64,7 @@ def trial_configs(cfg: SweepConfig) -> list:
     """[(setting dict, RLConfig)] for every grid point, in grid order (the first key varies slowest)."""
     from jaxtrav.agents.runner import RLConfig
     data = yaml.safe_load(Path(cfg.base).read_text()) or {}
-    _check(isinstance(data, dict) and data.get("job", "rl") == "rl", "base", f"{cfg.base} is not an rl config")
+    check_key(isinstance(data, dict) and data.get("job", "rl") == "rl", "base", f"{cfg.base} is not an rl config")
     keys = list(cfg.grid)
     out = []
     for values in itertools.product(*(cfg.grid[k] for k in keys)):
@@ -80,7 +80,7 @@ def trial_configs(cfg: SweepConfig) -> list:
             raise ConfigError(f"sweep trial {name}: {e}") from None
         out.append((setting, trial))
     names = [setting_name(s) for s, _ in out]
-    _check(len(set(names)) == len(names), "grid", "two settings map to the same run name")
+    check_key(len(set(names)) == len(names), "grid", "two settings map to the same run name")
     return out
 
 

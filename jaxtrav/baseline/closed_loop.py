@@ -29,7 +29,7 @@ from jaxtrav.baseline.pipeline import TreeBaseline, TreeBaselineConfig
 from jaxtrav.baseline.probe_mc import ProbeMDP
 from jaxtrav.config import RewardConfig, SimConfig, from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
-from jaxtrav.eval.rollout import Policy
+from jaxtrav.eval.rollout import PolicyFn
 from jaxtrav.sensing import features
 
 FEATURE_SETS = ("model4", "raw")
@@ -91,8 +91,8 @@ def decide_actions(model: TreeBaseline, mdp: ProbeMDP, x: np.ndarray, unknown: n
 
 
 def tree_policy(env: TraverseEnv, model: TreeBaseline, mdp: ProbeMDP | None = None,
-                random_probe: bool = False) -> Policy:
-    """The tree baseline as a batched :data:`Policy` ``(obs [B, n], state, key) -> action [B] int32``.
+                random_probe: bool = False) -> PolicyFn:
+    """The tree baseline as a batched :data:`PolicyFn` ``(obs [B, n], state, key) -> action [B] int32``.
 
     ``mdp`` defaults to :func:`probe_mdp` with the model's eps. Q_EX probing needs ``model.qex`` [n_states,
     n_actions] (the model4 run has it, the raw one not); ``random_probe`` needs no table and draws the cell
@@ -120,15 +120,15 @@ def tree_policy(env: TraverseEnv, model: TreeBaseline, mdp: ProbeMDP | None = No
         return out.reshape(lead)
 
     def policy(obs, state, key):
-        sim = state.pipeline_state
-        f = jax.vmap(env.f_vector)(sim)                                           # [B, 210], NaN unknown
+        ps = state.pipeline_state
+        f = jax.vmap(env.f_vector)(ps)                                           # [B, 210], NaN unknown
         # Features in JAX, not in the callback: calling back into jitted JAX from a host callback can
         # deadlock; pipeline.model4 is this same function jitted, so the forests see what they were fit on.
         x = jax.vmap(features.model4)(f) if model.feature_set == "model4" else f
         b = f.shape[0]
         dem = f[:, :n_dem].reshape(b, s.dem_lines, s.dem_cols)
         unknown = jnp.isnan(dem[:, arm]).reshape(b, -1)                           # [B, n_arm] line-major
-        failed = jax.vmap(env.dem)(sim)[2][:, arm].reshape(b, -1)
+        failed = jax.vmap(env.dem)(ps)[2][:, arm].reshape(b, -1)
         u = jax.random.uniform(key, unknown.shape)
         return jax.pure_callback(host, jax.ShapeDtypeStruct((b,), jnp.int32), x, unknown, failed, u,
                                  vmap_method="broadcast_all")

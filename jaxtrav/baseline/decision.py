@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxtrav.config import EPS
 from jaxtrav.env.traverse import STOP
-
-EPS = 0.25  # thesis value; configurable wherever the rule is used
 
 
 def decide(q_configs: np.ndarray, q_nan: np.ndarray, eps: float = EPS):

@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxtrav.baseline import probe_mc
 from jaxtrav.baseline.trees import Forest, fit_forest
-from jaxtrav.config import CONFIG_NAMES, SimConfig, _check, to_dict
+from jaxtrav.config import CONFIG_NAMES, EPS, SimConfig, check_key, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv, where_batch
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.sensing import features
@@ -45,10 +45,10 @@ class ForestConfig:
     max_features: int = 0          # features tried per split (0: all)
 
     def validate(self, p: str) -> None:
-        _check(self.n_trees >= 1, f"{p}.n_trees", "must be >= 1")
-        _check(self.max_depth >= 1, f"{p}.max_depth", "must be >= 1")
-        _check(self.min_leaf >= 1, f"{p}.min_leaf", "must be >= 1")
-        _check(self.max_features >= 0, f"{p}.max_features", "must be >= 0")
+        check_key(self.n_trees >= 1, f"{p}.n_trees", "must be >= 1")
+        check_key(self.max_depth >= 1, f"{p}.max_depth", "must be >= 1")
+        check_key(self.min_leaf >= 1, f"{p}.min_leaf", "must be >= 1")
+        check_key(self.max_features >= 0, f"{p}.max_features", "must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +77,7 @@ class TreeBaselineConfig:
     forest: ForestConfig = dataclasses.field(default_factory=ForestConfig)
     raw_forest: ForestConfig = dataclasses.field(default_factory=lambda: ForestConfig(n_trees=5, max_features=30))
     # probe strategy
-    eps: float = 0.25
+    eps: float = EPS
     qex_episodes: int = 200_000
     qex_explore: float = 0.1
     qex_batch: int = 4096
@@ -87,15 +87,15 @@ class TreeBaselineConfig:
 
     def validate(self, p: str = "") -> None:
         self.sim.validate("sim")
-        _check(self.job == "tree_baseline", "job", "must be 'tree_baseline' for this config")
+        check_key(self.job == "tree_baseline", "job", "must be 'tree_baseline' for this config")
         for k in ("per_family", "repeats", "record_decisions", "horizon", "qex_batch"):
-            _check(getattr(self, k) >= 1, k, "must be >= 1")
-        _check(0 <= self.random_action_prob <= 1, "random_action_prob", "must be in [0, 1]")
-        _check(0 <= self.optimal_margin <= self.suboptimal_margin, "suboptimal_margin",
+            check_key(getattr(self, k) >= 1, k, "must be >= 1")
+        check_key(0 <= self.random_action_prob <= 1, "random_action_prob", "must be in [0, 1]")
+        check_key(0 <= self.optimal_margin <= self.suboptimal_margin, "suboptimal_margin",
                "need 0 <= optimal_margin <= suboptimal_margin")
-        _check(self.qex_episodes >= 0, "qex_episodes", "must be >= 0")
-        _check(0 <= self.qex_explore <= 1, "qex_explore", "must be in [0, 1]")
-        _check(self.perturb_std >= 0, "perturb_std", "must be >= 0")
+        check_key(self.qex_episodes >= 0, "qex_episodes", "must be >= 0")
+        check_key(0 <= self.qex_explore <= 1, "qex_explore", "must be in [0, 1]")
+        check_key(self.perturb_std >= 0, "perturb_std", "must be >= 0")
         self.forest.validate("forest")
         self.raw_forest.validate("raw_forest")
 
@@ -136,11 +136,11 @@ def record(env: TraverseEnv, cfg: TreeBaselineConfig, terrain_ids: np.ndarray, k
         def body(carry, _):
             state, done, key = carry
             key, ka = jax.random.split(key)
-            sim = state.pipeline_state
-            action = jax.vmap(lambda s, k: scripted_action(env, cfg, s, k))(sim, jax.random.split(ka, b))
+            ps = state.pipeline_state
+            action = jax.vmap(lambda s, k: scripted_action(env, cfg, s, k))(ps, jax.random.split(ka, b))
             # obs: the env's NaN-free observation of the same state (what a learned policy sees), so that
             # an RL policy can be graded against the annotator on the very states the trees are.
-            out = {"sim": sim, "f": jax.vmap(env.f_vector)(sim), "obs": state.obs,
+            out = {"sim": ps, "f": jax.vmap(env.f_vector)(ps), "obs": state.obs,
                    "privileged": state.info["privileged"], "action": action, "alive": ~done}
             nxt = jax.vmap(env.step)(state, action)
             state = where_batch(done, state, nxt)

@@ -17,6 +17,8 @@ from typing import Callable
 
 import numpy as np
 
+from jaxtrav.config import EPS
+
 GateFn = Callable[[np.ndarray], np.ndarray]   # DEMs [n, lines, cols] (NaN unknown) -> gate values [n]
 
 
@@ -27,7 +29,7 @@ class ProbeMDP:
     cols: int = 5
     probe_reward: float = -1.0
     safe_reward: float = 25.0
-    eps: float = 0.25
+    eps: float = EPS
 
     @property
     def n_lines(self) -> int:

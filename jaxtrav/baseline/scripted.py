@@ -26,7 +26,7 @@ DRIVE = CONFIG_NAMES.index("I")
 
 
 def scripted_policy(sensing: SensingConfig, drop: float):
-    """A policy ``(obs [B, n_obs], state, key) -> env action [B]`` (:data:`jaxtrav.eval.rollout.Policy`).
+    """A policy ``(obs [B, n_obs], state, key) -> env action [B]`` (:data:`jaxtrav.eval.rollout.PolicyFn`).
     ``drop`` (m): a known arm cell this far below the tracks is a hazard (``terrain.hazard_drop``)."""
     lay = ObsLayout.of(sensing)
     cols, centre = sensing.dem_cols, sensing.dem_cols // 2

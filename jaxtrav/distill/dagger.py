@@ -43,7 +43,7 @@ import optax
 import jaxtrav
 from jaxtrav.agents.qat import Agent, decide, masked_argmax
 from jaxtrav.agents.runner import EvalConfig
-from jaxtrav.config import ConfigError, _check, from_dict, to_dict
+from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import SenseLayout, hide_cells, sense_batch, teacher_obs
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
@@ -87,26 +87,26 @@ class DistillConfig:
     save_dataset: bool = False         # also write the whole aggregated dataset (dataset.npz)
 
     def validate(self, p: str = "") -> None:
-        _check(self.job == "distill", "job", "must be 'distill' for this config")
-        _check(bool(self.teacher), "teacher", "must name the teacher's run directory (checkpoints/RUN)")
-        _check(self.teacher_seed >= 0, "teacher_seed", "must be >= 0")
-        _check(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden), "hidden",
+        check_key(self.job == "distill", "job", "must be 'distill' for this config")
+        check_key(bool(self.teacher), "teacher", "must name the teacher's run directory (checkpoints/RUN)")
+        check_key(self.teacher_seed >= 0, "teacher_seed", "must be >= 0")
+        check_key(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden), "hidden",
                "must be a non-empty list of positive layer widths")
         for k in ("max_params", "train_per_family", "num_envs", "steps_per_round", "rounds",
                   "updates_per_round", "batch_size"):
-            _check(getattr(self, k) >= 1, k, "must be >= 1")
+            check_key(getattr(self, k) >= 1, k, "must be >= 1")
         for k in ("beta_start", "beta_decay", "lr_final_frac"):
-            _check(0 <= getattr(self, k) <= 1, k, "must be in [0, 1]")
+            check_key(0 <= getattr(self, k) <= 1, k, "must be in [0, 1]")
         for k in ("lr", "huber_delta", "agree_temp"):
-            _check(getattr(self, k) > 0, k, "must be > 0")
+            check_key(getattr(self, k) > 0, k, "must be > 0")
         for k in ("w_q", "w_gate", "w_cells", "w_agree", "w_probe_states", "augment"):
-            _check(getattr(self, k) >= 0, k, "must be >= 0")
-        _check(self.eval_steps >= 0, "eval_steps", "must be >= 0 (0: the env's episode limit)")
-        _check(self.recorded >= 0, "recorded", "must be >= 0")
+            check_key(getattr(self, k) >= 0, k, "must be >= 0")
+        check_key(self.eval_steps >= 0, "eval_steps", "must be >= 0 (0: the env's episode limit)")
+        check_key(self.recorded >= 0, "recorded", "must be >= 0")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(SenseLayout.of(SimConfig().sensing), tuple(self.hidden)).n_params()
-        _check(n <= self.max_params, "hidden", f"a student of {list(self.hidden)} has {n} parameters, more than "
+        check_key(n <= self.max_params, "hidden", f"a student of {list(self.hidden)} has {n} parameters, more than "
                f"max_params ({self.max_params})")
 
     def out_dir(self) -> Path:
@@ -346,7 +346,7 @@ _EVAL_POLICIES: dict = {}
 
 
 def side_by_side_policy(env: TraverseEnv, agent: Agent, student: Student):
-    """One ParamPolicy for both: ``params = {"teacher": ..., "student": {"net", "norm"}, "use_student": bool}``
+    """One ParamPolicyFn for both: ``params = {"teacher": ..., "student": {"net", "norm"}, "use_student": bool}``
     (both networks run, the flag picks the action), so the teacher's and the student's episodes share one
     compiled rollout. The student builds its raw input from ``state.pipeline_state``."""
     key = (id(env), id(agent), student)

@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import EPS, decide
+from jaxtrav.agents.qat import decide
+from jaxtrav.config import EPS
 from jaxtrav.distill.sense import SenseLayout
 from jaxtrav.env.traverse import N_CONFIGS
 
@@ -115,7 +116,7 @@ class Student:
         return decide(q, g, qc, m, self.eps)
 
     def policy(self, env):
-        """An eval ParamPolicy ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:
+        """An eval ParamPolicyFn ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:
         builds the raw input from ``state.pipeline_state`` (NaN and all); ignores the env's observation."""
         from jaxtrav.distill.sense import sense_batch
 

@@ -43,7 +43,7 @@ _BIG = 1e30  # "very high ground" for observe; a bound that comes back this larg
 def _extreme_obs(env: TraverseEnv) -> tuple[np.ndarray, np.ndarray]:
     """``env.observe`` of two made-up states: every DEM cell known at -_BIG / +_BIG m, the flipper hinges at
     -pi / +pi, the actuator forces at 0 / their limits (the model's forcerange for the rollers, the largest
-    configuration torque for the flipper servos, as ``Physics.decide`` sets it)."""
+    configuration torque for the flipper servos, as ``Physics.advance`` sets it)."""
     cfg, lay = env.cfg, env.layout
     tmpl = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).pipeline_state
     zeros = {f.name: np.zeros(getattr(tmpl, f.name).shape, getattr(tmpl, f.name).dtype)

@@ -138,15 +138,15 @@ class TraverseEnv(Env):
         mem = dem_lib.empty_memory(cfg.terrain, cfg.sensing)
         mem = dem_lib.remember_behind(cfg.terrain, cfg.sensing, mem, h, qpos, k_mem)
         mem = dem_lib.scan(cfg.terrain, cfg.sensing, mem, h, self.reflective[tid], qpos, k_scan)
-        sim = SimState(qpos=qpos, qvel=jnp.zeros(self.layout.nv, jnp.float32), terrain_id=tid, memory=mem,
+        ps = SimState(qpos=qpos, qvel=jnp.zeros(self.layout.nv, jnp.float32), terrain_id=tid, memory=mem,
                        servo=angles, config=conf, speed=speed, time=jnp.zeros(()), z_start=z,
                        stuck=jnp.zeros((), jnp.int32), force=jnp.zeros(self.layout.nu, jnp.float32),
                        v_real=jnp.zeros(()), key=k_next)
         zero = jnp.zeros(())
         metrics = {k: zero for k in self.metric_names()}
-        info = {"privileged": self.privileged(sim), "family": self.family_id[tid],
+        info = {"privileged": self.privileged(ps), "family": self.family_id[tid],
                 "passable": self.passable[tid], "truncation": zero}
-        return State(pipeline_state=sim, obs=self.observe(sim), reward=zero, done=zero, metrics=metrics, info=info)
+        return State(pipeline_state=ps, obs=self.observe(ps), reward=zero, done=zero, metrics=metrics, info=info)
 
     def metric_names(self) -> tuple:
         terms = ("progress", "pitch_roll", "ang_rate", "terminal", "stuck", "probe", "switch", "goal", "unsafe")
@@ -156,49 +156,49 @@ class TraverseEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, ecfg, rw = self.cfg, self.cfg.env, self.cfg.env.reward
-        sim: SimState = state.pipeline_state
+        ps: SimState = state.pipeline_state
         a = jnp.asarray(action, jnp.int32)
         is_drive, is_probe = a < N_CONFIGS, a >= FIRST_PROBE   # STOP: neither
-        k_probe, k_scan, k_next = jax.random.split(sim.key, 3)
-        h, refl = self.heights[sim.terrain_id], self.reflective[sim.terrain_id]
+        k_probe, k_scan, k_next = jax.random.split(ps.key, 3)
+        h, refl = self.heights[ps.terrain_id], self.reflective[ps.terrain_id]
 
         # Safety bookkeeping before moving: a drive while a truly hazardous arm-zone cell is unknown.
-        dem_h, _, _ = dem_lib.read_dem(cfg.terrain, cfg.sensing, sim.memory, sim.qpos)
-        unsafe = is_drive & jnp.any(jnp.isnan(dem_h) & self._hazard_dem(sim))
+        dem_h, _, _ = dem_lib.read_dem(cfg.terrain, cfg.sensing, ps.memory, ps.qpos)
+        unsafe = is_drive & jnp.any(jnp.isnan(dem_h) & self._hazard_dem(ps))
 
         # The probe happens while the robot is halted.
         probe_k = jnp.clip(a - FIRST_PROBE, 0, self.n_probe - 1)
-        mem_p, reached = dem_lib.probe(cfg.terrain, cfg.sensing, sim.memory, h, sim.qpos, probe_k, k_probe)
-        memory = jax.tree.map(lambda p, m: jnp.where(is_probe, p, m), mem_p, sim.memory)
+        mem_p, reached = dem_lib.probe(cfg.terrain, cfg.sensing, ps.memory, h, ps.qpos, probe_k, k_probe)
+        memory = jax.tree.map(lambda p, m: jnp.where(is_probe, p, m), mem_p, ps.memory)
 
-        config = jnp.where(is_drive, a, sim.config)
+        config = jnp.where(is_drive, a, ps.config)
         goal_angles = self.config_angles[config]
-        ctrl = self._controls(sim, goal_angles, jnp.where(is_drive, sim.speed, 0.0))
-        res = self.physics.decide(sim.terrain_id, sim.qpos, sim.qvel, ctrl, self.config_torque[config])
+        ctrl = self._controls(ps, goal_angles, jnp.where(is_drive, ps.speed, 0.0))
+        res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, self.config_torque[config])
         diverged = res.diverged
-        qpos = jnp.where(diverged, sim.qpos, res.qpos)
-        qvel = jnp.where(diverged, jnp.zeros_like(sim.qvel), res.qvel)
-        force = jnp.where(diverged, sim.force, res.actuator_force)
+        qpos = jnp.where(diverged, ps.qpos, res.qpos)
+        qvel = jnp.where(diverged, jnp.zeros_like(ps.qvel), res.qvel)
+        force = jnp.where(diverged, ps.force, res.actuator_force)
         servo = ctrl[-1, :4]
 
         memory = dem_lib.scan(cfg.terrain, cfg.sensing, memory, h, refl, qpos, k_scan)
         roll, pitch, _ = dem_lib.quat_to_rpy(qpos[3:7])
-        dx = jnp.where(diverged, 0.0, qpos[0] - sim.qpos[0])
+        dx = jnp.where(diverged, 0.0, qpos[0] - ps.qpos[0])
         dt_elapsed = jnp.where(is_probe, jnp.maximum(cfg.sensing.probe_time, ecfg.decision_dt), ecfg.decision_dt)
-        time = sim.time + dt_elapsed
+        time = ps.time + dt_elapsed
         no_progress = is_drive & (dx < ecfg.stuck_progress)
-        stuck = jnp.where(no_progress, sim.stuck + 1, 0)
+        stuck = jnp.where(no_progress, ps.stuck + 1, 0)
 
         flipped = (jnp.abs(pitch) > ecfg.flip_angle) | (jnp.abs(roll) > ecfg.flip_angle)
-        fell = qpos[2] < sim.z_start - ecfg.fall_depth
+        fell = qpos[2] < ps.z_start - ecfg.fall_depth
         tc = cfg.terrain
         left_map = (qpos[0] < 0.3) | (qpos[0] > tc.length - 0.3) | (jnp.abs(qpos[1]) > tc.width / 2 - 0.3)
-        goal = (qpos[0] >= self.goal_x[sim.terrain_id]) & ~flipped & ~fell
+        goal = (qpos[0] >= self.goal_x[ps.terrain_id]) & ~flipped & ~fell
         stuck_out = stuck >= ecfg.stuck_patience
         timeout = time >= self.time_limit - 1e-6
         crash = flipped | fell
         done = crash | left_map | goal | stuck_out | timeout | diverged
-        passable = self.passable[sim.terrain_id]
+        passable = self.passable[ps.terrain_id]
         success = jnp.where(passable, goal, timeout & ~crash & ~left_map & ~diverged & ~goal)
 
         terms = {
@@ -209,13 +209,13 @@ class TraverseEnv(Env):
             "terminal": -rw.terminal * crash,
             "stuck": -rw.stuck * no_progress,
             "probe": -rw.probe * is_probe,
-            "switch": -rw.switch * (is_drive & (a != sim.config)),
+            "switch": -rw.switch * (is_drive & (a != ps.config)),
             "goal": rw.goal * goal,
             "unsafe": -rw.unsafe * unsafe,
         }
         reward = sum(terms.values())
-        new = SimState(qpos=qpos, qvel=qvel, terrain_id=sim.terrain_id, memory=memory, servo=servo, config=config,
-                       speed=sim.speed, time=time, z_start=sim.z_start, stuck=stuck, force=force,
+        new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, servo=servo, config=config,
+                       speed=ps.speed, time=time, z_start=ps.z_start, stuck=stuck, force=force,
                        v_real=dx / ecfg.decision_dt, key=k_next)
         f = lambda b: jnp.asarray(b, jnp.float32)
         metrics = {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
@@ -223,75 +223,75 @@ class TraverseEnv(Env):
                        stuck_out=f(stuck_out), timeout=f(timeout & ~(crash | left_map | goal | stuck_out)),
                        diverged=f(diverged), success=f(done & success), probes=f(is_probe),
                        probe_failed=f(is_probe & ~reached), unsafe=f(unsafe),
-                       switches=f(is_drive & (a != sim.config)), x=qpos[0], abs_pitch=jnp.abs(pitch),
+                       switches=f(is_drive & (a != ps.config)), x=qpos[0], abs_pitch=jnp.abs(pitch),
                        abs_roll=jnp.abs(roll))
         info = dict(state.info, privileged=self.privileged(new), truncation=f(timeout & ~crash))
         return state.replace(pipeline_state=new, obs=self.observe(new), reward=reward.astype(jnp.float32),
                              done=f(done), metrics=metrics, info=info)
 
     # ------------------------------------------------------------------------------------------ pieces
-    def _controls(self, sim: SimState, goal_angles, v) -> jax.Array:
+    def _controls(self, ps: SimState, goal_angles, v) -> jax.Array:
         """Per-substep controls [substeps, nu]: rate-limited flipper targets, then roller speeds."""
         cfg = self.cfg
         n = self.physics.substeps
         steps = jnp.arange(1, n + 1, dtype=jnp.float32)[:, None] * cfg.robot.flipper_rate * cfg.physics.timestep
-        servo = sim.servo + jnp.clip(goal_angles - sim.servo, -steps, steps)          # [n, 4]
-        _, _, yaw = dem_lib.quat_to_rpy(sim.qpos[3:7])
+        servo = ps.servo + jnp.clip(goal_angles - ps.servo, -steps, steps)          # [n, 4]
+        _, _, yaw = dem_lib.quat_to_rpy(ps.qpos[3:7])
         turn = jnp.where(v > 0, cfg.env.heading_gain * jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw)), 0.0)
         side_v = jnp.stack([v + turn, v - turn])                                   # left, right
         omega = side_v[self.roller_side] / self.roller_radius                      # [n_rollers]
         return jnp.concatenate([servo, jnp.broadcast_to(omega, (n, omega.shape[0]))], axis=1)
 
-    def _hazard_dem(self, sim: SimState) -> jax.Array:
+    def _hazard_dem(self, ps: SimState) -> jax.Array:
         """Privileged: which DEM cells [lines, cols] lie on hazardous ground (arm lines and beyond only)."""
         cfg = self.cfg
-        _, _, yaw = dem_lib.quat_to_rpy(sim.qpos[3:7])
+        _, _, yaw = dem_lib.quat_to_rpy(ps.qpos[3:7])
         xr, yr = dem_lib.dem_cell_centres(cfg.sensing)
-        x, y = dem_lib.to_world(sim.qpos[:2], yaw, xr, yr)
-        hz = dem_lib.nearest(self.hazard[sim.terrain_id], cfg.terrain.cell_size, cfg.terrain.width, x, y)
+        x, y = dem_lib.to_world(ps.qpos[:2], yaw, xr, yr)
+        hz = dem_lib.nearest(self.hazard[ps.terrain_id], cfg.terrain.cell_size, cfg.terrain.width, x, y)
         lines = jnp.arange(cfg.sensing.dem_lines)[:, None]
         zone = (lines >= cfg.sensing.arm_first_line - 1) & (lines <= cfg.sensing.arm_last_line - 1)
         return hz & zone
 
-    def currents(self, sim: SimState) -> jax.Array:
+    def currents(self, ps: SimState) -> jax.Array:
         """Six 'track currents' [6] (N m): |torque| summed over each main track's rollers, then each
         flipper's servo torque plus its rollers'. Motor current is proportional to torque."""
-        f = jnp.abs(sim.force)
+        f = jnp.abs(ps.force)
         rollers = f[4:]
         groups = jax.ops.segment_sum(rollers, self.roller_group, num_segments=6)
         return groups.at[2:].add(f[:4])
 
-    def dem(self, sim: SimState):
-        return dem_lib.read_dem(self.cfg.terrain, self.cfg.sensing, sim.memory, sim.qpos)
+    def dem(self, ps: SimState):
+        return dem_lib.read_dem(self.cfg.terrain, self.cfg.sensing, ps.memory, ps.qpos)
 
-    def f_vector(self, sim: SimState) -> jax.Array:
+    def f_vector(self, ps: SimState) -> jax.Array:
         """The thesis's F [210] (NaN where the DEM is unknown)."""
-        h, n, _ = self.dem(sim)
-        roll, pitch, _ = dem_lib.quat_to_rpy(sim.qpos[3:7])
-        return features.build_f(h, n, pitch, sim.v_real, sim.speed, self.currents(sim), roll)
+        h, n, _ = self.dem(ps)
+        roll, pitch, _ = dem_lib.quat_to_rpy(ps.qpos[3:7])
+        return features.build_f(h, n, pitch, ps.v_real, ps.speed, self.currents(ps), roll)
 
-    def observe(self, sim: SimState) -> jax.Array:
+    def observe(self, ps: SimState) -> jax.Array:
         """NaN-free observation [observation_size]: DEM heights (0 where unknown, clipped to +-1 m), the
         known mask, probe-failed flags of the arm cells, and proprioception (PROPRIO_NAMES)."""
         s = self.cfg.sensing
-        h, n, failed = self.dem(sim)
+        h, n, failed = self.dem(ps)
         known = n > 0
-        roll, pitch, _ = dem_lib.quat_to_rpy(sim.qpos[3:7])
+        roll, pitch, _ = dem_lib.quat_to_rpy(ps.qpos[3:7])
         arm = failed[s.arm_first_line - 1:s.arm_last_line].reshape(-1)
-        cur = self.currents(sim) / jnp.float32(self.cfg.robot.track_torque * 4)
-        angles = sim.qpos[jnp.array(self.layout.flipper_qpos)]
-        proprio = jnp.concatenate([jnp.stack([pitch, roll, sim.v_real, sim.speed]), cur,
-                                   jax.nn.one_hot(sim.config, N_CONFIGS), angles / 3.0])
+        cur = self.currents(ps) / jnp.float32(self.cfg.robot.track_torque * 4)
+        angles = ps.qpos[jnp.array(self.layout.flipper_qpos)]
+        proprio = jnp.concatenate([jnp.stack([pitch, roll, ps.v_real, ps.speed]), cur,
+                                   jax.nn.one_hot(ps.config, N_CONFIGS), angles / 3.0])
         obs = jnp.concatenate([jnp.clip(jnp.where(known, h, 0.0), -1.0, 1.0).reshape(-1),
                                known.reshape(-1).astype(jnp.float32), arm.astype(jnp.float32), proprio])
         return jnp.nan_to_num(obs).astype(jnp.float32)
 
-    def privileged(self, sim: SimState) -> jax.Array:
+    def privileged(self, ps: SimState) -> jax.Array:
         """Privileged state for critics and evaluation only [2 * lines * cols]: the true DEM and the hazard
         flags of its cells. The deployed policy never sees it."""
         cfg = self.cfg
-        true = dem_lib.true_dem(cfg.terrain, cfg.sensing, self.heights[sim.terrain_id], sim.qpos)
-        return jnp.concatenate([true.reshape(-1), self._hazard_dem(sim).reshape(-1).astype(jnp.float32)])
+        true = dem_lib.true_dem(cfg.terrain, cfg.sensing, self.heights[ps.terrain_id], ps.qpos)
+        return jnp.concatenate([true.reshape(-1), self._hazard_dem(ps).reshape(-1).astype(jnp.float32)])
 
 
 def where_batch(mask: jax.Array, a, b):

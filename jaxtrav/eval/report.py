@@ -177,7 +177,7 @@ def _rl_seeds(env, policy, params, seeds, mode: int, key, tids, configs, n_steps
 
 
 def rl_policy(agent):
-    """One ParamPolicy for the three RL methods: params = {"net": one seed's params, "mode": 0 greedy,
+    """One ParamPolicyFn for the three RL methods: params = {"net": one seed's params, "mode": 0 greedy,
     1 no gate, 2 random probing} (:meth:`jaxtrav.agents.qat.Agent.policy`), so one compilation serves all."""
     pols = [agent.policy(True, False), agent.policy(False, False), agent.policy(True, True)]
 
@@ -188,7 +188,7 @@ def rl_policy(agent):
 
 
 def fixed_policy(params, obs, state, key):
-    """ParamPolicy: drive in configuration params [B] (one compilation for I, V, L and U)."""
+    """ParamPolicyFn: drive in configuration params [B] (one compilation for I, V, L and U)."""
     return params
 
 

@@ -13,21 +13,21 @@ import numpy as np
 
 from jaxtrav.env.traverse import TraverseEnv, where_batch
 
-Policy = Callable[[jax.Array, object, jax.Array], jax.Array]  # (obs [B, n], state, key) -> action [B]
+PolicyFn = Callable[[jax.Array, object, jax.Array], jax.Array]  # (obs [B, n], state, key) -> action [B]
 # A policy with parameters: (params, obs [B, n], state, key) -> action [B]; params are an argument of the
 # compiled function, so one compilation serves every seed's or checkpoint's parameters.
-ParamPolicy = Callable[[object, jax.Array, object, jax.Array], jax.Array]
+ParamPolicyFn = Callable[[object, jax.Array, object, jax.Array], jax.Array]
 
 
-def fixed_config_policy(configs: jax.Array) -> Policy:
+def fixed_config_policy(configs: jax.Array) -> PolicyFn:
     """Always drive in configuration ``configs[b]`` (0..3) in slot b."""
     return lambda obs, state, key: configs
 
 
-def run_episodes(env: TraverseEnv, policy: Policy | ParamPolicy, key: jax.Array, terrain_ids, configs,
+def run_episodes(env: TraverseEnv, policy: PolicyFn | ParamPolicyFn, key: jax.Array, terrain_ids, configs,
                  n_steps: int | None = None, params=None, record: Callable | None = None):
     """Run one episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B]. With ``params``, the
-    policy is a ParamPolicy called with them. ``record(state, action, next_state) -> dict`` (keep the same
+    policy is a ParamPolicyFn called with them. ``record(state, action, next_state) -> dict`` (keep the same
     function object to reuse the compiled rollout) adds per-step arrays to the metrics.
 
     Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B]); step t of slot b counts when

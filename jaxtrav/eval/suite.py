@@ -22,7 +22,7 @@ import numpy as np
 from jaxtrav.config import SimConfig
 from jaxtrav.env.traverse import N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
-from jaxtrav.eval.rollout import Policy, run_episodes
+from jaxtrav.eval.rollout import PolicyFn, run_episodes
 from jaxtrav.terrain import SPLITS, TerrainBank, load_npz, make_bank
 
 SUITES = SPLITS
@@ -78,14 +78,14 @@ def terrain_layout(env: TraverseEnv, episodes_per_terrain: int = 1) -> np.ndarra
     return np.tile(np.arange(len(env.bank), dtype=np.int32), episodes_per_terrain)
 
 
-def evaluate_policy(env: TraverseEnv, policy: Policy, key: jax.Array, episodes_per_terrain: int = 1,
+def evaluate_policy(env: TraverseEnv, policy: PolicyFn, key: jax.Array, episodes_per_terrain: int = 1,
                     start_configs=None, n_steps: int | None = None, params=None) -> dict:
     """Run ``policy`` for one batch of ``B = len(env.bank) * episodes_per_terrain`` episodes.
 
     ``policy`` sees obs [B, n] and must return actions [B]; keep the object alive and pass the same one
     again to reuse its compiled rollout (``run_episodes`` caches by ``id(policy)``). ``start_configs``: the
     configuration each episode starts in, an int or int [B]; None draws them uniformly from ``key``.
-    ``n_steps`` defaults to the env's episode limit. With ``params``, ``policy`` is a ParamPolicy
+    ``n_steps`` defaults to the env's episode limit. With ``params``, ``policy`` is a ParamPolicyFn
     ``(params, obs, state, key)`` (one compilation for every seed's or checkpoint's parameters).
 
     Returns a JSON-able dict: ``overall`` and ``per_family`` (family name -> the same statistics, see

@@ -31,7 +31,7 @@ from jaxtrav.terrain import TerrainBank
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class DecisionResult:
+class AdvanceResult:
     """What one decision of physics returns, for one env (leading batch dims when vmapped)."""
     qpos: jax.Array            # [nq]
     qvel: jax.Array            # [nv]
@@ -41,7 +41,7 @@ class DecisionResult:
 
 
 class Physics:
-    """Base: builds the model once; subclasses implement :meth:`decide`."""
+    """Base: builds the model once; subclasses implement :meth:`advance` (one 2 Hz decision interval of physics)."""
 
     name = "base"
 
@@ -56,7 +56,7 @@ class Physics:
         self.hfield_bank = np.stack([heights_to_hfield(h) for h in bank.heights])  # [N, ny * nx]
         self.div_speed = float(cfg.env.divergence_speed)
 
-    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit) -> DecisionResult:
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit) -> AdvanceResult:
         """Step one env through one decision.
 
         terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m).
@@ -83,7 +83,7 @@ class MJXPhysics(Physics):
         self.data0 = mjx.make_data(self.model)
         self.hfield_bank_j = jnp.asarray(self.hfield_bank)
 
-    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
         mjx = self._mjx
         fr = self.model.actuator_forcerange.at[:4].set(
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
@@ -100,7 +100,7 @@ class MJXPhysics(Physics):
         zero = jnp.zeros((), data.qvel.dtype)
         (data, fsum, wmax), _ = jax.lax.scan(substep, (data, jnp.zeros(self.mj_model.nu, zero.dtype), zero),
                                              ctrl.astype(zero.dtype))
-        return DecisionResult(qpos=data.qpos.astype(out_dtype), qvel=data.qvel.astype(out_dtype),
+        return AdvanceResult(qpos=data.qpos.astype(out_dtype), qvel=data.qvel.astype(out_dtype),
                               actuator_force=(fsum / self.substeps).astype(out_dtype),
                               max_ang_speed=wmax.astype(out_dtype),
                               diverged=_diverged(data.qpos, data.qvel, self.div_speed))
@@ -146,7 +146,7 @@ class NativePhysics(Physics):
             self._model_terrain.append(-1)
         return self._models[:n]
 
-    def _host_decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def _host_advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
         lead = qpos.shape[:-1]
         b = int(np.prod(lead)) if lead else 1
         tid = np.asarray(terrain_id).reshape(b)
@@ -186,16 +186,16 @@ class NativePhysics(Physics):
                reset.reshape(lead))
         return out
 
-    def decide(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
         lead = qpos.shape[:-1]
         shapes = (jax.ShapeDtypeStruct(lead + (self.mj_model.nq,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.mj_model.nv,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.nu,), jnp.float32),
                   jax.ShapeDtypeStruct(lead, jnp.float32),
                   jax.ShapeDtypeStruct(lead, jnp.bool_))
-        qp, qv, f, w, reset = jax.pure_callback(self._host_decide, shapes, terrain_id, qpos, qvel, ctrl,
+        qp, qv, f, w, reset = jax.pure_callback(self._host_advance, shapes, terrain_id, qpos, qvel, ctrl,
                                                 torque_limit, vmap_method="broadcast_all")
-        return DecisionResult(qpos=qp, qvel=qv, actuator_force=f, max_ang_speed=w,
+        return AdvanceResult(qpos=qp, qvel=qv, actuator_force=f, max_ang_speed=w,
                               diverged=reset | _diverged(qp, qv, self.div_speed))
 
 

@@ -67,8 +67,8 @@ def measure(cfg: SimConfig, n_states: int = 512, batch: int = 64, seed: int = 0,
     ctrl = jax.jit(jax.vmap(env._controls))(sims, env.config_angles[sims.config], sims.speed)
     lim = env.config_torque[sims.config]
     args = (jnp.asarray(sims.terrain_id), jnp.asarray(sims.qpos), jnp.asarray(sims.qvel), ctrl, lim)
-    out_n = jax.jit(jax.vmap(native.decide))(*args)
-    out_m = jax.jit(jax.vmap(mjx.decide))(*args)
+    out_n = jax.jit(jax.vmap(native.advance))(*args)
+    out_m = jax.jit(jax.vmap(mjx.advance))(*args)
     pos = 100 * np.linalg.norm(np.asarray(out_n.qpos[:, :3]) - np.asarray(out_m.qpos[:, :3]), axis=1)
     ang = quat_angle_deg(np.asarray(out_n.qpos[:, 3:7]), np.asarray(out_m.qpos[:, 3:7]))
     fam = np.asarray(bank.families)[np.asarray(bank.family_id)[sims.terrain_id]]
