@@ -6,7 +6,7 @@ split: train
 seed: 0
 sim:
   physics:
-    backend: native        # native MuJoCo (C engine) is ~20x faster than MJX on CPU: see README, Speed
+    backend: native        # native MuJoCo (C engine) is ~20x faster than MJX on CPU: see docs/physics.md, Speed
   robot:
     # The flipper configurations (thesis Fig. 6.2): target angles (rad, about +y; a front flipper rises
     # at negative angles, a rear one at positive) and servo torque limits = compliance (N m).

@@ -1,6 +1,6 @@
 # The full RL run: quick.yaml's learner for 2000 iterations on a twice larger training bank, two seeds
 # trained at once (vmapped), evaluated on twice the val suite; mean and spread over the seeds.
-# Budget: at most 60 minutes on 2 cores (README, "Training").
+# Budget: at most 60 minutes on 2 cores (docs/training.md).
 job: rl
 run: rl_full
 seeds: [0, 1]
@@ -17,10 +17,10 @@ agent:
   gamma: 0.95
   explore_fraction: 0.3
   eps: 0.25
-  gate: derived               # as quick.yaml (selected on val; README, Training)
+  gate: derived               # as quick.yaml (selected on val; docs/results.md)
   bootstrap: max
 eval: {suite: val, per_family: 16}
 sim:
-  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
+  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
   env: {reward: {unsafe: 3.0}}
   physics: {backend: native}

@@ -1,6 +1,6 @@
 # Default config of `python train.py`: Q_AT + NaN gate + probe network, trained jointly by double DQN on
 # the native MuJoCo backend, then the greedy policy evaluated on the val split (test: eval.py only).
-# Two seeds trained at once (vmapped): single runs of this learner vary by several points (README, Training),
+# Two seeds trained at once (vmapped): single runs of this learner vary by several points (docs/results.md),
 # so the run reports the mean and spread. Budget: at most 15 minutes on 2 cores.
 job: rl
 run: rl_quick
@@ -18,11 +18,11 @@ agent:
   gamma: 0.95
   explore_fraction: 0.4
   eps: 0.25
-  # Selected on val over 5 seeds against the head gate with rule bootstrapping (README, Training)
+  # Selected on val over 5 seeds against the head gate with rule bootstrapping (docs/results.md)
   gate: derived
   bootstrap: max
 eval: {suite: val, per_family: 8}
 sim:
-  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, README).
+  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
   env: {reward: {unsafe: 3.0}}
-  physics: {backend: native}   # ~10x faster than MJX on CPU (README, Speed)
+  physics: {backend: native}   # ~10x faster than MJX on CPU (docs/physics.md, Speed)

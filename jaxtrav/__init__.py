@@ -85,7 +85,7 @@ except ImportError:  # gymnasium not installed (the numpy-only on-robot runtime 
     pass
 
 
-# Versions this release was tested with; results can change with any of them (README, "Reproducibility").
+# Versions this release was tested with; results can change with any of them (docs/reproducibility.md).
 PINNED = {"jax": "0.9.2", "jaxlib": "0.9.2", "mujoco": "3.5.0", "mujoco-mjx": "3.5.0", "brax": "0.14.2",
           "flax": "0.12.6", "optax": "0.2.9", "gymnasium": "1.4.0", "numpy": "2.4.6",
           "orbax-checkpoint": "0.11.36"}

@@ -116,7 +116,7 @@ class RobotConfig:
 class PhysicsConfig:
     """Simulation settings shared by both physics backends."""
     backend: str = "native"        # "native" (MuJoCo C engine via callback) or "mjx" (MuJoCo XLA)
-    timestep: float = 0.02         # s; passes the behaviour matrix in both backends (see README, frontier)
+    timestep: float = 0.02         # s; passes the behaviour matrix in both backends (docs/physics.md, model variants)
     iterations: int = 6            # constraint-solver iterations
     ls_iterations: int = 6
     solver: str = "Newton"

@@ -182,7 +182,7 @@ def max_value(agent: Agent, online, target, next_obs):
     configuration, standing still (0) and probing a probeable cell, without eq. 6.4's margin eps
     (``bootstrap: max``). With the rule's own choice (:func:`rule_value`) a state where the gate has not
     reached eps is valued as if the robot would never probe there, so the worth of the rest of a probe chain
-    cannot flow back through it; this lets it. Measured (README, Training) it did not stabilise the gate."""
+    cannot flow back through it; this lets it (variants measured: docs/training.md)."""
     q_o, _, qc_o, mask = agent.heads(online, next_obs)
     best_k = masked_argmax(qc_o, mask)
     probe_o = jnp.where(jnp.any(mask, -1), jnp.take_along_axis(qc_o, best_k[:, None], 1)[:, 0], -jnp.inf)
@@ -220,7 +220,7 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
     gamma^length (0 if it ended in a terminal state). A single probe rarely makes driving safe; the worth
     of probing shows only at the end of a chain, and a one-step target bootstraps on the rule's choice after
     one probe, which undervalues a chain wherever the gate is still below eps (it helps on average; it does
-    not make the gate stable: README, Training).
+    not make the gate stable: docs/training.md).
 
     The entry for the same env one iteration later is ``num_envs`` rows on (the ring is written in blocks
     of num_envs); ``step`` tells whether it is that one or has been overwritten. ``through_stops``: the chain

@@ -123,7 +123,7 @@ def _connect(ray, address: str | None, log) -> bool:
             ray.init(address=address, include_dashboard=False)
         except Exception as e:  # noqa: BLE001 - ConnectionError, ValueError, ...: all mean "cannot join"
             raise RunError(f"--address {address}: cannot join the Ray cluster ({type(e).__name__}: {e}); "
-                           f"start one with 'ray start --head' (README, 'Sweeps on Ray Tune')") from None
+                           f"start one with 'ray start --head' (docs/training.md, 'Sweeps on Ray Tune')") from None
         return True
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
     return True

@@ -56,9 +56,9 @@ def load_tree_baseline(run_dir: str | Path, feature_set: str = "model4") -> tupl
 
 def closed_loop_sim(saved: SimConfig) -> SimConfig:
     """The sim config to evaluate a run in: the saved one (robot, physics, terrain, sensing, env dynamics as
-    trained), with today's default reward scales. Why: the tree policy never sees a reward and no closed-loop
-    statistic depends on one, while scales saved before the reward change fail today's validation (a crash
-    must outweigh the progress banked before a pit)."""
+    trained), with the default reward scales of this version. Why: the tree policy never sees a reward and no
+    closed-loop statistic depends on one, while reward scales saved by an older version may fail this
+    version's validation (a crash must outweigh the progress banked before a pit)."""
     return dataclasses.replace(saved, env=dataclasses.replace(saved.env, reward=RewardConfig()))
 
 

@@ -18,7 +18,7 @@ every method with the same key, i.e. the same terrains, operator speeds and sens
 the tree start in configurations drawn from that key, a fixed configuration in itself. Metrics:
 :mod:`jaxtrav.eval.metrics`. Offline: :mod:`jaxtrav.eval.offline` on the tree run's annotated test dataset.
 
-The sim is the RL run's saved config (else the tree run's), with today's default reward scales (no metric
+The sim is the RL run's saved config (else the tree run's), with this version's default reward scales (no metric
 depends on a reward; see :func:`jaxtrav.baseline.closed_loop.closed_loop_sim`).
 """
 from __future__ import annotations
