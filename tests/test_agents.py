@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from jaxtrav.agents import dqn
-from jaxtrav.agents.qat import Agent, ObsLayout, decide, no_probe_value
+from jaxtrav.agents.qat import Agent, decide, no_probe_value
 from jaxtrav.config import ConfigError, SimConfig, from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
+from jaxtrav.sensing.observation import ObsSpec
 
 SENS = SimConfig().sensing
-LAY = ObsLayout.of(SENS)
-N_OBS = 2 * LAY.n_cells + LAY.n_arm + 18
+LAY = ObsSpec.of(SENS)
+N_OBS = LAY.n_obs
 
 
 def test_rule_drives_best_configuration_when_gate_low():
@@ -49,9 +50,9 @@ def test_rule_stops_when_no_configuration_is_worth_driving():
 def _obs(known_arm=(), failed_arm=()):
     o = np.zeros(N_OBS, np.float32)
     for k in known_arm:
-        o[LAY.n_cells + LAY.arm_first + k] = 1.0
+        o[LAY.n_dem + LAY.arm_first + k] = 1.0
     for k in failed_arm:
-        o[2 * LAY.n_cells + k] = 1.0
+        o[2 * LAY.n_dem + k] = 1.0
     return jnp.asarray(o)
 
 

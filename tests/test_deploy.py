@@ -16,13 +16,13 @@ from jaxtrav.deploy import Policy
 from jaxtrav.distill.dagger import save_student
 from jaxtrav.distill.export import build_onnx, export
 from jaxtrav.distill.export import main as export_main
-from jaxtrav.distill.sense import SenseLayout, sense_batch
+from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.distill.testvec import synthetic_inputs
-from jaxtrav.env.traverse import FIRST_PROBE, PROPRIO_NAMES, STOP
+from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
-LAY = SenseLayout.of(SIM.sensing)
+LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
 
 
@@ -42,7 +42,7 @@ def recorded(native_env):
     probes (occlusion behind edges and failed probes make them NaN-heavy)."""
     env = native_env.env
     b = len(env.bank)
-    sense = jax.jit(lambda s: sense_batch(env, s))
+    sense = jax.jit(jax.vmap(env.sense))
     st = native_env.vreset(jax.random.split(jax.random.PRNGKey(0), b))
     xs = [np.asarray(sense(st.pipeline_state))]
     for a in (0, 0, 0, 0, 0, 0, FIRST_PROBE + 7, FIRST_PROBE + 12, 3):

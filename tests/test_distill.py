@@ -19,12 +19,13 @@ from jaxtrav.distill.dagger import (
     load_student,
     make_collect,
 )
-from jaxtrav.distill.sense import SenseLayout, hide_cells, sense_batch, teacher_obs
+from jaxtrav.distill.sense import hide_cells
+from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
-LAY = SenseLayout.of(SIM.sensing)
+LAY = ObsSpec.of(SIM.sensing)
 TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
         "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1}}
@@ -68,7 +69,7 @@ def test_student_size_and_nan_handling():
 def test_raw_input_is_the_sensing_and_rebuilds_the_teachers_observation(native_env):
     env = native_env.env
     b = len(env.bank)
-    sense = jax.jit(lambda s: sense_batch(env, s))
+    sense = jax.jit(jax.vmap(env.sense))
     st = native_env.vreset(jax.random.split(jax.random.PRNGKey(4), b))
     for a in (None, FIRST_PROBE + 12, 2):
         if a is not None:
@@ -79,8 +80,8 @@ def test_raw_input_is_the_sensing_and_rebuilds_the_teachers_observation(native_e
         known = obs[:, LAY.n_dem:2 * LAY.n_dem] > 0.5
         np.testing.assert_array_equal(~np.isnan(x[:, :LAY.n_dem]), known)      # NaN exactly where unknown
         np.testing.assert_array_equal(x[:, LAY.failed_slice], obs[:, 2 * LAY.n_dem:2 * LAY.n_dem + LAY.n_arm])
-        np.testing.assert_allclose(np.asarray(teacher_obs(env.cfg, jnp.asarray(x))), obs, atol=1e-6)
-        np.testing.assert_array_equal(np.asarray(LAY.probe_mask(x)),
+        np.testing.assert_allclose(np.asarray(to_observation(env.cfg, jnp.asarray(x))), obs, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(LAY.input_probe_mask(x)),
                                       np.asarray(Agent.make(SIM.sensing).layout.probe_mask(jnp.asarray(obs))))
         assert np.isnan(x).any()
 
@@ -134,7 +135,7 @@ def test_dagger_labels_the_states_the_student_visits(tiny_run):
     assert (d["action"][~visited] == -1).all()
     # teacher labels of the recorded states: recompute them from the raw inputs
     t = tiny_run["teacher"]
-    q, g, qc, _ = t.agent.heads(t.params, teacher_obs(SIM, jnp.asarray(d["x"])))
+    q, g, qc, _ = t.agent.heads(t.params, to_observation(SIM, jnp.asarray(d["x"])))
     np.testing.assert_allclose(np.asarray(q), d["q"], atol=1e-5)
     np.testing.assert_allclose(np.asarray(g), d["gate"], atol=1e-5)
     np.testing.assert_allclose(np.asarray(qc), d["q_cells"], atol=1e-5)
@@ -151,9 +152,8 @@ def test_collect_with_beta_zero_runs_the_students_decisions(tiny_run):
     _, data, aug, _ = collect(net, norm, teacher.params, s0, jax.random.PRNGKey(1), 0.0)
     assert aug["x"].shape == (n_aug, LAY.n_inputs)
     again = np.asarray(st.act(net, norm, jnp.asarray(data["x"])))
-    np.testing.assert_array_equal(np.asarray(data["action"]), again)        # the student drove ...
+    np.testing.assert_array_equal(np.asarray(data["action"]), again)        # the student drove
     assert np.asarray(data["student_acted"]).all()
-    assert float(np.max(np.asarray(data["obs_gap"]))) < 1e-5                 # ... and the teacher saw the same
 
 
 def test_run_directory_and_side_by_side_eval(tiny_run):

@@ -155,7 +155,7 @@ def _synthetic_tree_run(path, n=60, seed=0):
     from jaxtrav.baseline.pipeline import ForestConfig, TreeBaselineConfig, fit_baseline
     from jaxtrav.baseline.probe_mc import ProbeMDP
     from jaxtrav.config import to_dict
-    from jaxtrav.env.traverse import PROPRIO_NAMES
+    from jaxtrav.sensing.observation import PROPRIO_NAMES
     from jaxtrav.terrain import make_bank
     cfg = TreeBaselineConfig(per_family=1)
     s = cfg.sim.sensing

@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from jaxtrav.env.gym import ENV_ID, TraverseGymEnv, TraverseVectorEnv, observation_bounds
-from jaxtrav.env.traverse import PROPRIO_NAMES
+from jaxtrav.sensing.observation import PROPRIO_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 STEP_INFO = {"success", "flipped", "fell", "diverged", "unsafe", "x"}
@@ -55,7 +55,7 @@ def test_observation_box_is_bounded_and_holds_random_steps(native_env):
     for o in seen:
         out = np.flatnonzero((o < space.low) | (o > space.high))
         assert space.contains(o), [(int(i), float(o[i]), float(space.low[i]), float(space.high[i])) for i in out]
-    low, high = observation_bounds(native_env.env)                    # cached, and a copy
+    low, high = observation_bounds(native_env.env)                    # a fresh array each call
     low[0] = 5.0
     assert observation_bounds(native_env.env)[0][0] == -1.0
 

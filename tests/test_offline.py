@@ -21,7 +21,8 @@ import pytest
 from jaxtrav.agents import qat
 from jaxtrav.baseline.pipeline import TreeBaselineConfig
 from jaxtrav.config import EPS
-from jaxtrav.env.traverse import PROPRIO_NAMES, STOP
+from jaxtrav.env.traverse import STOP
+from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval import offline as off
 
@@ -66,7 +67,7 @@ class CautiousAgent:
     eps = EPS
 
     def __init__(self, timid: bool = False):
-        self.layout = qat.ObsLayout.of(S)
+        self.layout = ObsSpec.of(S)
         self.timid = timid
 
     def heads(self, params, obs):

@@ -2,26 +2,26 @@
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import ObsLayout
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.baseline.scripted import DRIVE, scripted_policy
 from jaxtrav.config import SensingConfig, TerrainConfig
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 S = SensingConfig()
-LAY = ObsLayout.of(S)
-N_OBS = 2 * LAY.n_cells + LAY.n_arm + 16
+LAY = ObsSpec.of(S)
+N_OBS = LAY.n_obs
 
 
 def _obs(unknown=(), failed=(), heights=None):
     """Every DEM cell known at height 0, but the arm cells ``unknown`` (arm indices, line-major) and the
     ``failed`` ones; ``heights``: {arm index: m}."""
     o = np.zeros(N_OBS, np.float32)
-    o[LAY.n_cells:2 * LAY.n_cells] = 1.0
+    o[LAY.n_dem:2 * LAY.n_dem] = 1.0
     for k in unknown:
-        o[LAY.n_cells + LAY.arm_first + k] = 0.0
+        o[LAY.n_dem + LAY.arm_first + k] = 0.0
     for k in failed:
-        o[LAY.n_cells + LAY.arm_first + k] = 0.0
-        o[2 * LAY.n_cells + k] = 1.0
+        o[LAY.n_dem + LAY.arm_first + k] = 0.0
+        o[2 * LAY.n_dem + k] = 1.0
     for k, h in (heights or {}).items():
         o[LAY.arm_first + k] = h
     return o

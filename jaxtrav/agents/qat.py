@@ -3,7 +3,7 @@ thesis's decision rule (eq. 6.4) over them.
 
 Networks (flax linen), both on the env's NaN-free observation ``obs`` [..., 243] (DEM heights with unknown
 cells at 0, the known mask, probe-failed flags of the arm cells, proprioception; see
-``TraverseEnv.observe``), i.e. only what the robot senses:
+:mod:`jaxtrav.sensing.observation`), i.e. only what the robot senses:
 
 - ``QAT(obs) -> (q_configs [..., 4], gate [...])``. ``q_configs[c]`` is the expected discounted return of
   driving on for one decision in configuration c (I, V, L, U) and then following the policy. ``gate`` is the
@@ -35,35 +35,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxtrav.config import EPS, SensingConfig
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
 
-
-
-@dataclasses.dataclass(frozen=True)
-class ObsLayout:
-    """Where the pieces of the observation sit (see ``TraverseEnv.observe``)."""
-    n_cells: int        # DEM cells (lines * cols)
-    arm_first: int      # flat index of the first arm cell in the DEM (line-major)
-    n_arm: int          # arm cells
-
-    @staticmethod
-    def of(s: SensingConfig) -> ObsLayout:
-        return ObsLayout(s.dem_lines * s.dem_cols, (s.arm_first_line - 1) * s.dem_cols, s.arm_cells)
-
-    def known_arm(self, obs: jax.Array) -> jax.Array:
-        """[..., n_arm] bool: the arm cell's height is known."""
-        start = self.n_cells + self.arm_first
-        return obs[..., start:start + self.n_arm] > 0.5
-
-    def failed_arm(self, obs: jax.Array) -> jax.Array:
-        """[..., n_arm] bool: the stick found nothing there (deeper than it reaches)."""
-        start = 2 * self.n_cells
-        return obs[..., start:start + self.n_arm] > 0.5
-
-    def probe_mask(self, obs: jax.Array) -> jax.Array:
-        """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells
-        would reveal nothing; failed ones would fail again."""
-        return ~self.known_arm(obs) & ~self.failed_arm(obs)
 
 
 class MLP(nn.Module):
@@ -130,7 +104,7 @@ def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
 @dataclasses.dataclass(frozen=True)
 class Agent:
     """The two networks and the rule; ``params = {"qat": ..., "probe": ...}``."""
-    layout: ObsLayout
+    layout: ObsSpec
     qat: QAT
     probe: ProbeNet
     eps: float = EPS
@@ -139,7 +113,7 @@ class Agent:
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head") -> Agent:
-        lay = ObsLayout.of(sensing)
+        lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps, gate)
 
     def init(self, key: jax.Array, n_obs: int) -> dict:

@@ -33,7 +33,8 @@ import jaxtrav
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import ConfigError, SimConfig, check_key, to_dict
-from jaxtrav.env.traverse import PROPRIO_NAMES, TraverseEnv
+from jaxtrav.env.traverse import TraverseEnv
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.eval.suite import suite_bank
 from jaxtrav.terrain import make_bank
 
@@ -430,7 +431,7 @@ def load_params(run_dir: Path):
         warnings.warn(f"{run_dir}: version differs from the run's (results may not match bit for bit): {w}",
                       RuntimeWarning, stacklevel=2)
     agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
-    n_obs = 2 * cfg.sim.sensing.dem_lines * cfg.sim.sensing.dem_cols + cfg.sim.sensing.arm_cells + len(PROPRIO_NAMES)
+    n_obs = ObsSpec.of(cfg.sim.sensing).n_obs
     template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
     mngr = checkpoint_manager(run_dir, cfg.keep_checkpoints)
     if mngr.latest_step() is None:

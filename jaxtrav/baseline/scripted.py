@@ -18,9 +18,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxtrav.agents.qat import ObsLayout
 from jaxtrav.config import CONFIG_NAMES, SensingConfig
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
+from jaxtrav.sensing.observation import ObsSpec
 
 DRIVE = CONFIG_NAMES.index("I")
 
@@ -28,7 +28,7 @@ DRIVE = CONFIG_NAMES.index("I")
 def scripted_policy(sensing: SensingConfig, drop: float):
     """A policy ``(obs [B, n_obs], state, key) -> env action [B]`` (:data:`jaxtrav.eval.rollout.PolicyFn`).
     ``drop`` (m): a known arm cell this far below the tracks is a hazard (``terrain.hazard_drop``)."""
-    lay = ObsLayout.of(sensing)
+    lay = ObsSpec.of(sensing)
     cols, centre = sensing.dem_cols, sensing.dem_cols // 2
 
     def policy(obs: jax.Array, state, key) -> jax.Array:

@@ -106,11 +106,11 @@ def _fresh_student(path: str) -> None:
     import jaxtrav
     from jaxtrav.config import SimConfig, to_dict
     from jaxtrav.distill.dagger import DistillConfig, save_student
-    from jaxtrav.distill.sense import SenseLayout
+    from jaxtrav.sensing.observation import ObsSpec
     from jaxtrav.distill.student import Student, to_numpy
     sim = SimConfig()
     cfg = DistillConfig()
-    st = Student(SenseLayout.of(sim.sensing), tuple(cfg.hidden))
+    st = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden))
     rec = {"job": "distill", "sensing": to_dict(sim.sensing), "teacher": {"run": None},
            "student": {"hidden": list(st.hidden), "eps": st.eps}, "jaxtrav": jaxtrav.__version__}
     save_student(Path(path), to_numpy(st.init(jax.random.PRNGKey(0))), st.default_norm(), rec)

@@ -8,7 +8,7 @@ terrains) in one jitted ``lax.scan`` per round:
   1. roll out the mixed policy for ``steps_per_round`` decisions in ``num_envs`` envs: in every slot and
      decision, with probability ``beta_r = beta_start * beta_decay ** r`` the teacher's decision, else the
      student's (round 0 with beta 1 is plain behaviour cloning; later rounds visit the student's own
-     states). The student decides on its raw input built from ``state.pipeline_state`` (``sense``: NaN and
+     states). The student decides on its raw input built from ``state.pipeline_state`` (``TraverseEnv.sense``: NaN and
      all), the teacher on the env's observation of the same state;
   2. label every visited state with the teacher's heads (q_configs, gate, q_cells) and its decision;
   3. aggregate: append to the dataset (nothing is dropped);
@@ -44,7 +44,8 @@ import jaxtrav
 from jaxtrav.agents.qat import Agent, decide, masked_argmax
 from jaxtrav.agents.runner import EvalConfig
 from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
-from jaxtrav.distill.sense import SenseLayout, hide_cells, sense_batch, teacher_obs
+from jaxtrav.distill.sense import hide_cells
+from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
@@ -105,7 +106,7 @@ class DistillConfig:
         check_key(self.recorded >= 0, "recorded", "must be >= 0")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
-        n = Student(SenseLayout.of(SimConfig().sensing), tuple(self.hidden)).n_params()
+        n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
         check_key(n <= self.max_params, "hidden", f"a student of {list(self.hidden)} has {n} parameters, more than "
                f"max_params ({self.max_params})")
 
@@ -179,7 +180,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
     def step(carry, _):
         st, key, net, norm, tparams, beta = carry
         key, k_mix = jax.random.split(key)
-        x = sense_batch(env, st.pipeline_state)
+        x = jax.vmap(env.sense)(st.pipeline_state)
         q_t, g_t, qc_t, m_t = agent.heads(tparams, st.obs)
         a_t = decide(q_t, g_t, qc_t, m_t, agent.eps)
         a_s = student.act(net, norm, x)
@@ -188,8 +189,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
         nxt = venv.step(st, a)
         m = nxt.metrics
         out = {"x": x, "q": q_t, "gate": g_t, "q_cells": qc_t, "a_teacher": a_t, "a_student": a_s, "action": a,
-               "student_acted": use_student, "mask_teacher": m_t,
-               "obs_gap": jnp.max(jnp.abs(teacher_obs(env.cfg, x) - st.obs), axis=-1)}
+               "student_acted": use_student}
         stats = {"episodes": nxt.done, "success": m["success"], "unsafe": m["unsafe"], "flipped": m["flipped"],
                  "fell": m["fell"], "probes": m["probes"]}
         return (nxt, key, net, norm, tparams, beta), (out, stats)
@@ -203,7 +203,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
         if n_aug:
             idx = jax.random.randint(k_pick, (n_aug,), 0, steps * num_envs)
             xa = hide_cells(lay, env.cfg.sensing.front_first_line, flat["x"][idx], k_hide)
-            q, g, qc, mk = agent.heads(tparams, teacher_obs(env.cfg, xa))
+            q, g, qc, mk = agent.heads(tparams, to_observation(env.cfg, xa))
             aug = {"x": xa, "q": q, "gate": g, "q_cells": qc, "a_teacher": decide(q, g, qc, mk, agent.eps),
                    "a_student": student.act(net, norm, xa), "student_acted": flat["student_acted"][idx]}
         return st, flat, aug, jax.tree.map(jnp.sum, stats)
@@ -417,7 +417,7 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
         raise DistillError(f"{path}: not a student run directory (needs student.npz and config.json)")
     rec = json.loads((path / "config.json").read_text())
     sens = from_dict(SensingConfig, rec["sensing"], "sensing")
-    st = Student(SenseLayout.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]))
+    st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]))
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -454,7 +454,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     sim = teacher.cfg.sim
     for w in _version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
-    student = Student(SenseLayout.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps)
+    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -481,11 +481,6 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         env_state, new, aug, stats = collect(net, norm, teacher.params, env_state, k_col, beta)
         new, aug = jax.device_get((new, aug))
         stats = {k: float(v) for k, v in jax.device_get(stats).items()}
-        if not np.array_equal(lay.probe_mask(new["x"]), new["mask_teacher"]):
-            raise AssertionError("the raw input's probe mask differs from the teacher's observation's")
-        obs_gap = float(np.max(new["obs_gap"]))
-        if obs_gap > 1e-5:
-            raise AssertionError(f"teacher_obs(raw input) differs from the env's observation by {obs_gap}")
         t_col = time.time() - tr
         if r == 0:
             norm = {k: jnp.asarray(v) for k, v in student.fit_norm(new["x"]).items()}

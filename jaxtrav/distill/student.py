@@ -1,4 +1,4 @@
-"""The student: a small MLP on the raw sensed vector (``jaxtrav.distill.sense``), NaN handled inside.
+"""The student: a small MLP on the raw sensed vector (:mod:`jaxtrav.sensing.observation`), NaN handled inside.
 
     x [..., n]                       raw input, NaN where the DEM is unknown
     nan  = isnan(x)
@@ -26,7 +26,7 @@ import numpy as np
 
 from jaxtrav.agents.qat import decide
 from jaxtrav.config import EPS
-from jaxtrav.distill.sense import SenseLayout
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.env.traverse import N_CONFIGS
 
 HEIGHT_CLIP = 1.0        # m, as the teacher's observation
@@ -35,7 +35,7 @@ F32_MAX = float(np.finfo(np.float32).max)
 
 @dataclasses.dataclass(frozen=True)
 class Student:
-    layout: SenseLayout
+    layout: ObsSpec
     hidden: tuple = (64, 32)
     eps: float = EPS
 
@@ -109,7 +109,7 @@ class Student:
         for layer in layers[:-1]:
             h = jax.nn.relu(h @ layer["w"] + layer["b"])
         out = h @ layers[-1]["w"] + layers[-1]["b"]
-        return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.probe_mask(x)
+        return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.input_probe_mask(x)
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
         q, g, qc, m = self.heads(params, norm, x)
@@ -118,10 +118,9 @@ class Student:
     def policy(self, env):
         """An eval ParamPolicyFn ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:
         builds the raw input from ``state.pipeline_state`` (NaN and all); ignores the env's observation."""
-        from jaxtrav.distill.sense import sense_batch
 
         def pol(params, obs, state, key):
-            return self.act(params["net"], params["norm"], sense_batch(env, state.pipeline_state))
+            return self.act(params["net"], params["norm"], jax.vmap(env.sense)(state.pipeline_state))
         return pol
 
 

@@ -10,8 +10,6 @@ The observation space is a Box with per-feature bounds (:func:`observation_bound
 """
 from __future__ import annotations
 
-import dataclasses
-
 from jaxtrav import console
 
 console.quiet_warp_import()  # before brax / mujoco.mjx load (jaxtrav.configure_xla does the same)
@@ -26,8 +24,9 @@ from gymnasium.vector.utils import batch_space  # noqa: E402
 
 from jaxtrav import ENV_ID  # noqa: E402,F401  (re-exported: jaxtrav.env.gym.ENV_ID)
 from jaxtrav.config import SimConfig  # noqa: E402
-from jaxtrav.env.traverse import PROPRIO_NAMES, AutoReset, SimState, TraverseEnv  # noqa: E402
-from jaxtrav.sensing import dem as dem_lib  # noqa: E402
+from jaxtrav.env.traverse import AutoReset, TraverseEnv  # noqa: E402
+from jaxtrav.sensing import observation  # noqa: E402
+from jaxtrav.sensing.observation import ObsSpec  # noqa: E402
 from jaxtrav.terrain import TerrainBank, make_bank  # noqa: E402
 
 
@@ -37,84 +36,45 @@ def _default_env(cfg: SimConfig | None, bank: TerrainBank | None, split: str, pe
     return TraverseEnv(cfg, bank)
 
 
-_BIG = 1e30  # "very high ground" for observe; a bound that comes back this large means observe does not clip
-
-
-def _extreme_obs(env: TraverseEnv) -> tuple[np.ndarray, np.ndarray]:
-    """``env.observe`` of two made-up states: every DEM cell known at -_BIG / +_BIG m, the flipper hinges at
-    -pi / +pi, the actuator forces at 0 / their limits (the model's forcerange for the rollers, the largest
-    configuration torque for the flipper servos, as ``Physics.advance`` sets it)."""
-    cfg, lay = env.cfg, env.layout
-    tmpl = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).pipeline_state
-    zeros = {f.name: np.zeros(getattr(tmpl, f.name).shape, getattr(tmpl, f.name).dtype)
-             for f in dataclasses.fields(SimState) if f.name != "memory"}
-    mshape = dem_lib.memory_shape(cfg.terrain, cfg.sensing)
-    qpos = np.asarray(env.qpos0, np.float32).copy()
-    qpos[0:3] = (cfg.terrain.length / 2, 0.0, 0.0)       # mid-map: the DEM cells lie inside the memory
-    qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
-    f_max = np.abs(np.asarray(env.physics.mj_model.actuator_forcerange, np.float32)).max(axis=1)
-    f_max[:4] = np.asarray(env.config_torque).max(axis=0)
-    states = []
-    for sign in (-1.0, 1.0):
-        q = qpos.copy()
-        q[list(lay.flipper_qpos)] = sign * np.pi
-        mem = dem_lib.Memory(height=np.full(mshape, sign * _BIG, np.float32), count=np.ones(mshape, np.int32),
-                             failed=np.zeros(mshape, bool))
-        force = f_max if sign > 0 else np.zeros_like(f_max)
-        states.append(SimState(**dict(zeros, qpos=q, memory=mem, force=force.astype(zeros["force"].dtype))))
-    both = jax.tree.map(lambda *x: np.stack(x), *states)
-    lo, hi = np.asarray(jax.jit(jax.vmap(env.observe))(both))
-    return lo, hi
-
-
 def observation_bounds(env: TraverseEnv) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) float32 [observation_size] of ``env.observe``, slice by slice (``PROPRIO_NAMES`` order
-    after the DEM), taken from observe's own clip and scale constants where it has them:
+    """(low, high) float32 [observation_size] of ``env.observe``, from the constants of
+    :mod:`jaxtrav.sensing.observation`:
 
-    - DEM heights: observe's clip (+-1 m), found by observing ground far above / below the robot;
-    - known mask, probe-failed flags of the arm cells, configuration one-hot: 0 .. 1;
-    - pitch +-pi/2, roll +-pi: the ranges of the arcsin / arctan2 that observe takes of the body quaternion;
-    - v_real: +-``env.divergence_speed``. Not a clip: v_real is the forward distance over the decision over
-      its duration, and a decision that ends faster than divergence_speed counts as diverged and reports 0;
-      only a body that went faster than that inside one decision and slowed down again could exceed it;
+    - DEM heights: +-HEIGHT_CLIP (the observation's clip); known mask, failed flags, one-hot: 0 .. 1;
+    - pitch +-pi/2, roll +-pi: the ranges of the arcsin / arctan2 taken of the body quaternion;
+    - v_real: +-``env.divergence_speed`` (a decision that ends faster counts as diverged and reports 0;
+      only a body that went faster inside one decision and slowed down again could exceed it);
     - v_cmd: ``env.speed_range``;
-    - track currents: 0 .. observe of every actuator at its force limit (MuJoCo clamps actuator forces to
-      forcerange; the flipper servos' limit is the configuration torque);
-    - flipper angles: observe of the hinges at +-pi. The hinges are limited at the model's joint range, well
-      inside +-pi; MuJoCo's limits are soft, so pi leaves room for a small overshoot.
+    - track currents: 0 .. every actuator of the group at its force limit (MuJoCo clamps actuator forces
+      to forcerange; the flipper servos' limit is the largest configuration torque), in the observation's
+      units;
+    - flipper angles: +-pi / ANGLE_SCALE (the hinges are limited well inside +-pi).
 
-    Computed bounds other than 0 are widened by one float32 step so that rounding never puts an observation
-    outside.
+    The computed proprioceptive bounds other than 0 are widened by one float32 step, so that rounding never
+    puts an observation outside; the clip and the 0 / 1 entries are exact.
     """
-    cfg = env.cfg
-    n_dem = cfg.sensing.dem_lines * cfg.sensing.dem_cols
-    lo_obs, hi_obs = _extreme_obs(env)
-    low = np.zeros(env.observation_size, np.float32)
-    high = np.ones(env.observation_size, np.float32)       # masks and one-hots: 0 .. 1
-    low[:n_dem], high[:n_dem] = lo_obs[:n_dem].min(), hi_obs[:n_dem].max()
-    at = {name: 2 * n_dem + env.n_probe + i for i, name in enumerate(PROPRIO_NAMES)}
-    half_pi, pi = np.float32(np.pi / 2), np.float32(np.pi)
-    rounded = []
-    for name, (lo, hi) in {"pitch": (-half_pi, half_pi), "roll": (-pi, pi),
-                           "v_real": (-cfg.env.divergence_speed, cfg.env.divergence_speed),
-                           "v_cmd": tuple(cfg.env.speed_range)}.items():
-        low[at[name]], high[at[name]] = lo, hi
-        rounded.append(at[name])
-    for name in PROPRIO_NAMES:
-        if name.startswith("cur_"):
-            low[at[name]], high[at[name]] = lo_obs[at[name]], hi_obs[at[name]]   # 0 (|force|) .. limit
-            rounded.append(at[name])
-        elif name.startswith("angle_"):
-            low[at[name]], high[at[name]] = lo_obs[at[name]], hi_obs[at[name]]
-            rounded.append(at[name])
-    m = env.physics.mj_model
-    jr = np.asarray(m.jnt_range)[np.isin(m.jnt_qposadr, env.layout.flipper_qpos)]
-    assert np.all(np.abs(jr) < np.pi), f"flipper joint range {jr} reaches +-pi: widen observation_bounds"
-    for b, inf in ((low, -np.inf), (high, np.inf)):
-        b[np.abs(b) >= _BIG / 2] = inf                     # a slice observe does not clip: unbounded
-    idx = np.asarray(rounded)
-    low[idx] = np.where(low[idx] == 0, low[idx], np.nextafter(low[idx], np.float32(-np.inf)))
-    high[idx] = np.where(high[idx] == 0, high[idx], np.nextafter(high[idx], np.float32(np.inf)))
+    cfg, spec = env.cfg, ObsSpec.of(env.cfg.sensing)
+    low = np.zeros(spec.n_obs, np.float32)
+    high = np.ones(spec.n_obs, np.float32)                  # masks, flags and one-hots: 0 .. 1
+    low[:spec.n_dem], high[:spec.n_dem] = -observation.HEIGHT_CLIP, observation.HEIGHT_CLIP
+    force = np.abs(np.asarray(env.physics.mj_model.actuator_forcerange, np.float64)).max(axis=1)
+    force[:4] = np.asarray(env.config_torque).max(axis=0)    # flipper servos
+    cur_max = np.zeros(6)
+    np.add.at(cur_max, np.asarray(env.roller_group), force[4:])
+    cur_max[2:] += force[:4]
+    cur_max /= cfg.robot.track_torque * observation.CURRENT_PER_TRACK_TORQUE
+    ranges = {"pitch": (-np.pi / 2, np.pi / 2), "roll": (-np.pi, np.pi),
+              "v_real": (-cfg.env.divergence_speed, cfg.env.divergence_speed), "v_cmd": tuple(cfg.env.speed_range)}
+    for i, name in enumerate(("cur_main_l", "cur_main_r", "cur_fl", "cur_fr", "cur_rl", "cur_rr")):
+        ranges[name] = (0.0, cur_max[i])
+    for name in observation.PROPRIO_NAMES:
+        if name.startswith("angle_"):
+            ranges[name] = (-np.pi / observation.ANGLE_SCALE, np.pi / observation.ANGLE_SCALE)
+    for name, (lo, hi) in ranges.items():
+        low[spec.proprio_at(name)], high[spec.proprio_at(name)] = lo, hi
+    at = [spec.proprio_at(name) for name in ranges]          # computed bounds: widened
+    low[at] = np.where(low[at] == 0, low[at], np.nextafter(low[at], np.float32(-np.inf)))
+    high[at] = np.where(high[at] == 0, high[at], np.nextafter(high[at], np.float32(np.inf)))
     return low, high
 
 

@@ -38,16 +38,14 @@ from brax.envs.base import Env, State
 
 from jaxtrav.config import CONFIG_NAMES, SimConfig
 from jaxtrav.physics.backends import Physics, make_physics
-from jaxtrav.robot.mjcf import FLIPPERS
 from jaxtrav.sensing import dem as dem_lib
-from jaxtrav.sensing import features
+from jaxtrav.sensing import features, observation
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.terrain import TerrainBank
 
 N_CONFIGS = len(CONFIG_NAMES)
 STOP = N_CONFIGS
 FIRST_PROBE = N_CONFIGS + 1
-PROPRIO_NAMES = ("pitch", "roll", "v_real", "v_cmd", "cur_main_l", "cur_main_r", "cur_fl", "cur_fr", "cur_rl",
-                 "cur_rr") + tuple(f"config_{c}" for c in CONFIG_NAMES) + tuple(f"angle_{f}" for f in FLIPPERS)
 
 
 @jax.tree_util.register_dataclass
@@ -103,8 +101,7 @@ class TraverseEnv(Env):
     # ---------------------------------------------------------------------------------- Env interface
     @property
     def observation_size(self) -> int:
-        s = self.cfg.sensing
-        return 2 * s.dem_lines * s.dem_cols + self.n_probe + len(PROPRIO_NAMES)
+        return ObsSpec.of(self.cfg.sensing).n_obs
 
     @property
     def action_size(self) -> int:
@@ -270,21 +267,20 @@ class TraverseEnv(Env):
         roll, pitch, _ = dem_lib.quat_to_rpy(ps.qpos[3:7])
         return features.build_f(h, n, pitch, ps.v_real, ps.speed, self.currents(ps), roll)
 
-    def observe(self, ps: SimState) -> jax.Array:
-        """NaN-free observation [observation_size]: DEM heights (0 where unknown, clipped to +-1 m), the
-        known mask, probe-failed flags of the arm cells, and proprioception (PROPRIO_NAMES)."""
+    def sense(self, ps: SimState) -> jax.Array:
+        """What the robot senses, raw [n_inputs] float32 (NaN where the DEM is unknown): the student's input
+        (:mod:`jaxtrav.sensing.observation`)."""
         s = self.cfg.sensing
-        h, n, failed = self.dem(ps)
-        known = n > 0
+        h, _, failed = self.dem(ps)
         roll, pitch, _ = dem_lib.quat_to_rpy(ps.qpos[3:7])
         arm = failed[s.arm_first_line - 1:s.arm_last_line].reshape(-1)
-        cur = self.currents(ps) / jnp.float32(self.cfg.robot.track_torque * 4)
         angles = ps.qpos[jnp.array(self.layout.flipper_qpos)]
-        proprio = jnp.concatenate([jnp.stack([pitch, roll, ps.v_real, ps.speed]), cur,
-                                   jax.nn.one_hot(ps.config, N_CONFIGS), angles / 3.0])
-        obs = jnp.concatenate([jnp.clip(jnp.where(known, h, 0.0), -1.0, 1.0).reshape(-1),
-                               known.reshape(-1).astype(jnp.float32), arm.astype(jnp.float32), proprio])
-        return jnp.nan_to_num(obs).astype(jnp.float32)
+        return observation.raw_input(h, arm, pitch, roll, ps.v_real, ps.speed, self.currents(ps), ps.config, angles)
+
+    def observe(self, ps: SimState) -> jax.Array:
+        """The NaN-free observation [observation_size] of what the robot senses
+        (:func:`jaxtrav.sensing.observation.to_observation`)."""
+        return observation.to_observation(self.cfg, self.sense(ps))
 
     def privileged(self, ps: SimState) -> jax.Array:
         """Privileged state for critics and evaluation only [2 * lines * cols]: the true DEM and the hazard

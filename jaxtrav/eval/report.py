@@ -397,9 +397,8 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
     res: dict[str, dict] = {}
     if rl is not None:
         cfg_rl, seeds, params, agent = rl
-        from jaxtrav.env.traverse import PROPRIO_NAMES
-        se = cfg_rl.sim.sensing
-        n_obs = 2 * se.dem_lines * se.dem_cols + se.arm_cells + len(PROPRIO_NAMES)
+        from jaxtrav.sensing.observation import ObsSpec
+        n_obs = ObsSpec.of(cfg_rl.sim.sensing).n_obs
         if data["obs"].shape[1] != n_obs:
             rl = None
             log(f"offline: the dataset's observations have {data['obs'].shape[1]} entries, the RL run's {n_obs}: "

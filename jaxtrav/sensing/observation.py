@@ -1,0 +1,164 @@
+"""The observation, defined once: what the robot senses (the raw input ``x``) and the policies' NaN-free
+observation ``obs`` made from it, with their names, units, sizes and bounds.
+
+The raw input ``x`` float32 [n_inputs] (143 with the default sensing), in this order:
+
+  dem_h_lLL_cC   [lines * cols]  DEM heights (m) relative to the robot's ground plane, line-major (line 1 the
+                                 rearmost, lines 11.. ahead; column 1 on the left); NaN where the cell is unknown
+                                 (never seen by the laser nor probed, or probed in vain). Not clipped.
+  arm_failed_lLL_cC [n_arm]      1.0 where the arm probed the cell and found no ground in reach, else 0.0
+                                 (arm lines, line-major)
+  pitch, roll                    rad (body Euler angles; pitch > 0 nose down)
+  v_real, v_cmd                  m/s: forward speed over the last decision; the operator's commanded speed
+  cur_main_l .. cur_rr [6]       N m: the simulator's proxy of the six track-motor currents (|torque| of each
+                                 main track's rollers; each flipper's servo plus its rollers)
+  config_I .. config_U [4]       one-hot of the configuration being driven
+  angle_front_left .. [4]        rad: flipper angles (FLIPPERS order)
+
+It is what the robot's own software has: the distilled student reads it. The observation ``obs`` float32
+[n_obs] (243) that the env returns and the teacher reads is made from it by :func:`to_observation`:
+
+  heights [lines * cols]   x's heights with unknown cells at 0, clipped to +-HEIGHT_CLIP m
+  known   [lines * cols]   1.0 where the height is known
+  failed  [n_arm]          the arm_failed flags
+  proprio [18]             pitch, roll, v_real, v_cmd as sensed; currents / (CURRENT_PER_TRACK_TORQUE *
+                           robot.track_torque); the one-hot; flipper angles / ANGLE_SCALE
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtrav.config import CONFIG_NAMES, SensingConfig, SimConfig
+from jaxtrav.robot.mjcf import FLIPPERS
+
+HEIGHT_CLIP = 1.0                 # m
+ANGLE_SCALE = 3.0                 # rad per unit of the observation's flipper angles
+CURRENT_PER_TRACK_TORQUE = 4      # the observation's currents are in units of this many track torques
+
+PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"),
+           ("cur_main_l", "N m"), ("cur_main_r", "N m"), ("cur_fl", "N m"), ("cur_fr", "N m"),
+           ("cur_rl", "N m"), ("cur_rr", "N m")) + tuple((f"config_{c}", "one-hot") for c in CONFIG_NAMES) \
+    + tuple((f"angle_{f}", "rad") for f in FLIPPERS)
+PROPRIO_NAMES = tuple(name for name, _ in PROPRIO)
+_CUR = slice(4, 10)               # the currents inside PROPRIO
+_ANGLES = slice(14, 18)           # the flipper angles inside PROPRIO
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsSpec:
+    """Where the pieces of the raw input and of the observation sit, and their names."""
+    lines: int
+    cols: int
+    arm_first_line: int      # 1-based
+    arm_last_line: int       # 1-based
+
+    @staticmethod
+    def of(s: SensingConfig) -> ObsSpec:
+        return ObsSpec(s.dem_lines, s.dem_cols, s.arm_first_line, s.arm_last_line)
+
+    # ------------------------------------------------------------------------------------------ sizes
+    @property
+    def n_dem(self) -> int:
+        return self.lines * self.cols
+
+    @property
+    def n_arm(self) -> int:
+        return (self.arm_last_line - self.arm_first_line + 1) * self.cols
+
+    @property
+    def arm_first(self) -> int:
+        """Flat index of the first arm cell in the DEM (line-major)."""
+        return (self.arm_first_line - 1) * self.cols
+
+    @property
+    def n_proprio(self) -> int:
+        return len(PROPRIO)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_dem + self.n_arm + self.n_proprio
+
+    @property
+    def n_obs(self) -> int:
+        return 2 * self.n_dem + self.n_arm + self.n_proprio
+
+    # ------------------------------------------------------------------------------------ raw input x
+    @property
+    def arm_dem_slice(self) -> slice:
+        """The arm cells' heights inside x (a contiguous block: the arm lines are whole lines)."""
+        return slice(self.arm_first, self.arm_first + self.n_arm)
+
+    @property
+    def failed_slice(self) -> slice:
+        return slice(self.n_dem, self.n_dem + self.n_arm)
+
+    @property
+    def proprio_slice(self) -> slice:
+        return slice(self.n_dem + self.n_arm, self.n_inputs)
+
+    def cell_names(self) -> list:
+        """Arm cell k (probe action FIRST_PROBE + k) -> "lLL_cC" (1-based line and column)."""
+        return [f"l{line:02d}_c{col}" for line in range(self.arm_first_line, self.arm_last_line + 1)
+                for col in range(1, self.cols + 1)]
+
+    def input_features(self) -> list:
+        """[{name, unit, nan}] of every entry of x, in order."""
+        out = [{"name": f"dem_h_l{line:02d}_c{col}", "unit": "m", "nan": "unknown cell"}
+               for line in range(1, self.lines + 1) for col in range(1, self.cols + 1)]
+        out += [{"name": f"arm_failed_{c}", "unit": "flag 0/1", "nan": "not allowed"} for c in self.cell_names()]
+        out += [{"name": n, "unit": u, "nan": "not allowed"} for n, u in PROPRIO]
+        return out
+
+    def input_names(self) -> list:
+        return [f["name"] for f in self.input_features()]
+
+    def input_probe_mask(self, x):
+        """[..., n_arm] bool from x: probeable arm cells = unknown (NaN) and not already probed in vain
+        (failed flag < 0.5); jax and numpy arrays alike."""
+        return (x[..., self.arm_dem_slice] != x[..., self.arm_dem_slice]) & (x[..., self.failed_slice] < 0.5)
+
+    # ---------------------------------------------------------------------------------- observation
+    def known_arm(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: the arm cell's height is known."""
+        start = self.n_dem + self.arm_first
+        return obs[..., start:start + self.n_arm] > 0.5
+
+    def failed_arm(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: the stick found nothing there (deeper than it reaches)."""
+        start = 2 * self.n_dem
+        return obs[..., start:start + self.n_arm] > 0.5
+
+    def probe_mask(self, obs: jax.Array) -> jax.Array:
+        """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells
+        would reveal nothing; failed ones would fail again."""
+        return ~self.known_arm(obs) & ~self.failed_arm(obs)
+
+    def proprio_at(self, name: str) -> int:
+        """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""
+        return 2 * self.n_dem + self.n_arm + PROPRIO_NAMES.index(name)
+
+
+def raw_input(heights, failed_arm, pitch, roll, v_real, v_cmd, currents, config, angles) -> jax.Array:
+    """x [n_inputs] float32 from its pieces: heights [lines, cols] (m, NaN unknown), failed_arm [n_arm] bool,
+    pitch, roll (rad), v_real, v_cmd (m/s), currents [6] (N m), config [] int32, flipper angles [4] (rad)."""
+    proprio = jnp.concatenate([jnp.stack([pitch, roll, v_real, v_cmd]), currents,
+                               jax.nn.one_hot(config, len(CONFIG_NAMES)), angles])
+    return jnp.concatenate([heights.reshape(-1), failed_arm.astype(jnp.float32), proprio]).astype(jnp.float32)
+
+
+def to_observation(cfg: SimConfig, x: jax.Array) -> jax.Array:
+    """The NaN-free observation [..., n_obs] of raw inputs x [..., n_inputs] (module docstring)."""
+    spec = ObsSpec.of(cfg.sensing)
+    h = x[..., :spec.n_dem]
+    known = ~jnp.isnan(h)
+    p = x[..., spec.proprio_slice]
+    cur = p[..., _CUR] / jnp.float32(cfg.robot.track_torque * CURRENT_PER_TRACK_TORQUE)
+    proprio = jnp.concatenate([p[..., :_CUR.start], cur, p[..., _CUR.stop:_ANGLES.start],
+                               p[..., _ANGLES] / ANGLE_SCALE], axis=-1)
+    obs = jnp.concatenate([jnp.clip(jnp.where(known, h, 0.0), -HEIGHT_CLIP, HEIGHT_CLIP), known.astype(jnp.float32),
+                           x[..., spec.failed_slice], proprio], axis=-1)
+    return jnp.nan_to_num(obs).astype(jnp.float32)
