@@ -14,15 +14,15 @@ from jaxtrav.distill.dagger import (
     DistillConfig,
     DistillError,
     Teacher,
+    build_collect,
     decision_stats,
     distill,
     load_student,
-    make_collect,
 )
 from jaxtrav.distill.sense import hide_cells
-from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
+from jaxtrav.sensing.observation import ObsSpec, to_observation
 
 SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
@@ -147,7 +147,7 @@ def test_collect_with_beta_zero_runs_the_students_decisions(tiny_run):
     st, net, norm, _ = load_student(tiny_run["out"])
     cfg = tiny_run["cfg"]
     n_aug = round(cfg.augment * cfg.num_envs * cfg.steps_per_round)
-    reset, collect = make_collect(env, teacher.agent, st, cfg.num_envs, cfg.steps_per_round, n_aug)   # cached
+    reset, collect = build_collect(env, teacher.agent, st, cfg.num_envs, cfg.steps_per_round, n_aug)
     s0 = reset(jax.random.PRNGKey(9))
     _, data, aug, _ = collect(net, norm, teacher.params, s0, jax.random.PRNGKey(1), 0.0)
     assert aug["x"].shape == (n_aug, LAY.n_inputs)

@@ -34,8 +34,9 @@ from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import ConfigError, SimConfig, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
-from jaxtrav.sensing.observation import ObsSpec
+from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
+from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.terrain import make_bank
 
 
@@ -268,23 +269,22 @@ def plot_learning_curve(rows: list, path: Path, title: str) -> None:
 
 # ------------------------------------------------------------------------------------------ evaluation
 
-_EVAL_CACHE: dict = {}
-
-
-def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv | None = None) -> dict:
+def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv | None = None,
+                rollouts=None, policy=None) -> dict:
     """Greedy rule policy on the eval suite (``cfg.eval``: val by default), per seed. ``params_per_seed``:
     params with a leading seed axis. Returns {"per_seed": [suite results], "seeds": across-seed aggregate
     (:func:`jaxtrav.eval.metrics.seed_aggregate` of the per-family success), "success_rate": mean, ...}
-    (suite results as :func:`jaxtrav.eval.suite.evaluate_policy`)."""
+    (suite results as :func:`jaxtrav.eval.suite.evaluate_policy`). To reuse one compilation across calls, pass
+    the same ``policy`` (``agent.policy()``) and ``rollouts`` (:class:`jaxtrav.eval.rollout.Rollouts` on ``env``)."""
     from jaxtrav.eval.metrics import seed_aggregate
     from jaxtrav.eval.suite import evaluate_policy
     if env is None:
         bank = suite_bank(cfg.sim, cfg.eval.suite, cfg.eval.per_family, cfg.eval.terrain_seed)
         env = TraverseEnv(cfg.sim, bank)
-    policy = _EVAL_CACHE.setdefault(("greedy", id(agent)), agent.policy())
+    policy = policy if policy is not None else agent.policy()
     n = jax.tree.leaves(params_per_seed)[0].shape[0]
     per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed), cfg.eval.episodes_per_terrain,
-                                params=seed_slice(params_per_seed, i)) for i in range(n)]
+                                params=seed_slice(params_per_seed, i), rollouts=rollouts) for i in range(n)]
     fams = list(per_seed[0]["per_family"])
     out = {"suite": cfg.eval.suite, "per_seed": per_seed,
            "seeds": seed_aggregate([[r["per_family"][f]["success_rate"] for f in fams] for r in per_seed]),
@@ -297,12 +297,12 @@ def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv |
     return out
 
 
-def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv) -> dict:
+def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv, rollouts=None, policy=None) -> dict:
     """The greedy policy's success, unsafe moves, crashes and probes per episode on ``env`` (the small val
     suite of ``cfg.eval.greedy_per_family`` terrains a family), per seed and their mean, as ``greedy_*``
-    keys of a metrics row."""
+    keys of a metrics row (``rollouts``, ``policy``: as :func:`greedy_eval`)."""
     ev = greedy_eval(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes_per_terrain=1)),
-                     agent, params_per_seed, env)
+                     agent, params_per_seed, env, rollouts, policy)
     row = {}
     for k in ("success_rate", "unsafe_moves", "probes_per_episode", "needless_stops"):
         vals = [r["overall"][k] for r in ev["per_seed"]]
@@ -356,9 +356,10 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
             log(f"warning: {e}")
         log(f"resumed from iteration {start}")
     n_chunks = cfg.agent.iterations // cfg.chunk_iters
-    greedy_env = None
+    greedy_env = greedy_rollouts = greedy_policy = None
     if cfg.eval.greedy_every:
         greedy_env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed))
+        greedy_rollouts, greedy_policy = Rollouts(greedy_env), agent.policy()   # one compilation for the run
     tb = TensorBoard(out / "tb", seeds)
     bar = None
     if progress:
@@ -372,7 +373,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         row = chunk_row(jax.device_get(m), it, cfg.agent.num_envs, elapsed0 + time.time() - t_run)
         if greedy_env is not None and ((c + 1) % cfg.eval.greedy_every == 0 or c + 1 == n_chunks):
             t_g = time.time()
-            row.update(greedy_row(cfg, agent, ts.params, greedy_env))
+            row.update(greedy_row(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy))
             row["greedy_eval_s"] = round(time.time() - t_g, 2)
         rows.append(row)
         tb.write(row)
@@ -406,7 +407,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         t1 = time.time()
         # The small greedy suite is the final one when they coincide: one compiled rollout, not two.
         same = cfg.eval.suite == "val" and cfg.eval.per_family == cfg.eval.greedy_per_family
-        summary["eval"] = greedy_eval(cfg, agent, ts.params, greedy_env if same else None)
+        summary["eval"] = (greedy_eval(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy) if same
+                           else greedy_eval(cfg, agent, ts.params))
         summary["eval_time_s"] = round(time.time() - t1, 1)
         (out / "eval.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -96,7 +96,7 @@ def tree_policy(env: TraverseEnv, model: TreeBaseline, mdp: ProbeMDP | None = No
 
     ``mdp`` defaults to :func:`probe_mdp` with the model's eps. Q_EX probing needs ``model.qex`` [n_states,
     n_actions] (the model4 run has it, the raw one not); ``random_probe`` needs no table and draws the cell
-    from the policy's key. Build it once and reuse it (``run_episodes`` caches compiled rollouts by id).
+    from the policy's key. Build it once and run it through one :class:`jaxtrav.eval.rollout.Rollouts` to reuse its compilation.
     """
     s = env.cfg.sensing
     mdp = mdp or probe_mdp(env, model.eps)

@@ -26,8 +26,7 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
 
     from jaxtrav.config import CONFIG_NAMES, SimConfig
     from jaxtrav.env.traverse import TraverseEnv
-    from jaxtrav.eval.report import fixed_policy
-    from jaxtrav.eval.rollout import run_episodes
+    from jaxtrav.eval.rollout import drive_policy, run_episodes
     from jaxtrav.terrain import TEST_ONLY, TerrainBank, make_terrain
 
     sim = SimConfig()
@@ -48,7 +47,7 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
     n, length_of = len(built), np.asarray(length_of)
     rows = []
     for c, name in enumerate(CONFIG_NAMES):
-        m, alive = run_episodes(env, fixed_policy, jax.random.PRNGKey(0), np.arange(n), np.full(n, c, np.int32),
+        m, alive = run_episodes(env, drive_policy, jax.random.PRNGKey(0), np.arange(n), np.full(n, c, np.int32),
                                 params=jnp.full(n, c, jnp.int32))
         goal = (m["goal_reached"] * alive).sum(0) > 0
         crash = ((m["flipped"] + m["fell"]) * alive).sum(0) > 0

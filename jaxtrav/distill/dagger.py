@@ -30,7 +30,6 @@ Run directory (``out``, default ``<teacher>_student`` next to the teacher's run)
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import time
 from pathlib import Path
@@ -155,17 +154,6 @@ def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
 # ------------------------------------------------------------------------------------------ rollouts
 
 LABELS = ("x", "q", "gate", "q_cells", "a_teacher", "a_student", "action", "student_acted")
-
-
-_COLLECT: dict = {}
-
-
-def make_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: int, steps: int, n_aug: int = 0):
-    """Cached :func:`build_collect` (one compilation per env, teacher, student shape and sizes)."""
-    key = (id(env), id(agent), student, num_envs, steps, n_aug)
-    if key not in _COLLECT:
-        _COLLECT[key] = (env, agent, build_collect(env, agent, student, num_envs, steps, n_aug))
-    return _COLLECT[key][2]
 
 
 def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: int, steps: int, n_aug: int = 0):
@@ -304,14 +292,9 @@ def make_trainer(student: Student, cfg: DistillConfig):
     return opt, train
 
 
-@functools.lru_cache(maxsize=8)
-def _act_fn(student: Student):
-    return jax.jit(student.act)
-
-
-def student_actions(student: Student, net, norm, x, chunk: int = 4096) -> np.ndarray:
-    """The student's decisions [N] on raw inputs x [N, n] (fixed-size padded chunks: one compilation)."""
-    act = _act_fn(student)
+def student_actions(act, net, norm, x, chunk: int = 4096) -> np.ndarray:
+    """The student's decisions [N] on raw inputs x [N, n] by ``act = jax.jit(student.act)`` (the caller's, to
+    reuse its compilation; fixed-size padded chunks: one compilation)."""
     out = []
     for i in range(0, len(x), chunk):
         xi = np.asarray(x[i:i + chunk])
@@ -335,45 +318,42 @@ def decision_stats(a_student: np.ndarray, a_teacher: np.ndarray) -> dict:
             "drive_same_config": rate((a_s == a_t) & (a_t < N_CONFIGS), a_t < N_CONFIGS)}
 
 
-def agreement(student: Student, net, norm, x, a_teacher) -> float:
-    """Share of the states x [N, n] where the student's decision equals the teacher's ``a_teacher`` [N]."""
-    return decision_stats(student_actions(student, net, norm, x), a_teacher)["agreement"]
+def agreement(act, net, norm, x, a_teacher) -> float:
+    """Share of the states x [N, n] where the student's decision (``act``, as :func:`student_actions`) equals
+    the teacher's ``a_teacher`` [N]."""
+    return decision_stats(student_actions(act, net, norm, x), a_teacher)["agreement"]
 
 
 # ------------------------------------------------------------------------------------------ evaluation
-
-_EVAL_POLICIES: dict = {}
-
 
 def side_by_side_policy(env: TraverseEnv, agent: Agent, student: Student):
     """One ParamPolicyFn for both: ``params = {"teacher": ..., "student": {"net", "norm"}, "use_student": bool}``
     (both networks run, the flag picks the action), so the teacher's and the student's episodes share one
     compiled rollout. The student builds its raw input from ``state.pipeline_state``."""
-    key = (id(env), id(agent), student)
-    if key not in _EVAL_POLICIES:
-        t_pol, s_pol = agent.policy(), student.policy(env)
+    t_pol, s_pol = agent.policy(), student.policy(env)
 
-        def pol(params, obs, state, k):
-            a_t = t_pol(params["teacher"], obs, state, k)
-            a_s = s_pol(params["student"], obs, state, k)
-            return jnp.where(params["use_student"], a_s, a_t)
-        _EVAL_POLICIES[key] = (env, agent, pol)      # keeps env and agent alive: their ids stay unique
-    return _EVAL_POLICIES[key][2]
+    def pol(params, obs, state, k):
+        a_t = t_pol(params["teacher"], obs, state, k)
+        a_s = s_pol(params["student"], obs, state, k)
+        return jnp.where(params["use_student"], a_s, a_t)
+    return pol
 
 
 def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net, norm, n_steps: int = 0,
               env: TraverseEnv | None = None, episodes_per_terrain: int = 1) -> dict:
     """Teacher and student side by side on the eval suite (same key: same start configurations, speeds
     and sensing noise). Returns {"teacher": result, "student": result, "retention": {...}}."""
+    from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
     if env is None:
         env = TraverseEnv(sim, suite_bank(sim, eval_cfg.suite, eval_cfg.per_family, eval_cfg.terrain_seed))
     key = jax.random.PRNGKey(eval_cfg.seed)
-    pol = side_by_side_policy(env, teacher.agent, student)
+    pol, rollouts = side_by_side_policy(env, teacher.agent, student), Rollouts(env)
     res = {}
     for name, flag in (("teacher", False), ("student", True)):
         params = {"teacher": teacher.params, "student": {"net": net, "norm": norm}, "use_student": jnp.asarray(flag)}
-        res[name] = evaluate_policy(env, pol, key, episodes_per_terrain, n_steps=n_steps or None, params=params)
+        res[name] = evaluate_policy(env, pol, key, episodes_per_terrain, n_steps=n_steps or None, params=params,
+                                    rollouts=rollouts)
     t, s = res["teacher"]["overall"], res["student"]["overall"]
     ratio = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None   # None: teacher never succeeds
     res["retention"] = {"success_teacher": t["success_rate"], "success_student": s["success_rate"],
@@ -461,7 +441,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         env = TraverseEnv(sim, make_bank(sim.terrain, "train", cfg.train_per_family, cfg.seed))
     per_round = cfg.num_envs * cfg.steps_per_round
     n_aug = round(cfg.augment * per_round)
-    reset, collect = make_collect(env, teacher.agent, student, cfg.num_envs, cfg.steps_per_round, n_aug)
+    reset, collect = build_collect(env, teacher.agent, student, cfg.num_envs, cfg.steps_per_round, n_aug)
+    act = jax.jit(student.act)
     opt, train = make_trainer(student, cfg)
     key = jax.random.PRNGKey(cfg.seed)
     k_net, k_env, key = jax.random.split(key, 3)
@@ -497,7 +478,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         row = {"round": r, "beta": beta, "new_states": per_round, "augmented_states": n_aug, "dataset": data.size,
                "student_share": float(np.mean(new["student_acted"])),
                "agreement_new_before": agree_new,
-               "agreement_new_after": agreement(student, net, norm, new["x"], new["a_teacher"]),
+               "agreement_new_after": agreement(act, net, norm, new["x"], new["a_teacher"]),
                **{f"new_{k}": v for k, v in before.items() if k != "agreement"},
                **({f"aug_{k}_before": v for k, v in aug_before.items()} if aug is not None else {}),
                "episodes": stats["episodes"], "success_rate": stats["success"] / ne,
@@ -510,7 +491,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
             f"loss {aux['loss']:.4f} (q {aux['loss/q']:.4f} gate {aux['loss/gate']:.4f} cells "
             f"{aux['loss/cells']:.4f} agree {aux['loss/agree']:.4f}), {row['round_s']:.1f} s")
     net_np, norm_np = to_numpy(net), to_numpy(norm)
-    a_final = student_actions(student, net, norm, data.x[:data.size])
+    a_final = student_actions(act, net, norm, data.x[:data.size])
     final = decision_stats(a_final, data.a_teacher[:data.size])
     final_agree = final["agreement"]
     visited = ~data.augmented[:data.size]

@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxtrav.config import CONFIG_NAMES, DemoConfig, SimConfig, load
 from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
-from jaxtrav.eval.rollout import episode_stats, fixed_config_policy, run_episodes
+from jaxtrav.eval.rollout import drive_policy, episode_stats, run_episodes
 from jaxtrav.terrain import TerrainBank, generate, make_terrain
 
 # name -> (family, params, start x offset from obstacle_x or None for the default start)
@@ -69,9 +69,9 @@ def run_matrix(cfg: DemoConfig, env: TraverseEnv | None = None, bank: TerrainBan
     n_t = len(bank)
     tids = np.tile(np.arange(n_t), len(CONFIG_NAMES))
     confs = np.repeat(np.arange(len(CONFIG_NAMES)), n_t)
-    policy = _POLICIES.setdefault(len(tids), fixed_config_policy(jnp.asarray(confs, jnp.int32)))
     t0 = time.time()
-    metrics, alive = run_episodes(env, policy, jax.random.PRNGKey(cfg.seed), tids, confs)
+    metrics, alive = run_episodes(env, drive_policy, jax.random.PRNGKey(cfg.seed), tids, confs,
+                                  params=jnp.asarray(confs, jnp.int32))
     wall = time.time() - t0
     st = episode_stats(metrics, alive)
     rows: dict = {}
@@ -84,9 +84,6 @@ def run_matrix(cfg: DemoConfig, env: TraverseEnv | None = None, bank: TerrainBan
     decisions = int(alive.sum())
     return {"table": table, "checks": checks, "wall_s": wall, "decisions": decisions,
             "backend": env.physics.name}
-
-
-_POLICIES: dict = {}
 
 
 def _summ(eps: list) -> dict:

@@ -36,6 +36,7 @@ from jaxtrav.agents.runner import seed_slice
 from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
+from jaxtrav.eval.rollout import Rollouts, drive_policy
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
 
@@ -131,17 +132,10 @@ def sim_differences(a: SimConfig, b: SimConfig) -> list[str]:
 
 # ------------------------------------------------------------------------------------------ rollouts
 
-_ENVS: dict = {}
-
-
 def suite_env(sim: SimConfig, suite: str, per_family: int, seed: int, files=()) -> TraverseEnv:
-    """The env on the suite's terrains, built once per (sim, suite, per_family, seed, files) in a process, so
-    that a second comparison on the same suite reuses the compiled rollouts."""
+    """The env on the suite's terrains (:func:`jaxtrav.eval.suite.suite_bank`)."""
     from jaxtrav.eval.suite import suite_bank
-    key = (json.dumps(to_dict(sim), sort_keys=True), suite, per_family, seed, tuple(str(f) for f in files))
-    if key not in _ENVS:
-        _ENVS[key] = TraverseEnv(sim, suite_bank(sim, suite, per_family, seed, files=files))
-    return _ENVS[key]
+    return TraverseEnv(sim, suite_bank(sim, suite, per_family, seed, files=files))
 
 
 def _record(state, action, nxt) -> dict:
@@ -152,27 +146,26 @@ def _record(state, action, nxt) -> dict:
                 qvel0=sim.qvel, servo0=sim.servo, config0=sim.config, time0=sim.time, speed=sim.speed)
 
 
-def run_logged(env: TraverseEnv, policy, key, terrain_ids, configs, n_steps: int | None = None, params=None) -> dict:
+def run_logged(rollouts: Rollouts, policy, key, terrain_ids, configs, n_steps: int | None = None, params=None) -> dict:
     """One episode per slot, by :func:`jaxtrav.eval.rollout.run_episodes` (so the same episodes), logging every
     decision: the env's metrics [T, B], ``alive``, ``action``, ``config`` and signed ``pitch``, ``roll`` (rad)
     after the step, the state before it (``obs``, ``qpos0``, ``qvel0``, ``servo0``, ``config0``, ``time0``,
     ``speed``: what the plots and the replay need), and ``terrain_id`` [B]."""
-    from jaxtrav.eval.rollout import run_episodes
-    out, alive = run_episodes(env, policy, key, terrain_ids, configs, n_steps, params=params, record=_record)
+    out, alive = rollouts.run(policy, key, terrain_ids, configs, n_steps, params=params, record=_record)
     out["alive"] = alive
     out["terrain_id"] = np.asarray(terrain_ids)
     return out
 
 
-def _rl_seeds(env, policy, params, seeds, mode: int, key, tids, configs, n_steps) -> tuple[dict, dict]:
+def _rl_seeds(rollouts: Rollouts, policy, params, seeds, mode: int, key, tids, configs, n_steps) -> tuple[dict, dict]:
     """One RL method (``mode``: :data:`RL_MODES`) for every seed of a run on the same episodes: its
     :func:`across_seeds` result with ``per_seed``, and the first seed's decision log."""
     per_seed, first = [], None
     for i in range(len(seeds)):
-        lg = run_logged(env, policy, key, tids, configs, n_steps,
+        lg = run_logged(rollouts, policy, key, tids, configs, n_steps,
                         params={"net": seed_slice(params, i), "mode": jnp.int32(mode)})
         first = lg if first is None else first
-        per_seed.append(dict(log_summary(env, lg), seed=seeds[i]))
+        per_seed.append(dict(log_summary(rollouts.env, lg), seed=seeds[i]))
     return dict(across_seeds(per_seed), per_seed=per_seed), first
 
 
@@ -185,11 +178,6 @@ def rl_policy(agent):
         acts = [f(p["net"], obs, state, key) for f in pols]
         return jnp.where(p["mode"] == 0, acts[0], jnp.where(p["mode"] == 1, acts[1], acts[2]))
     return pol
-
-
-def fixed_policy(params, obs, state, key):
-    """ParamPolicyFn: drive in configuration params [B] (one compilation for I, V, L and U)."""
-    return params
 
 
 def log_summary(env: TraverseEnv, log: dict) -> dict:
@@ -269,6 +257,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             notes.append("the RL run's and the tree run's sim configs differ in " + ", ".join(diff)
                          + " (evaluated in the RL run's)")
     env = suite_env(sim, rc.suite, rc.per_family, rc.seed, rc.terrain)
+    rollouts = Rollouts(env)         # one compilation per policy for every method and seed of this comparison
     bank = env.bank
     tids = terrain_layout(env, rc.episodes_per_terrain)
     b = len(tids)
@@ -287,7 +276,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             if name != "rl" and not rc.rl_ablations:
                 continue
             t0 = time.time()
-            methods[name], logs[name] = _rl_seeds(env, pol, params, seeds, mode, k_run, tids, drawn, rc.n_steps)
+            methods[name], logs[name] = _rl_seeds(rollouts, pol, params, seeds, mode, k_run, tids, drawn, rc.n_steps)
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes x {len(seeds)} seed(s) in {time.time() - t0:.1f} s")
     if rc.oracle_checkpoint is not None:
@@ -303,7 +292,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
                               rc.suite, rc.per_family, rc.seed, rc.terrain)
             _, o_seeds, o_params, o_agent = orc
-            methods["oracle"], _ = _rl_seeds(o_env, rl_policy(o_agent), o_params, o_seeds, RL_MODES["rl"], k_run,
+            methods["oracle"], _ = _rl_seeds(Rollouts(o_env), rl_policy(o_agent), o_params, o_seeds, RL_MODES["rl"], k_run,
                                              tids, drawn, rc.n_steps)
             timing["oracle_s"] = round(time.time() - t0, 1)
             log(f"oracle: {b} episodes x {len(o_seeds)} seed(s) in {time.time() - t0:.1f} s")
@@ -311,19 +300,19 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         model, _ = tree
         for name in tree_names:
             t0 = time.time()
-            lg = run_logged(env, tree_policy(env, model, random_probe=name != "tree"), k_run, tids, drawn, rc.n_steps)
+            lg = run_logged(rollouts, tree_policy(env, model, random_probe=name != "tree"), k_run, tids, drawn, rc.n_steps)
             logs[name] = lg
             methods[name] = log_summary(env, lg)
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
     t0 = time.time()
-    lg = run_logged(env, scripted_policy(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn, rc.n_steps)
+    lg = run_logged(rollouts, scripted_policy(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn, rc.n_steps)
     logs["scripted"], methods["scripted"] = lg, log_summary(env, lg)
     timing["scripted_s"] = round(time.time() - t0, 1)
     log(f"scripted: {b} episodes in {time.time() - t0:.1f} s")
     for c, name in enumerate(CONFIG_NAMES):
         t0 = time.time()
-        lg = run_logged(env, fixed_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,
+        lg = run_logged(rollouts, drive_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,
                         params=jnp.full(b, c, jnp.int32))
         logs[name] = lg
         methods[name] = log_summary(env, lg)

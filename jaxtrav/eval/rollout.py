@@ -19,55 +19,74 @@ PolicyFn = Callable[[jax.Array, object, jax.Array], jax.Array]  # (obs [B, n], s
 ParamPolicyFn = Callable[[object, jax.Array, object, jax.Array], jax.Array]
 
 
+def drive_policy(params, obs, state, key):
+    """ParamPolicyFn: drive in configuration ``params[b]`` (0..3) in slot b (one compilation for I, V, L, U
+    and any mix of them)."""
+    return params
+
+
 def fixed_config_policy(configs: jax.Array) -> PolicyFn:
     """Always drive in configuration ``configs[b]`` (0..3) in slot b."""
     return lambda obs, state, key: configs
 
 
+class Rollouts:
+    """Compiled episode rollouts on one env, owned by their caller: one jitted rollout per (policy, n_steps,
+    with or without params, record) asked for, kept while this object lives (drop it to free them). Run the
+    same policy object again, with new params if it takes them, to reuse its compilation."""
+
+    def __init__(self, env: TraverseEnv):
+        self.env = env
+        self._compiled: dict = {}
+
+    def run(self, policy: PolicyFn | ParamPolicyFn, key: jax.Array, terrain_ids, configs, n_steps: int | None = None,
+            params=None, record: Callable | None = None):
+        """One episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B]. With ``params``, the
+        policy is a ParamPolicyFn called with them. ``record(state, action, next_state) -> dict`` adds
+        per-step arrays to the metrics.
+
+        Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B]); step t of slot b counts when
+        ``alive[t, b]`` (it happened before or at the slot's terminal step).
+        """
+        n_steps = n_steps or self.env.cfg.env.max_decisions
+        k = (policy, n_steps, params is not None, record)
+        if k not in self._compiled:
+            self._compiled[k] = _compile(self.env, policy, n_steps, params is not None, record)
+        metrics, alive = self._compiled[k](params, key, jnp.asarray(terrain_ids, jnp.int32),
+                                           jnp.asarray(configs, jnp.int32))
+        return {k: np.asarray(v) for k, v in metrics.items()}, np.asarray(alive)
+
+
 def run_episodes(env: TraverseEnv, policy: PolicyFn | ParamPolicyFn, key: jax.Array, terrain_ids, configs,
-                 n_steps: int | None = None, params=None, record: Callable | None = None):
-    """Run one episode per slot on ``terrain_ids`` [B], starting in ``configs`` [B]. With ``params``, the
-    policy is a ParamPolicyFn called with them. ``record(state, action, next_state) -> dict`` (keep the same
-    function object to reuse the compiled rollout) adds per-step arrays to the metrics.
-
-    Returns (per-step metrics dict of [T, B] numpy arrays, alive mask [T, B]); step t of slot b counts when
-    ``alive[t, b]`` (it happened before or at the slot's terminal step).
-    """
-    n_steps = n_steps or env.cfg.env.max_decisions
-    terrain_ids = jnp.asarray(terrain_ids, jnp.int32)
-    configs = jnp.asarray(configs, jnp.int32)
-    fn = _compiled(env, policy, n_steps, params is not None, record)
-    metrics, alive = fn(params, key, terrain_ids, configs)
-    metrics = {k: np.asarray(v) for k, v in metrics.items()}
-    alive = np.asarray(alive)
-    return metrics, alive
+                 n_steps: int | None = None, params=None, record: Callable | None = None,
+                 rollouts: Rollouts | None = None):
+    """:meth:`Rollouts.run` on ``env``: through ``rollouts`` (which must be on ``env``) to reuse its
+    compilations, else compiled for this call."""
+    rollouts = rollouts if rollouts is not None else Rollouts(env)
+    if rollouts.env is not env:
+        raise ValueError("rollouts were compiled for another env")
+    return rollouts.run(policy, key, terrain_ids, configs, n_steps, params, record)
 
 
-_CACHE: dict = {}
+def _compile(env, policy, n_steps: int, with_params: bool, record=None):
+    def run(params, key, terrain_ids, configs):
+        b = terrain_ids.shape[0]
+        k0, key = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k0, b), terrain_ids, configs)
 
-
-def _compiled(env, policy, n_steps, with_params: bool, record=None):
-    k = (id(env), id(policy), n_steps, with_params, id(record))
-    if k not in _CACHE:
-        def run(params, key, terrain_ids, configs):
-            b = terrain_ids.shape[0]
-            k0, key = jax.random.split(key)
-            state = jax.vmap(env.reset)(jax.random.split(k0, b), terrain_ids, configs)
-
-            def body(carry, _):
-                state, done, key = carry
-                key, ka = jax.random.split(key)
-                action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
-                nxt = jax.vmap(env.step)(state, action)
-                alive = ~done
-                out = nxt.metrics if record is None else dict(nxt.metrics, **record(state, action, nxt))
-                # Frozen once done: keep the terminal state.
-                state = where_batch(done, state, nxt)
-                return (state, done | nxt.done.astype(bool), key), (out, alive)
-            _, (metrics, alive) = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
-            return metrics, alive
-        _CACHE[k] = jax.jit(run)
-    return _CACHE[k]
+        def body(carry, _):
+            state, done, key = carry
+            key, ka = jax.random.split(key)
+            action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
+            nxt = jax.vmap(env.step)(state, action)
+            alive = ~done
+            out = nxt.metrics if record is None else dict(nxt.metrics, **record(state, action, nxt))
+            # Frozen once done: keep the terminal state.
+            state = where_batch(done, state, nxt)
+            return (state, done | nxt.done.astype(bool), key), (out, alive)
+        _, (metrics, alive) = jax.lax.scan(body, (state, jnp.zeros(b, bool), key), None, length=n_steps)
+        return metrics, alive
+    return jax.jit(run)
 
 
 def episode_stats(metrics: dict, alive: np.ndarray) -> dict:

@@ -22,7 +22,7 @@ import numpy as np
 from jaxtrav.config import SimConfig
 from jaxtrav.env.traverse import N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
-from jaxtrav.eval.rollout import PolicyFn, run_episodes
+from jaxtrav.eval.rollout import PolicyFn, Rollouts, run_episodes
 from jaxtrav.terrain import SPLITS, TerrainBank, load_npz, make_bank
 
 SUITES = SPLITS
@@ -79,11 +79,13 @@ def terrain_layout(env: TraverseEnv, episodes_per_terrain: int = 1) -> np.ndarra
 
 
 def evaluate_policy(env: TraverseEnv, policy: PolicyFn, key: jax.Array, episodes_per_terrain: int = 1,
-                    start_configs=None, n_steps: int | None = None, params=None) -> dict:
+                    start_configs=None, n_steps: int | None = None, params=None,
+                    rollouts: Rollouts | None = None) -> dict:
     """Run ``policy`` for one batch of ``B = len(env.bank) * episodes_per_terrain`` episodes.
 
-    ``policy`` sees obs [B, n] and must return actions [B]; keep the object alive and pass the same one
-    again to reuse its compiled rollout (``run_episodes`` caches by ``id(policy)``). ``start_configs``: the
+    ``policy`` sees obs [B, n] and must return actions [B]; to reuse its compiled rollout, pass the same
+    policy object again with the same ``rollouts`` (:class:`jaxtrav.eval.rollout.Rollouts` on ``env``, which
+    the caller owns; without it the rollout is compiled for this call). ``start_configs``: the
     configuration each episode starts in, an int or int [B]; None draws them uniformly from ``key``.
     ``n_steps`` defaults to the env's episode limit. With ``params``, ``policy`` is a ParamPolicyFn
     ``(params, obs, state, key)`` (one compilation for every seed's or checkpoint's parameters).
@@ -100,7 +102,7 @@ def evaluate_policy(env: TraverseEnv, policy: PolicyFn, key: jax.Array, episodes
         configs = np.broadcast_to(np.asarray(start_configs, np.int32), (b,)).copy()
         if configs.min() < 0 or configs.max() >= N_CONFIGS:
             raise ValueError(f"start_configs must be in 0..{N_CONFIGS - 1}")
-    metrics, alive = run_episodes(env, policy, k_run, tids, configs, n_steps, params=params)
+    metrics, alive = run_episodes(env, policy, k_run, tids, configs, n_steps, params=params, rollouts=rollouts)
     res = summarise_episodes(env, dict(metrics, alive=alive), tids)
     return dict(res, episodes_per_terrain=int(episodes_per_terrain), backend=env.backend)
 
