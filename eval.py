@@ -4,7 +4,7 @@
                    [--suite test|val|train] [--per-family N] [--episodes-per-terrain K] [--terrain FILE.npz ...]
                    [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--json OUT.json] [--report DIR]
         the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
-        offline; --report writes report.md with figures and GIFs (jaxtrav/eval/report.py)
+        offline; --report writes report.md with figures and GIFs (jaxtrav/compare/report.py)
     python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test|val|train] [--per-family N]
                    [--episodes-per-terrain K] [--terrain FILE.npz ...] [--random-probe] [--json OUT.json]
     python eval.py --baseline tree --offline [--checkpoint checkpoints/tree_baseline] --json OUT.json
@@ -123,8 +123,8 @@ def _is_rl_run(path) -> bool:
 
 
 def comparison(args) -> int:
-    """RL against the tree baseline and the fixed configurations (jaxtrav.eval.report)."""
-    from jaxtrav.eval import report
+    """RL against the tree baseline and the fixed configurations (jaxtrav.compare.report)."""
+    from jaxtrav.compare import report
     from jaxtrav.terrain import TerrainFileError
     jaxtrav.enable_compilation_cache()
     rc = report.ReportConfig(checkpoint=args.checkpoint, tree_checkpoint=args.tree_checkpoint,
@@ -206,13 +206,13 @@ def main(argv=None) -> int:
     args.checkpoint = args.checkpoint or "checkpoints/tree_baseline"
     if not args.offline:
         return closed_loop(args)
-    from jaxtrav.baseline.offline_eval import evaluate, format_report
+    from jaxtrav.compare.offline import evaluate_tree, format_tree_report
     try:
-        res = evaluate(args.checkpoint)
+        res = evaluate_tree(args.checkpoint)
     except FileNotFoundError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(format_report(res))
+    print(format_tree_report(res))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)

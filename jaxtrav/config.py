@@ -141,6 +141,13 @@ class PhysicsConfig:
                f"must be 'auto', 'dense' or 'sparse', got {self.native_jacobian!r}")
 
 
+# The terrain families by name: what a config may ask for. jaxtrav/terrain builds each of them (its FAMILIES
+# and TEST_ONLY must name exactly these; it checks on import).
+TRAINABLE_FAMILIES = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit", "foil_flat",
+                      "foil_step_down", "foil_pit")
+TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
+
+
 @dataclasses.dataclass(frozen=True)
 class TerrainConfig:
     """Height-field grid shared by all terrains (row index along +x), the layout distribution and the
@@ -155,13 +162,11 @@ class TerrainConfig:
     start_yaw: float = 0.2         # start heading drawn per terrain in +- this (rad); the operator holds +x
     hazard_drop: float = 0.45      # ground this far below its lip is a hazard (m; the env's fall_depth)
     path_half_width: float = 0.35  # half-width of the robot's path for passability (m)
-    families: tuple = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit",
-                       "foil_flat", "foil_step_down", "foil_pit")
+    families: tuple = TRAINABLE_FAMILIES
     # Test-only compositions, added to the test split only (never trained on); see jaxtrav/terrain.
-    test_families: tuple = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
+    test_families: tuple = TEST_ONLY_FAMILIES
 
     def validate(self, p: str) -> None:
-        from jaxtrav.terrain import FAMILIES, TEST_ONLY
         check_key(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
         check_key(self.length >= 3.0 and self.width >= 1.0, f"{p}.length", "terrain must be at least 3 x 1 m")
         check_key(0 < self.start_x < self.obstacle_x < self.goal_x < self.length - 0.5, f"{p}.goal_x",
@@ -174,10 +179,11 @@ class TerrainConfig:
         check_key(self.path_half_width > 0, f"{p}.path_half_width", "must be > 0")
         check_key(len(self.families) > 0, f"{p}.families", "must not be empty")
         for f in self.families:
-            check_key(f in FAMILIES and f not in TEST_ONLY, f"{p}.families",
-                   f"unknown or test-only family {f!r}; trainable: {sorted(set(FAMILIES) - set(TEST_ONLY))}")
+            check_key(f in TRAINABLE_FAMILIES, f"{p}.families",
+                      f"unknown or test-only family {f!r}; trainable: {sorted(TRAINABLE_FAMILIES)}")
         for f in self.test_families:
-            check_key(f in TEST_ONLY, f"{p}.test_families", f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY)}")
+            check_key(f in TEST_ONLY_FAMILIES, f"{p}.test_families",
+                      f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY_FAMILIES)}")
 
     @property
     def shape(self) -> tuple:

@@ -10,7 +10,7 @@ from jaxtrav.config import DemoConfig, SimConfig
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import behaviour
 from jaxtrav.physics.backends import MJXPhysics
-from jaxtrav.physics.validate import compare, record_states
+from jaxtrav.studies.backend_agreement import compare, record_states
 from jaxtrav.terrain import TerrainBank, make_bank, make_terrain
 
 

@@ -40,7 +40,7 @@ def _goal_results(probes_mean, safe_pct):
 
 
 def test_probe_goal_needs_the_probing_to_end_safe():
-    from jaxtrav.eval.report import goals
+    from jaxtrav.compare.report import goals
     # a policy that never probes and stops at every hidden cell: 0 probes on the few DEMs where stopping is
     # acceptable, but most DEMs needing probes end in a needless stop
     assert goals(_goal_results(0.0, 30.0))["fewer_than_5_probes_to_safe"]["reached"] is False
@@ -98,7 +98,7 @@ def test_categorise_and_three_in_a_row():
 
 def test_the_tree_offline_eval_grades_eq_6_4_like_every_method():
     from jaxtrav.baseline.decision import decide
-    from jaxtrav.baseline.offline_eval import categorise as tree_categorise
+    from jaxtrav.compare.offline import tree_categorise
     rng = np.random.default_rng(1)
     q = rng.normal(0, 1, (500, 4))
     qn = rng.uniform(-0.5, 1.0, 500)
@@ -131,7 +131,7 @@ def test_probe_summary_bursts_and_seed_means():
 
 def test_offline_probe_reveals_heights_and_flags_failures():
     from jaxtrav.config import SensingConfig
-    from jaxtrav.eval.offline import hide_arm, reveal_cell
+    from jaxtrav.compare.offline import hide_arm, reveal_cell
     s = SensingConfig()
     n = s.dem_lines * s.dem_cols
     a0 = (s.arm_first_line - 1) * s.dem_cols
@@ -200,7 +200,7 @@ def _as_oracle_run(rl: Path, out: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def built(runs):
-    from jaxtrav.eval import report
+    from jaxtrav.compare import report
     root, rl, tree = runs
     rc = report.ReportConfig(checkpoint=str(rl), tree_checkpoint=str(tree), per_family=1, n_steps=8, episodes_per_terrain=1,
                              oracle_checkpoint=str(_as_oracle_run(rl, root / "oracle")),
@@ -211,7 +211,7 @@ def built(runs):
 
 def test_report_builds_with_every_method(built):
     from jaxtrav.eval import render
-    from jaxtrav.eval.report import METHODS
+    from jaxtrav.compare.report import METHODS
     _rc, results, out = built
     expected = [m for m in METHODS if m != "tree_random_probe"]
     assert list(results["methods"]) == expected
@@ -262,7 +262,7 @@ def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
     """Through the CLI: exit 0, every method without a checkpoint is a ``missing`` column with its reason, the
     fixed configurations still run; the tree-only mode refuses a missing checkpoint."""
     import eval as cli
-    from jaxtrav.eval import report
+    from jaxtrav.compare import report
     out = tmp_path / "r.json"
     assert cli.main(["--checkpoint", str(tmp_path / "no_rl"), "--tree-checkpoint", str(tmp_path / "no_tree"),
                      "--per-family", "1", "--decisions", "8", "--no-video", "--json", str(out)]) == 0

@@ -1,4 +1,4 @@
-"""The offline grader against the annotator (jaxtrav.eval.offline, metrics' decisions section): hand-built
+"""The offline grader against the annotator (jaxtrav.compare.offline, metrics' decisions section): hand-built
 five-state datasets whose right answers are known, graded for a hand-written tree, RL policies and a fixed
 configuration.
 
@@ -24,7 +24,7 @@ from jaxtrav.config import EPS
 from jaxtrav.env.traverse import STOP
 from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.eval import metrics as M
-from jaxtrav.eval import offline as off
+from jaxtrav.compare import offline as off
 
 CFG = TreeBaselineConfig()
 S = CFG.sim.sensing
@@ -213,18 +213,17 @@ def test_tree_and_fixed_are_graded_on_the_same_dems():
 
 
 def test_thesis_format_uses_the_same_grader():
-    from jaxtrav.baseline import offline_eval
     data = _dataset()
     data["may_stop"] = off.criterion(data, CFG)[0]
-    pr = offline_eval.probing(HandTree(), CFG, data, seed=0, random_repeats=2)
+    pr = off.tree_probing_summary(HandTree(), CFG, data, seed=0, random_repeats=2)
     assert pr["needing_probes"] == 2 and pr["dems"] == 5
     assert pr["probes_mean_qex"] == pytest.approx(15.5) and pr["safe_pct_qex"] == pytest.approx(100.0)
     assert pr["safe_pct_random"] == pytest.approx(100.0)
-    q = offline_eval.quality(HandTree(), data)
+    q = off.tree_quality(HandTree(), data)
     assert q["needless_stops"] == 0 and q["suboptimal_pct"] == pytest.approx(20.0)
     q, qn = HandTree().q_values(data["f"])
     q[2] = -1.0                                                # eq. 6.4 stops on flat known ground
-    cat = offline_eval.categorise(q, qn, data["labels"], 0.25, data["may_stop"])
+    cat = off.tree_categorise(q, qn, data["labels"], 0.25, data["may_stop"])
     assert cat[2] == M.NEEDLESS_STOP and cat[0] == M.OPTIMAL
 
 

@@ -104,8 +104,8 @@ def test_small_fit_beats_a_random_choice_on_held_out_states(small_run):
 
 
 def test_offline_eval_reports_the_thesis_metrics(small_run):
-    from jaxtrav.baseline.offline_eval import evaluate
-    res = evaluate(small_run[0])
+    from jaxtrav.compare.offline import evaluate_tree
+    res = evaluate_tree(small_run[0])
     for k in ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "probes_mean_qex",
               "probes_mean_random"):
         assert k in res
@@ -113,7 +113,7 @@ def test_offline_eval_reports_the_thesis_metrics(small_run):
 
 
 def test_incorrect_three_in_a_row_counts_runs_within_an_episode():
-    from jaxtrav.baseline.offline_eval import incorrect_in_a_row
+    from jaxtrav.eval.metrics import incorrect_in_a_row
     cat = np.array([0, 0, 0, 0, 2, 0, 0, 0, 0])
     episode = np.array([0, 0, 0, 0, 0, 1, 1, 2, 2])
     step = np.array([0, 1, 2, 3, 4, 0, 1, 0, 1])

@@ -65,7 +65,7 @@ def _trainable(config: dict, trials: list, seeds: tuple, root: str) -> None:
     from ray import tune
 
     from jaxtrav.agents.runner import train
-    from jaxtrav.agents.sweep import result_row
+    from jaxtrav.agents.sweep_table import result_row
 
     i = int(config["trial"])
     setting, trial = trials[i]
@@ -153,7 +153,7 @@ def run_ray(cfg, trials: list, root: Path, address: str | None = None, log=print
     """Run the sweep's ``trials`` ([(setting, RLConfig)], from :func:`jaxtrav.agents.sweep.trial_configs`)
     as Ray Tune trials; returns the result rows in trial order (as the local launcher's)."""
     ray, tune = import_ray()
-    from jaxtrav.agents.sweep import write_results
+    from jaxtrav.agents.sweep_table import write_results
     root = Path(root).absolute()
     seeds = tuple(cfg.seeds)
     _check_run_dirs(trials, root, seeds, resume, log)

@@ -7,7 +7,7 @@
 
 Trains every seed of the config at once (vmapped; the run's own ``eval.json`` is its val evaluation), or
 with ``--checkpoint`` takes a finished run, then evaluates each seed, the tree baseline and the fixed
-configurations on the test suite with one episode key (:func:`jaxtrav.eval.report.compare`). Prints a
+configurations on the test suite with one episode key (:func:`jaxtrav.compare.report.compare`). Prints a
 per-seed and per-family table and, last, one JSON line: ``seeds``, ``success_mean``, ``success_worst``,
 ``success_ci`` (test, pooled over seeds, 95 % bootstrap), ``unsafe_moves_max``, ``crashes_max`` (flip-overs +
 falls of the worst seed), ``probes_per_episode_min`` (the least-probing seed, on the families with hidden
@@ -29,7 +29,7 @@ HIDDEN_GROUND = ("foil_flat", "foil_step_down", "foil_pit", "foil_ramp", "foil_s
 
 
 def summary(results: dict, val: dict | None, train_s_per_seed: float | None) -> dict:
-    """The JSON line from a :func:`jaxtrav.eval.report.compare` result (test) and the run's val eval."""
+    """The JSON line from a :func:`jaxtrav.compare.report.compare` result (test) and the run's val eval."""
     ms = results["methods"]
     rl = ms["rl"]
     per_seed = rl["per_seed"]
@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
     from jaxtrav.agents.runner import RLConfig, RunError, train
-    from jaxtrav.eval import report
+    from jaxtrav.compare import report
     if args.checkpoint is None:
         try:
             seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())

@@ -34,7 +34,7 @@ labels [n, 4] (1.0 optimal, 0.5 suboptimal, 0.0 indifferent, -1.0 unacceptable; 
 *needless stop* (not driving where driving was acceptable and the annotator does not ask for a probe) graded
 incorrect and counted on its own; :func:`incorrect_in_a_row` and :func:`decision_quality`. Probes to a safe
 decision (Fig. 7.4): :func:`final_outcome` of the decision after the method's probes (safe, unsafe drive,
-needless stop) and :func:`probe_summary`; :mod:`jaxtrav.eval.offline` says which DEMs are graded.
+needless stop) and :func:`probe_summary`; :mod:`jaxtrav.compare.offline` says which DEMs are graded.
 """
 from __future__ import annotations
 

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from jaxtrav.config import TerrainConfig
+from jaxtrav.config import TEST_ONLY_FAMILIES, TRAINABLE_FAMILIES, TerrainConfig
 from jaxtrav.terrain.safety import derive_hazard, derive_passable
 
 # EU pallet (EUR 1): 1.2 m along the heading, 0.8 m across, 0.144 m tall.
@@ -259,6 +259,8 @@ FAMILIES: dict[str, Callable] = {
     "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
     "foil_hole": _foil_hole,
 }
+if set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES) or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES):
+    raise ImportError("jaxtrav.terrain's families differ from the names in jaxtrav.config")
 SIDED.update(hole="offset", foil_hole="offset")
 
 

@@ -1,6 +1,6 @@
 """Evidence that the two backends are one simulator: short rollouts from the same states and controls.
 
-``python -m jaxtrav.physics.validate [--states 512] [--seeds 0 1 2]`` records states by driving random
+``python -m jaxtrav.studies.backend_agreement [--states 512] [--seeds 0 1 2]`` records states by driving random
 configurations natively on every terrain family (drawn uniformly from whole episodes), then steps each state
 one decision (0.5 s) with the same controls in MJX and in native MuJoCo and reports the distribution of the
 differences in body position (cm) and orientation (deg), overall, per family and per seed. Goal: within 1 cm and 1 degree on at least 95 % of the states.

@@ -16,7 +16,7 @@ missing or unreadable is in the table and the JSON as ``missing``, with the reas
 Closed loop: one jitted batch per method (and seed) on the suite (:func:`jaxtrav.eval.suite.suite_bank`),
 every method with the same key, i.e. the same terrains, operator speeds and sensing noise; the RL methods and
 the tree start in configurations drawn from that key, a fixed configuration in itself. Metrics:
-:mod:`jaxtrav.eval.metrics`. Offline: :mod:`jaxtrav.eval.offline` on the tree run's annotated test dataset.
+:mod:`jaxtrav.eval.metrics`. Offline: :mod:`jaxtrav.compare.offline` on the tree run's annotated test dataset.
 
 The sim is the RL run's saved config (else the tree run's), with this version's default reward scales (no metric
 depends on a reward; see :func:`jaxtrav.baseline.closed_loop.closed_loop_sim`).
@@ -372,10 +372,10 @@ def write_json(results: dict, path) -> None:
 
 
 def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
-    """Offline grading per method (:mod:`jaxtrav.eval.offline`, the annotator's criterion for every method):
+    """Offline grading per method (:mod:`jaxtrav.compare.offline`, the annotator's criterion for every method):
     decision quality with needless stops, and probes to a safe decision on the DEMs the annotator says need
     probing, merged into ``methods`` (overall and per family; None for suite families the dataset lacks)."""
-    from jaxtrav.eval import offline as off
+    from jaxtrav.compare import offline as off
     if rc.tree_checkpoint is None:
         return {"error": "no tree-baseline checkpoint: its annotated dataset is the offline test set"}
     try:
@@ -593,7 +593,7 @@ def tables(results: dict) -> str:
                 ("... stopped needlessly %", o("probes_to_safe_needless_stop_pct", "{:.0f}"))]
         out += [(f"### Offline decision quality against the annotator ({d['decisions']} decisions of "
                  f"{d['episodes']} unseen episodes, `{d['path']}`)"), "", table(rows, ""), "",
-                ("Graded by the annotator, not by a method's gate (`jaxtrav.eval.offline`): a *needless stop* "
+                ("Graded by the annotator, not by a method's gate (`jaxtrav.compare.offline`): a *needless stop* "
                  "does not drive (STOP or probe) although some configuration is acceptable (label > -1) and the "
                  "annotator's NaN-mode label is below eps; it counts as incorrect. Probes to a safe decision: on "
                  f"the {_fmt(d.get('needs_probing'), '{:.0f}')} test DEMs with the arm lines hidden "

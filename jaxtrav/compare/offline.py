@@ -1,6 +1,6 @@
 """Offline decision quality of every method against the annotator, on the tree baseline's test dataset: the
-one offline grader (:mod:`jaxtrav.baseline.offline_eval` prints the tree's numbers in the thesis's format
-with these functions; :mod:`jaxtrav.eval.report` puts every method's side by side).
+one offline grader (:func:`evaluate_tree`, at the end, prints the tree's numbers in the thesis's format;
+:mod:`jaxtrav.compare.report` puts every method's side by side).
 
 The dataset (``checkpoints/<tree run>/dataset_test.npz``, :mod:`jaxtrav.baseline.pipeline`) holds n unseen
 states recorded by the scripted operator on train-range terrains, with the annotator's labels [n, 4] (I, V,
@@ -61,6 +61,7 @@ from jaxtrav.baseline.pipeline import (
     TreeBaseline,
     TreeBaselineConfig,
     nan_labels,
+    perturb_dem,
     probe_problem,
     record,
 )
@@ -164,7 +165,7 @@ def hidden_cells_matter(data: dict, cfg: TreeBaselineConfig) -> np.ndarray:
     matters = (m > 0) & np.isclose(label, hit)
     if not np.all(matters | np.isclose(label, base)):
         raise RuntimeError("pipeline.nan_labels is no longer -0.5 + 1.5 min(1, m + 0.5 matters); "
-                           "update jaxtrav.eval.offline.hidden_cells_matter")
+                           "update jaxtrav.compare.offline.hidden_cells_matter")
     return matters
 
 
@@ -384,3 +385,106 @@ def quality_by_family(cat: np.ndarray, data: dict) -> dict:
         if m.any():
             out["per_family"][f] = M.decision_quality(cat[m], ep[m], st[m])
     return out
+
+
+# ------------------------------------------------------------------ the tree baseline in the thesis's terms
+THESIS = {"optimal_pct": 75.0, "suboptimal_pct": 15.0, "incorrect_pct": 10.0, "model4_incorrect_pct": 7.8,
+          "incorrect3_pct": 0.8, "probes_mean_qex": 8.8, "probes_mean_random": 12.8}
+QUALITY_KEYS = ("optimal_pct", "suboptimal_pct", "incorrect_pct", "incorrect3_pct", "needless_stops",
+                "needless_stops_pct")
+
+
+def tree_quality(model: TreeBaseline, s: dict) -> dict:
+    """:func:`jaxtrav.eval.metrics.decision_quality` of the model on the set ``s`` (f, labels, episode, step,
+    may_stop)."""
+    q, qn = model.q_values(s["f"])
+    return M.decision_quality(tree_categorise(q, qn, s["labels"], model.eps, s["may_stop"]), s["episode"], s["step"])
+
+
+def tree_probing_summary(model: TreeBaseline, cfg: TreeBaselineConfig, data: dict, seed: int = 0,
+                         random_repeats: int = 5) -> dict:
+    """Probes to a safe decision of Q_EX (if learned) and of random probing on the dataset ``data``."""
+    runs = {"random": tree_probing(model, cfg, data, True, seed + 1, random_repeats)}
+    if model.qex is not None:
+        runs["qex"] = tree_probing(model, cfg, data, False, seed)
+    r, need = runs["random"], data["needs_probing"]
+    out = {"dems": len(need), "needing_probes": int(need.sum()),
+           "needing_probes_pct": 100.0 * float(need.mean()) if len(need) else None,
+           "gate_fired_pct": r["gate_fired_pct"],
+           "gate_fired_harmless_pct": r["gate_fired_harmless_pct"]}
+    for name, r in runs.items():
+        out[f"probes_mean_{name}"] = r["probes_to_safe_mean"]
+        for k in ("safe_pct", "unsafe_drive_pct", "needless_stop_pct"):
+            out[f"{k}_{name}"] = r[k]
+    return out
+
+
+def load_tree_run(run_dir: str | Path):
+    """(config, {feature set: fitted baseline}, {"train", "test": annotated dataset}) of a tree-baseline run."""
+    run_dir = Path(run_dir)
+    missing = [p for p in ("config.json", "trees_model4.npz", "dataset_train.npz", "dataset_test.npz")
+               if not (run_dir / p).exists()]
+    if missing:
+        raise FileNotFoundError(f"{run_dir}: not a tree-baseline run (missing {', '.join(missing)}); "
+                                "run `python train.py --config configs/tree_baseline.yaml` first")
+    cfg = from_dict(TreeBaselineConfig, json.loads((run_dir / "config.json").read_text()))
+    models = {fs: TreeBaseline.from_arrays(np.load(run_dir / f"trees_{fs}.npz"))
+              for fs in ("model4", "raw") if (run_dir / f"trees_{fs}.npz").exists()}
+    data = {s: dict(np.load(run_dir / f"dataset_{s}.npz")) for s in ("train", "test")}
+    return cfg, models, data
+
+
+def evaluate_tree(run_dir: str | Path) -> dict:
+    """The tree baseline's offline decision quality and probing in the thesis's terms (Tab. 7.x, Fig. 7.4)."""
+    cfg, models, data = load_tree_run(run_dir)
+    tr, te = data["train"], data["test"]
+    for d in (tr, te):
+        d["may_stop"] = annotator_nan_label(d, cfg) >= cfg.eps
+    rng = np.random.default_rng(cfg.seed + 1)
+    pert_f = perturb_dem(tr["f"], cfg.perturb_std, rng)       # NaN stay NaN: the NaN-mode labels stay
+    off_ep = int(te["episode"].max()) + 1 if len(te["episode"]) else 0
+    test = {"f": np.concatenate([te["f"], pert_f]), "labels": np.concatenate([te["labels"], tr["labels"]]),
+            "episode": np.concatenate([te["episode"], tr["episode"] + off_ep]),
+            "step": np.concatenate([te["step"], tr["step"]]),
+            "may_stop": np.concatenate([te["may_stop"], tr["may_stop"]])}
+    res = {"run": str(run_dir), "thesis": THESIS, "models": {}}
+    for fs, model in models.items():
+        r = {"train": tree_quality(model, tr), "test": tree_quality(model, test), "test_unseen": tree_quality(model, te)}
+        if fs == "model4":
+            r["probing"] = tree_probing_summary(model, cfg, te, cfg.seed)
+        res["models"][fs] = r
+    m4 = res["models"]["model4"]
+    res.update({k: m4["test"][k] for k in QUALITY_KEYS})
+    res.update(probes_mean_qex=m4["probing"].get("probes_mean_qex"), probes_mean_random=m4["probing"]["probes_mean_random"])
+    labels = tr["labels"]
+    res["label_distribution_train_pct"] = {str(v): 100 * float((labels == v).mean()) for v in (1.0, 0.5, 0.0, -1.0)}
+    return res
+
+
+def format_tree_report(res: dict) -> str:
+    """Markdown of :func:`evaluate_tree` beside the thesis's numbers."""
+    t = res["thesis"]
+    f = lambda v, spec="{:.2f}": "-" if v is None else spec.format(v)
+    lines = ["Tree baseline, offline decision quality against the annotator (test set = unseen states + train "
+             "states with DEM noise; needless stops = STOP where driving was acceptable and the missing cells "
+             "did not matter, counted in incorrect)", "",
+             "| model | set | optimal % | suboptimal % | incorrect % | of which needless stops % (n) | "
+             "incorrect 3x in a row % |", "|---|---|---|---|---|---|---|"]
+    for fs, r in res["models"].items():
+        for s in ("train", "test", "test_unseen"):
+            q = r[s]
+            lines.append(f"| {fs} | {s} (n={q['n']}) | {f(q['optimal_pct'], '{:.1f}')} | {f(q['suboptimal_pct'], '{:.1f}')} | "
+                         f"{f(q['incorrect_pct'], '{:.1f}')} | {f(q['needless_stops_pct'], '{:.1f}')} ({q['needless_stops']}) | "
+                         f"{f(q['incorrect3_pct'], '{:.1f}')} |")
+    lines.append(f"| thesis (all models; Model 4) | test | ~{t['optimal_pct']:.0f} | ~{t['suboptimal_pct']:.0f} | "
+                 f"~{t['incorrect_pct']:.0f}; {t['model4_incorrect_pct']} | - | {t['incorrect3_pct']} |")
+    p = res["models"]["model4"]["probing"]
+    run = lambda name: (f"{f(p.get(f'probes_mean_{name}'))} (safe {f(p.get(f'safe_pct_{name}'), '{:.0f}')} %, "
+                        f"drove unsafely {f(p.get(f'unsafe_drive_pct_{name}'), '{:.0f}')} %, stopped needlessly "
+                        f"{f(p.get(f'needless_stop_pct_{name}'), '{:.0f}')} %)")
+    lines += ["", f"Probes to a safe decision on the unseen test DEMs with lines 11-15 hidden whose hidden cells "
+              f"the annotator says matter ({p['needing_probes']} of {p['dems']}, "
+              f"{f(p['needing_probes_pct'], '{:.0f}')} %; the NaN forest fires on {f(p['gate_fired_pct'], '{:.0f}')} % "
+              f"of all, {f(p['gate_fired_harmless_pct'], '{:.0f}')} % of the harmless ones): Q_EX {run('qex')}, "
+              f"random {run('random')}; thesis: {t['probes_mean_qex']} against about {t['probes_mean_random']}."]
+    return "\n".join(lines)

@@ -1,6 +1,6 @@
 """A policy trained on one physics backend, evaluated on both: how much success does it lose?
 
-    python -m jaxtrav.physics.policy_transfer --checkpoint checkpoints/rl_quick [--per-family 4] [--json OUT]
+    python -m jaxtrav.studies.policy_transfer --checkpoint checkpoints/rl_quick [--per-family 4] [--json OUT]
 
 The same greedy policy, the same held-out terrains, the same episode seeds (start configuration, operator
 speed, sensing noise), once with the backend the run trained on and once with the other one. Prints one
