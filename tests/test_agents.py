@@ -315,10 +315,12 @@ def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
 
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
-    parameters stay finite and the other envs carry on."""
+    parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
+    default fixed weight is what the tiny runs train with), which stays within its bounds."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8"])
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
+                                               "agent.unsafe_lagrangian=true"])
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
     ps = ts.env_state.pipeline_state
@@ -330,6 +332,9 @@ def test_divergence_in_one_env_does_not_poison_training():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts2.params))
     assert bool(jnp.all(jnp.isfinite(ts2.env_state.obs)))
     assert float(np.sum(m["updates"])) > 0          # it learned on that batch too
+    lam = np.asarray(m["lagrange"])
+    assert np.all(np.isfinite(lam)) and np.all(lam >= cfg.agent.lagrange_init) and np.all(lam <= cfg.agent.lagrange_max)
+    assert float(ts2.lagrange) == float(lam[-1])
 
 
 def test_sweep_grid_and_results_table(tmp_path):

@@ -71,6 +71,15 @@ class AgentConfig:
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
+    # Safety as a constraint (a constrained MDP, as Safety-Gymnasium's Lagrangian baselines): the weight of the
+    # privileged unsafe cost is a multiplier that rises while the greedy policy's drives onto truly hazardous
+    # unknown ground exceed unsafe_target per decision, and falls back towards 0 when they do not; it replaces
+    # the env's fixed reward.unsafe in the TD targets. Off: the fixed weight.
+    unsafe_lagrangian: bool = False
+    lagrange_init: float = 3.0         # the multiplier's start (return units per unsafe drive)
+    lagrange_lr: float = 2.0           # its step per iteration, times (greedy unsafe rate - unsafe_target)
+    unsafe_target: float = 0.0         # allowed unsafe drives per greedy decision
+    lagrange_max: float = 100.0
     qat_hidden: tuple = (256, 256)
     probe_hidden: tuple = (128, 128)
 
@@ -93,6 +102,10 @@ class AgentConfig:
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
             check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
+        check_key(self.lagrange_init >= 0 and self.lagrange_max >= self.lagrange_init, f"{p}.lagrange_init",
+                  "need 0 <= lagrange_init <= lagrange_max")
+        check_key(self.lagrange_lr > 0, f"{p}.lagrange_lr", "must be > 0")
+        check_key(0 <= self.unsafe_target < 1, f"{p}.unsafe_target", "must be in [0, 1)")
         for name in ("qat_hidden", "probe_hidden"):
             h = getattr(self, name)
             check_key(len(h) >= 1 and all(isinstance(x, int) and x >= 1 for x in h), f"{p}.{name}",
@@ -111,6 +124,7 @@ class Buffer:
     step: jax.Array       # [N] int32 iteration that wrote the entry (-1: never), to follow an env in time
     ptr: jax.Array        # [] int32 next write position
     size: jax.Array       # [] int32 filled entries
+    unsafe: jax.Array | None = None   # [N] 1.0 where the drive was unsafe (with unsafe_lagrangian; else None)
 
 
 @struct.dataclass
@@ -124,6 +138,7 @@ class TrainState:
     burst: jax.Array         # [num_envs] int32 probes left in the running exploratory probe burst
     iteration: jax.Array     # [] int32
     key: jax.Array
+    lagrange: jax.Array | None = None   # [] the unsafe cost's multiplier (with unsafe_lagrangian; else None)
 
 
 def make_optimizer(cfg: AgentConfig) -> optax.GradientTransformation:
@@ -236,8 +251,11 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
         scale = jnp.where(take, scale * buf.discount[nxt], scale)
         last = jnp.where(take, nxt, last)
         going = take & ~buf.done[nxt]
-    return {"obs": buf.obs[idx], "action": buf.action[idx], "reward": reward, "next_obs": buf.next_obs[last],
-            "discount": scale}
+    out = {"obs": buf.obs[idx], "action": buf.action[idx], "reward": reward, "next_obs": buf.next_obs[last],
+           "discount": scale}
+    if buf.unsafe is not None:       # only drives are unsafe, and a drive's target is one step: no chain to sum
+        out["unsafe"] = buf.unsafe[idx]
+    return out
 
 
 def make_train(env, agent: Agent, cfg: AgentConfig):
@@ -246,6 +264,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
     ``env`` is a TraverseEnv; batching and auto-reset come from AutoReset."""
     venv = AutoReset(env, cfg.num_envs)
     opt = make_optimizer(cfg)
+    unsafe_weight = env.cfg.env.reward.unsafe     # the env's fixed cost, inside its reward
     n_obs = env.observation_size
     b = cfg.num_envs
 
@@ -257,26 +276,32 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                      reward=zeros(cfg.buffer_size), next_obs=zeros(cfg.buffer_size, n_obs),
                      discount=zeros(cfg.buffer_size), done=zeros(cfg.buffer_size, dt=jnp.bool_),
                      step=jnp.full(cfg.buffer_size, -1, jnp.int32), ptr=jnp.zeros((), jnp.int32),
-                     size=jnp.zeros((), jnp.int32))
+                     size=jnp.zeros((), jnp.int32),
+                     unsafe=zeros(cfg.buffer_size) if cfg.unsafe_lagrangian else None)
         return TrainState(params=params, target=params, opt_state=opt.init(params), env_state=venv.reset(k_env),
-                          buffer=buf, ep_return=zeros(b), burst=zeros(b, dt=jnp.int32), iteration=jnp.zeros((), jnp.int32), key=k_next)
+                          buffer=buf, ep_return=zeros(b), burst=zeros(b, dt=jnp.int32), iteration=jnp.zeros((), jnp.int32), key=k_next,
+                          lagrange=jnp.float32(cfg.lagrange_init) if cfg.unsafe_lagrangian else None)
 
     def gradient_step(carry, key):
-        params, target, opt_state, buf = carry
+        params, target, opt_state, buf, lagrange = carry
         idx = jax.random.randint(key, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
         batch = sample_batch(buf, idx, b, 1 if cfg.chain_targets == "none" else cfg.chain_max,
                              through_stops=cfg.chain_targets == "probes+stops")
+        if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
+            batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
         (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
-        return (params, target, opt_state, buf), dict(aux, loss=loss)
+        return (params, target, opt_state, buf, lagrange), dict(aux, loss=loss)
 
     def iteration(ts: TrainState, _):
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         explore = explore_rate(cfg, ts.iteration)
         st = ts.env_state
         action, burst = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore)
+        if cfg.unsafe_lagrangian:         # which decisions the greedy rule would have taken anyway
+            greedy = action == agent.decide(*agent.heads(ts.params, st.obs))
         nxt = venv.step(st, action)
         m = nxt.metrics
         done = nxt.done > 0
@@ -292,14 +317,20 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                           discount=buf.discount.at[pos].set(discount), done=buf.done.at[pos].set(done),
                           step=buf.step.at[pos].set(ts.iteration),
                           ptr=(buf.ptr + b) % cfg.buffer_size, size=jnp.minimum(buf.size + b, cfg.buffer_size))
+        lagrange = ts.lagrange
+        if cfg.unsafe_lagrangian:
+            buf = buf.replace(unsafe=buf.unsafe.at[pos].set(m["unsafe"]))
+            g = greedy.astype(jnp.float32)
+            rate = jnp.sum(m["unsafe"] * g) / jnp.maximum(jnp.sum(g), 1.0)
+            lagrange = jnp.clip(lagrange + cfg.lagrange_lr * (rate - cfg.unsafe_target), 0.0, cfg.lagrange_max)
 
         def learn(args):
             return jax.lax.scan(gradient_step, args, jax.random.split(k_upd, cfg.updates_per_iter))
         ready = buf.size >= cfg.learning_starts
-        carry = (ts.params, ts.target, ts.opt_state, buf)
+        carry = (ts.params, ts.target, ts.opt_state, buf, lagrange)
         zero_aux = {k: jnp.zeros(cfg.updates_per_iter) for k in
                     ("loss/drive", "loss/probe", "loss/gate", "q/max_config", "q/gate", "loss")}
-        (params, target, opt_state, buf), aux = jax.lax.cond(ready, learn, lambda args: (args, zero_aux), carry)
+        (params, target, opt_state, buf, _), aux = jax.lax.cond(ready, learn, lambda args: (args, zero_aux), carry)
 
         ep_return = ts.ep_return + nxt.reward
         f = done.astype(jnp.float32)
@@ -307,9 +338,12 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                "unsafe": jnp.sum(m["unsafe"]), "probes": jnp.sum(m["probes"]), "flipped": jnp.sum(m["flipped"]),
                "fell": jnp.sum(m["fell"]), "diverged": jnp.sum(m["diverged"]), "explore": explore,
                "updates": jnp.where(ready, cfg.updates_per_iter, 0)}
+        if cfg.unsafe_lagrangian:
+            out["lagrange"] = lagrange
         out.update({k: v.mean() for k, v in aux.items()})
         ts = TrainState(params=params, target=target, opt_state=opt_state, env_state=nxt, buffer=buf,
-                        ep_return=jnp.where(done, 0.0, ep_return), burst=jnp.where(done, 0, burst), iteration=ts.iteration + 1, key=key)
+                        ep_return=jnp.where(done, 0.0, ep_return), burst=jnp.where(done, 0, burst), iteration=ts.iteration + 1, key=key,
+                        lagrange=lagrange)
         return ts, out
 
     def run(ts: TrainState, n_iters: int):

@@ -216,6 +216,8 @@ def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
         "diverged": m["diverged"].sum(1),
         "loss": m["loss"].mean(1), "loss_gate": m["loss/gate"].mean(1), "q_gate": m["q/gate"].mean(1),
     }
+    if "lagrange" in m:                      # agent.unsafe_lagrangian: the multiplier at the chunk's end
+        per_seed["lagrange"] = m["lagrange"][:, -1]
     row = {"iteration": iteration, "env_steps": iteration * num_envs, "explore": float(m["explore"][0, -1]),
            "time_s": round(elapsed, 2)}
     for k, v in per_seed.items():
