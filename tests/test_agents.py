@@ -256,6 +256,7 @@ def test_training_learns(tiny_run):
     set of evaluation episodes (both seeds)."""
     from jaxtrav.agents.runner import load_params, seed_keys, seed_slice
     from jaxtrav.env.traverse import TraverseEnv
+    from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
     cfg, out, _ = tiny_run
     _, _seeds, params, _ = load_params(out)
@@ -263,11 +264,11 @@ def test_training_learns(tiny_run):
     # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
     init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
     env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
-    pol = agent.policy()
+    pol, rollouts = agent.policy(), Rollouts(env)                           # one compilation for all four
     res = {}
     for name, p in (("init", init_params), ("trained", params)):
-        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i))["overall"]
-                     for i in range(2)]
+        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i),
+                                     rollouts=rollouts)["overall"] for i in range(2)]
     # Measured: 0.56 / 0.50 success before (drives into every pit), 1.0 / 1.0 after (stops before them).
     for before, after in zip(res["init"], res["trained"]):
         keys = ("success_rate", "falls", "flipovers", "unsafe_moves")

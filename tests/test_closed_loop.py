@@ -20,7 +20,7 @@ from jaxtrav.baseline.probe_mc import ProbeMDP
 from jaxtrav.baseline.trees import Forest, Tree
 from jaxtrav.config import SimConfig, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
-from jaxtrav.eval.rollout import fixed_config_policy
+from jaxtrav.eval.rollout import Rollouts, fixed_config_policy
 from jaxtrav.eval.suite import evaluate_policy, format_table, suite_bank
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.terrain import RANGES, TerrainFileError, generate, save_npz
@@ -209,7 +209,8 @@ def test_evaluate_policy_on_known_outcomes(native_env):
     b = len(env.bank)
     always_i = fixed_config_policy(jnp.full(b, I, jnp.int32))
     key = jax.random.PRNGKey(4)
-    r = evaluate_policy(env, always_i, key, start_configs=I)
+    rollouts = Rollouts(env)
+    r = evaluate_policy(env, always_i, key, start_configs=I, rollouts=rollouts)
     json.dumps(r)
     o, pf = r["overall"], r["per_family"]
     assert set(pf) == set(fams) and o["episodes"] == b and o["diverged"] == 0
@@ -218,7 +219,7 @@ def test_evaluate_policy_on_known_outcomes(native_env):
     assert pf["foil_pit"]["success_rate"] == 0.0 and pf["foil_pit"]["unsafe_moves"] > 0
     assert o["probes_per_episode"] == 0.0 and o["switches_per_episode"] == 0.0
     assert o["unsafe_moves"] >= pf["foil_pit"]["unsafe_moves"]
-    assert evaluate_policy(env, always_i, key, start_configs=I) == r          # deterministic in the key
+    assert evaluate_policy(env, always_i, key, start_configs=I, rollouts=rollouts) == r   # deterministic in the key
 
     # A tree baseline that never finds a good configuration stands still: success only where stopping is right.
     stop = tree_policy(env, model(q=(-1.0, -1.0, -1.0, -1.0)))
