@@ -31,6 +31,12 @@ def check_key(cond: bool, key: str, msg: str) -> None:
         raise ConfigError(f"config key '{key}': {msg}")
 
 
+def check_at_least(cfg, p: str, minimums: dict) -> None:
+    """check_key that every field ``name`` of ``cfg`` is >= ``minimums[name]``."""
+    for name, low in minimums.items():
+        check_key(getattr(cfg, name) >= low, f"{p}.{name}", f"must be >= {low}")
+
+
 @dataclasses.dataclass(frozen=True)
 class FlipperConfig:
     """One flipper configuration: target angles (rad, about +y) and servo torque limits (N m).

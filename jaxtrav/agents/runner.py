@@ -32,7 +32,7 @@ import numpy as np
 import jaxtrav
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import ConfigError, SimConfig, check_key, to_dict
+from jaxtrav.config import ConfigError, SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
@@ -57,10 +57,8 @@ class EvalConfig:
     def validate(self, p: str) -> None:
         check_key(self.suite in ("train", "val"), f"{p}.suite",
                f"must be 'val' or 'train', got {self.suite!r} (the test suite is reached only through eval.py)")
-        check_key(self.per_family >= 1, f"{p}.per_family", "must be >= 1")
-        check_key(self.episodes_per_terrain >= 1, f"{p}.episodes_per_terrain", "must be >= 1")
+        check_at_least(self, p, {"per_family": 1, "episodes_per_terrain": 1, "greedy_per_family": 1})
         check_key(self.greedy_every >= 0, f"{p}.greedy_every", "must be >= 0 (0: no greedy eval while training)")
-        check_key(self.greedy_per_family >= 1, f"{p}.greedy_per_family", "must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxtrav.baseline import probe_mc
 from jaxtrav.baseline.trees import Forest, fit_forest
-from jaxtrav.config import CONFIG_NAMES, EPS, SimConfig, check_key, to_dict
+from jaxtrav.config import CONFIG_NAMES, EPS, SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv, where_batch
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.sensing import features
@@ -45,10 +45,7 @@ class ForestConfig:
     max_features: int = 0          # features tried per split (0: all)
 
     def validate(self, p: str) -> None:
-        check_key(self.n_trees >= 1, f"{p}.n_trees", "must be >= 1")
-        check_key(self.max_depth >= 1, f"{p}.max_depth", "must be >= 1")
-        check_key(self.min_leaf >= 1, f"{p}.min_leaf", "must be >= 1")
-        check_key(self.max_features >= 0, f"{p}.max_features", "must be >= 0")
+        check_at_least(self, p, {"n_trees": 1, "max_depth": 1, "min_leaf": 1, "max_features": 0})
 
 
 @dataclasses.dataclass(frozen=True)

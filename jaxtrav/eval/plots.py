@@ -20,6 +20,14 @@ COLORS = {"rl": "tab:blue", "rl_no_gate": "tab:cyan", "rl_random_probe": "tab:pu
           "tree_random_probe": "tab:brown", "I": "tab:green", "V": "tab:red", "L": "tab:olive", "U": "tab:gray"}
 
 
+
+def _save(plt, fig, path: Path) -> Path:
+    """The figure laid out, written to ``path`` and closed; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
@@ -47,10 +55,7 @@ def decision_quality_bars(quality: dict[str, dict], path: Path, title: str = "")
     ax.legend(fontsize=8, ncol=4, loc="upper center")
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title or "decision quality against the annotator", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def probes_histogram(hists: dict[str, dict], path: Path, title: str = "") -> Path:
@@ -70,10 +75,7 @@ def probes_histogram(hists: dict[str, dict], path: Path, title: str = "") -> Pat
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(title or "probes until the gate falls below eps (arm lines hidden)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def _dem_image(ax, obs, sensing, title, probe_cell=None, q_cells=None):
@@ -146,10 +148,7 @@ def dem_panel(frames: list[dict], sensing, eps: float, path: Path, title: str) -
         ax.set_title("Q_AT(c) and the NaN gate", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def traces(runs: dict[str, dict], profile: tuple[np.ndarray, np.ndarray], path: Path, title: str) -> Path:
@@ -178,7 +177,4 @@ def traces(runs: dict[str, dict], profile: tuple[np.ndarray, np.ndarray], path: 
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
