@@ -214,8 +214,8 @@ def main(argv=None) -> int:
         return 2
     print(format_tree_report(res))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
+        from jaxtrav.runs import write_json
+        write_json(args.json, res)
     return 0
 
 

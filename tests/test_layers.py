@@ -7,7 +7,7 @@ PKG = Path(__file__).resolve().parents[1] / "jaxtrav"
 
 # Lowest first; units of one rank never import each other.
 LAYERS = (
-    ("config", "console", "deploy"),     # plain data and helpers; deploy.py is the numpy-only on-robot runtime
+    ("config", "console", "deploy", "runs"),   # data, helpers, run-directory files; deploy.py: the numpy-only runtime
     ("jaxtrav",),                        # the package itself: gymnasium registration, configure_xla
     ("robot", "terrain"),
     ("physics", "sensing"),

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from jaxtrav.agents.runner import read_jsonl
+from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 600              # per subprocess; a hang fails the test

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxtrav.agents.runner import read_jsonl
+from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")

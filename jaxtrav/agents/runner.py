@@ -36,6 +36,7 @@ from jaxtrav.config import ConfigError, SimConfig, check_at_least, check_key, to
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
+from jaxtrav.runs import read_jsonl, write_jsonl  # noqa: F401  (read_jsonl: the runner's readers)
 from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.terrain import make_bank
 
@@ -222,19 +223,6 @@ def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
         row[k] = float(np.mean(v))
         row[f"{k}_per_seed"] = [float(x) for x in v]
     return row
-
-
-def write_jsonl(path: Path, rows: list) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(path)
-
-
-def read_jsonl(path: Path, drop: tuple = ()) -> list:
-    """The rows of a JSONL file (blank lines skipped), without the keys in ``drop`` (e.g. wall-clock times,
-    which no two runs share)."""
-    rows = [json.loads(x) for x in Path(path).read_text().splitlines() if x.strip()]
-    return [{k: v for k, v in r.items() if k not in drop} for r in rows]
 
 
 def plot_learning_curve(rows: list, path: Path, title: str) -> None:

@@ -727,7 +727,8 @@ def write_report(results: dict, art: dict, rc: ReportConfig, out: Path, log=prin
         p = Path(rc.checkpoint) / "metrics.jsonl"
         if not p.exists():
             raise FileNotFoundError(f"{p} not found")
-        from jaxtrav.agents.runner import plot_learning_curve, read_jsonl
+        from jaxtrav.agents.runner import plot_learning_curve
+        from jaxtrav.runs import read_jsonl
         rows = read_jsonl(p)
         if not rows:
             raise ValueError(f"{p} is empty")

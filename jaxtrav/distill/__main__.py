@@ -9,7 +9,6 @@ arguments over). Writes ``<teacher>_student/`` (or ``--set out=DIR``); see ``jax
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import jaxtrav
@@ -17,6 +16,7 @@ import jaxtrav
 jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 
 from jaxtrav.config import ConfigError, load  # noqa: E402
+from jaxtrav.runs import write_json  # noqa: E402
 
 
 def parse(argv):
@@ -49,8 +49,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(summary, f, indent=1)
+        write_json(args.json, summary)
     return 0
 
 

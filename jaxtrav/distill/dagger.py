@@ -44,6 +44,7 @@ from jaxtrav.agents.qat import Agent, decide, masked_argmax
 from jaxtrav.agents.runner import EvalConfig
 from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
+from jaxtrav.runs import write_jsonl
 from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
@@ -403,12 +404,6 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     return st, net, norm, rec
 
 
-def _write_jsonl(path: Path, rows: list) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(path)
-
-
 def recorded_sample(x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """n raw inputs, half drawn uniformly, half among those with the most unknown arm cells."""
     if n <= 0 or len(x) == 0:
@@ -512,7 +507,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):
             (out / name).unlink(missing_ok=True)
     save_student(out, net_np, norm_np, record)
-    _write_jsonl(out / "metrics.jsonl", rows)
+    write_jsonl(out / "metrics.jsonl", rows)
     rec_x = recorded_sample(data.x[:data.size], cfg.recorded, np.random.default_rng(cfg.seed))
     q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(rec_x)))
     np.savez(out / "recorded_inputs.npz", x=rec_x, q_configs=q, gate=g, q_cells=qc, probe_mask=m,

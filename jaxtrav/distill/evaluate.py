@@ -13,11 +13,11 @@ table of ``jaxtrav.eval.suite.format_table``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
 import jaxtrav
+from jaxtrav.runs import write_json
 
 
 def main(argv=None) -> int:
@@ -58,8 +58,7 @@ def main(argv=None) -> int:
     res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "wall_s": round(time.time() - t0, 1)}
     print(format_retention(res))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json(args.json, res)
     return 0
 
 
