@@ -36,7 +36,7 @@ from jaxtrav.config import ConfigError, SimConfig, check_at_least, check_key, to
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
-from jaxtrav.runs import read_jsonl, write_jsonl  # noqa: F401  (read_jsonl: the runner's readers)
+from jaxtrav.runs import write_jsonl
 from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.terrain import make_bank
 
