@@ -89,7 +89,7 @@ def test_behaviour_policy_explores_only_valid_actions():
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = jnp.stack([_obs(known_arm=range(25)), _obs(known_arm=range(20))] * 200)  # 5 probeable in odd rows
     cfg = dqn.AgentConfig()
-    a, burst = dqn.behaviour_action(agent, cfg, params, obs, jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1),
+    a, burst, _ = dqn.behaviour_action(agent, cfg, params, obs, jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1),
                                     explore=1.0)
     a, burst = np.asarray(a), np.asarray(burst)
     assert not (a == STOP).any()                                      # STOP is never explored
@@ -106,7 +106,7 @@ def test_probe_burst_keeps_probing_without_exploring():
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = jnp.stack([_obs(known_arm=range(20))] * 8)
     cfg = dataclasses.replace(dqn.AgentConfig(), explore_stop_probe=0.0)
-    a, burst = dqn.behaviour_action(agent, cfg, params, obs, jnp.full(8, 3, jnp.int32), jax.random.PRNGKey(2),
+    a, burst, _ = dqn.behaviour_action(agent, cfg, params, obs, jnp.full(8, 3, jnp.int32), jax.random.PRNGKey(2),
                                     explore=0.0)
     assert (np.asarray(a) >= FIRST_PROBE).all() and (np.asarray(burst) == 2).all()
 

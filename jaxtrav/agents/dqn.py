@@ -151,7 +151,8 @@ def explore_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
 
 
 def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, explore):
-    """obs [B, n_obs], burst [B] (probes left in a running probe burst) -> (env action [B], burst [B]).
+    """obs [B, n_obs], burst [B] (probes left in a running probe burst) -> (env action [B], burst [B],
+    greedy [B], the action the rule alone takes).
 
     The rule on the online networks, explored with probability ``explore``: a random configuration, or
     (share ``explore_probe_share``) the start of a *probe burst* of 1..``probe_burst`` probes. A single
@@ -174,7 +175,7 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask), masked_argmax(qc, mask))
     random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS)
     action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
-    return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32)
+    return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32), greedy
 
 
 def target_value(agent: Agent, target, next_obs, action):
@@ -299,9 +300,8 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         explore = explore_rate(cfg, ts.iteration)
         st = ts.env_state
-        action, burst = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore)
-        if cfg.unsafe_lagrangian:         # which decisions the greedy rule would have taken anyway
-            greedy = action == agent.decide(*agent.heads(ts.params, st.obs))
+        action, burst, greedy_action = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore)
+        greedy = action == greedy_action    # which decisions the rule would have taken anyway
         nxt = venv.step(st, action)
         m = nxt.metrics
         done = nxt.done > 0
