@@ -103,7 +103,7 @@ def main(argv=None) -> int:
         train(cfg, out, log=log)
         print(f"saved to {out}/ ; evaluate with: python eval.py --baseline tree --checkpoint {out}")
         return 0
-    from jaxtrav.agents.runner import RunError
+    from jaxtrav.runs import RunError
     try:
         if job == "sweep":
             from jaxtrav.agents.sweep import run_sweep

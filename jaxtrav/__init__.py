@@ -85,24 +85,6 @@ except ImportError:  # gymnasium not installed (the numpy-only on-robot runtime 
     pass
 
 
-# Versions this release was tested with; results can change with any of them (docs/reproducibility.md).
-PINNED = {"jax": "0.9.2", "jaxlib": "0.9.2", "mujoco": "3.5.0", "mujoco-mjx": "3.5.0", "brax": "0.14.2",
-          "flax": "0.12.6", "optax": "0.2.9", "gymnasium": "1.4.0", "numpy": "2.4.6",
-          "orbax-checkpoint": "0.11.36"}
-
-
-def installed_versions() -> dict:
-    """The installed versions of the pinned packages (None where missing)."""
-    from importlib import metadata
-    out = {}
-    for name in PINNED:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
 def enable_compilation_cache(path: str | None = None) -> str:
     """Turn on jax's persistent compilation cache (default ``~/.cache/jaxtrav/xla``, or ``JAXTRAV_XLA_CACHE``).
 

@@ -254,13 +254,15 @@ def tiny_run(tiny_rl):
 def test_training_learns(tiny_run):
     """The greedy policy after training does measurably better than the initial parameters on a fixed
     set of evaluation episodes (both seeds)."""
-    from jaxtrav.agents.runner import load_params, seed_keys, seed_slice
+    from jaxtrav.agents.runner import seed_keys, seed_slice
+    from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import TraverseEnv
     from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
     cfg, out, _ = tiny_run
-    _, _seeds, params, _ = load_params(out)
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps)
+    rl = load_rl(out)
+    assert rl.cfg == cfg and rl.seeds == (0, 1) and rl.step == cfg.agent.iterations and not rl.fallback
+    agent, params = rl.agent, rl.params
     # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
     init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
     env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
@@ -280,7 +282,8 @@ def test_training_learns(tiny_run):
 def test_run_dir_is_complete_and_not_overwritten(tiny_run):
     import json
 
-    from jaxtrav.agents.runner import RLConfig, RunError, train
+    from jaxtrav.agents.runner import RLConfig, train
+    from jaxtrav.runs import RunError
     cfg, out, _summary = tiny_run
     for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
         assert (out / f).exists(), f
@@ -299,7 +302,9 @@ def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
     import json
     import shutil
 
-    from jaxtrav.agents.runner import prepare_run_dir
+    from jaxtrav import runs
+    from jaxtrav.agents.runner import run_record
+    from jaxtrav.agents.trained import load_rl
     cfg, out, _ = tiny_run
     run = tmp_path / "run"
     shutil.copytree(out, run)
@@ -307,11 +312,10 @@ def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
     rec["versions"]["jax"] = "0.0.1"
     (run / "config.json").write_text(json.dumps(rec))
     logged = []
-    prepare_run_dir(run, cfg, (0, 1), resume=True, log=logged.append)
+    runs.prepare(run, run_record(cfg, (0, 1)), resume=True, log=logged.append)
     assert any("jax" in m and "0.0.1" in m for m in logged), logged
-    from jaxtrav.agents.runner import load_params
-    with pytest.warns(RuntimeWarning, match="0.0.1"):          # evaluation loads through load_params
-        load_params(run)
+    with pytest.warns(RuntimeWarning, match="0.0.1"):          # evaluation loads through load_rl
+        load_rl(run)
 
 
 def test_divergence_in_one_env_does_not_poison_training():

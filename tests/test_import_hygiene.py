@@ -121,10 +121,12 @@ def test_configure_xla_warns_after_jax_started():
 
 
 def test_entry_points_call_configure_xla_before_jax_starts():
-    """The scripts call it before importing jax; every ``python -m jaxtrav.<module>`` calls it first thing in
-    its ``__main__`` block (after its imports, which load jax without starting its backend)."""
+    """The scripts and the studies call it before importing jax; every other ``python -m jaxtrav.<module>``
+    calls it first thing in its ``__main__`` block (after its imports, which load jax without starting its
+    backend)."""
     scripts = [ROOT / p for p in ("train.py", "eval.py", "tests/conftest.py", "jaxtrav/bench/__main__.py",
-                                  "jaxtrav/distill/__main__.py")]
+                                  "jaxtrav/distill/__main__.py", "jaxtrav/studies/backend_agreement.py",
+                                  "jaxtrav/studies/policy_transfer.py")]
     for path in scripts:
         src = path.read_text()
         assert "jaxtrav.configure_xla()" in src, path
@@ -132,7 +134,7 @@ def test_entry_points_call_configure_xla_before_jax_starts():
         assert not re.search(r"^\s*(import|from)\s+(jax|jaxlib)\b", before, re.M), path
     mains = [p for p in (ROOT / "jaxtrav").rglob("*.py")
              if '__name__ == "__main__"' in p.read_text() and p not in scripts]
-    assert len(mains) >= 7, mains
+    assert len(mains) >= 5, mains
     for path in mains:
         block = path.read_text().split('if __name__ == "__main__":', 1)[1]
         assert block.lstrip().startswith("import jaxtrav\n    jaxtrav.configure_xla()"), path

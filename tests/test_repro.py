@@ -16,7 +16,7 @@ The checks:
   compared leaf by leaf: same tree, dtype, shape and bytes; a failure names the leaf paths), the metric rows
   saved with each checkpoint, ``metrics.jsonl`` and ``eval.json`` (wall-clock times aside);
 - a damaged newest checkpoint: ``--resume`` falls back to the previous one and says which (above); in
-  process, ``restore_state`` and ``load_params`` on a copy of ``a`` with its final checkpoint damaged return
+  process, ``runs.restore`` and ``load_rl`` on a copy of ``a`` with its final checkpoint damaged return
   exactly the state saved at the step before;
 - a corrupt run config fails with a message naming the file, and touches nothing;
 Every subprocess runs under a timeout: a hang is a failure.
@@ -107,7 +107,7 @@ def _checkpoint(run_dir: Path, step: int) -> tuple:
     """(state, metric rows) saved at ``step``, restored without a template: the pytree as orbax saved it."""
     import orbax.checkpoint as ocp
 
-    from jaxtrav.agents.runner import checkpoint_manager
+    from jaxtrav.runs import checkpoint_manager
     mngr = checkpoint_manager(run_dir, 100)
     try:
         got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
@@ -286,9 +286,10 @@ def test_resume_from_a_damaged_checkpoint_uses_the_previous_and_says_so(runs):
 
 
 def test_damaged_final_checkpoint_falls_back_to_the_previous_in_process(runs, tmp_path):
-    """restore_state (what --resume uses) and load_params (what evaluation uses) on a copy of ``a`` whose
-    final checkpoint is damaged: both return exactly the state saved one chunk earlier."""
-    from jaxtrav.agents.runner import checkpoint_manager, load_params, restore_state
+    """runs.restore (what --resume uses) and load_rl (what evaluation uses) on a copy of ``a`` whose
+    final checkpoint is damaged: both return exactly the state saved one chunk earlier, and say so."""
+    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.runs import checkpoint_manager, restore
     run = tmp_path / "a"
     shutil.copytree(runs.root / "a", run)
     last, prev = runs.iterations, runs.iterations - runs.chunk
@@ -300,25 +301,28 @@ def test_damaged_final_checkpoint_falls_back_to_the_previous_in_process(runs, tm
 
     mngr = checkpoint_manager(run, 2)
     try:
-        step, state, rows, errors = restore_state(mngr, saved_prev)    # the template gives shapes and dtypes
+        got = restore(mngr, saved_prev)    # the template gives shapes and dtypes
+        step, state, rows, errors = got.step, got.state, got.rows, got.errors
     finally:
         mngr.close()
     assert step == prev
     assert len(errors) == 1 and errors[0].startswith(f"checkpoint {last} unreadable"), errors
-    _assert_same_tree(state, saved_prev, f"restore_state vs state/{prev}")
-    _assert_same_json(_untimed(rows), rows_prev, f"restore_state vs state/{prev} metric rows")
+    _assert_same_tree(state, saved_prev, f"restore vs state/{prev}")
+    _assert_same_json(_untimed(rows), rows_prev, f"restore vs state/{prev} metric rows")
 
-    _, _, params, _ = load_params(run)
-    _assert_same_tree(params, saved_prev["params"], f"load_params vs state/{prev} params")
+    rl = load_rl(run)
+    assert rl.step == prev and len(rl.fallback) == 1 and rl.fallback[0].startswith(f"checkpoint {last} unreadable")
+    _assert_same_tree(rl.params, saved_prev["params"], f"load_rl vs state/{prev} params")
 
 
 def test_corrupt_run_config_is_reported(runs, tmp_path):
-    from jaxtrav.agents.runner import RunError, load_params
+    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.runs import RunError
     run = tmp_path / "checkpoints" / "bad"
     shutil.copytree(runs.root / "a", run)
     (run / "config.json").write_text("{ not json")
     with pytest.raises(RunError, match="config.json"):
-        load_params(run)
+        load_rl(run)
     before = sorted(p.name for p in (run / "state").iterdir())
     res = subprocess.run(_train_cmd("bad", "--resume"), cwd=tmp_path, env=ENV, capture_output=True, text=True,
                          timeout=TIMEOUT, check=False)

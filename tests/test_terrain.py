@@ -130,6 +130,7 @@ def test_hidden_hazards_look_like_their_harmless_twins():
             beyond = X_GRID[:, None] >= pit.params["obstacle_x"] - 0.15 + pit.params["patch"]
             assert np.allclose(pit.heights[beyond[:, 0]], 0.0), (split, seed)    # the far bank is flat ground
             assert pit.params["length"] >= 0.55, pit.params                       # still a hazard in every configuration
+            assert flat.reflective.any() and not flat.hazard.any(), (split, seed)  # the twin: hidden, harmless
         assert RANGES["foil_pit"][split]["patch"] == RANGES["foil_flat"][split]["patch"]
 
 

@@ -22,8 +22,8 @@ import os
 import time
 from pathlib import Path
 
-import jaxtrav
-from jaxtrav.agents.runner import RunError
+from jaxtrav import runs
+from jaxtrav.runs import RunError
 
 INSTALL_HINT = "pip install -e '.[ray]'"
 MAX_FAILURES = 2
@@ -86,22 +86,22 @@ def _trainable(config: dict, trials: list, seeds: tuple, root: str) -> None:
     else:
         # The driver refused non-empty run dirs unless resuming, so a config.json here is either a resumed
         # sweep or Tune's retry of this trial after a failure: continue from the newest checkpoint.
-        partial = out / "config.tmp"
-        if partial.exists() and not (out / "config.json").exists():
+        partial = out / (runs.RECORD + ".tmp")
+        if partial.exists() and not (out / runs.RECORD).exists():
             partial.unlink()                       # a kill between writing and renaming the run config
-        resume = (out / "config.json").exists()
+        resume = (out / runs.RECORD).exists()
         log(("resuming" if resume else "training") + f" on {os.uname().nodename} (pid {os.getpid()})")
         summary = train(trial, out, seeds=seeds, resume=resume, log=log, progress=False, on_chunk=on_chunk)
     row = result_row(setting, summary)
     tune.report({"finished": True, "row": json.dumps(row), "run_dir": str(out),
-                 "versions": json.dumps(_jt.installed_versions()),
+                 "versions": json.dumps(runs.installed_versions()),
                  **{k: v for k, v in row.items() if k.endswith("_mean")}})
 
 
 def _check_run_dirs(trials: list, root: Path, seeds, resume: bool, log) -> None:
     """Before any trial starts: a fresh sweep refuses existing run dirs (as local runs do); a resumed one
     checks that each existing run has the same config and seeds."""
-    from jaxtrav.agents.runner import prepare_run_dir
+    from jaxtrav.agents.runner import run_record
     for _, trial in trials:
         out = root / trial.run
         if not (out.exists() and any(out.iterdir())):
@@ -110,7 +110,7 @@ def _check_run_dirs(trials: list, root: Path, seeds, resume: bool, log) -> None:
             raise RunError(f"{out} already holds a run; use --resume to continue the sweep, or another sweep "
                            f"name (--set name=NAME)")
         if (out / "config.json").exists() and _summary_if_done(out) is None:
-            prepare_run_dir(out, trial, seeds, True, log)    # resume=True only reads: raises on a mismatch
+            runs.prepare(out, run_record(trial, seeds), True, log)    # resume=True only reads: raises on a mismatch
 
 
 def _connect(ray, address: str | None, log) -> bool:
@@ -177,7 +177,6 @@ def run_ray(cfg, trials: list, root: Path, address: str | None = None, log=print
         if started:
             ray.shutdown()
     rows, errors = {}, []
-    here = jaxtrav.installed_versions()
     for r in grid:
         i = r.config["trial"]
         m = r.metrics or {}
@@ -186,9 +185,8 @@ def run_ray(cfg, trials: list, root: Path, address: str | None = None, log=print
                           f"{str(r.error)[:500] if r.error else 'the trial ended without reporting its row'}")
             continue
         rows[i] = json.loads(m["row"])
-        theirs = json.loads(m.get("versions", "{}"))
-        for k in sorted(k for k in here if theirs.get(k) != here[k]):
-            log(f"warning: {trials[i][1].run} ran with {k} {theirs.get(k)}, this machine has {here[k]}")
+        for w in runs.version_warnings(json.loads(m.get("versions", "{}"))):
+            log(f"warning: {trials[i][1].run}: version differs from this machine's: {w}")
     rows = [rows[i] for i in sorted(rows)]
     if errors:
         write_results(root, cfg, rows)

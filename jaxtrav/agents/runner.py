@@ -20,24 +20,20 @@ state as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
-import warnings
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jaxtrav
+from jaxtrav import runs
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import ConfigError, SimConfig, check_at_least, check_key, to_dict
+from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
-from jaxtrav.runs import write_jsonl
-from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.terrain import make_bank
 
 
@@ -91,20 +87,22 @@ class RLConfig:
         check_key(self.agent.eps > -1e9, "agent.eps", "must be a number")
 
 
-class RunError(RuntimeError):
-    """A run directory cannot be used as asked (exists, or mismatches on resume); nothing was changed."""
-
-
 # ------------------------------------------------------------------------------------------ building
 
 def training_bank(cfg: RLConfig):
     return make_bank(cfg.sim.terrain, "train", cfg.train_per_family, cfg.seed)
 
 
+def make_agent(cfg: RLConfig) -> Agent:
+    """The agent (networks and decision rule) an RL config trains."""
+    a = cfg.agent
+    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate)
+
+
 def build(cfg: RLConfig):
     """(env, agent, init, run) for a config; ``init``/``run`` as in :func:`jaxtrav.agents.dqn.make_train`."""
     env = TraverseEnv(cfg.sim, training_bank(cfg))
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
+    agent = make_agent(cfg)
     init, run = make_train(env, agent, cfg.agent)
     return env, agent, init, run
 
@@ -118,85 +116,9 @@ def seed_keys(seeds) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
 
 
-# ------------------------------------------------------------------------------------------ run dir
-
-def _run_record(cfg: RLConfig, seeds) -> dict:
-    return {"config": to_dict(cfg), "seeds": list(seeds), "versions": jaxtrav.installed_versions()}
-
-
-def _diff(a, b, prefix="") -> list:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _diff(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else k)
-        return out
-    return [] if a == b else [prefix]
-
-
-def version_warnings(saved: dict) -> list:
-    """Messages for every package whose installed version differs from the one a run recorded."""
-    now = jaxtrav.installed_versions()
-    return [f"{k}: run recorded {v}, installed {now.get(k)}" for k, v in saved.items() if now.get(k) != v]
-
-
-def prepare_run_dir(out: Path, cfg: RLConfig, seeds, resume: bool, log=print) -> dict:
-    """Create or check the run directory. A fresh run refuses an existing one (nothing is overwritten);
-    ``resume`` requires the same config and seeds."""
-    rec = _run_record(cfg, seeds)
-    cfg_path = out / "config.json"
-    if resume:
-        if not cfg_path.exists():
-            raise RunError(f"--resume: {cfg_path} not found; nothing to resume")
-        try:
-            saved = json.loads(cfg_path.read_text())
-        except json.JSONDecodeError as e:
-            raise RunError(f"--resume: {cfg_path} is corrupt ({e})") from None
-        diff = _diff(saved.get("config"), rec["config"])
-        if diff:
-            raise RunError(f"--resume: the config differs from the run's in: {', '.join(diff)}")
-        if saved.get("seeds") != rec["seeds"]:
-            raise RunError(f"--resume: seeds {rec['seeds']} differ from the run's {saved.get('seeds')}")
-        for w in version_warnings(saved.get("versions", {})):
-            log(f"warning: version differs from the run's (results may not match bit for bit): {w}")
-        return saved
-    if out.exists() and any(out.iterdir()):
-        raise RunError(f"{out} already holds a run; use --resume to continue it, or another run name "
-                       f"(--set run=NAME)")
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = cfg_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(rec, indent=1))
-    tmp.replace(cfg_path)                      # atomic: a kill never leaves half a config
-    return rec
-
-
-def checkpoint_manager(out: Path, keep: int):
-    import orbax.checkpoint as ocp
-    # Orbax writes each step to a temporary directory and renames it when complete, so a kill during a
-    # save leaves the previous step intact.
-    return ocp.CheckpointManager((out / "state").absolute(), options=ocp.CheckpointManagerOptions(
-        max_to_keep=keep, create=True, enable_async_checkpointing=False))
-
-
-def save_state(mngr, step: int, ts, rows: list) -> None:
-    import orbax.checkpoint as ocp
-    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(ts), rows=ocp.args.JsonSave(rows)))
-    mngr.wait_until_finished()
-
-
-def restore_state(mngr, template):
-    """(iteration, state, metric rows) of the newest readable checkpoint; a corrupt newest one falls back
-    to the previous (and says so)."""
-    import orbax.checkpoint as ocp
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
-    errors = []
-    for step in sorted(mngr.all_steps(), reverse=True):
-        try:
-            got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                             rows=ocp.args.JsonRestore()))
-            return step, got["state"], list(got["rows"]), errors
-        except Exception as e:  # noqa: BLE001 - any unreadable checkpoint: try the one before
-            errors.append(f"checkpoint {step} unreadable ({type(e).__name__}: {str(e)[:200]})")
-    raise RunError("no readable checkpoint under " + str(mngr.directory) + (": " + "; ".join(errors) if errors else ""))
+def run_record(cfg: RLConfig, seeds) -> dict:
+    """The record (``config.json``) of an RL run of ``cfg`` over ``seeds``."""
+    return runs.record(to_dict(cfg), seeds)
 
 
 # ------------------------------------------------------------------------------------------ metrics
@@ -330,17 +252,18 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     """Train ``cfg`` for every seed at once (vmapped) under ``out``; returns the summary (also eval.json).
     ``on_chunk(row)``, if given, is called with each chunk's metrics row once its checkpoint is saved."""
     seeds = tuple(seeds) if seeds else (tuple(cfg.seeds) or (cfg.seed,))
-    prepare_run_dir(out, cfg, seeds, resume, log)
+    runs.prepare(out, run_record(cfg, seeds), resume, log)
     t0 = time.time()
     _, agent, init, run = build(cfg)
     init_v = jax.jit(jax.vmap(init))
     run_v = jax.jit(jax.vmap(lambda ts: run(ts, cfg.chunk_iters)))
     ts = init_v(seed_keys(seeds))
-    mngr = checkpoint_manager(out, cfg.keep_checkpoints)
+    mngr = runs.checkpoint_manager(out, cfg.keep_checkpoints)
     rows, start = [], 0
     if resume and mngr.latest_step() is not None:
-        start, ts, rows, errors = restore_state(mngr, ts)
-        for e in errors:
+        got = runs.restore(mngr, ts)
+        start, ts, rows = got.step, got.state, got.rows
+        for e in got.errors:
             log(f"warning: {e}")
         log(f"resumed from iteration {start}")
     n_chunks = cfg.agent.iterations // cfg.chunk_iters
@@ -365,8 +288,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
             row["greedy_eval_s"] = round(time.time() - t_g, 2)
         rows.append(row)
         tb.write(row)
-        save_state(mngr, it, ts, rows)
-        write_jsonl(out / "metrics.jsonl", rows)
+        runs.save(mngr, it, ts, rows)
+        runs.write_jsonl(out / "metrics.jsonl", rows)
         if on_chunk is not None:
             on_chunk(row)
         if bar is not None:
@@ -385,7 +308,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     if bar is not None:
         bar.close()
     tb.close()
-    write_jsonl(out / "metrics.jsonl", rows)
+    runs.write_jsonl(out / "metrics.jsonl", rows)
     if rows:
         plot_learning_curve(rows, out / "learning_curve.png", f"{cfg.run}, seeds {list(seeds)}")
     summary = {"run": cfg.run, "seeds": list(seeds), "iterations": cfg.agent.iterations,
@@ -398,44 +321,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         summary["eval"] = (greedy_eval(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy) if same
                            else greedy_eval(cfg, agent, ts.params))
         summary["eval_time_s"] = round(time.time() - t1, 1)
-        (out / "eval.json").write_text(json.dumps(summary, indent=1))
+        runs.write_json(out / "eval.json", summary)
     return summary
-
-
-def load_params(run_dir: Path):
-    """(cfg, seeds, params with a leading seed axis) of a run's newest checkpoint."""
-    import orbax.checkpoint as ocp
-
-    from jaxtrav.config import from_dict
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.json"
-    if not cfg_path.exists():
-        raise RunError(f"{run_dir}: no config.json; not an RL run directory")
-    try:
-        rec = json.loads(cfg_path.read_text())
-        cfg = from_dict(RLConfig, rec["config"])
-    except (json.JSONDecodeError, KeyError, ConfigError) as e:
-        raise RunError(f"{cfg_path}: unreadable run config ({e})") from None
-    seeds = rec["seeds"]
-    for w in version_warnings(rec.get("versions", {})):
-        warnings.warn(f"{run_dir}: version differs from the run's (results may not match bit for bit): {w}",
-                      RuntimeWarning, stacklevel=2)
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
-    n_obs = ObsSpec.of(cfg.sim.sensing).n_obs
-    template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
-    mngr = checkpoint_manager(run_dir, cfg.keep_checkpoints)
-    if mngr.latest_step() is None:
-        raise RunError(f"{run_dir}: no checkpoint under state/")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
-    errors = []
-    for step in sorted(mngr.all_steps(), reverse=True):
-        try:
-            got = mngr.restore(step, args=ocp.args.Composite(
-                state=ocp.args.PyTreeRestore(item={"params": abstract}, partial_restore=True)))
-            return cfg, seeds, got["state"]["params"], rec.get("versions", {})
-        except Exception as e:  # noqa: BLE001
-            errors.append(f"checkpoint {step}: {type(e).__name__}: {str(e)[:200]}")
-    raise RunError(f"{run_dir}: no readable checkpoint ({'; '.join(errors)})")
 
 
 def format_summary(summary: dict) -> str:

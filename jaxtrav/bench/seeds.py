@@ -118,7 +118,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
-    from jaxtrav.agents.runner import RLConfig, RunError, train
+    from jaxtrav.agents.runner import RLConfig, train
+    from jaxtrav.runs import RunError
     from jaxtrav.compare import report
     if args.checkpoint is None:
         try:

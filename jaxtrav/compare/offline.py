@@ -68,7 +68,6 @@ from jaxtrav.baseline.pipeline import (
 from jaxtrav.config import from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
 from jaxtrav.eval import metrics as M
-from jaxtrav.terrain import make_bank
 
 SPLIT_SEED_OFFSET = 7919      # pipeline.train: the test bank's seed is cfg.seed + 7919
 

@@ -92,20 +92,18 @@ class Missing(Exception):
 # ------------------------------------------------------------------------------------------ loading
 
 def load_rl(run_dir):
-    """(cfg, seeds, params, agent) of an RL run; raises Missing with the reason."""
-    from jaxtrav.agents.qat import Agent
-    from jaxtrav.agents.runner import RunError, load_params
+    """The :class:`jaxtrav.agents.trained.RLRun` at ``run_dir``; raises Missing with the reason."""
+    from jaxtrav.agents import trained
+    from jaxtrav.runs import RunError
     if run_dir is None:
         raise Missing("no RL checkpoint given (--checkpoint checkpoints/RUN)")
     p = Path(run_dir)
     if not p.is_dir():
         raise Missing(f"{p}: no such run directory (train one: `python train.py --config configs/quick.yaml`)")
     try:
-        cfg, seeds, params, _ = load_params(p)
+        return trained.load_rl(p)
     except RunError as e:
         raise Missing(str(e)) from None
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
-    return cfg, list(seeds), params, agent
 
 
 def load_tree(tree_dir):
@@ -245,14 +243,14 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 missing[m] = str(e)
     notes = []
     if rl is not None:
-        sim = closed_loop_sim(rl[0].sim)
+        sim = closed_loop_sim(rl.sim)
     elif tree is not None:
         sim = closed_loop_sim(tree[1].sim)
     else:
         sim = SimConfig()
         notes.append("neither checkpoint could be loaded: the default sim config")
     if rl is not None and tree is not None:
-        diff = sim_differences(rl[0].sim, tree[1].sim)
+        diff = sim_differences(rl.sim, tree[1].sim)
         if diff:
             notes.append("the RL run's and the tree run's sim configs differ in " + ", ".join(diff)
                          + " (evaluated in the RL run's)")
@@ -270,8 +268,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     methods: dict[str, dict] = {}
     logs: dict[str, dict] = {}
     if rl is not None:
-        _, seeds, params, agent = rl
-        pol = rl_policy(agent)
+        seeds, params = list(rl.seeds), rl.params
+        pol = rl_policy(rl.agent)
         for name, mode in RL_MODES.items():
             if name != "rl" and not rc.rl_ablations:
                 continue
@@ -283,7 +281,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         t0 = time.time()
         try:
             orc = load_rl(rc.oracle_checkpoint)
-            if not orc[0].sim.sensing.oracle:
+            if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
             missing["oracle"] = str(e)
@@ -291,8 +289,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             # the same terrains and episode key; only the laser differs
             o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
                               rc.suite, rc.per_family, rc.seed, rc.terrain)
-            _, o_seeds, o_params, o_agent = orc
-            methods["oracle"], _ = _rl_seeds(Rollouts(o_env), rl_policy(o_agent), o_params, o_seeds, RL_MODES["rl"], k_run,
+            o_seeds = list(orc.seeds)
+            methods["oracle"], _ = _rl_seeds(Rollouts(o_env), rl_policy(orc.agent), orc.params, o_seeds, RL_MODES["rl"], k_run,
                                              tids, drawn, rc.n_steps)
             timing["oracle_s"] = round(time.time() - t0, 1)
             log(f"oracle: {b} episodes x {len(o_seeds)} seed(s) in {time.time() - t0:.1f} s")
@@ -331,7 +329,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "suite": rc.suite, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
                   "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
-                  "rl_seeds": rl[1] if rl is not None else None, "families": list(bank.families),
+                  "rl_seeds": list(rl.seeds) if rl is not None else None, "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "passable": {f: bool(np.asarray(bank.passable)[np.asarray(bank.family_id) == i].all())
                                for i, f in enumerate(bank.families)}, "notes": notes},
@@ -385,9 +383,8 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
         return {"error": str(e)}
     res: dict[str, dict] = {}
     if rl is not None:
-        cfg_rl, seeds, params, agent = rl
         from jaxtrav.sensing.observation import ObsSpec
-        n_obs = ObsSpec.of(cfg_rl.sim.sensing).n_obs
+        n_obs = ObsSpec.of(rl.sim.sensing).n_obs
         if data["obs"].shape[1] != n_obs:
             rl = None
             log(f"offline: the dataset's observations have {data['obs'].shape[1]} entries, the RL run's {n_obs}: "
@@ -395,9 +392,8 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
     if rl is not None:
         for name, mode in RL_MODES.items():
             per_seed = []
-            for i in range(len(seeds)):
-                p = seed_slice(params, i)
-                o = off.rl_offline(agent, p, data, cfg_rl.sim.sensing, tcfg, use_gate=mode != 1,
+            for i in range(len(rl.seeds)):
+                o = off.rl_offline(rl.agent, rl.seed_params(i), data, rl.sim.sensing, tcfg, use_gate=mode != 1,
                                    random_probe=mode == 2, seed=rc.seed)
                 q = off.quality_by_family(o["cat"], data)
                 per_seed.append((q, o.get("probing")))
@@ -646,8 +642,8 @@ def _dem_frames(art, env) -> tuple[list, str] | None:
     lg = art["logs"].get("rl")
     if lg is None or art["rl"] is None:
         return None
-    _, seeds, params, agent = art["rl"]
-    p0 = seed_slice(params, 0)
+    rl = art["rl"]
+    agent, p0 = rl.agent, rl.seed_params(0)
     fam_of = np.asarray(env.bank.families)[np.asarray(env.bank.family_id)[lg["terrain_id"]]]
     prefer = ["foil_pit", "pit", "foil_step_down", "foil_flat"]
     order = sorted(range(len(fam_of)), key=lambda s: prefer.index(fam_of[s]) if fam_of[s] in prefer else len(prefer))
@@ -665,7 +661,7 @@ def _dem_frames(art, env) -> tuple[list, str] | None:
             q, g, qc, _ = (np.asarray(x) for x in heads(p0, jnp.asarray(lg["obs"][u, s][None])))
             frames.append({"obs": lg["obs"][u, s], "q": q[0], "gate": float(g[0]), "q_cells": qc[0],
                            "action": int(lg["action"][u, s]), "label": f"t = {lg['time0'][u, s]:.1f} s, {label}"})
-        return frames, f"RL policy on {fam_of[s]} (episode {s}, seed {seeds[0]})"
+        return frames, f"RL policy on {fam_of[s]} (episode {s}, seed {rl.seeds[0]})"
     # never probed: the state with the highest gate
     obs = lg["obs"].reshape(-1, lg["obs"].shape[-1])
     alive = lg["alive"].reshape(-1).astype(bool)
@@ -758,7 +754,7 @@ def write_report(results: dict, art: dict, rc: ReportConfig, out: Path, log=prin
         fr = _dem_frames(art, env)
         if fr is None:
             return None
-        plots.dem_panel(fr[0], env.cfg.sensing, art["rl"][3].eps, out / "dem_panel.png", fr[1])
+        plots.dem_panel(fr[0], env.cfg.sensing, art["rl"].agent.eps, out / "dem_panel.png", fr[1])
         return "dem_panel.png"
     attempt("DEM panel", dem)
 

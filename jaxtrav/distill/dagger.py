@@ -30,7 +30,6 @@ Run directory (``out``, default ``<teacher>_student`` next to the teacher's run)
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -40,13 +39,13 @@ import numpy as np
 import optax
 
 import jaxtrav
+from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, decide, masked_argmax
 from jaxtrav.agents.runner import EvalConfig
 from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
-from jaxtrav.runs import write_jsonl
-from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
+from jaxtrav.sensing.observation import ObsSpec, to_observation
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
 
@@ -137,19 +136,18 @@ class Teacher:
 
 
 def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
-    from jaxtrav.agents.runner import RunError, load_params, seed_slice
+    from jaxtrav.agents.trained import load_rl
     try:
-        cfg, seeds, params, versions = load_params(Path(run_dir))
-    except RunError as e:
+        rl = load_rl(run_dir)
+    except runs.RunError as e:
         raise DistillError(f"teacher: {e}") from None
+    cfg, seeds = rl.cfg, list(rl.seeds)
     if not 0 <= seed_index < len(seeds):
         raise DistillError(f"teacher_seed {seed_index}: the run {run_dir} has seeds {seeds}")
     if cfg.sim.sensing.oracle:
         # its inputs are privileged (the true DEM): an upper bound to compare with, never a robot's policy
         raise DistillError(f"teacher {run_dir}: an oracle run (sim.sensing.oracle) cannot be distilled or deployed")
-    a = cfg.agent
-    agent = Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate)
-    return Teacher(str(run_dir), seeds[seed_index], cfg, agent, seed_slice(params, seed_index), versions)
+    return Teacher(str(run_dir), seeds[seed_index], cfg, rl.agent, rl.seed_params(seed_index), rl.versions)
 
 
 # ------------------------------------------------------------------------------------------ rollouts
@@ -385,18 +383,19 @@ def format_retention(res: dict) -> str:
 def save_student(out: Path, net, norm, record: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "student.npz", **flat_arrays(net, norm))
-    tmp = out / "config.tmp"
-    tmp.write_text(json.dumps(record, indent=1))
-    tmp.replace(out / "config.json")
+    runs.write_json(out / runs.RECORD, record)
 
 
 def load_student(path) -> tuple[Student, dict, dict, dict]:
     """(student, net, norm, record) of a student run directory (numpy arrays)."""
     from jaxtrav.config import SensingConfig
     path = Path(path)
-    if not (path / "student.npz").exists() or not (path / "config.json").exists():
-        raise DistillError(f"{path}: not a student run directory (needs student.npz and config.json)")
-    rec = json.loads((path / "config.json").read_text())
+    if not (path / "student.npz").exists() or not (path / runs.RECORD).exists():
+        raise DistillError(f"{path}: not a student run directory (needs student.npz and {runs.RECORD})")
+    try:
+        rec = runs.read_record(path, "student run")
+    except runs.RunError as e:
+        raise DistillError(str(e)) from None
     sens = from_dict(SensingConfig, rec["sensing"], "sensing")
     st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]))
     with np.load(path / "student.npz") as z:
@@ -427,7 +426,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     t0 = time.time()
     teacher = teacher or load_teacher(cfg.teacher, cfg.teacher_seed)
     sim = teacher.cfg.sim
-    for w in _version_warnings(teacher.versions):
+    for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps)
     if student.n_params() > cfg.max_params:
@@ -502,12 +501,12 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "sensing": to_dict(sim.sensing),
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "inputs": lay.input_names()},
-              "versions": jaxtrav.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
+              "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):
             (out / name).unlink(missing_ok=True)
     save_student(out, net_np, norm_np, record)
-    write_jsonl(out / "metrics.jsonl", rows)
+    runs.write_jsonl(out / "metrics.jsonl", rows)
     rec_x = recorded_sample(data.x[:data.size], cfg.recorded, np.random.default_rng(cfg.seed))
     q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(rec_x)))
     np.savez(out / "recorded_inputs.npz", x=rec_x, q_configs=q, gate=g, q_cells=qc, probe_mask=m,
@@ -525,17 +524,12 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         res["setup"] = {"teacher": teacher.run_dir, "student": str(out)}
         summary["retention"] = res["retention"]
         summary["eval_s"] = round(time.time() - te, 1)
-        (out / "eval.json").write_text(json.dumps(res, indent=1))
+        runs.write_json(out / "eval.json", res)
         log(format_retention(res))
     summary["wall_s"] = round(time.time() - t0, 1)
     record["summary"] = summary
-    (out / "config.json").write_text(json.dumps(record, indent=1))
+    runs.write_json(out / runs.RECORD, record)
     log(f"saved to {out}/ ; export with: python -m jaxtrav.distill.export --checkpoint {out} --out DIR")
     return summary
 
-
-def _version_warnings(saved: dict) -> list:
-    now = jaxtrav.installed_versions()
-    return [f"{k}: run recorded {v}, installed {now.get(k)}" for k, v in (saved or {}).items()
-            if k in now and now.get(k) != v]
 

@@ -30,7 +30,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxtrav.config import CONFIG_NAMES, SensingConfig, SimConfig
 from jaxtrav.robot.mjcf import FLIPPERS

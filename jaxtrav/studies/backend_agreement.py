@@ -12,16 +12,18 @@ import dataclasses
 import json
 import sys
 
-import jaxtrav  # noqa: F401
+import jaxtrav
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
-from jaxtrav.config import SimConfig
-from jaxtrav.env.traverse import AutoReset, TraverseEnv
-from jaxtrav.physics.backends import MJXPhysics, NativePhysics
-from jaxtrav.terrain import make_bank
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxtrav.config import SimConfig  # noqa: E402
+from jaxtrav.env.traverse import AutoReset, TraverseEnv  # noqa: E402
+from jaxtrav.physics.backends import MJXPhysics, NativePhysics  # noqa: E402
+from jaxtrav.terrain import make_bank  # noqa: E402
 
 
 def record_states(env: TraverseEnv, n_states: int, batch: int, seed: int = 0, horizon: int | None = None):
@@ -117,6 +119,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    import jaxtrav
-    jaxtrav.configure_xla()  # before jax starts its backend
     sys.exit(main())

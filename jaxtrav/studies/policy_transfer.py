@@ -14,19 +14,20 @@ import json
 import sys
 import time
 
-import jax
-
 import jaxtrav
+
+jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
+
+import jax  # noqa: E402
 
 
 def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int = 0) -> dict:
-    from jaxtrav.agents.qat import Agent
-    from jaxtrav.agents.runner import load_params, seed_slice
+    from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import TraverseEnv
     from jaxtrav.eval.suite import evaluate_policy, suite_bank
-    cfg, seeds, params, _ = load_params(run_dir)
-    agent = Agent.make(cfg.sim.sensing, cfg.agent.qat_hidden, cfg.agent.probe_hidden, cfg.agent.eps, cfg.agent.gate)
-    policy = agent.policy()
+    rl = load_rl(run_dir)
+    cfg, seeds = rl.cfg, list(rl.seeds)
+    policy = rl.agent.policy()
     trained_on = cfg.sim.physics.backend
     other = "mjx" if trained_on == "native" else "native"
     bank = suite_bank(cfg.sim, suite, per_family, cfg.eval.terrain_seed)
@@ -37,7 +38,7 @@ def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int =
         t0 = time.time()
         rates = []
         for i in range(len(seeds)):
-            res = evaluate_policy(env, policy, jax.random.PRNGKey(seed), params=seed_slice(params, i))
+            res = evaluate_policy(env, policy, jax.random.PRNGKey(seed), params=rl.seed_params(i))
             rates.append(res["overall"]["success_rate"])
             out[f"{backend}_per_family_seed{seeds[i]}"] = {f: r["success_rate"] for f, r in res["per_family"].items()}
         out[f"{backend}_success_rate"] = sum(rates) / len(rates)
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
-    from jaxtrav.agents.runner import RunError
+    from jaxtrav.runs import RunError
     try:
         res = transfer(args.checkpoint, args.per_family, args.suite, args.seed)
     except RunError as e:
@@ -70,6 +71,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    import jaxtrav
-    jaxtrav.configure_xla()  # before jax starts its backend
     sys.exit(main())

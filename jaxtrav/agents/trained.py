@@ -1,0 +1,68 @@
+"""A finished (or checkpointed) RL run, loaded as one typed object: what evaluation, distillation, the
+report and the studies read (``load_rl``)."""
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+
+import jax
+
+from jaxtrav import runs
+from jaxtrav.agents.qat import Agent
+from jaxtrav.agents.runner import RLConfig, make_agent, seed_keys, seed_slice
+from jaxtrav.config import ConfigError, SimConfig, from_dict
+from jaxtrav.sensing.observation import ObsSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class RLRun:
+    """An RL run directory's config, seeds and greedy-policy parameters.
+
+    ``params`` has a leading seed axis [len(seeds), ...] (the newest readable checkpoint's; ``step`` is its
+    iteration, ``fallback`` one message per newer checkpoint that could not be read)."""
+    path: Path
+    cfg: RLConfig
+    seeds: tuple
+    params: dict
+    agent: Agent
+    versions: dict
+    step: int
+    fallback: tuple = ()
+
+    @property
+    def sim(self) -> SimConfig:
+        return self.cfg.sim
+
+    def seed_params(self, i: int) -> dict:
+        """Seed index i's parameters (no seed axis)."""
+        return seed_slice(self.params, i)
+
+
+def load_rl(run_dir: str | Path) -> RLRun:
+    """The RL run at ``run_dir``. RunError (naming the file) when the directory, its record or every
+    checkpoint is unusable; a RuntimeWarning per package whose installed version differs from the run's."""
+    run_dir = Path(run_dir)
+    rec = runs.read_record(run_dir, "RL run")
+    try:
+        cfg = from_dict(RLConfig, rec["config"])
+        seeds = tuple(rec["seeds"])
+    except (KeyError, TypeError, ConfigError) as e:
+        raise runs.RunError(f"{run_dir / runs.RECORD}: unreadable run config ({e})") from None
+    versions = rec.get("versions", {})
+    for w in runs.version_warnings(versions):
+        warnings.warn(f"{run_dir}: version differs from the run's (results may not match bit for bit): {w}",
+                      RuntimeWarning, stacklevel=2)
+    agent = make_agent(cfg)
+    n_obs = ObsSpec.of(cfg.sim.sensing).n_obs
+    template = jax.vmap(lambda k: agent.init(k, n_obs))(seed_keys(seeds))
+    mngr = runs.checkpoint_manager(run_dir, cfg.keep_checkpoints)
+    try:
+        if mngr.latest_step() is None:
+            raise runs.RunError(f"{run_dir}: no checkpoint under state/")
+        got = runs.restore_part(mngr, "params", template)
+    finally:
+        mngr.close()
+    return RLRun(path=run_dir, cfg=cfg, seeds=seeds, params=got.state, agent=agent, versions=versions,
+                 step=got.step, fallback=tuple(got.errors))
+
