@@ -102,8 +102,8 @@ def read_record(run_dir: str | Path, what: str = "run") -> dict:
         rec = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise RunError(f"{path} is corrupt ({e})") from None
-    if not isinstance(rec, dict) or "config" not in rec:
-        raise RunError(f"{path}: unreadable run record (no 'config')")
+    if not isinstance(rec, dict):
+        raise RunError(f"{path}: unreadable run record (not a JSON object)")
     return rec
 
 

@@ -218,3 +218,13 @@ def test_bench_deploy_prints_one_json_line(exported):
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["onnx_us"] > 0 and res["numpy_us"] > 0 and res["same_decisions"] and not res["jax_imported"]
+
+
+def test_bench_deploy_fresh_student_is_a_loadable_student_run(tmp_path):
+    """Without --policy, ``bench deploy`` exports an untrained student it writes first: a run directory that
+    the student loader reads (its record has no teacher config)."""
+    from jaxtrav.bench.deploy import _fresh_student
+    from jaxtrav.distill.dagger import load_student
+    _fresh_student(str(tmp_path / "student"))
+    st, net, norm, rec = load_student(tmp_path / "student")
+    assert rec["teacher"]["run"] is None and st.n_params() > 0 and set(norm) and net

@@ -37,8 +37,8 @@ try:
     import jaxtrav
     jaxtrav.configure_xla()
     import jax
-    from jaxtrav.agents.runner import load_params
-    pa, pb = load_params(ra)[2], load_params(rb)[2]
+    from jaxtrav.agents.trained import load_rl
+    pa, pb = load_rl(ra).params, load_rl(rb).params
     la, lb = jax.tree.leaves(pa), jax.tree.leaves(pb)
     same = len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
     print("tiny final params identical (leaf by leaf):", same, len(la))
