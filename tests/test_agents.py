@@ -183,6 +183,23 @@ def _ring(actions, rewards, done, steps, n_obs=2):
                       step=jnp.asarray(steps, jnp.int32), ptr=jnp.zeros((), jnp.int32), size=jnp.asarray(n, jnp.int32))
 
 
+def test_probe_share_guarantees_probe_rows_in_a_minibatch():
+    """With probe_share, that share of a minibatch comes from probe transitions even where probes are rare;
+    without it, rows are uniform (one randint from the key, as plain replay)."""
+    n = 4096
+    actions = np.zeros(n, np.int32)
+    actions[::64] = FIRST_PROBE                                     # 1.6 % probes
+    buf = _ring(actions, np.zeros(n), np.zeros(n, bool), np.arange(n) // 2)
+    key = jax.random.PRNGKey(3)
+    rows = np.asarray(dqn.minibatch_rows(buf, key, 256, 0.25))
+    assert rows.shape == (256,) and rows.min() >= 0 and rows.max() < n
+    assert (actions[rows[-64:]] >= FIRST_PROBE).all()                 # the guaranteed share
+    assert (actions[rows] >= FIRST_PROBE).sum() >= 64
+    plain = np.asarray(dqn.minibatch_rows(buf, key, 256, 0.0))
+    np.testing.assert_array_equal(plain, np.asarray(jax.random.randint(key, (256,), 0, n)))
+    assert (actions[plain] >= FIRST_PROBE).sum() < 20
+
+
 def test_probe_targets_run_through_the_chain_of_probes():
     P, D = FIRST_PROBE, 0                   # a probe, a drive
     # Two envs, written in blocks of 2: row 2t + e is env e at iteration t.
@@ -321,11 +338,12 @@ def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
     parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
-    default fixed weight is what the tiny runs train with), which stays within its bounds."""
+    default fixed weight is what the tiny runs train with), which stays within its bounds, and with a
+    guaranteed share of probe rows in each minibatch."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
-                                               "agent.unsafe_lagrangian=true"])
+                                               "agent.unsafe_lagrangian=true", "agent.probe_share=0.25"])
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
     ps = ts.env_state.pipeline_state

@@ -67,6 +67,8 @@ class AgentConfig:
     chain_targets: str = "probes"      # a probe's TD target runs through what followed it: "none", "probes",
                                        # or "probes+stops" (also the waits between probes) ...
     chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
+    probe_share: float = 0.0           # share of each minibatch drawn among probe transitions (minibatch_rows):
+                                       # q_cells and the gate learn only from probe rows, a few % of the buffer
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
@@ -99,7 +101,7 @@ class AgentConfig:
         check_key(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
         check_key(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         check_key(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
-        for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe"):
+        for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
             check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
         check_key(self.lagrange_init >= 0 and self.lagrange_max >= self.lagrange_init, f"{p}.lagrange_init",
@@ -259,6 +261,23 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
     return out
 
 
+def minibatch_rows(buf: Buffer, key: jax.Array, batch_size: int, probe_share: float) -> jax.Array:
+    """Buffer rows [batch_size] of a minibatch: uniform over what the buffer holds, except that the last
+    round(probe_share * batch_size) are drawn uniformly among its probe transitions (uniform rows while it
+    holds none). Without the share, one uniform draw from ``key``."""
+    n = jnp.maximum(buf.size, 1)
+    n_probe = int(round(probe_share * batch_size))
+    if n_probe == 0:
+        return jax.random.randint(key, (batch_size,), 0, n)
+    k_uni, k_probe = jax.random.split(key)
+    uni = jax.random.randint(k_uni, (batch_size,), 0, n)
+    held = jnp.arange(buf.action.shape[0]) < buf.size
+    count = jnp.cumsum((buf.action >= FIRST_PROBE) & held)          # probes at or before each row
+    r = jax.random.randint(k_probe, (n_probe,), 0, jnp.maximum(count[-1], 1))
+    probe_rows = jnp.searchsorted(count, r, side="right")           # the (r+1)-th probe's row
+    return jnp.concatenate([uni[:batch_size - n_probe], jnp.where(count[-1] > 0, probe_rows, uni[batch_size - n_probe:])])
+
+
 def make_train(env, agent: Agent, cfg: AgentConfig):
     """Returns ``(init(key) -> TrainState, run(TrainState, n_iters) -> (TrainState, metrics [n_iters]))``,
     both pure and jittable; ``run`` is one ``lax.scan`` over iterations (vmap both over seeds for sweeps).
@@ -285,7 +304,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
 
     def gradient_step(carry, key):
         params, target, opt_state, buf, lagrange = carry
-        idx = jax.random.randint(key, (cfg.batch_size,), 0, jnp.maximum(buf.size, 1))
+        idx = minibatch_rows(buf, key, cfg.batch_size, cfg.probe_share)
         batch = sample_batch(buf, idx, b, 1 if cfg.chain_targets == "none" else cfg.chain_max,
                              through_stops=cfg.chain_targets == "probes+stops")
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
