@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from jaxtrav.agents.runner import WALL_CLOCK_KEYS
 from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,14 +98,11 @@ def _table(sweep_dir: Path) -> list:
 
 
 def _metrics(run_dir: Path) -> list:
-    return read_jsonl(run_dir / "metrics.jsonl", drop=("time_s",))
+    return read_jsonl(run_dir / "metrics.jsonl", drop=WALL_CLOCK_KEYS)
 
 
 def _eval(run_dir: Path) -> dict:
-    d = json.loads((run_dir / "eval.json").read_text())
-    for k in ("train_time_s", "wall_s", "eval_time_s"):
-        d.pop(k)
-    return d
+    return {k: v for k, v in json.loads((run_dir / "eval.json").read_text()).items() if k not in WALL_CLOCK_KEYS}
 
 
 def _same_as_local(sweep_dir: Path, local_dir: Path) -> None:

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxtrav.agents.runner import WALL_CLOCK_KEYS
 from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,8 +42,8 @@ TINY = str(ROOT / "configs" / "tiny.yaml")
 TIMEOUT = 600        # seconds per subprocess (a tiny run takes 1.5 to 3 min here, three at once on 2 cores)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 # Wall-clock seconds in metric rows and eval.json, which no two runs share; every other key must match. A new
-# wall-clock key makes the test fail naming it: add it here.
-WALL_CLOCK = ("time_s", "greedy_eval_s", "train_time_s", "wall_s", "eval_time_s")
+# wall-clock key makes the test fail naming it: add it to runner.WALL_CLOCK_KEYS.
+WALL_CLOCK = WALL_CLOCK_KEYS
 
 pytestmark = pytest.mark.repro
 

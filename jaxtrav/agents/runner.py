@@ -123,6 +123,10 @@ def run_record(cfg: RLConfig, seeds) -> dict:
 
 # ------------------------------------------------------------------------------------------ metrics
 
+# Keys of a run's metric rows and summary that measure wall-clock time: no two runs share them.
+WALL_CLOCK_KEYS = ("time_s", "greedy_eval_s", "train_time_s", "wall_s", "eval_time_s")
+
+
 def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
     """One metrics row from a chunk's per-iteration metrics [seeds, iters]."""
     m = {k: np.asarray(v, np.float64) for k, v in m.items()}
