@@ -19,6 +19,7 @@ agent:
   eps: 0.25
   gate: derived               # as quick.yaml (selected on val; docs/results.md)
   bootstrap: max
+  unsafe_lagrangian: true    # as quick.yaml (selected on val; docs/results.md)
 eval: {suite: val, per_family: 16}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).

@@ -21,6 +21,9 @@ agent:
   # Selected on val over 5 seeds against the head gate with rule bootstrapping (docs/results.md)
   gate: derived
   bootstrap: max
+  # The unsafe cost's weight as a Lagrange multiplier (a constrained MDP), selected on val over 5 seeds
+  # against the fixed weight (docs/results.md); it starts at lagrange_init = 3, the fixed weight.
+  unsafe_lagrangian: true
 eval: {suite: val, per_family: 8}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
