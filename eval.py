@@ -23,6 +23,7 @@ the episode outcomes (goal, safe stop, fell, flipped, timeout, ...), unsafe move
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import jaxtrav
 
@@ -145,10 +146,13 @@ def comparison(args) -> int:
     for m, r in results["methods"].items():
         if r["status"] != "ok":
             print(f"missing: {m}: {r['reason']}")
-    print(report.tables(results))
+    md = report.tables(results)
+    print(md)
     print("Goals (RL policy):\n" + "\n".join(report._goal_lines(results["goals"])))
     if args.json:
         report.write_json(results, args.json)
+    if args.markdown:
+        Path(args.markdown).write_text(md)
     if args.report:
         print(f"\nreport: {args.report}/report.md ({results['timing'].get('total_s', 0):.0f} s in all)")
     return 0
@@ -195,6 +199,8 @@ def main(argv=None) -> int:
                    help="an RL run trained with --set sim.sensing.oracle=true: the oracle column (upper bound)")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
+    p.add_argument("--markdown", default=None, metavar="OUT.md",
+                   help="comparison: write its markdown tables (what docs/ pastes) to this file")
     args = p.parse_args(argv)
     compare = (args.baseline is None or args.report or args.tree_checkpoint or args.oracle_checkpoint
                or (args.checkpoint is not None and _is_rl_run(args.checkpoint)))

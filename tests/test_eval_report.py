@@ -258,6 +258,23 @@ def test_report_builds_with_every_method(built):
             assert (out / p).stat().st_size > 1000
 
 
+def test_saved_results_give_the_same_tables(built, tmp_path):
+    """``python -m jaxtrav.compare RESULTS.json.gz --markdown OUT.md`` (what docs/ pastes its tables from)
+    writes exactly the tables of the comparison it was saved from; a file that is no comparison is refused."""
+    import gzip
+    import json
+
+    from jaxtrav.compare import __main__ as cli
+    from jaxtrav.compare import report
+    _rc, results, _out = built
+    path = tmp_path / "results.json.gz"
+    path.write_bytes(gzip.compress(json.dumps(results, default=report._json_default).encode()))
+    assert cli.main([str(path), "--markdown", str(tmp_path / "t.md")]) == 0
+    assert (tmp_path / "t.md").read_text() == report.tables(results)
+    (tmp_path / "other.json").write_text(json.dumps({"seeds": [0]}))
+    assert cli.main([str(tmp_path / "other.json")]) == 2
+
+
 def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
     """Through the CLI: exit 0, every method without a checkpoint is a ``missing`` column with its reason, the
     fixed configurations still run; the tree-only mode refuses a missing checkpoint."""

@@ -116,6 +116,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--json", default=None)
+    p.add_argument("--markdown", default=None, metavar="OUT.md",
+                   help="write the per-seed table and the comparison's tables (what docs/ pastes) to this file")
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
     from jaxtrav.agents.runner import RLConfig, train
@@ -156,6 +158,8 @@ def main(argv=None) -> int:
     print(f"{out}: test suite, {res['episodes_per_seed']} episodes a seed\n")
     print(table(results))
     print()
+    if args.markdown:
+        Path(args.markdown).write_text(table(results) + "\n\n" + report.tables(results))
     if args.json:
         Path(args.json).write_text(json.dumps({"summary": res, "results": results}, indent=1,
                                               default=report._json_default))

@@ -369,6 +369,22 @@ def write_json(results: dict, path) -> None:
     Path(path).write_text(json.dumps(results, indent=1, default=_json_default))
 
 
+def read_results(path) -> dict:
+    """A saved comparison: ``eval.py --json`` output, or ``bench seeds --json`` output (its ``results``), as
+    ``.json`` or ``.json.gz``. ValueError naming the file when it holds neither."""
+    import gzip
+    path = Path(path)
+    try:
+        text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+        obj = json.loads(text)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: unreadable ({type(e).__name__}: {e})") from None
+    obj = obj.get("results", obj) if isinstance(obj, dict) else obj
+    if not (isinstance(obj, dict) and "methods" in obj and "setup" in obj):
+        raise ValueError(f"{path}: not a comparison's results (no 'methods' and 'setup')")
+    return obj
+
+
 def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
     """Offline grading per method (:mod:`jaxtrav.compare.offline`, the annotator's criterion for every method):
     decision quality with needless stops, and probes to a safe decision on the DEMs the annotator says need
