@@ -273,6 +273,10 @@ def test_saved_results_give_the_same_tables(built, tmp_path):
     assert (tmp_path / "t.md").read_text() == report.tables(results)
     (tmp_path / "other.json").write_text(json.dumps({"seeds": [0]}))
     assert cli.main([str(tmp_path / "other.json")]) == 2
+    fam = results["setup"]["families"][-1]
+    rows = cli.per_terrain(results, fam).splitlines()
+    assert len(rows) == 2 + results["setup"]["per_family"] and "rl seed 0" in rows[0] and "tree" in rows[0]
+    assert cli.main([str(path), "--per-terrain", "no_such_family"]) == 2
 
 
 def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):

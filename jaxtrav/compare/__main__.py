@@ -1,9 +1,13 @@
-"""``python -m jaxtrav.compare RESULTS.json[.gz] [--markdown OUT.md]``: the markdown tables of a saved comparison
-(``eval.py --json`` or ``python -m jaxtrav.bench seeds --json`` output), as ``eval.py`` prints them. The tables in
-docs/ are pasted from this, so they do not drift from what the code measured."""
+"""``python -m jaxtrav.compare RESULTS.json[.gz] [--markdown OUT.md] [--per-terrain FAMILY]``: the markdown tables
+of a saved comparison (``eval.py --json`` or ``python -m jaxtrav.bench seeds --json`` output), as ``eval.py``
+prints them. The tables in docs/ are pasted from this, so they do not drift from what the code measured.
+``--per-terrain FAMILY``: instead, every terrain of that family with its generator parameters (regenerated
+from the suite's seed with the default terrain config) and each method's success on it (RL: per seed)."""
 import argparse
 import sys
 from pathlib import Path
+
+import numpy as np
 
 import jaxtrav
 
@@ -12,13 +16,41 @@ jaxtrav.configure_xla()  # an entry point: before jax starts, and before mjx pri
 from jaxtrav.compare import report  # noqa: E402
 
 
+def per_terrain(results: dict, family: str) -> str:
+    """A markdown table: one row per terrain of ``family`` (its parameters), one column per RL seed and per
+    other method (success over that terrain's episodes)."""
+    from jaxtrav.config import SimConfig
+    from jaxtrav.terrain.generator import generate
+    st = results["setup"]
+    if family not in st["families"] or not st["per_family"]:
+        raise ValueError(f"family {family!r} is not among the suite's procedural families {st['families']}")
+    first = st["families"].index(family) * st["per_family"]
+    cols = [(f"rl seed {r['seed']}", r["episode_outcomes"]) for r in results["methods"]["rl"]["per_seed"]
+            if "episode_outcomes" in r] if results["methods"].get("rl", {}).get("status") == "ok" else []
+    cols += [(m, r["episode_outcomes"]) for m, r in results["methods"].items()
+             if not m.startswith("rl") and r.get("status") == "ok" and "episode_outcomes" in r]
+    lines = ["| terrain | parameters | " + " | ".join(c for c, _ in cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for i in range(st["per_family"]):
+        params = generate(SimConfig().terrain, family, st["suite"], st["seed"] * 100003 + i).params
+        shown = ", ".join(f"{k} {v:.2f}" for k, v in params.items() if isinstance(v, float))
+        cells = []
+        for _, eo in cols:
+            hit = np.asarray(eo["terrain_id"]) == first + i
+            cells.append(f"{100 * np.mean(np.asarray(eo['success'])[hit]):.0f}" if hit.any() else "-")
+        lines.append(f"| {i} | {shown} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.compare", description=__doc__.split("\n")[0])
     p.add_argument("results", help="eval.py --json or bench seeds --json output (.json or .json.gz)")
     p.add_argument("--markdown", default=None, metavar="OUT.md", help="also write the tables to this file")
+    p.add_argument("--per-terrain", default=None, metavar="FAMILY",
+                   help="each terrain of FAMILY: its parameters and every method's success on it")
     args = p.parse_args(argv)
     try:
-        md = report.tables(report.read_results(args.results))
+        results = report.read_results(args.results)
+        md = per_terrain(results, args.per_terrain) if args.per_terrain else report.tables(results)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
