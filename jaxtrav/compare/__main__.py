@@ -20,7 +20,7 @@ def per_terrain(results: dict, family: str) -> str:
     """A markdown table: one row per terrain of ``family`` (its parameters), one column per RL seed and per
     other method (success over that terrain's episodes)."""
     from jaxtrav.config import SimConfig
-    from jaxtrav.terrain.generator import generate
+    from jaxtrav.terrain.generator import bank_terrain_seed, generate
     st = results["setup"]
     if family not in st["families"] or not st["per_family"]:
         raise ValueError(f"family {family!r} is not among the suite's procedural families {st['families']}")
@@ -31,7 +31,7 @@ def per_terrain(results: dict, family: str) -> str:
              if not m.startswith("rl") and r.get("status") == "ok" and "episode_outcomes" in r]
     lines = ["| terrain | parameters | " + " | ".join(c for c, _ in cols) + " |", "|---|---|" + "---|" * len(cols)]
     for i in range(st["per_family"]):
-        params = generate(SimConfig().terrain, family, st["suite"], st["seed"] * 100003 + i).params
+        params = generate(SimConfig().terrain, family, st["suite"], bank_terrain_seed(st["seed"], i)).params
         shown = ", ".join(f"{k} {v:.2f}" for k, v in params.items() if isinstance(v, float))
         cells = []
         for _, eo in cols:

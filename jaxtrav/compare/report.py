@@ -91,7 +91,7 @@ class Missing(Exception):
 
 # ------------------------------------------------------------------------------------------ loading
 
-def load_rl(run_dir):
+def load_rl_or_missing(run_dir):
     """The :class:`jaxtrav.agents.trained.RLRun` at ``run_dir``; raises Missing with the reason."""
     from jaxtrav.agents import trained
     from jaxtrav.runs import RunError
@@ -230,7 +230,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     missing: dict[str, str] = {}
     rl = tree = None
     try:
-        rl = load_rl(rc.checkpoint)
+        rl = load_rl_or_missing(rc.checkpoint)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -280,7 +280,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     if rc.oracle_checkpoint is not None:
         t0 = time.time()
         try:
-            orc = load_rl(rc.oracle_checkpoint)
+            orc = load_rl_or_missing(rc.oracle_checkpoint)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:

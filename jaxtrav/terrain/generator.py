@@ -336,12 +336,17 @@ def split_families(cfg: TerrainConfig, split: str) -> tuple:
     return tuple(cfg.families) + (tuple(cfg.test_families) if split == "test" else ())
 
 
+def bank_terrain_seed(seed: int, i: int) -> int:
+    """The generator seed of the i-th terrain of each family in a bank drawn with ``seed`` (:func:`make_bank`)."""
+    return seed * 100003 + i
+
+
 def make_bank(cfg: TerrainConfig, split: str, per_family: int, seed: int,
               families: tuple | None = None) -> TerrainBank:
     """``per_family`` terrains of every family of ``split`` (:func:`split_families`, or ``families``), in
     family-major order, deterministic in ``seed``."""
     fams = tuple(families or split_families(cfg, split))
-    terrains = [generate(cfg, f, split, seed * 100003 + i) for f in fams for i in range(per_family)]
+    terrains = [generate(cfg, f, split, bank_terrain_seed(seed, i)) for f in fams for i in range(per_family)]
     return TerrainBank.stack(terrains, cfg.cell_size, fams)
 
 
