@@ -32,6 +32,7 @@ from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
+from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_bank
 from jaxtrav.terrain import make_bank
@@ -149,36 +150,6 @@ def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
         row[k] = float(np.mean(v))
         row[f"{k}_per_seed"] = [float(x) for x in v]
     return row
-
-
-def plot_learning_curve(rows: list, path: Path, title: str) -> None:
-    """Return, success and probes per episode against env decisions, per seed (thin) and mean (thick): the
-    exploring behaviour policy's (solid) and, where logged, the greedy policy's on val (dashed)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    x = np.array([r["env_steps"] for r in rows]) / 1e3
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, key, label in zip(axes, ("return", "success_rate", "probes_per_episode"),
-                              ("episode return", "success rate", "probes per episode")):
-        per_seed = np.array([r[f"{key}_per_seed"] for r in rows])
-        for s in range(per_seed.shape[1]):
-            ax.plot(x, per_seed[:, s], lw=0.8, alpha=0.5)
-        ax.plot(x, per_seed.mean(1), color="k", lw=1.8, label="behaviour (exploring), mean")
-        g = [(xi, r[f"greedy_{key}_per_seed"]) for xi, r in zip(x, rows) if f"greedy_{key}_per_seed" in r]
-        if g:
-            gx, gy = np.array([a for a, _ in g]), np.array([b for _, b in g])
-            for s in range(gy.shape[1]):
-                ax.plot(gx, gy[:, s], lw=0.8, ls="--", alpha=0.6)
-            ax.plot(gx, gy.mean(1), color="tab:red", lw=1.8, ls="--", label="greedy on val, mean")
-        ax.set_xlabel("env decisions (thousands)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[1].legend(loc="lower right", fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -314,7 +285,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     tb.close()
     runs.write_jsonl(out / "metrics.jsonl", rows)
     if rows:
-        plot_learning_curve(rows, out / "learning_curve.png", f"{cfg.run}, seeds {list(seeds)}")
+        plots.learning_curve(rows, out / "learning_curve.png", f"{cfg.run}, seeds {list(seeds)}")
     summary = {"run": cfg.run, "seeds": list(seeds), "iterations": cfg.agent.iterations,
                "env_steps": cfg.agent.iterations * cfg.agent.num_envs,
                "train_time_s": rows[-1]["time_s"] if rows else 0.0, "wall_s": round(time.time() - t0, 1)}

@@ -739,12 +739,11 @@ def write_report(results: dict, art: dict, rc: ReportConfig, out: Path, log=prin
         p = Path(rc.checkpoint) / "metrics.jsonl"
         if not p.exists():
             raise FileNotFoundError(f"{p} not found")
-        from jaxtrav.agents.runner import plot_learning_curve
         from jaxtrav.runs import read_jsonl
         rows = read_jsonl(p)
         if not rows:
             raise ValueError(f"{p} is empty")
-        plot_learning_curve(rows, out / "learning_curves.png", f"{Path(rc.checkpoint).name}")
+        plots.learning_curve(rows, out / "learning_curves.png", f"{Path(rc.checkpoint).name}")
         return "learning_curves.png"
     attempt("learning curves", learning)
     ok = {m: r for m, r in results["methods"].items() if r["status"] == "ok"}

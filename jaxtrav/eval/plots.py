@@ -6,7 +6,7 @@
 - :func:`dem_panel`: the DEM, the configuration Q values and the gate before and after probing
   (Fig. 7.1 / 7.2);
 - :func:`traces`: pitch, roll and configuration over an obstacle, several methods on one terrain;
-- the learning curves come from :func:`jaxtrav.agents.runner.plot_learning_curve`.
+- :func:`learning_curve`: a training run's metrics rows, behaviour and greedy policy.
 """
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ COLORS = {"rl": "tab:blue", "rl_no_gate": "tab:cyan", "rl_random_probe": "tab:pu
           "tree_random_probe": "tab:brown", "I": "tab:green", "V": "tab:red", "L": "tab:olive", "U": "tab:gray"}
 
 
-
 def _save(plt, fig, path: Path) -> Path:
     """The figure laid out, written to ``path`` and closed; returns ``path``."""
     fig.tight_layout()
@@ -28,11 +27,38 @@ def _save(plt, fig, path: Path) -> Path:
     plt.close(fig)
     return path
 
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def learning_curve(rows: list, path: Path, title: str) -> Path:
+    """Return, success and probes per episode against env decisions, per seed (thin) and mean (thick): the
+    exploring behaviour policy's (solid) and, where logged, the greedy policy's on val (dashed)."""
+    plt = _plt()
+    x = np.array([r["env_steps"] for r in rows]) / 1e3
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, key, label in zip(axes, ("return", "success_rate", "probes_per_episode"),
+                              ("episode return", "success rate", "probes per episode")):
+        per_seed = np.array([r[f"{key}_per_seed"] for r in rows])
+        for s in range(per_seed.shape[1]):
+            ax.plot(x, per_seed[:, s], lw=0.8, alpha=0.5)
+        ax.plot(x, per_seed.mean(1), color="k", lw=1.8, label="behaviour (exploring), mean")
+        g = [(xi, r[f"greedy_{key}_per_seed"]) for xi, r in zip(x, rows) if f"greedy_{key}_per_seed" in r]
+        if g:
+            gx, gy = np.array([a for a, _ in g]), np.array([b for _, b in g])
+            for s in range(gy.shape[1]):
+                ax.plot(gx, gy[:, s], lw=0.8, ls="--", alpha=0.6)
+            ax.plot(gx, gy.mean(1), color="tab:red", lw=1.8, ls="--", label="greedy on val, mean")
+        ax.set_xlabel("env decisions (thousands)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[1].legend(loc="lower right", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    return _save(plt, fig, path)
 
 
 def decision_quality_bars(quality: dict[str, dict], path: Path, title: str = "") -> Path:
