@@ -73,6 +73,11 @@ class AgentConfig:
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
+    huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
+                                       # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
+                                       # the median of the targets and a rare crash hardly moves it, so a delta
+                                       # above the reward scale (squared error in practice) is what learns to
+                                       # fear a crash (docs/training.md)
     # Safety as a constraint (a constrained MDP, as Safety-Gymnasium's Lagrangian baselines): the weight of the
     # privileged unsafe cost is a multiplier that rises while the greedy policy's drives onto truly hazardous
     # unknown ground exceed unsafe_target per decision, and falls back towards 0 when they do not; it replaces
@@ -94,6 +99,7 @@ class AgentConfig:
         check_key(self.lr > 0, f"{p}.lr", "must be > 0")
         check_key(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
         check_key(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
+        check_key(self.huber_delta > 0, f"{p}.huber_delta", "must be > 0")
         check_key(0 < self.target_tau <= 1, f"{p}.target_tau", "must be in (0, 1]")
         check_key(self.probe_burst >= 1, f"{p}.probe_burst", "must be >= 1")
         check_key(self.chain_targets in ("none", "probes", "probes+stops"), f"{p}.chain_targets",
@@ -210,8 +216,9 @@ def max_value(agent: Agent, online, target, next_obs):
     return target_value(agent, target, next_obs, action)
 
 
-def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):
-    """Huber TD losses of the three heads on a minibatch; returns (loss, aux metrics)."""
+def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", huber_delta: float = 1.0):
+    """Huber TD losses (quadratic within ``huber_delta``) of the three heads on a minibatch; returns (loss, aux
+    metrics)."""
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
     value = max_value if bootstrap == "max" else rule_value
     y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
@@ -222,10 +229,11 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule"):
     qc_a = jnp.take_along_axis(qc, jnp.clip(a - FIRST_PROBE, 0, qc.shape[-1] - 1)[:, None], 1)[:, 0]
     gate_target = y - jax.lax.stop_gradient(no_probe_value(q))
     n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
-    l_drive = jnp.sum(optax.huber_loss(q_a, y) * is_drive) / n_drive
-    l_probe = jnp.sum(optax.huber_loss(qc_a, y) * is_probe) / n_probe
+    huber = lambda pred, tgt: optax.huber_loss(pred, tgt, delta=huber_delta)
+    l_drive = jnp.sum(huber(q_a, y) * is_drive) / n_drive
+    l_probe = jnp.sum(huber(qc_a, y) * is_probe) / n_probe
     # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
-    l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(optax.huber_loss(g, gate_target) * is_probe) / n_probe)
+    l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g, gate_target) * is_probe) / n_probe)
     loss = l_drive + l_probe + l_gate
     return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate,
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}
@@ -309,7 +317,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                              through_stops=cfg.chain_targets == "probes+stops")
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
-        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap), has_aux=True)(params)
+        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
