@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from jaxtrav.agents import dqn
@@ -166,10 +167,28 @@ def test_gate_target_is_the_advantage_of_probing():
     batch = {"obs": obs, "action": jnp.array([FIRST_PROBE + 12, FIRST_PROBE + 12]), "reward": jnp.array([1.0, -1.0]),
              "next_obs": obs, "discount": jnp.zeros(2)}                   # y = r
     _, aux = dqn.td_loss(agent, params, params, batch)
-    import optax
     expect = jnp.mean(optax.huber_loss(g, batch["reward"] - no_probe_value(q)))
     np.testing.assert_allclose(aux["loss/gate"], expect, rtol=1e-5)
     assert float(aux["loss/drive"]) == 0.0                             # no drive in the batch
+
+
+def test_huber_delta_sets_the_weight_of_large_td_errors():
+    """A drive whose target is a crash (-25, terminal): with delta 1 its loss grows only linearly in the error,
+    with a delta above the reward scale it is the squared error, and its gradient is ~25x larger."""
+    agent = Agent.make(SENS)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = _obs(known_arm=range(25))[None]
+    batch = {"obs": obs, "action": jnp.array([1]), "reward": jnp.array([-25.0]), "next_obs": obs,
+             "discount": jnp.zeros(1)}
+    q = agent.heads(params, obs)[0][0, 1]
+    err = float(q) + 25.0
+    small = dqn.td_loss(agent, params, params, batch, huber_delta=1.0)[1]["loss/drive"]
+    large = dqn.td_loss(agent, params, params, batch, huber_delta=50.0)[1]["loss/drive"]
+    np.testing.assert_allclose(small, abs(err) - 0.5, rtol=1e-5)
+    np.testing.assert_allclose(large, 0.5 * err ** 2, rtol=1e-5)
+    grad = lambda d: jax.grad(lambda p: dqn.td_loss(agent, p, params, batch, huber_delta=d)[0])(params)
+    norm = lambda g: float(optax.global_norm(g))
+    assert norm(grad(50.0)) > 20 * norm(grad(1.0))
 
 
 def _ring(actions, rewards, done, steps, n_obs=2):
@@ -253,6 +272,8 @@ def test_agent_config_errors_name_the_key():
         from_dict(RLConfig, {"agent": {"iterations": 55}, "chunk_iters": 50}).validate()
     with pytest.raises(ConfigError, match="agent.num_envs"):
         from_dict(RLConfig, {"agent": {"num_envs": "many"}})
+    with pytest.raises(ConfigError, match="agent.huber_delta"):
+        from_dict(RLConfig, {"agent": {"huber_delta": 0.0}}).validate()
 
 
 def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
