@@ -191,6 +191,37 @@ def test_huber_delta_sets_the_weight_of_large_td_errors():
     assert norm(grad(50.0)) > 20 * norm(grad(1.0))
 
 
+def test_a_learned_stop_value_is_trained_on_stop_rows_and_read_relative():
+    """stop: learned. A STOP whose target is a crash (standing at a pit's edge topples the robot) trains
+    q_stop towards it; the heads the rule reads are values relative to standing still, so the rule drives
+    exactly where a configuration beats STOP; targets value STOP at q_stop; and exploration tries STOP."""
+    agent = Agent.make(SENS, stop="learned")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = _obs(known_arm=range(25))[None]
+    q, q_stop, qc, _, _ = agent.values(params, obs)
+    rel_q, _, rel_qc, _ = agent.heads(params, obs)
+    np.testing.assert_allclose(rel_q, q - q_stop[:, None], rtol=1e-6)
+    np.testing.assert_allclose(rel_qc, qc - q_stop[:, None], rtol=1e-6)
+    np.testing.assert_allclose(dqn.target_value(agent, params, obs, jnp.array([STOP])), q_stop, rtol=1e-6)
+    batch = {"obs": obs, "action": jnp.array([STOP]), "reward": jnp.array([-25.0]), "next_obs": obs,
+             "discount": jnp.zeros(1)}
+    aux = dqn.td_loss(agent, params, params, batch, huber_delta=50.0)[1]
+    np.testing.assert_allclose(aux["loss/stop"], 0.5 * (float(q_stop[0]) + 25.0) ** 2, rtol=1e-5)
+    assert float(aux["loss/drive"]) == 0.0 and float(aux["loss/probe"]) == 0.0
+    # Fixed at 0: a STOP row trains nothing, and the heads are the values themselves.
+    fixed = Agent.make(SENS)
+    fp = fixed.init(jax.random.PRNGKey(0), N_OBS)
+    assert float(fixed.values(fp, obs)[1][0]) == 0.0
+    assert float(dqn.td_loss(fixed, fp, fp, batch)[0]) == 0.0
+    # Exploration: random decisions include STOP only where it is learned.
+    cfg = dqn.AgentConfig(explore_probe_share=0.0, explore_stop_probe=0.0)
+    many = jnp.repeat(obs, 512, 0)
+    for ag, p, stops in ((agent, params, True), (fixed, fp, False)):      # explore = 1: every decision random
+        act = dqn.behaviour_action(ag, cfg, p, many, jnp.zeros(512, jnp.int32), jax.random.PRNGKey(1), 1.0)[0]
+        n_stop = int(np.sum(np.asarray(act) == STOP))
+        assert (n_stop > 50) if stops else (n_stop == 0)
+
+
 def _ring(actions, rewards, done, steps, n_obs=2):
     """A replay ring of len(actions) rows (obs row i = [i, i], next_obs = i + 0.5); every episode end here is
     terminal (discount 0), the rest discount 0.9."""

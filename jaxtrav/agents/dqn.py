@@ -13,15 +13,16 @@ target keep bootstrapping stable.
 One iteration, all inside ``lax.scan`` (no Python in the hot loop):
   1. every env takes one decision with the behaviour policy: the rule on the online networks, with
      probability ``explore`` replaced by a random configuration or the start of a burst of probes (see
-     :func:`behaviour_action`); STOP is never explored: it teaches nothing;
+     :func:`behaviour_action`); STOP is explored only where its value is learned (``stop: learned``);
   2. the B transitions go into a ring replay buffer;
   3. ``updates_per_iter`` gradient steps on uniform minibatches of ``batch_size``:
        y = r + discount * V_target(o'),  V(o') = the value of what the rule would do in o'
-           (drive c: q_c; probe k: q_cells[k]; STOP: 0, since standing still changes nothing and earns 0;
+           (drive c: q_c; probe k: q_cells[k]; STOP: q_stop, fixed at 0 or learned, ``stop``;
            ``bootstrap: max`` takes the best of these without eq. 6.4's margin instead, :func:`max_value`);
            for a probe, r and o' run through the probes that followed it (:func:`sample_batch`);
-       drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o)
-     (D(o) = max(0, max_c q_c(o)) held fixed), so the gate learns the advantage of probing first;
+       drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o);   STOP: q_stop(o) -> y
+     (D(o) = max(q_stop(o), max_c q_c(o)) held fixed; STOP rows train only a learned q_stop), so the gate
+     learns the advantage of probing first;
   4. Polyak update of the target networks.
 Terminal transitions (flip-over, fall, goal, stuck, leaving the map) do not bootstrap; the time limit and
 physics divergence do (they are not outcomes of the state).
@@ -72,6 +73,8 @@ class AgentConfig:
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
+    stop: str = "zero"                 # the value of STOP: "zero" (fixed) or "learned" (QAT's fourth output,
+                                       # trained on the STOP rows, and STOP is explored like a configuration)
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
@@ -107,6 +110,7 @@ class AgentConfig:
         check_key(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
         check_key(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         check_key(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
+        check_key(self.stop in ("zero", "learned"), f"{p}.stop", f"must be 'zero' or 'learned', got {self.stop!r}")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
             check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
@@ -162,7 +166,8 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     """obs [B, n_obs], burst [B] (probes left in a running probe burst) -> (env action [B], burst [B],
     greedy [B], the action the rule alone takes).
 
-    The rule on the online networks, explored with probability ``explore``: a random configuration, or
+    The rule on the online networks, explored with probability ``explore``: a random configuration (or STOP,
+    where its value is learned: a value is learned only where its action is tried), or
     (share ``explore_probe_share``) the start of a *probe burst* of 1..``probe_burst`` probes. A single
     random probe rarely changes what the robot may safely do, so one-off probes would never show the gate
     what a chain of probes buys; bursts do. Where the rule stops in front of probeable ground, a burst
@@ -181,18 +186,18 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     burst = jnp.where(start & (burst <= 0), jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1), burst)
     in_burst = (burst > 0) & can_probe
     cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask), masked_argmax(qc, mask))
-    random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS)
+    random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS + (agent.stop == "learned"))
     action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
     return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32), greedy
 
 
 def target_value(agent: Agent, target, next_obs, action):
     """The target networks' value [n] of env actions ``action`` [n] in o' (drive c: q_c; probe k:
-    q_cells[k]; STOP: 0, since standing still changes nothing and earns 0)."""
-    q_t, _, qc_t, _ = agent.heads(target, next_obs)
+    q_cells[k]; STOP: q_stop, 0 unless learned)."""
+    q_t, stop_t, qc_t, _, _ = agent.values(target, next_obs)
     drive_v = jnp.take_along_axis(q_t, jnp.clip(action, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
     probe_v = jnp.take_along_axis(qc_t, jnp.clip(action - FIRST_PROBE, 0, qc_t.shape[-1] - 1)[:, None], 1)[:, 0]
-    return jnp.where(action >= FIRST_PROBE, probe_v, jnp.where(action < N_CONFIGS, drive_v, 0.0))
+    return jnp.where(action >= FIRST_PROBE, probe_v, jnp.where(action < N_CONFIGS, drive_v, stop_t))
 
 
 def rule_value(agent: Agent, online, target, next_obs):
@@ -203,11 +208,11 @@ def rule_value(agent: Agent, online, target, next_obs):
 
 def max_value(agent: Agent, online, target, next_obs):
     """V(o') [n]: the target networks' value of the best action by the online networks among driving in a
-    configuration, standing still (0) and probing a probeable cell, without eq. 6.4's margin eps
+    configuration, standing still and probing a probeable cell, without eq. 6.4's margin eps
     (``bootstrap: max``). With the rule's own choice (:func:`rule_value`) a state where the gate has not
     reached eps is valued as if the robot would never probe there, so the worth of the rest of a probe chain
     cannot flow back through it; this lets it (variants measured: docs/training.md)."""
-    q_o, _, qc_o, mask = agent.heads(online, next_obs)
+    q_o, _, qc_o, mask = agent.heads(online, next_obs)        # relative to STOP: standing still is 0
     best_k = masked_argmax(qc_o, mask)
     probe_o = jnp.where(jnp.any(mask, -1), jnp.take_along_axis(qc_o, best_k[:, None], 1)[:, 0], -jnp.inf)
     drive_o = jnp.max(q_o, -1)
@@ -222,21 +227,25 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
     value = max_value if bootstrap == "max" else rule_value
     y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
-    q, g, qc, _ = agent.heads(params, obs)
+    q, q_stop, qc, g_head, _ = agent.values(params, obs)
+    g = agent.heads(params, obs)[1]                                    # the gate the rule reads (for the log)
     is_drive = (a < N_CONFIGS).astype(jnp.float32)
     is_probe = (a >= FIRST_PROBE).astype(jnp.float32)
+    is_stop = (a == STOP).astype(jnp.float32)
     q_a = jnp.take_along_axis(q, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
     qc_a = jnp.take_along_axis(qc, jnp.clip(a - FIRST_PROBE, 0, qc.shape[-1] - 1)[:, None], 1)[:, 0]
-    gate_target = y - jax.lax.stop_gradient(no_probe_value(q))
+    no_probe = q_stop + no_probe_value(q - q_stop[:, None])           # D(o) = max(q_stop, max_c q_c)
+    gate_target = y - jax.lax.stop_gradient(no_probe)
     n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
     huber = lambda pred, tgt: optax.huber_loss(pred, tgt, delta=huber_delta)
     l_drive = jnp.sum(huber(q_a, y) * is_drive) / n_drive
     l_probe = jnp.sum(huber(qc_a, y) * is_probe) / n_probe
     # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
-    l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g, gate_target) * is_probe) / n_probe)
-    loss = l_drive + l_probe + l_gate
-    return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate,
-                  "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g)}
+    l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g_head, gate_target) * is_probe) / n_probe)
+    l_stop = jnp.sum(huber(q_stop, y) * is_stop) / jnp.maximum(is_stop.sum(), 1.0) if agent.stop == "learned" else 0.0
+    loss = l_drive + l_probe + l_gate + l_stop
+    return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate, "loss/stop": l_stop,
+                  "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g), "q/stop": jnp.mean(q_stop)}
 
 
 def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, through_stops: bool = False) -> dict:
@@ -356,7 +365,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         ready = buf.size >= cfg.learning_starts
         carry = (ts.params, ts.target, ts.opt_state, buf, lagrange)
         zero_aux = {k: jnp.zeros(cfg.updates_per_iter) for k in
-                    ("loss/drive", "loss/probe", "loss/gate", "q/max_config", "q/gate", "loss")}
+                    ("loss/drive", "loss/probe", "loss/gate", "loss/stop", "q/max_config", "q/gate", "q/stop", "loss")}
         (params, target, opt_state, buf, _), aux = jax.lax.cond(ready, learn, lambda args: (args, zero_aux), carry)
 
         ep_return = ts.ep_return + nxt.reward

@@ -5,13 +5,16 @@ Networks (flax linen), both on the env's NaN-free observation ``obs`` [..., 243]
 cells at 0, the known mask, probe-failed flags of the arm cells, proprioception; see
 :mod:`jaxtrav.sensing.observation`), i.e. only what the robot senses:
 
-- ``QAT(obs) -> (q_configs [..., 4], gate [...])``. ``q_configs[c]`` is the expected discounted return of
-  driving on for one decision in configuration c (I, V, L, U) and then following the policy. ``gate`` is the
-  NaN value in the thesis's meaning and units of return: the *advantage of probing first*,
-  ``gate(o) = Q(o, probe with the probe policy) - D(o)`` with ``D(o) = max(0, max_c q_configs(o, c))`` the value
-  of the best decision without probing (driving on, or standing still, which is worth 0: standing earns
-  nothing and changes nothing). It is high when the terrain ahead is too unknown to decide, negative when it
-  is known (a probe then costs time and its penalty and reveals nothing).
+- ``QAT(obs) -> (q_configs [..., 4], gate [...], q_stop [...])``. ``q_configs[c]`` is the expected discounted
+  return of driving on for one decision in configuration c (I, V, L, U) and then following the policy;
+  ``q_stop`` that of standing still for one decision (``Agent.stop``: ``"zero"``, fixed at 0, as if standing
+  earned nothing and changed nothing; ``"learned"``, a fourth output trained on the STOP transitions, because
+  standing is not safe everywhere: a robot whose flippers are over a pit's edge topples standing still, and
+  on passable ground standing delays the goal). ``gate`` is the NaN value in the thesis's meaning and units
+  of return: the *advantage of probing first*, ``gate(o) = Q(o, probe with the probe policy) - D(o)`` with
+  ``D(o) = max(q_stop(o), max_c q_configs(o, c))`` the value of the best decision without probing. It is high
+  when the terrain ahead is too unknown to decide, negative when it is known (a probe then costs time and its
+  penalty and reveals nothing).
 - ``ProbeNet(obs) -> q_cells [..., 25]``: the return of probing arm cell k (lines 11..15 x 5, line-major)
   now; the probe policy is its argmax over the *probeable* cells (unknown and not already failed).
 
@@ -21,7 +24,11 @@ probe on the probe rows of the minibatch; ``"derived"``, computed from the other
 is trained wherever they are (QAT's gate output is then unused). Where no cell is probeable the derived
 gate is taken over all cells (finite; the rule never probes there).
 
-The rule (eq. 6.4, ``eps`` in return units, ``jaxtrav.config.EPS`` by default):
+``Agent.heads`` returns every value relative to standing still (``q - q_stop``), so that the rule below, the
+gate, the distilled student and the exported policy read the same three outputs either way; the TD targets
+use the values themselves (``Agent.values``).
+
+The rule (eq. 6.4, ``eps`` in return units, ``jaxtrav.config.EPS`` by default; values relative to STOP):
     probe (cell argmax_k q_cells)     if gate >= eps and some arm cell is probeable,
     drive on in c* = argmax_c q_c      elif q_c* > 0,
     STOP                               otherwise.
@@ -53,13 +60,16 @@ class MLP(nn.Module):
 
 
 class QAT(nn.Module):
-    """obs [..., n_obs] -> (q_configs [..., 4], gate [...])."""
+    """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_stop [...]); ``q_stop`` is a learned output with
+    ``stop_head`` and 0 without."""
     hidden: tuple = (256, 256)
+    stop_head: bool = False
 
     @nn.compact
     def __call__(self, obs):
-        out = MLP(self.hidden, N_CONFIGS + 1)(obs)
-        return out[..., :N_CONFIGS], out[..., N_CONFIGS]
+        out = MLP(self.hidden, N_CONFIGS + 1 + int(self.stop_head))(obs)
+        q_stop = out[..., N_CONFIGS + 1] if self.stop_head else jnp.zeros(out.shape[:-1], out.dtype)
+        return out[..., :N_CONFIGS], out[..., N_CONFIGS], q_stop
 
 
 class ProbeNet(nn.Module):
@@ -78,8 +88,8 @@ def masked_argmax(values: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 def no_probe_value(q_configs: jax.Array) -> jax.Array:
-    """D(o) [...]: the value of the best decision without probing: drive in the best configuration, or
-    stand still (worth 0)."""
+    """D(o) [...] relative to standing still: the value of the best decision without probing, driving in the
+    best configuration or standing still (0)."""
     return jnp.maximum(jnp.max(q_configs, axis=-1), 0.0)
 
 
@@ -112,19 +122,33 @@ class Agent:
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
-             gate: str = "head") -> Agent:
+             gate: str = "head", stop: str = "zero") -> Agent:
         lay = ObsSpec.of(sensing)
-        return Agent(lay, QAT(tuple(qat_hidden)), ProbeNet(lay.n_arm, tuple(probe_hidden)), eps, gate)
+        return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
+                     eps, gate)
+
+    @property
+    def stop(self) -> str:
+        """"zero" (standing still is worth 0) or "learned" (QAT's STOP value)."""
+        return "learned" if self.qat.stop_head else "zero"
 
     def init(self, key: jax.Array, n_obs: int) -> dict:
         k1, k2 = jax.random.split(key)
         x = jnp.zeros((1, n_obs), jnp.float32)
         return {"qat": self.qat.init(k1, x), "probe": self.probe.init(k2, x)}
 
+    def values(self, params: dict, obs: jax.Array):
+        """The learned action values in return units: obs [..., n_obs] -> (q_configs [..., 4], q_stop [...],
+        q_cells [..., n_arm], gate head [...], mask [..., n_arm]). What the TD targets use."""
+        q, g, q_stop = self.qat.apply(params["qat"], obs)
+        return q, q_stop, self.probe.apply(params["probe"], obs), g, self.layout.probe_mask(obs)
+
     def heads(self, params: dict, obs: jax.Array):
-        """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm])."""
-        q, g = self.qat.apply(params["qat"], obs)
-        qc, mask = self.probe.apply(params["probe"], obs), self.layout.probe_mask(obs)
+        """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm]), the
+        values *relative to standing still* (q - q_stop; q_stop = 0 without a learned STOP value), so that
+        the rule, the gate, the student and the exported policy read them the same way either way."""
+        q, q_stop, qc, g, mask = self.values(params, obs)
+        q, qc = q - q_stop[..., None], qc - q_stop[..., None]
         if self.gate == "derived":
             g = derived_gate(q, qc, mask)
         return q, g, qc, mask

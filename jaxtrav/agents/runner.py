@@ -97,7 +97,7 @@ def training_bank(cfg: RLConfig):
 def make_agent(cfg: RLConfig) -> Agent:
     """The agent (networks and decision rule) an RL config trains."""
     a = cfg.agent
-    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate)
+    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop)
 
 
 def build(cfg: RLConfig):
@@ -141,6 +141,7 @@ def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
         "episodes": m["episodes"].sum(1),
         "diverged": m["diverged"].sum(1),
         "loss": m["loss"].mean(1), "loss_gate": m["loss/gate"].mean(1), "q_gate": m["q/gate"].mean(1),
+        "q_stop": m["q/stop"].mean(1),
     }
     if "lagrange" in m:                      # agent.unsafe_lagrangian: the multiplier at the chunk's end
         per_seed["lagrange"] = m["lagrange"][:, -1]
