@@ -472,3 +472,22 @@ def test_derived_gate_is_the_advantage_of_the_best_probeable_cell():
     cfg.validate("agent")
     with pytest.raises(ConfigError, match="agent.gate"):
         from_dict(dqn.AgentConfig, {"gate": "learned"}).validate("agent")
+
+
+def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_run, capsys):
+    """python -m jaxtrav.studies.value_trace: one greedy episode a terrain, each decision's values as the
+    rule read them (its action is the rule's on them), the episode's end named; bad arguments exit 2."""
+    from jaxtrav.agents.qat import decide
+    from jaxtrav.studies import value_trace as vt
+    _, out, _ = tiny_run
+    res = vt.trace(str(out), "pit", seed_index=1, terrains=1)
+    assert res["seed"] == 1 and len(res["episodes"]) == 1
+    steps = res["episodes"][0]["steps"]
+    assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
+    no_cells = jnp.zeros((1, 25))
+    for s in steps:        # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
+        assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
+                                                        jnp.zeros((1, 25), bool))[0])) or s["action"].startswith("probe")
+        assert s["q_stop"] == 0.0                                         # the tiny config's STOP is fixed
+    assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
+    assert "not in the val suite" in capsys.readouterr().err

@@ -1,0 +1,117 @@
+"""What a trained policy believes along its own episodes: the values behind every greedy decision.
+
+    python -m jaxtrav.studies.value_trace --checkpoint checkpoints/rl_quick --family pit [--seed-index 0]
+        [--suite val] [--terrains 2] [--json OUT]
+
+For the first ``--terrains`` terrains of ``--family`` in the suite (the val suite's 4 a family, the run's
+terrain seed), one greedy episode each, decision by decision: the body's x (m) when it decides, the action, the four
+configuration values and the gate the rule read (relative to standing still, ``Agent.heads``), the learned
+STOP value (0 where it is fixed), the reward and how the decision ended. A policy that drives into a pit
+it can see shows here as configuration values that stay above standing still's until the crash. Prints a
+table per episode; the last line is JSON (every decision of every episode).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import jaxtrav
+
+jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+ACTION_NAMES = ("I", "V", "L", "U", "STOP")
+
+
+def action_name(a: int) -> str:
+    return ACTION_NAMES[a] if a < len(ACTION_NAMES) else f"probe{a - len(ACTION_NAMES)}"
+
+
+def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
+          episode_seed: int = 0) -> dict:
+    """{"checkpoint", "family", "seed", "episodes": [{"terrain", "steps": [{x, action, q, gate, q_stop,
+    reward, done, outcome}]}]}; one greedy episode on each of the first ``terrains`` terrains of ``family``,
+    started in configuration U."""
+    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.env.traverse import TraverseEnv
+    from jaxtrav.eval.suite import suite_bank
+    rl = load_rl(run_dir)
+    if not 0 <= seed_index < len(rl.seeds):
+        raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
+    bank = suite_bank(rl.sim, suite, 4, rl.cfg.eval.terrain_seed)
+    if family not in bank.families:
+        raise ValueError(f"--family {family!r} is not in the {suite} suite; it has {list(bank.families)}")
+    tids = [i for i in range(len(bank)) if bank.families[bank.family_id[i]] == family][:terrains]
+    env, agent, params = TraverseEnv(rl.sim, bank), rl.agent, rl.seed_params(seed_index)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+
+    @jax.jit
+    def look(obs):
+        q, g, qc, mask = agent.heads(params, obs[None])
+        return q[0], g[0], agent.values(params, obs[None])[1][0], agent.decide(q, g, qc, mask)[0]
+
+    episodes = []
+    for n, tid in enumerate(tids):
+        st = reset(jax.random.fold_in(jax.random.PRNGKey(episode_seed), n), jnp.int32(tid), jnp.int32(3))
+        steps = []
+        for _ in range(rl.sim.env.max_decisions):
+            q, g, q_stop, a = look(st.obs)
+            x = float(st.pipeline_state.qpos[0])
+            st = step(st, a)
+            m = {k: float(v) for k, v in st.metrics.items()}
+            outcome = next((k for k in ("flipped", "fell", "goal_reached", "stuck_out", "left_map", "timeout",
+                                        "diverged") if m[k] > 0), "")
+            steps.append({"x": round(x, 3), "action": action_name(int(a)),
+                          "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
+                          "q_stop": round(float(q_stop), 3), "reward": round(float(st.reward), 3),
+                          "outcome": outcome})
+            if float(st.done) > 0:
+                break
+        episodes.append({"terrain": int(tid), "steps": steps})
+    return {"checkpoint": str(run_dir), "family": family, "suite": suite, "seed": rl.seeds[seed_index],
+            "episodes": episodes}
+
+
+def format_trace(res: dict) -> str:
+    lines = []
+    for ep in res["episodes"]:
+        lines.append(f"{res['family']} terrain {ep['terrain']} (seed {res['seed']}); values relative to STOP")
+        lines.append("  x (m)  action   q_I     q_V     q_L     q_U     gate   q_stop  reward  end")
+        for s in ep["steps"]:
+            q = "".join(f"{v:8.2f}" for v in s["q"])
+            lines.append(f"  {s['x']:5.2f}  {s['action']:<6}{q}{s['gate']:8.2f}{s['q_stop']:8.2f}"
+                         f"{s['reward']:8.2f}  {s['outcome']}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--family", default="pit")
+    p.add_argument("--seed-index", type=int, default=0, help="which of the run's seeds (0-based)")
+    p.add_argument("--suite", default="val", choices=["train", "val", "test"])
+    p.add_argument("--terrains", type=int, default=2)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    jaxtrav.enable_compilation_cache()
+    from jaxtrav.runs import RunError
+    try:
+        res = trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains)
+    except (RunError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_trace(res))
+    line = json.dumps(res)
+    print(line)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(line + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
