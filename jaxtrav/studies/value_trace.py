@@ -22,7 +22,6 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 ACTION_NAMES = ("I", "V", "L", "U", "STOP")
 
