@@ -126,7 +126,8 @@ def test_entry_points_call_configure_xla_before_jax_starts():
     backend)."""
     scripts = [ROOT / p for p in ("train.py", "eval.py", "tests/conftest.py", "jaxtrav/bench/__main__.py",
                                   "jaxtrav/distill/__main__.py", "jaxtrav/studies/backend_agreement.py",
-                                  "jaxtrav/studies/policy_transfer.py", "jaxtrav/compare/__main__.py")]
+                                  "jaxtrav/studies/policy_transfer.py", "jaxtrav/studies/value_trace.py",
+                                  "jaxtrav/compare/__main__.py")]
     for path in scripts:
         src = path.read_text()
         assert "jaxtrav.configure_xla()" in src, path
