@@ -250,6 +250,8 @@ class RewardConfig:
     switch: float = 0.05           # per configuration change (discourages flicker)
     goal: float = 5.0              # reaching goal_x
     unsafe: float = 0.0            # per drive onto unknown ground that is truly hazardous (privileged)
+    stand: float = 0.0             # per decision standing still (STOP): the operator waits. Keep
+                                   # stand / (1 - gamma) far below terminal, or a pit pays again
     comfort_angle: float = 0.35    # rad of |pitch| or |roll| that costs nothing
 
     def validate(self, p: str) -> None:

@@ -62,6 +62,20 @@ def test_probe_halts_the_robot_and_costs_time(native_env):
     assert float(st.metrics["probes"]) == 0 and float(st.metrics["reward/stuck"]) == 0
 
 
+def test_standing_still_costs_the_operators_time(native_env):
+    """env.reward.stand is paid per STOP and only per STOP (0 by default)."""
+    from jaxtrav.env.traverse import TraverseEnv
+    env = native_env.env
+    cfg = dataclasses.replace(env.cfg, env=dataclasses.replace(
+        env.cfg.env, reward=dataclasses.replace(env.cfg.env.reward, stand=0.5)))
+    paid = TraverseEnv(cfg, env.bank, physics=env.physics)
+    step = jax.jit(paid.step)
+    st = paid.reset(KEY, jnp.int32(family_id(env, "flat")), jnp.int32(I))
+    stood, drove = step(st, jnp.int32(STOP)), step(st, jnp.int32(I))
+    assert float(stood.metrics["reward/stand"]) == -0.5 and float(drove.metrics["reward/stand"]) == 0.0
+    assert float(native_env.step(st, jnp.int32(STOP)).metrics["reward/stand"]) == 0.0
+
+
 def test_divergence_ends_only_that_episode(native_env):
     b = 2
     st = native_env.vreset(jax.random.split(KEY, b), jnp.array([0, 0]), jnp.array([I, I]))

@@ -16,6 +16,7 @@ Reward (per decision; scales in ``env.reward``; each term also in ``metrics["rew
   - ang_rate * peak body angular speed      - terminal (once, on flip-over or fall)
   - stuck (driving without progress)        - probe (per probe)
   - switch (per configuration change)       + goal (once, on reaching goal_x)
+  - stand (per STOP: the operator's time; 0 by default)
   - unsafe (per drive while a truly hazardous arm-zone cell is unknown: a safety cost computed from the
     simulator's privileged hazard map; 0 by default, the RL configs set it; the policy never sees the map)
 
@@ -146,7 +147,8 @@ class TraverseEnv(Env):
         return State(pipeline_state=ps, obs=self.observe(ps), reward=zero, done=zero, metrics=metrics, info=info)
 
     def metric_names(self) -> tuple:
-        terms = ("progress", "pitch_roll", "ang_rate", "terminal", "stuck", "probe", "switch", "goal", "unsafe")
+        terms = ("progress", "pitch_roll", "ang_rate", "terminal", "stuck", "probe", "switch", "goal", "unsafe",
+                 "stand")
         return tuple(f"reward/{t}" for t in terms) + (
             "flipped", "fell", "goal_reached", "left_map", "stuck_out", "timeout", "diverged", "success",
             "probes", "probe_failed", "unsafe", "switches", "x", "abs_pitch", "abs_roll")
@@ -209,6 +211,7 @@ class TraverseEnv(Env):
             "switch": -rw.switch * (is_drive & (a != ps.config)),
             "goal": rw.goal * goal,
             "unsafe": -rw.unsafe * unsafe,
+            "stand": -rw.stand * (a == STOP),
         }
         reward = sum(terms.values())
         new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, servo=servo, config=config,
