@@ -1,3 +1,28 @@
 """Studies that run the whole stack to answer one question each (the top layer, beside ``bench/``):
-``backend_agreement`` (MJX and native MuJoCo are one simulator) and ``policy_transfer`` (a policy trained on
-one backend, evaluated on the other)."""
+``backend_agreement`` (MJX and native MuJoCo are one simulator), ``policy_transfer`` (a policy trained on
+one backend, evaluated on the other) and ``value_trace`` (the values behind a policy's greedy decisions)."""
+from __future__ import annotations
+
+import json
+import sys
+from typing import Callable
+
+
+def run_study(study: Callable[[], dict], json_path: str | None, text: Callable[[dict], str] | None = None) -> int:
+    """An entry point's body: run ``study``; on a bad run directory or argument print the error and return 2;
+    else print ``text(result)`` (if given), then the result as the last line (JSON), also written to
+    ``json_path``; return 0."""
+    from jaxtrav.runs import RunError
+    try:
+        res = study()
+    except (RunError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if text is not None:
+        print(text(res))
+    line = json.dumps(res)
+    print(line)
+    if json_path:
+        with open(json_path, "w") as f:
+            f.write(line + "\n")
+    return 0

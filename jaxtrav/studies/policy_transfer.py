@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 
@@ -19,6 +18,8 @@ import jaxtrav
 jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
 import jax  # noqa: E402
+
+from jaxtrav.studies import run_study  # noqa: E402
 
 
 def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int = 0) -> dict:
@@ -56,18 +57,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
-    from jaxtrav.runs import RunError
-    try:
-        res = transfer(args.checkpoint, args.per_family, args.suite, args.seed)
-    except RunError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    line = json.dumps(res)
-    print(line)
-    if args.json:
-        with open(args.json, "w") as f:
-            f.write(line + "\n")
-    return 0
+    return run_study(lambda: transfer(args.checkpoint, args.per_family, args.suite, args.seed), args.json)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ table per episode; the last line is JSON (every decision of every episode).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import jaxtrav
@@ -22,6 +21,8 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+
+from jaxtrav.studies import run_study  # noqa: E402
 
 ACTION_NAMES = ("I", "V", "L", "U", "STOP")
 
@@ -97,19 +98,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
-    from jaxtrav.runs import RunError
-    try:
-        res = trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains)
-    except (RunError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(format_trace(res))
-    line = json.dumps(res)
-    print(line)
-    if args.json:
-        with open(args.json, "w") as f:
-            f.write(line + "\n")
-    return 0
+    return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains), args.json, format_trace)
 
 
 if __name__ == "__main__":
