@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxtrav.agents.qat import Agent, masked_argmax, no_probe_value
+from jaxtrav.agents.qat import Agent, masked_argmax
 from jaxtrav.config import EPS, check_key
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
@@ -227,15 +227,15 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
     value = max_value if bootstrap == "max" else rule_value
     y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
-    q, q_stop, qc, g_head, _ = agent.values(params, obs)
-    g = agent.heads(params, obs)[1]                                    # the gate the rule reads (for the log)
+    values = agent.values(params, obs)
+    q, q_stop, qc, g_head, _ = values
+    g = agent.relative(*values)[1]                                     # the gate the rule reads (for the log)
     is_drive = (a < N_CONFIGS).astype(jnp.float32)
     is_probe = (a >= FIRST_PROBE).astype(jnp.float32)
     is_stop = (a == STOP).astype(jnp.float32)
     q_a = jnp.take_along_axis(q, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
     qc_a = jnp.take_along_axis(qc, jnp.clip(a - FIRST_PROBE, 0, qc.shape[-1] - 1)[:, None], 1)[:, 0]
-    no_probe = q_stop + no_probe_value(q - q_stop[:, None])           # D(o) = max(q_stop, max_c q_c)
-    gate_target = y - jax.lax.stop_gradient(no_probe)
+    gate_target = y - jax.lax.stop_gradient(jnp.maximum(q_stop, jnp.max(q, -1)))   # y - D(o)
     n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
     huber = lambda pred, tgt: optax.huber_loss(pred, tgt, delta=huber_delta)
     l_drive = jnp.sum(huber(q_a, y) * is_drive) / n_drive

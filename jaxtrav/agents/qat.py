@@ -147,7 +147,10 @@ class Agent:
         """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm]), the
         values *relative to standing still* (q - q_stop; q_stop = 0 without a learned STOP value), so that
         the rule, the gate, the student and the exported policy read them the same way either way."""
-        q, q_stop, qc, g, mask = self.values(params, obs)
+        return self.relative(*self.values(params, obs))
+
+    def relative(self, q, q_stop, qc, g, mask):
+        """:meth:`values`' outputs -> :meth:`heads`' (for a caller that needs both from one forward pass)."""
         q, qc = q - q_stop[..., None], qc - q_stop[..., None]
         if self.gate == "derived":
             g = derived_gate(q, qc, mask)

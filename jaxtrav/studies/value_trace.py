@@ -51,8 +51,9 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
 
     @jax.jit
     def look(obs):
-        q, g, qc, mask = agent.heads(params, obs[None])
-        return q[0], g[0], agent.values(params, obs[None])[1][0], agent.decide(q, g, qc, mask)[0]
+        values = agent.values(params, obs[None])
+        q, g, qc, mask = agent.relative(*values)
+        return q[0], g[0], values[1][0], agent.decide(q, g, qc, mask)[0]
 
     episodes = []
     for n, tid in enumerate(tids):
