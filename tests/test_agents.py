@@ -222,6 +222,37 @@ def test_a_learned_stop_value_is_trained_on_stop_rows_and_read_relative():
         assert (n_stop > 50) if stops else (n_stop == 0)
 
 
+def test_a_no_probe_stop_target_values_waiting_without_probing():
+    """stop_target: no_probe. A STOP's target is r + discount * the best of standing and driving in o' (picked
+    by the online networks, valued by the target's), whatever probing in o' is worth; with "policy" it
+    follows V(o') and so rises with the probe values. A config error names the key."""
+    agent = Agent.make(SENS, stop="learned")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = _obs(known_arm=range(5))[None]                     # 20 probeable arm cells
+    nxt = _obs(known_arm=range(10))[None]
+    batch = {"obs": obs, "action": jnp.array([STOP]), "reward": jnp.array([-0.1]), "next_obs": nxt,
+             "discount": jnp.full(1, 0.95)}
+    q_o = agent.heads(params, nxt)[0]
+    pick = jnp.where(jnp.max(q_o, -1) > 0, jnp.argmax(q_o, -1), STOP)
+    y = -0.1 + 0.95 * dqn.target_value(agent, params, nxt, pick)
+    q_stop = agent.values(params, obs)[1]
+    loss = lambda p, t, st: float(dqn.td_loss(agent, p, t, batch, "max", 50.0, st)[1]["loss/stop"])
+    np.testing.assert_allclose(loss(params, params, "no_probe"), 0.5 * float(q_stop[0] - y[0]) ** 2, rtol=1e-5)
+    # Probing made worth 100 more everywhere (the probe network's output bias): the no-probe target is unmoved.
+    n_arm = LAY.n_arm
+    rich = {"qat": params["qat"], "probe": jax.tree_util.tree_map_with_path(
+        lambda path, x: x + 100.0 if "bias" in jax.tree_util.keystr(path) and x.shape == (n_arm,) else x,
+        params["probe"])}
+    assert float(agent.values(rich, nxt)[2].min()) > float(agent.values(params, nxt)[2].max()) + 50
+    np.testing.assert_allclose(loss(params, rich, "no_probe"), loss(params, params, "no_probe"), rtol=1e-5)
+    assert loss(params, rich, "policy") > 100 * loss(params, params, "no_probe")
+    with pytest.raises(ConfigError, match="agent.stop_target"):
+        dqn.AgentConfig(stop_target="no_probe").validate("agent")
+    with pytest.raises(ConfigError, match="agent.stop_target"):
+        dqn.AgentConfig(stop="learned", stop_target="never").validate("agent")
+    dqn.AgentConfig(stop="learned", stop_target="no_probe").validate("agent")
+
+
 def _ring(actions, rewards, done, steps, n_obs=2):
     """A replay ring of len(actions) rows (obs row i = [i, i], next_obs = i + 0.5); every episode end here is
     terminal (discount 0), the rest discount 0.9."""

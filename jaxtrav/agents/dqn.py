@@ -21,6 +21,7 @@ One iteration, all inside ``lax.scan`` (no Python in the hot loop):
            ``bootstrap: max`` takes the best of these without eq. 6.4's margin instead, :func:`max_value`);
            for a probe, r and o' run through the probes that followed it (:func:`sample_batch`);
        drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o);   STOP: q_stop(o) -> y
+           (or, ``stop_target: no_probe``, to r + discount * the best of standing and driving in o', never probing)
      (D(o) = max(q_stop(o), max_c q_c(o)) held fixed; STOP rows train only a learned q_stop), so the gate
      learns the advantage of probing first;
   4. Polyak update of the target networks.
@@ -75,6 +76,12 @@ class AgentConfig:
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
     stop: str = "zero"                 # the value of STOP: "zero" (fixed) or "learned" (QAT's fourth output,
                                        # trained on the STOP rows, and STOP is explored like a configuration)
+    stop_target: str = "policy"        # what a learned STOP's target assumes follows the wait: "policy" (the
+                                       # same V(o') as every other action, probes included) or "no_probe" (the
+                                       # best of waiting and driving, never probing: the value of deciding
+                                       # without more information, so the gate is the value of information;
+                                       # with "policy" waiting is worth probing one decision later, and the
+                                       # gate shrinks to the price of that delay, below eps: docs/training.md)
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
@@ -111,6 +118,10 @@ class AgentConfig:
         check_key(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         check_key(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
         check_key(self.stop in ("zero", "learned"), f"{p}.stop", f"must be 'zero' or 'learned', got {self.stop!r}")
+        check_key(self.stop_target in ("policy", "no_probe"), f"{p}.stop_target",
+                  f"must be 'policy' or 'no_probe', got {self.stop_target!r}")
+        check_key(self.stop_target == "policy" or self.stop == "learned", f"{p}.stop_target",
+                  "'no_probe' needs stop: learned (a fixed STOP has no target)")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
             check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
@@ -221,12 +232,25 @@ def max_value(agent: Agent, online, target, next_obs):
     return target_value(agent, target, next_obs, action)
 
 
-def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", huber_delta: float = 1.0):
+def no_probe_target_value(agent: Agent, online, target, next_obs):
+    """V(o') [n] without probing (D(o') of :func:`jaxtrav.agents.qat.no_probe_value`, double-Q): the target
+    networks' value of the best of standing still and driving in a configuration, picked by the online
+    networks (``stop_target: no_probe``). A STOP trained on it is the value of deciding on what the robot
+    sees now, which is what the gate compares probing with."""
+    q_o, _, _, _ = agent.heads(online, next_obs)        # relative to STOP: standing still is 0
+    action = jnp.where(jnp.max(q_o, -1) > 0, jnp.argmax(q_o, -1), STOP)
+    return target_value(agent, target, next_obs, action)
+
+
+def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", huber_delta: float = 1.0,
+            stop_target: str = "policy"):
     """Huber TD losses (quadratic within ``huber_delta``) of the three heads on a minibatch; returns (loss, aux
     metrics)."""
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
     value = max_value if bootstrap == "max" else rule_value
     y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
+    y_stop = y if stop_target == "policy" else \
+        r + batch["discount"] * jax.lax.stop_gradient(no_probe_target_value(agent, params, target, batch["next_obs"]))
     values = agent.values(params, obs)
     q, q_stop, qc, g_head, _ = values
     g = agent.relative(*values)[1]                                     # the gate the rule reads (for the log)
@@ -242,7 +266,7 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     l_probe = jnp.sum(huber(qc_a, y) * is_probe) / n_probe
     # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
     l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g_head, gate_target) * is_probe) / n_probe)
-    l_stop = jnp.sum(huber(q_stop, y) * is_stop) / jnp.maximum(is_stop.sum(), 1.0) if agent.stop == "learned" else 0.0
+    l_stop = jnp.sum(huber(q_stop, y_stop) * is_stop) / jnp.maximum(is_stop.sum(), 1.0) if agent.stop == "learned" else 0.0
     loss = l_drive + l_probe + l_gate + l_stop
     return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate, "loss/stop": l_stop,
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g), "q/stop": jnp.mean(q_stop)}
@@ -326,7 +350,8 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                              through_stops=cfg.chain_targets == "probes+stops")
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
-        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta), has_aux=True)(params)
+        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta,
+                                                                   cfg.stop_target), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
