@@ -112,6 +112,27 @@ def test_probe_burst_keeps_probing_without_exploring():
     assert (np.asarray(a) >= FIRST_PROBE).all() and (np.asarray(burst) == 2).all()
 
 
+def test_stop_probe_bursts_anneal_with_exploration_when_asked():
+    """anneal_stop_probe: the chance of a probe burst where the rule stops falls linearly to 0 over
+    explore_fraction; without it, it stays explore_stop_probe. At 0, a rule that stops is left standing."""
+    cfg = dqn.AgentConfig(iterations=100, explore_fraction=0.5, explore_stop_probe=0.2)
+    ann = dataclasses.replace(cfg, anneal_stop_probe=True)
+    rate = lambda c, it: float(dqn.stop_probe_rate(c, jnp.int32(it)))
+    assert rate(cfg, 0) == rate(cfg, 99) == pytest.approx(0.2)
+    assert rate(ann, 0) == pytest.approx(0.2) and rate(ann, 25) == pytest.approx(0.1)
+    assert rate(ann, 50) == rate(ann, 99) == 0.0
+    agent = Agent.make(SENS)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(20))] * 512)
+    # Make the rule stop: every configuration and the gate head 100 below standing still (QAT's output bias).
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: x - 100.0 if "bias" in jax.tree_util.keystr(path) and x.shape == (5,) else x, params)
+    assert (np.asarray(agent.act(params, obs)) == STOP).all()
+    probes = lambda p: int(np.sum(np.asarray(dqn.behaviour_action(
+        agent, cfg, params, obs, jnp.zeros(512, jnp.int32), jax.random.PRNGKey(4), 0.0, p)[0]) >= FIRST_PROBE))
+    assert probes(0.0) == 0 and 50 < probes(0.2) < 160
+
+
 def test_rule_value_uses_the_target_net_and_zero_for_stop():
     agent = Agent.make(SENS)
     online = agent.init(jax.random.PRNGKey(0), N_OBS)

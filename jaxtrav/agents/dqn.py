@@ -66,6 +66,8 @@ class AgentConfig:
     explore_probe_share: float = 0.5   # share of random decisions that start a probe burst (when possible)
     probe_burst: int = 8               # longest exploratory probe burst
     explore_stop_probe: float = 0.2    # prob. of a probe burst where the rule stops before probeable ground
+    anneal_stop_probe: bool = False    # that probability falls to 0 with the exploration schedule, so that by
+                                       # the end the probing in the buffer is the greedy gate's own
     chain_targets: str = "probes"      # a probe's TD target runs through what followed it: "none", "probes",
                                        # or "probes+stops" (also the waits between probes) ...
     chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
@@ -173,7 +175,16 @@ def explore_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
     return cfg.explore_start + frac * (cfg.explore_end - cfg.explore_start)
 
 
-def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, explore):
+def stop_probe_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
+    """Probability [] of a probe burst where the rule stops before probeable ground: explore_stop_probe, or
+    with ``anneal_stop_probe`` that times (1 - the exploration schedule's progress), 0 from explore_fraction on."""
+    if not cfg.anneal_stop_probe:
+        return jnp.float32(cfg.explore_stop_probe)
+    frac = jnp.clip(iteration / (cfg.explore_fraction * cfg.iterations), 0.0, 1.0)
+    return cfg.explore_stop_probe * (1.0 - frac)
+
+
+def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, explore, stop_probe=None):
     """obs [B, n_obs], burst [B] (probes left in a running probe burst) -> (env action [B], burst [B],
     greedy [B], the action the rule alone takes).
 
@@ -182,9 +193,11 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     (share ``explore_probe_share``) the start of a *probe burst* of 1..``probe_burst`` probes. A single
     random probe rarely changes what the robot may safely do, so one-off probes would never show the gate
     what a chain of probes buys; bursts do. Where the rule stops in front of probeable ground, a burst
-    starts with probability ``explore_stop_probe``: that is where information has value. Each probe of a
-    burst picks the probe network's best cell or a random probeable one, half and half.
+    starts with probability ``stop_probe`` (:func:`stop_probe_rate`; ``explore_stop_probe`` when not given):
+    that is where information has value. Each probe of a burst picks the probe network's best cell or a
+    random probeable one, half and half.
     """
+    stop_probe = cfg.explore_stop_probe if stop_probe is None else stop_probe
     q, g, qc, mask = agent.heads(params, obs)
     greedy = agent.decide(q, g, qc, mask)
     k_on, k_kind, k_cell, k_conf, k_len, k_stop, k_pick = jax.random.split(key, 7)
@@ -193,7 +206,7 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     u = lambda k: jax.random.uniform(k, (b,))
     explore_now = u(k_on) < explore
     start = can_probe & ((explore_now & (u(k_kind) < cfg.explore_probe_share))
-                         | ((greedy == STOP) & (u(k_stop) < cfg.explore_stop_probe)))
+                         | ((greedy == STOP) & (u(k_stop) < stop_probe)))
     burst = jnp.where(start & (burst <= 0), jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1), burst)
     in_burst = (burst > 0) & can_probe
     cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask), masked_argmax(qc, mask))
@@ -361,7 +374,9 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         explore = explore_rate(cfg, ts.iteration)
         st = ts.env_state
-        action, burst, greedy_action = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore)
+        stop_probe = stop_probe_rate(cfg, ts.iteration)
+        action, burst, greedy_action = behaviour_action(agent, cfg, ts.params, st.obs, ts.burst, k_act, explore,
+                                                        stop_probe)
         greedy = action == greedy_action    # which decisions the rule would have taken anyway
         nxt = venv.step(st, action)
         m = nxt.metrics
@@ -398,6 +413,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         out = {"episodes": f.sum(), "return_sum": jnp.sum(ep_return * f), "success": jnp.sum(m["success"]),
                "unsafe": jnp.sum(m["unsafe"]), "probes": jnp.sum(m["probes"]), "flipped": jnp.sum(m["flipped"]),
                "fell": jnp.sum(m["fell"]), "diverged": jnp.sum(m["diverged"]), "explore": explore,
+               "stop_probe": stop_probe,
                "updates": jnp.where(ready, cfg.updates_per_iter, 0)}
         if cfg.unsafe_lagrangian:
             out["lagrange"] = lagrange

@@ -146,7 +146,7 @@ def chunk_row(m: dict, iteration: int, num_envs: int, elapsed: float) -> dict:
     if "lagrange" in m:                      # agent.unsafe_lagrangian: the multiplier at the chunk's end
         per_seed["lagrange"] = m["lagrange"][:, -1]
     row = {"iteration": iteration, "env_steps": iteration * num_envs, "explore": float(m["explore"][0, -1]),
-           "time_s": round(elapsed, 2)}
+           "stop_probe": float(m["stop_probe"][0, -1]), "time_s": round(elapsed, 2)}
     for k, v in per_seed.items():
         row[k] = float(np.mean(v))
         row[f"{k}_per_seed"] = [float(x) for x in v]
