@@ -9,7 +9,7 @@ import optax
 import pytest
 
 from jaxtrav.agents import dqn
-from jaxtrav.agents.qat import Agent, decide, no_probe_value
+from jaxtrav.agents.qat import Agent, decide, masked_argmax, no_probe_value
 from jaxtrav.config import ConfigError, SimConfig, from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 from jaxtrav.sensing.observation import ObsSpec
@@ -131,6 +131,31 @@ def test_stop_probe_bursts_anneal_with_exploration_when_asked():
     probes = lambda p: int(np.sum(np.asarray(dqn.behaviour_action(
         agent, cfg, params, obs, jnp.zeros(512, jnp.int32), jax.random.PRNGKey(4), 0.0, p)[0]) >= FIRST_PROBE))
     assert probes(0.0) == 0 and 50 < probes(0.2) < 160
+
+
+def test_following_bursts_probe_the_best_cell_until_a_configuration_beats_standing():
+    """burst_follows: every probe of a burst is the probe network's best probeable cell, and a burst ends
+    where some configuration is worth more than standing still."""
+    agent = Agent.make(SENS, gate="derived")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.stack([_obs(known_arm=range(20))] * 64)
+    cfg = dqn.AgentConfig(burst_follows=True, explore_stop_probe=0.0)
+    # Every configuration d above standing still, every probe 50 below it: the rule itself never probes.
+    shift = lambda d: jax.tree_util.tree_map_with_path(
+        lambda path, x: x + d if "bias" in jax.tree_util.keystr(path) and x.shape == (5,)
+        else x - 50.0 if "bias" in jax.tree_util.keystr(path) and x.shape == (LAY.n_arm,) else x, params)
+    act = lambda p, burst, explore=0.0: dqn.behaviour_action(agent, cfg, p, obs, jnp.full(64, burst, jnp.int32),
+                                                             jax.random.PRNGKey(5), explore)
+    low = shift(-100.0)
+    a, left, _ = act(low, 3)
+    _, _, qc, m = agent.heads(low, obs)
+    np.testing.assert_array_equal(np.asarray(a), FIRST_PROBE + np.asarray(masked_argmax(qc, m)))
+    assert (np.asarray(left) == 2).all()
+    a, left, _ = act(shift(100.0), 3)                          # driving pays: the burst is over
+    assert not (np.asarray(a) >= FIRST_PROBE).any() and (np.asarray(left) == 0).all()
+    a, left, _ = act(low, 0, explore=1.0)                      # a new burst runs probe_burst probes
+    started = np.asarray(a) >= FIRST_PROBE
+    assert started.any() and (np.asarray(left)[started] == cfg.probe_burst - 1).all()
 
 
 def test_rule_value_uses_the_target_net_and_zero_for_stop():

@@ -68,6 +68,9 @@ class AgentConfig:
     explore_stop_probe: float = 0.2    # prob. of a probe burst where the rule stops before probeable ground
     anneal_stop_probe: bool = False    # that probability falls to 0 with the exploration schedule, so that by
                                        # the end the probing in the buffer is the greedy gate's own
+    burst_follows: bool = False        # a burst probes the probe network's best cell (not half at random) and
+                                       # ends once a configuration beats standing still: the chain the greedy
+                                       # rule would make if its gate fired
     chain_targets: str = "probes"      # a probe's TD target runs through what followed it: "none", "probes",
                                        # or "probes+stops" (also the waits between probes) ...
     chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
@@ -195,7 +198,8 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     what a chain of probes buys; bursts do. Where the rule stops in front of probeable ground, a burst
     starts with probability ``stop_probe`` (:func:`stop_probe_rate`; ``explore_stop_probe`` when not given):
     that is where information has value. Each probe of a burst picks the probe network's best cell or a
-    random probeable one, half and half.
+    random probeable one, half and half; with ``burst_follows``, the best cell, and the burst ends once a
+    configuration beats standing still (at most ``probe_burst`` probes).
     """
     stop_probe = cfg.explore_stop_probe if stop_probe is None else stop_probe
     q, g, qc, mask = agent.heads(params, obs)
@@ -207,9 +211,15 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     explore_now = u(k_on) < explore
     start = can_probe & ((explore_now & (u(k_kind) < cfg.explore_probe_share))
                          | ((greedy == STOP) & (u(k_stop) < stop_probe)))
-    burst = jnp.where(start & (burst <= 0), jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1), burst)
+    length = cfg.probe_burst if cfg.burst_follows else jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1)
+    burst = jnp.where(start & (burst <= 0), length, burst)
     in_burst = (burst > 0) & can_probe
-    cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask), masked_argmax(qc, mask))
+    if cfg.burst_follows:
+        in_burst = in_burst & (jnp.max(q, -1) <= 0)
+        cell = masked_argmax(qc, mask)
+    else:
+        cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask),
+                         masked_argmax(qc, mask))
     random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS + (agent.stop == "learned"))
     action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
     return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32), greedy
