@@ -271,7 +271,8 @@ def test_a_learned_stop_value_is_trained_on_stop_rows_and_read_relative():
 def test_a_no_probe_stop_target_values_waiting_without_probing():
     """stop_target: no_probe. A STOP's target is r + discount * the best of standing and driving in o' (picked
     by the online networks, valued by the target's), whatever probing in o' is worth; with "policy" it
-    follows V(o') and so rises with the probe values. A config error names the key."""
+    follows V(o') and so rises with the probe values; with cap_waiting, standing on is worth at most standing
+    for good. Config errors name the key."""
     agent = Agent.make(SENS, stop="learned")
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = _obs(known_arm=range(5))[None]                     # 20 probeable arm cells
@@ -292,11 +293,25 @@ def test_a_no_probe_stop_target_values_waiting_without_probing():
     assert float(agent.values(rich, nxt)[2].min()) > float(agent.values(params, nxt)[2].max()) + 50
     np.testing.assert_allclose(loss(params, rich, "no_probe"), loss(params, params, "no_probe"), rtol=1e-5)
     assert loss(params, rich, "policy") > 100 * loss(params, params, "no_probe")
+    # cap_waiting: standing on at o' is worth at most standing for good, r / (1 - gamma) = -2 here, so a
+    # STOP value over-estimated by 100 in o' does not raise the target; below the cap it counts as it is.
+    cap = lambda p: float(dqn.td_loss(agent, params, p, batch, "max", 50.0, "no_probe", True)[1]["loss/stop"])
+    shift = lambda d: {"probe": params["probe"], "qat": jax.tree_util.tree_map_with_path(
+        lambda path, x: x.at[-1].add(d) if "bias" in jax.tree_util.keystr(path) and x.shape == (6,) else x,
+        params["qat"])}
+    high, low = shift(100.0), shift(-100.0)
+    q_t, stop_t = agent.values(high, nxt)[:2]
+    drive = q_t[0, int(jnp.argmax(agent.heads(params, nxt)[0][0]))]
+    for tgt, cont in ((high, max(float(drive), -2.0)), (low, max(float(drive), float(agent.values(low, nxt)[1][0])))):
+        np.testing.assert_allclose(cap(tgt), 0.5 * (float(q_stop[0]) - (-0.1 + 0.95 * cont)) ** 2, rtol=1e-4)
+    assert float(stop_t[0]) > 50                            # the cap is what kept it out of the target
+    with pytest.raises(ConfigError, match="agent.cap_waiting"):
+        dqn.AgentConfig(stop="learned", cap_waiting=True).validate("agent")
     with pytest.raises(ConfigError, match="agent.stop_target"):
         dqn.AgentConfig(stop_target="no_probe").validate("agent")
     with pytest.raises(ConfigError, match="agent.stop_target"):
         dqn.AgentConfig(stop="learned", stop_target="never").validate("agent")
-    dqn.AgentConfig(stop="learned", stop_target="no_probe").validate("agent")
+    dqn.AgentConfig(stop="learned", stop_target="no_probe", cap_waiting=True).validate("agent")
 
 
 def _ring(actions, rewards, done, steps, n_obs=2):

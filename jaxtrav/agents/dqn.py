@@ -87,6 +87,11 @@ class AgentConfig:
                                        # without more information, so the gate is the value of information;
                                        # with "policy" waiting is worth probing one decision later, and the
                                        # gate shrinks to the price of that delay, below eps: docs/training.md)
+    cap_waiting: bool = False          # with no_probe: in a STOP's target, standing on at o' is worth at most
+                                       # standing for good, r / (1 - gamma). Standing leaves the state as it
+                                       # is, so a STOP value bootstraps on itself and an over-estimate decays
+                                       # only by (1 - gamma) per target update; the cap ends that drift and
+                                       # still lets a crash while standing (a low q_stop(o')) flow back
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
@@ -127,6 +132,8 @@ class AgentConfig:
                   f"must be 'policy' or 'no_probe', got {self.stop_target!r}")
         check_key(self.stop_target == "policy" or self.stop == "learned", f"{p}.stop_target",
                   "'no_probe' needs stop: learned (a fixed STOP has no target)")
+        check_key(not self.cap_waiting or self.stop_target == "no_probe", f"{p}.cap_waiting",
+                  "needs stop_target: no_probe")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
             check_key(0 <= getattr(self, name) <= 1, f"{p}.{name}", "must be in [0, 1]")
         check_key(0 < self.explore_fraction <= 1, f"{p}.explore_fraction", "must be in (0, 1]")
@@ -255,25 +262,33 @@ def max_value(agent: Agent, online, target, next_obs):
     return target_value(agent, target, next_obs, action)
 
 
-def no_probe_target_value(agent: Agent, online, target, next_obs):
+def no_probe_target_value(agent: Agent, online, target, next_obs, stop_cap=None):
     """V(o') [n] without probing (D(o') of :func:`jaxtrav.agents.qat.no_probe_value`, double-Q): the target
     networks' value of the best of standing still and driving in a configuration, picked by the online
     networks (``stop_target: no_probe``). A STOP trained on it is the value of deciding on what the robot
-    sees now, which is what the gate compares probing with."""
+    sees now, which is what the gate compares probing with. ``stop_cap`` [n] (``cap_waiting``): standing
+    on is valued min(q_stop(o'), stop_cap), and the better of that and the online networks' best drive
+    is taken."""
     q_o, _, _, _ = agent.heads(online, next_obs)        # relative to STOP: standing still is 0
-    action = jnp.where(jnp.max(q_o, -1) > 0, jnp.argmax(q_o, -1), STOP)
-    return target_value(agent, target, next_obs, action)
+    if stop_cap is None:
+        action = jnp.where(jnp.max(q_o, -1) > 0, jnp.argmax(q_o, -1), STOP)
+        return target_value(agent, target, next_obs, action)
+    q_t, stop_t, _, _, _ = agent.values(target, next_obs)
+    drive = jnp.take_along_axis(q_t, jnp.argmax(q_o, -1)[:, None], 1)[:, 0]
+    return jnp.maximum(drive, jnp.minimum(stop_t, stop_cap))
 
 
 def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", huber_delta: float = 1.0,
-            stop_target: str = "policy"):
+            stop_target: str = "policy", cap_waiting: bool = False):
     """Huber TD losses (quadratic within ``huber_delta``) of the three heads on a minibatch; returns (loss, aux
     metrics)."""
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
     value = max_value if bootstrap == "max" else rule_value
     y = r + batch["discount"] * jax.lax.stop_gradient(value(agent, params, target, batch["next_obs"]))
-    y_stop = y if stop_target == "policy" else \
-        r + batch["discount"] * jax.lax.stop_gradient(no_probe_target_value(agent, params, target, batch["next_obs"]))
+    # Standing for good from o' pays r every decision (a STOP row's target is one step): r / (1 - discount).
+    forever = r / jnp.maximum(1.0 - batch["discount"], 1e-6) if cap_waiting else None
+    y_stop = y if stop_target == "policy" else r + batch["discount"] * jax.lax.stop_gradient(
+        no_probe_target_value(agent, params, target, batch["next_obs"], forever))
     values = agent.values(params, obs)
     q, q_stop, qc, g_head, _ = values
     g = agent.relative(*values)[1]                                     # the gate the rule reads (for the log)
@@ -374,7 +389,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
         (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta,
-                                                                   cfg.stop_target), has_aux=True)(params)
+                                                                   cfg.stop_target, cfg.cap_waiting), has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
