@@ -314,6 +314,29 @@ def test_a_no_probe_stop_target_values_waiting_without_probing():
     dqn.AgentConfig(stop="learned", stop_target="no_probe", cap_waiting=True).validate("agent")
 
 
+def test_action_gap_lowers_only_the_targets_of_actions_below_the_best():
+    """action_gap (advantage learning): a drive's target loses action_gap * (D(o) - Q(o, a)) with D(o) the best
+    of standing and driving by the target networks, so the best action's target is unchanged and the others'
+    fall by that share of their gap; STOP rows the same. Its range is checked, naming the key."""
+    agent = Agent.make(SENS, stop="learned")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = _obs(known_arm=range(25))[None]
+    q, q_stop = agent.values(params, obs)[:2]
+    d = max(float(q_stop[0]), float(q.max()))
+    best, worst = int(jnp.argmax(q[0])), int(jnp.argmin(q[0]))
+    for a, q_a in ((best, float(q[0, best])), (worst, float(q[0, worst])), (STOP, float(q_stop[0]))):
+        batch = {"obs": obs, "action": jnp.array([a]), "reward": jnp.array([1.0]), "next_obs": obs,
+                 "discount": jnp.zeros(1)}
+        key = "loss/stop" if a == STOP else "loss/drive"
+        got = lambda g: float(dqn.td_loss(agent, params, params, batch, "max", 50.0, "no_probe", False, g)[1][key])
+        np.testing.assert_allclose(got(0.5), 0.5 * (q_a - (1.0 - 0.5 * (d - q_a))) ** 2, rtol=1e-4, atol=1e-7)
+        if q_a == d:
+            np.testing.assert_allclose(got(0.5), got(0.0), rtol=1e-6)
+    assert d - float(q[0, worst]) > 1e-3                      # the worst drive's target did move
+    with pytest.raises(ConfigError, match="agent.action_gap"):
+        dqn.AgentConfig(action_gap=1.0).validate("agent")
+
+
 def _ring(actions, rewards, done, steps, n_obs=2):
     """A replay ring of len(actions) rows (obs row i = [i, i], next_obs = i + 0.5); every episode end here is
     terminal (discount 0), the rest discount 0.9."""

@@ -87,6 +87,10 @@ class AgentConfig:
                                        # without more information, so the gate is the value of information;
                                        # with "policy" waiting is worth probing one decision later, and the
                                        # gate shrinks to the price of that delay, below eps: docs/training.md)
+    action_gap: float = 0.0            # advantage learning (Bellemare et al. 2016) on drives and STOP: a
+                                       # target loses action_gap * (D(o) - Q(o, a)) (target networks), which
+                                       # keeps the best action's value and pushes the others down, widening
+                                       # the gap between moving and waiting that value noise otherwise decides
     cap_waiting: bool = False          # with no_probe: in a STOP's target, standing on at o' is worth at most
                                        # standing for good, r / (1 - gamma). Standing leaves the state as it
                                        # is, so a STOP value bootstraps on itself and an over-estimate decays
@@ -132,6 +136,7 @@ class AgentConfig:
                   f"must be 'policy' or 'no_probe', got {self.stop_target!r}")
         check_key(self.stop_target == "policy" or self.stop == "learned", f"{p}.stop_target",
                   "'no_probe' needs stop: learned (a fixed STOP has no target)")
+        check_key(0 <= self.action_gap < 1, f"{p}.action_gap", "must be in [0, 1)")
         check_key(not self.cap_waiting or self.stop_target == "no_probe", f"{p}.cap_waiting",
                   "needs stop_target: no_probe")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
@@ -279,7 +284,7 @@ def no_probe_target_value(agent: Agent, online, target, next_obs, stop_cap=None)
 
 
 def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", huber_delta: float = 1.0,
-            stop_target: str = "policy", cap_waiting: bool = False):
+            stop_target: str = "policy", cap_waiting: bool = False, action_gap: float = 0.0):
     """Huber TD losses (quadratic within ``huber_delta``) of the three heads on a minibatch; returns (loss, aux
     metrics)."""
     obs, a, r = batch["obs"], batch["action"], batch["reward"]
@@ -289,6 +294,13 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     forever = r / jnp.maximum(1.0 - batch["discount"], 1e-6) if cap_waiting else None
     y_stop = y if stop_target == "policy" else r + batch["discount"] * jax.lax.stop_gradient(
         no_probe_target_value(agent, params, target, batch["next_obs"], forever))
+    y_drive = y
+    if action_gap > 0:
+        q_t, stop_t = jax.lax.stop_gradient(agent.values(target, obs)[:2])
+        d_t = jnp.maximum(stop_t, jnp.max(q_t, -1))                   # D(o) by the target networks
+        q_t_a = jnp.take_along_axis(q_t, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
+        y_drive = y - action_gap * (d_t - q_t_a)
+        y_stop = y_stop - action_gap * (d_t - stop_t)
     values = agent.values(params, obs)
     q, q_stop, qc, g_head, _ = values
     g = agent.relative(*values)[1]                                     # the gate the rule reads (for the log)
@@ -300,7 +312,7 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     gate_target = y - jax.lax.stop_gradient(jnp.maximum(q_stop, jnp.max(q, -1)))   # y - D(o)
     n_drive, n_probe = jnp.maximum(is_drive.sum(), 1.0), jnp.maximum(is_probe.sum(), 1.0)
     huber = lambda pred, tgt: optax.huber_loss(pred, tgt, delta=huber_delta)
-    l_drive = jnp.sum(huber(q_a, y) * is_drive) / n_drive
+    l_drive = jnp.sum(huber(q_a, y_drive) * is_drive) / n_drive
     l_probe = jnp.sum(huber(qc_a, y) * is_probe) / n_probe
     # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
     l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g_head, gate_target) * is_probe) / n_probe)
@@ -389,7 +401,8 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
         (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta,
-                                                                   cfg.stop_target, cfg.cap_waiting), has_aux=True)(params)
+                                                                   cfg.stop_target, cfg.cap_waiting, cfg.action_gap),
+                                                    has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
