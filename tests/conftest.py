@@ -1,4 +1,9 @@
-"""Shared fixtures: one small terrain bank and env per backend, compiled once for the whole session."""
+"""Shared fixtures: one small terrain bank and env per backend, compiled once per test process.
+
+The suite runs on two pytest-xdist workers (``-n 2 --dist loadgroup`` in pyproject's addopts): each module
+is one scheduling unit, so its module and session fixtures are built once, on one worker; modules that read
+the same expensive session fixture name one ``xdist_group`` (``tiny_rl``), and run on one worker. ``-n 0``
+runs everything in this process."""
 import os
 
 import jaxtrav
@@ -9,6 +14,14 @@ jaxtrav.enable_compilation_cache(os.environ.get("JAXTRAV_XLA_CACHE"))
 import pytest  # noqa: E402
 
 from jaxtrav.config import DemoConfig, SimConfig  # noqa: E402
+
+
+@pytest.hookimpl(tryfirst=True)        # before xdist's own hook reads the groups
+def pytest_collection_modifyitems(items):
+    """Every test without an explicit ``xdist_group`` joins its module's group."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(scope="session")

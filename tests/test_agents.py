@@ -1,5 +1,5 @@
-"""The learned policy's rule (eq. 6.4 with the gate), the probe masking, the TD targets, and that a tiny
-training run really learns."""
+"""The learned policy's rule (eq. 6.4 with the gate), the probe masking, exploration, the TD targets and
+the agent's config; that a tiny training run really learns is ``test_training.py``."""
 import dataclasses
 
 import jax
@@ -430,103 +430,6 @@ def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
     assert "agent.bogus" in capsys.readouterr().err
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tiny_rl):
-    return tiny_rl
-
-
-def test_training_learns(tiny_run):
-    """The greedy policy after training does measurably better than the initial parameters on a fixed
-    set of evaluation episodes (both seeds)."""
-    from jaxtrav.agents.runner import seed_keys, seed_slice
-    from jaxtrav.agents.trained import load_rl
-    from jaxtrav.env.traverse import TraverseEnv
-    from jaxtrav.eval.rollout import Rollouts
-    from jaxtrav.eval.suite import evaluate_policy, suite_bank
-    cfg, out, _ = tiny_run
-    rl = load_rl(out)
-    assert rl.cfg == cfg and rl.seeds == (0, 1) and rl.step == cfg.agent.iterations and not rl.fallback
-    agent, params = rl.agent, rl.params
-    # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
-    init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
-    env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
-    pol, rollouts = agent.policy(), Rollouts(env)                           # one compilation for all four
-    res = {}
-    for name, p in (("init", init_params), ("trained", params)):
-        res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i),
-                                     rollouts=rollouts)["overall"] for i in range(2)]
-    # Measured: 0.56 / 0.50 success before (drives into every pit), 1.0 / 1.0 after (stops before them).
-    for before, after in zip(res["init"], res["trained"]):
-        keys = ("success_rate", "falls", "flipovers", "unsafe_moves")
-        msg = {k: (before[k], after[k]) for k in keys}
-        assert after["success_rate"] >= before["success_rate"] + 0.25, msg
-        assert after["falls"] + after["flipovers"] < before["falls"] + before["flipovers"], msg
-
-
-def test_run_dir_is_complete_and_not_overwritten(tiny_run):
-    import json
-
-    from jaxtrav.agents.runner import RLConfig, train
-    from jaxtrav.runs import RunError
-    cfg, out, _summary = tiny_run
-    for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
-        assert (out / f).exists(), f
-    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [20, 40, 60, 80, 100]
-    assert len(rows[-1]["return_per_seed"]) == 2
-    with pytest.raises(RunError, match="already holds a run"):
-        train(cfg, out, seeds=(0, 1), progress=False, evaluate=False)
-    with pytest.raises(RunError, match="config differs"):
-        train(dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, lr=1e-2)), out, seeds=(0, 1),
-              resume=True, progress=False, evaluate=False)
-    assert isinstance(cfg, RLConfig)
-
-
-def test_resume_warns_when_versions_differ(tiny_run, tmp_path):
-    import json
-    import shutil
-
-    from jaxtrav import runs
-    from jaxtrav.agents.runner import run_record
-    from jaxtrav.agents.trained import load_rl
-    cfg, out, _ = tiny_run
-    run = tmp_path / "run"
-    shutil.copytree(out, run)
-    rec = json.loads((run / "config.json").read_text())
-    rec["versions"]["jax"] = "0.0.1"
-    (run / "config.json").write_text(json.dumps(rec))
-    logged = []
-    runs.prepare(run, run_record(cfg, (0, 1)), resume=True, log=logged.append)
-    assert any("jax" in m and "0.0.1" in m for m in logged), logged
-    with pytest.warns(RuntimeWarning, match="0.0.1"):          # evaluation loads through load_rl
-        load_rl(run)
-
-
-def test_divergence_in_one_env_does_not_poison_training():
-    """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
-    parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
-    default fixed weight is what the tiny runs train with), which stays within its bounds, and with a
-    guaranteed share of probe rows in each minibatch."""
-    from jaxtrav.agents.runner import RLConfig, build
-    from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
-                                               "agent.unsafe_lagrangian=true", "agent.probe_share=0.25"])
-    _, _, init, run = build(cfg)
-    ts = jax.jit(init)(jax.random.PRNGKey(0))
-    ps = ts.env_state.pipeline_state
-    ps = ps.replace(qvel=ps.qvel.at[3].set(1e6)) if hasattr(ps, "replace") else dataclasses.replace(
-        ps, qvel=ps.qvel.at[3].set(1e6))
-    ts = ts.replace(env_state=ts.env_state.replace(pipeline_state=ps))
-    ts2, m = jax.jit(lambda t: run(t, 3))(ts)
-    assert float(np.sum(m["diverged"])) >= 1
-    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts2.params))
-    assert bool(jnp.all(jnp.isfinite(ts2.env_state.obs)))
-    assert float(np.sum(m["updates"])) > 0          # it learned on that batch too
-    lam = np.asarray(m["lagrange"])
-    assert np.all(np.isfinite(lam)) and np.all(lam >= cfg.agent.lagrange_init) and np.all(lam <= cfg.agent.lagrange_max)
-    assert float(ts2.lagrange) == float(lam[-1])
-
-
 def test_sweep_grid_and_results_table(tmp_path):
     """Every grid point becomes one rl config with its overrides; the table has mean ± std per setting."""
     from jaxtrav.agents.sweep import SweepConfig, result_row, results_table, trial_configs
@@ -587,22 +490,3 @@ def test_derived_gate_is_the_advantage_of_the_best_probeable_cell():
     cfg.validate("agent")
     with pytest.raises(ConfigError, match="agent.gate"):
         from_dict(dqn.AgentConfig, {"gate": "learned"}).validate("agent")
-
-
-def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_run, capsys):
-    """python -m jaxtrav.studies.value_trace: one greedy episode a terrain, each decision's values as the
-    rule read them (its action is the rule's on them), the episode's end named; bad arguments exit 2."""
-    from jaxtrav.agents.qat import decide
-    from jaxtrav.studies import value_trace as vt
-    _, out, _ = tiny_run
-    res = vt.trace(str(out), "pit", seed_index=1, terrains=1)
-    assert res["seed"] == 1 and len(res["episodes"]) == 1
-    steps = res["episodes"][0]["steps"]
-    assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
-    no_cells = jnp.zeros((1, 25))
-    for s in steps:        # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
-        assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
-                                                        jnp.zeros((1, 25), bool))[0])) or s["action"].startswith("probe")
-        assert s["q_stop"] == 0.0                                         # the tiny config's STOP is fixed
-    assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
-    assert "not in the val suite" in capsys.readouterr().err

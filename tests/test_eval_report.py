@@ -9,6 +9,8 @@ import pytest
 
 from jaxtrav.eval import metrics as M
 
+pytestmark = pytest.mark.xdist_group("tiny_rl")     # reads conftest.tiny_rl, as test_training.py does
+
 
 def _log(**over):
     """4 decisions x 2 episodes. Episode 0 drives from x0 = 1.0, rolls back 5 cm while it probes (step 1),
