@@ -134,8 +134,8 @@ def test_stop_probe_bursts_anneal_with_exploration_when_asked():
 
 
 def test_following_bursts_probe_the_best_cell_until_a_configuration_beats_standing():
-    """burst_follows: every probe of a burst is the probe network's best probeable cell, and a burst ends
-    where some configuration is worth more than standing still."""
+    """burst_follows: every probe of a burst is the probe network's best probeable cell, and after its first
+    probe a burst ends where some configuration is worth more than standing still."""
     agent = Agent.make(SENS, gate="derived")
     params = agent.init(jax.random.PRNGKey(0), N_OBS)
     obs = jnp.stack([_obs(known_arm=range(20))] * 64)
@@ -156,6 +156,12 @@ def test_following_bursts_probe_the_best_cell_until_a_configuration_beats_standi
     a, left, _ = act(low, 0, explore=1.0)                      # a new burst runs probe_burst probes
     started = np.asarray(a) >= FIRST_PROBE
     assert started.any() and (np.asarray(left)[started] == cfg.probe_burst - 1).all()
+    high = shift(100.0)
+    a, left, _ = act(high, 0, explore=1.0)                     # where driving pays, a new burst still probes once
+    started = np.asarray(a) >= FIRST_PROBE
+    assert started.any() and (np.asarray(left)[started] == cfg.probe_burst - 1).all()
+    a, left, _ = act(high, cfg.probe_burst - 1)                # ... and ends there
+    assert not (np.asarray(a) >= FIRST_PROBE).any() and (np.asarray(left) == 0).all()
 
 
 def test_rule_value_uses_the_target_net_and_zero_for_stop():

@@ -210,8 +210,8 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     what a chain of probes buys; bursts do. Where the rule stops in front of probeable ground, a burst
     starts with probability ``stop_probe`` (:func:`stop_probe_rate`; ``explore_stop_probe`` when not given):
     that is where information has value. Each probe of a burst picks the probe network's best cell or a
-    random probeable one, half and half; with ``burst_follows``, the best cell, and the burst ends once a
-    configuration beats standing still (at most ``probe_burst`` probes).
+    random probeable one, half and half; with ``burst_follows``, the best cell, and after its first probe the
+    burst ends once a configuration beats standing still (at most ``probe_burst`` probes).
     """
     stop_probe = cfg.explore_stop_probe if stop_probe is None else stop_probe
     q, g, qc, mask = agent.heads(params, obs)
@@ -224,10 +224,13 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     start = can_probe & ((explore_now & (u(k_kind) < cfg.explore_probe_share))
                          | ((greedy == STOP) & (u(k_stop) < stop_probe)))
     length = cfg.probe_burst if cfg.burst_follows else jax.random.randint(k_len, (b,), 1, cfg.probe_burst + 1)
-    burst = jnp.where(start & (burst <= 0), length, burst)
+    new = start & (burst <= 0)
+    burst = jnp.where(new, length, burst)
     in_burst = (burst > 0) & can_probe
     if cfg.burst_follows:
-        in_burst = in_burst & (jnp.max(q, -1) <= 0)
+        # A burst's first probe is always made: where driving already looks worth it is where a probe can
+        # show that it is not (ground that looks passable and hides a drop).
+        in_burst = in_burst & ((jnp.max(q, -1) <= 0) | new)
         cell = masked_argmax(qc, mask)
     else:
         cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask),
@@ -400,9 +403,10 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
                              through_stops=cfg.chain_targets == "probes+stops")
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
-        (loss, aux), grads = jax.value_and_grad(lambda p: td_loss(agent, p, target, batch, cfg.bootstrap, cfg.huber_delta,
-                                                                   cfg.stop_target, cfg.cap_waiting, cfg.action_gap),
-                                                    has_aux=True)(params)
+        loss_of = lambda p: td_loss(agent, p, target, batch, bootstrap=cfg.bootstrap, huber_delta=cfg.huber_delta,
+                                    stop_target=cfg.stop_target, cap_waiting=cfg.cap_waiting,
+                                    action_gap=cfg.action_gap)
+        (loss, aux), grads = jax.value_and_grad(loss_of, has_aux=True)(params)
         updates, opt_state = opt.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         target = optax.incremental_update(params, target, cfg.target_tau)
