@@ -2,8 +2,9 @@
 
 The suite runs on two pytest-xdist workers (``-n 2 --dist loadgroup`` in pyproject's addopts): each module
 is one scheduling unit, so its module and session fixtures are built once, on one worker; modules that read
-the same expensive session fixture name one ``xdist_group`` (``tiny_rl``), and run on one worker. ``-n 0``
-runs everything in this process."""
+the same expensive session fixture name one ``xdist_group`` (``tiny_rl``), and run on one worker. Units are
+handed out in collection order (``--no-loadscope-reorder``), slowest modules first. ``-n 0`` runs everything
+in this process."""
 import os
 
 import jaxtrav
@@ -16,12 +17,20 @@ import pytest  # noqa: E402
 from jaxtrav.config import DemoConfig, SimConfig  # noqa: E402
 
 
+# The modules with the longest fixtures, longest first (``--durations`` of a whole run): started first, so
+# that no worker is left with one of them at the end while the other idles.
+SLOW_FIRST = ("test_repro", "test_training", "test_eval_report", "test_agents", "test_tree_baseline",
+              "test_backends", "test_distill", "test_no_hang")
+
+
 @pytest.hookimpl(tryfirst=True)        # before xdist's own hook reads the groups
 def pytest_collection_modifyitems(items):
-    """Every test without an explicit ``xdist_group`` joins its module's group."""
+    """Every test without an explicit ``xdist_group`` joins its module's group; the slow modules go first."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    rank = lambda item: next((i for i, m in enumerate(SLOW_FIRST) if item.module.__name__.endswith(m)), len(SLOW_FIRST))
+    items.sort(key=rank)               # stable: within a module, the file's order
 
 
 @pytest.fixture(scope="session")
