@@ -414,6 +414,36 @@ def test_probe_targets_run_through_the_chain_of_probes():
     assert float(dqn.sample_batch(stale, jnp.array([0]), num_envs=2, max_chain=8)["reward"][0]) == -1.0
 
 
+def test_drive_targets_run_n_steps_through_any_action_and_sum_the_unsafe_flags():
+    P, D, S = FIRST_PROBE, 0, STOP
+    # env 0: drive (unsafe), drive (unsafe), probe, drive       env 1: drive, STOP, drive (episode ends), drive
+    actions = [D, D, D, S, P, D, D, D]
+    rewards = [1.0, 2.0, -3.0, 0.0, -1.0, -25.0, 4.0, 5.0]
+    done = [False, False, False, False, False, True, False, False]
+    unsafe = [1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    buf = _ring(actions, rewards, done, [0, 0, 1, 1, 2, 2, 3, 3])
+    buf = buf.replace(unsafe=jnp.asarray(unsafe, jnp.float32))
+    g = 0.9
+    b = dqn.sample_batch(buf, jnp.array([0, 1, 4, 3]), num_envs=2, max_chain=8, drive_steps=3)
+    # env 0's first drive: rows 0, 2, 4 (a drive, a drive, a probe), whatever the actions.
+    np.testing.assert_allclose(b["reward"][0], 1 + g * -3 + g * g * -1, rtol=1e-6)
+    np.testing.assert_allclose(b["unsafe"][0], 1 + g * 1, rtol=1e-6)
+    np.testing.assert_allclose(b["discount"][0], g ** 3, rtol=1e-6)
+    assert float(b["next_obs"][0, 0]) == 4.5
+    # env 1's first drive runs through its STOP into the terminal drive and no further: no bootstrap.
+    np.testing.assert_allclose(b["reward"][1], 2 + g * 0 + g * g * -25, rtol=1e-6)
+    assert float(b["discount"][1]) == 0.0 and float(b["next_obs"][1, 0]) == 5.5
+    # A probe's chain still ends at a drive; a STOP stays one step.
+    assert float(b["reward"][2]) == -1.0 and float(b["next_obs"][2, 0]) == 4.5
+    assert float(b["reward"][3]) == 0.0 and float(b["next_obs"][3, 0]) == 3.5
+    # drive_steps=1 (the default) is the one-step target, unsafe flag as stored.
+    one = dqn.sample_batch(buf, jnp.array([0]), num_envs=2, max_chain=8)
+    assert float(one["reward"][0]) == 1.0 and float(one["unsafe"][0]) == 1.0 and float(one["next_obs"][0, 0]) == 0.5
+    # An overwritten successor ends a drive's chain too.
+    stale = _ring(actions, rewards, done, [0, 0, 5, 5, 2, 2, 3, 3])
+    assert float(dqn.sample_batch(stale, jnp.array([0]), num_envs=2, max_chain=8, drive_steps=3)["reward"][0]) == 1.0
+
+
 def test_agent_config_errors_name_the_key():
     from jaxtrav.agents.runner import RLConfig
     with pytest.raises(ConfigError, match="agent.lrr"):
@@ -426,6 +456,8 @@ def test_agent_config_errors_name_the_key():
         from_dict(RLConfig, {"agent": {"num_envs": "many"}})
     with pytest.raises(ConfigError, match="agent.huber_delta"):
         from_dict(RLConfig, {"agent": {"huber_delta": 0.0}}).validate()
+    with pytest.raises(ConfigError, match="agent.drive_steps"):
+        from_dict(RLConfig, {"agent": {"drive_steps": 0}}).validate()
 
 
 def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):

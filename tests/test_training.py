@@ -85,12 +85,13 @@ def test_resume_warns_when_versions_differ(tiny_rl, tmp_path):
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
     parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
-    default fixed weight is what the tiny runs train with), which stays within its bounds, and with a
-    guaranteed share of probe rows in each minibatch."""
+    default fixed weight is what the tiny runs train with), which stays within its bounds, with a
+    guaranteed share of probe rows in each minibatch and n-step drive targets."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
-                                               "agent.unsafe_lagrangian=true", "agent.probe_share=0.25"])
+                                               "agent.unsafe_lagrangian=true", "agent.probe_share=0.25",
+                                               "agent.drive_steps=3"])
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
     ps = ts.env_state.pipeline_state

@@ -74,6 +74,9 @@ class AgentConfig:
     chain_targets: str = "probes"      # a probe's TD target runs through what followed it: "none", "probes",
                                        # or "probes+stops" (also the waits between probes) ...
     chain_max: int = 8                 # ... for at most this many transitions (sample_batch)
+    drive_steps: int = 1               # a drive's target sums the rewards of this many transitions of its env,
+                                       # whatever was done in them (uncorrected n-step), and bootstraps after:
+                                       # a crash a few decisions on reaches the drive that led there at once
     probe_share: float = 0.0           # share of each minibatch drawn among probe transitions (minibatch_rows):
                                        # q_cells and the gate learn only from probe rows, a few % of the buffer
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
@@ -129,6 +132,7 @@ class AgentConfig:
         check_key(self.chain_targets in ("none", "probes", "probes+stops"), f"{p}.chain_targets",
                f"must be 'none', 'probes' or 'probes+stops', got {self.chain_targets!r}")
         check_key(self.chain_max >= 1, f"{p}.chain_max", "must be >= 1")
+        check_key(self.drive_steps >= 1, f"{p}.drive_steps", "must be >= 1")
         check_key(self.bootstrap in ("max", "rule"), f"{p}.bootstrap", f"must be 'max' or 'rule', got {self.bootstrap!r}")
         check_key(self.gate in ("head", "derived"), f"{p}.gate", f"must be 'head' or 'derived', got {self.gate!r}")
         check_key(self.stop in ("zero", "learned"), f"{p}.stop", f"must be 'zero' or 'learned', got {self.stop!r}")
@@ -325,8 +329,9 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g), "q/stop": jnp.mean(q_stop)}
 
 
-def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, through_stops: bool = False) -> dict:
-    """Minibatch at buffer rows idx [n]. A drive or STOP keeps its one-step target. A probe's target runs
+def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, through_stops: bool = False,
+                 drive_steps: int = 1) -> dict:
+    """Minibatch at buffer rows idx [n]. A STOP keeps its one-step target. A probe's target runs
     through the probes the same env made right after it (at most ``max_chain`` transitions, not past the
     episode's end): reward = the discounted sum over that chain, next_obs = where the chain ended, discount =
     gamma^length (0 if it ended in a terminal state). A single probe rarely makes driving safe; the worth
@@ -336,22 +341,33 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
 
     The entry for the same env one iteration later is ``num_envs`` rows on (the ring is written in blocks
     of num_envs); ``step`` tells whether it is that one or has been overwritten. ``through_stops``: the chain
-    also runs through STOPs (waiting between probes) and ends at the first drive."""
+    also runs through STOPs (waiting between probes) and ends at the first drive. A drive's target runs
+    through the next ``drive_steps - 1`` transitions of its env whatever their actions (n-step returns, not
+    past the episode's end); ``unsafe`` is then the discounted sum of the chain's unsafe flags, so that the
+    Lagrange multiplier prices each of them as the reward would."""
     n = buf.obs.shape[0]
+    a0 = buf.action[idx]
     reward, scale, last = buf.reward[idx], buf.discount[idx], idx
-    going = (buf.action[idx] >= FIRST_PROBE) & ~buf.done[idx]
-    for _ in range(max_chain - 1):                        # static and short: a loop over index arithmetic
+    unsafe = None if buf.unsafe is None else buf.unsafe[idx]
+    limit = jnp.where(a0 >= FIRST_PROBE, max_chain, jnp.where(a0 < N_CONFIGS, drive_steps, 1))
+    going = (limit > 1) & ~buf.done[idx]
+    length = jnp.ones_like(idx)
+    for _ in range(max(max_chain, drive_steps) - 1):      # static and short: a loop over index arithmetic
         nxt = (last + num_envs) % n
-        follows = (buf.action[nxt] >= FIRST_PROBE) | (through_stops & (buf.action[nxt] == STOP))
+        follows = jnp.where(a0 < N_CONFIGS, True,
+                            (buf.action[nxt] >= FIRST_PROBE) | (through_stops & (buf.action[nxt] == STOP)))
         take = going & (buf.step[nxt] == buf.step[last] + 1) & follows
         reward = jnp.where(take, reward + scale * buf.reward[nxt], reward)
+        if unsafe is not None:
+            unsafe = jnp.where(take, unsafe + scale * buf.unsafe[nxt], unsafe)
         scale = jnp.where(take, scale * buf.discount[nxt], scale)
         last = jnp.where(take, nxt, last)
-        going = take & ~buf.done[nxt]
-    out = {"obs": buf.obs[idx], "action": buf.action[idx], "reward": reward, "next_obs": buf.next_obs[last],
+        length = length + take
+        going = take & ~buf.done[nxt] & (length < limit)
+    out = {"obs": buf.obs[idx], "action": a0, "reward": reward, "next_obs": buf.next_obs[last],
            "discount": scale}
-    if buf.unsafe is not None:       # only drives are unsafe, and a drive's target is one step: no chain to sum
-        out["unsafe"] = buf.unsafe[idx]
+    if unsafe is not None:
+        out["unsafe"] = unsafe
     return out
 
 
@@ -400,7 +416,7 @@ def make_train(env, agent: Agent, cfg: AgentConfig):
         params, target, opt_state, buf, lagrange = carry
         idx = minibatch_rows(buf, key, cfg.batch_size, cfg.probe_share)
         batch = sample_batch(buf, idx, b, 1 if cfg.chain_targets == "none" else cfg.chain_max,
-                             through_stops=cfg.chain_targets == "probes+stops")
+                             through_stops=cfg.chain_targets == "probes+stops", drive_steps=cfg.drive_steps)
         if cfg.unsafe_lagrangian:         # the multiplier's cost instead of the env's fixed one
             batch = dict(batch, reward=batch["reward"] + (unsafe_weight - lagrange) * batch.pop("unsafe"))
         loss_of = lambda p: td_loss(agent, p, target, batch, bootstrap=cfg.bootstrap, huber_delta=cfg.huber_delta,
