@@ -439,6 +439,16 @@ def test_drive_targets_run_n_steps_through_any_action_and_sum_the_unsafe_flags()
     # drive_steps=1 (the default) is the one-step target, unsafe flag as stored.
     one = dqn.sample_batch(buf, jnp.array([0]), num_envs=2, max_chain=8)
     assert float(one["reward"][0]) == 1.0 and float(one["unsafe"][0]) == 1.0 and float(one["next_obs"][0, 0]) == 0.5
+    # With room for more steps the episode's end still ends the chain (row 7 is the next episode's).
+    long = dqn.sample_batch(buf, jnp.array([1]), num_envs=2, max_chain=1, drive_steps=5)
+    assert float(long["next_obs"][0, 0]) == 5.5 and float(long["discount"][0]) == 0.0
+    np.testing.assert_allclose(long["reward"][0], 2 + g * 0 + g * g * -25, rtol=1e-6)
+    # A truncated end (the time limit: done, but discount gamma) ends the chain and bootstraps from it.
+    cut = buf.replace(discount=buf.discount.at[5].set(g))
+    t = dqn.sample_batch(cut, jnp.array([1]), num_envs=2, max_chain=8, drive_steps=5)
+    np.testing.assert_allclose(t["reward"][0], 2 + g * 0 + g * g * -25, rtol=1e-6)
+    np.testing.assert_allclose(t["discount"][0], g ** 3, rtol=1e-6)
+    assert float(t["next_obs"][0, 0]) == 5.5
     # An overwritten successor ends a drive's chain too.
     stale = _ring(actions, rewards, done, [0, 0, 5, 5, 2, 2, 3, 3])
     assert float(dqn.sample_batch(stale, jnp.array([0]), num_envs=2, max_chain=8, drive_steps=3)["reward"][0]) == 1.0

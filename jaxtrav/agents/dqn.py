@@ -19,7 +19,8 @@ One iteration, all inside ``lax.scan`` (no Python in the hot loop):
        y = r + discount * V_target(o'),  V(o') = the value of what the rule would do in o'
            (drive c: q_c; probe k: q_cells[k]; STOP: q_stop, fixed at 0 or learned, ``stop``;
            ``bootstrap: max`` takes the best of these without eq. 6.4's margin instead, :func:`max_value`);
-           for a probe, r and o' run through the probes that followed it (:func:`sample_batch`);
+           for a probe, r and o' run through the probes that followed it, for a drive through the next
+           ``drive_steps - 1`` transitions (:func:`sample_batch`);
        drive c:  q_c(o) -> y;     probe k:  q_cells(o)[k] -> y   and   gate(o) -> y - D(o);   STOP: q_stop(o) -> y
            (or, ``stop_target: no_probe``, to r + discount * the best of standing and driving in o', never probing)
      (D(o) = max(q_stop(o), max_c q_c(o)) held fixed; STOP rows train only a learned q_stop), so the gate
