@@ -11,7 +11,7 @@ import pytest
 from jaxtrav.agents import dqn
 from jaxtrav.agents.qat import Agent, decide, masked_argmax, no_probe_value
 from jaxtrav.config import ConfigError, SimConfig, from_dict
-from jaxtrav.env.traverse import FIRST_PROBE, STOP
+from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
 from jaxtrav.sensing.observation import ObsSpec
 
 SENS = SimConfig().sensing
@@ -318,6 +318,50 @@ def test_a_no_probe_stop_target_values_waiting_without_probing():
     with pytest.raises(ConfigError, match="agent.stop_target"):
         dqn.AgentConfig(stop="learned", stop_target="never").validate("agent")
     dqn.AgentConfig(stop="learned", stop_target="no_probe", cap_waiting=True).validate("agent")
+
+
+def test_a_bounded_stop_is_never_worth_waiting_where_a_drive_beats_standing_for_good():
+    """stop_bound: a learned STOP is read as at most -stand + gamma * max(best drive, -stand / (1 - gamma)),
+    so a STOP head over-estimated by 100 still lets the rule drive, and where every drive is worse than
+    standing for good the rule stands; the STOP head's loss trains the head itself (it may go below the
+    bound), and the config needs the no-probe STOP target."""
+    stand, gamma = 0.5, 0.95
+    agent = Agent.make(SENS, stop="learned", stop_bound=(stand, gamma))
+    free = Agent.make(SENS, stop="learned")
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = _obs(known_arm=range(25))[None]                  # nothing to probe: the rule drives or stands
+    shift = lambda p, stop=0.0, drive=0.0: {"probe": p["probe"], "qat": jax.tree_util.tree_map_with_path(
+        lambda path, x: (x.at[-1].add(stop).at[:4].add(drive)) if "bias" in jax.tree_util.keystr(path)
+        and x.shape == (6,) else x, p["qat"])}
+    high = shift(params, stop=100.0)
+    q, q_stop = agent.values(high, obs)[:2]
+    head = agent.values(high, obs, raw_stop=True)[1]
+    np.testing.assert_allclose(head, free.values(high, obs)[1], rtol=1e-6)
+    assert float(head[0]) > 50
+    bound = -stand + gamma * max(float(jnp.max(q)), -stand / (1 - gamma))
+    np.testing.assert_allclose(q_stop[0], bound, rtol=1e-5)
+    assert int(agent.act(high, obs)[0]) < N_CONFIGS and int(free.act(high, obs)[0]) == STOP
+    # Every drive far below standing for good (-10): the bound is -10 and the rule stands.
+    grim = shift(params, drive=-100.0)
+    np.testing.assert_allclose(agent.values(grim, obs)[1][0], min(float(agent.values(grim, obs, raw_stop=True)[1][0]),
+                                                                  -stand + gamma * -stand / (1 - gamma)), rtol=1e-5)
+    assert int(agent.act(grim, obs)[0]) == STOP
+    # The STOP loss trains the head (a crash target pulls the head, not the bound).
+    batch = {"obs": obs, "action": jnp.array([STOP]), "reward": jnp.array([-25.0]), "next_obs": obs,
+             "discount": jnp.zeros(1)}
+    aux = dqn.td_loss(agent, high, high, batch, huber_delta=1000.0)[1]
+    np.testing.assert_allclose(aux["loss/stop"], 0.5 * (float(head[0]) + 25.0) ** 2, rtol=1e-5)
+    np.testing.assert_allclose(aux["q/stop"], q_stop[0], rtol=1e-5)
+    # Without a learned STOP the bound changes nothing.
+    fixed = Agent.make(SENS, stop_bound=(stand, gamma))
+    assert float(fixed.values(fixed.init(jax.random.PRNGKey(0), N_OBS), obs)[1][0]) == 0.0
+    with pytest.raises(ConfigError, match="agent.stop_bound"):
+        dqn.AgentConfig(stop="learned", stop_bound=True).validate("agent")
+    dqn.AgentConfig(stop="learned", stop_target="no_probe", stop_bound=True).validate("agent")
+    from jaxtrav.agents.runner import RLConfig, make_agent       # the run's stand cost and gamma
+    cfg = from_dict(RLConfig, {"agent": {"stop": "learned", "stop_target": "no_probe", "stop_bound": True,
+                                         "gamma": 0.9}, "sim": {"env": {"reward": {"stand": 0.3}}}})
+    assert make_agent(cfg).stop_bound == (0.3, 0.9)
 
 
 def test_action_gap_lowers_only_the_targets_of_actions_below_the_best():

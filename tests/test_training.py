@@ -86,12 +86,13 @@ def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
     parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
     default fixed weight is what the tiny runs train with), which stays within its bounds, with a
-    guaranteed share of probe rows in each minibatch and n-step drive targets."""
+    guaranteed share of probe rows in each minibatch, n-step drive targets and a bounded learned STOP."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
                                                "agent.unsafe_lagrangian=true", "agent.probe_share=0.25",
-                                               "agent.drive_steps=3"])
+                                               "agent.drive_steps=3", "agent.stop=learned",
+                                               "agent.stop_target=no_probe", "agent.stop_bound=true"])
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
     ps = ts.env_state.pipeline_state

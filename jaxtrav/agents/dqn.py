@@ -95,6 +95,9 @@ class AgentConfig:
                                        # target loses action_gap * (D(o) - Q(o, a)) (target networks), which
                                        # keeps the best action's value and pushes the others down, widening
                                        # the gap between moving and waiting that value noise otherwise decides
+    stop_bound: bool = False           # with a learned STOP: it is read (acting, targets, gate) as at most
+                                       # -stand + gamma * max(best drive, standing for good), its value where
+                                       # standing changes nothing (Agent.bound_stop); the head trains unbounded
     cap_waiting: bool = False          # with no_probe: in a STOP's target, standing on at o' is worth at most
                                        # standing for good, r / (1 - gamma). Standing leaves the state as it
                                        # is, so a STOP value bootstraps on itself and an over-estimate decays
@@ -142,6 +145,8 @@ class AgentConfig:
         check_key(self.stop_target == "policy" or self.stop == "learned", f"{p}.stop_target",
                   "'no_probe' needs stop: learned (a fixed STOP has no target)")
         check_key(0 <= self.action_gap < 1, f"{p}.action_gap", "must be in [0, 1)")
+        check_key(not self.stop_bound or self.stop_target == "no_probe", f"{p}.stop_bound",
+                  "needs stop_target: no_probe (the bound is STOP's value without probing)")
         check_key(not self.cap_waiting or self.stop_target == "no_probe", f"{p}.cap_waiting",
                   "needs stop_target: no_probe")
         for name in ("explore_start", "explore_end", "explore_probe_share", "explore_stop_probe", "probe_share"):
@@ -309,9 +314,9 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
         q_t_a = jnp.take_along_axis(q_t, jnp.clip(a, 0, N_CONFIGS - 1)[:, None], 1)[:, 0]
         y_drive = y - action_gap * (d_t - q_t_a)
         y_stop = y_stop - action_gap * (d_t - stop_t)
-    values = agent.values(params, obs)
-    q, q_stop, qc, g_head, _ = values
-    g = agent.relative(*values)[1]                                     # the gate the rule reads (for the log)
+    q, q_head, qc, g_head, mask = agent.values(params, obs, raw_stop=True)
+    q_stop = agent.bound_stop(q, q_head)                               # what the rule and the gate read
+    g = agent.relative(q, q_stop, qc, g_head, mask)[1]                 # the gate the rule reads (for the log)
     is_drive = (a < N_CONFIGS).astype(jnp.float32)
     is_probe = (a >= FIRST_PROBE).astype(jnp.float32)
     is_stop = (a == STOP).astype(jnp.float32)
@@ -324,7 +329,7 @@ def td_loss(agent: Agent, params, target, batch: dict, bootstrap: str = "rule", 
     l_probe = jnp.sum(huber(qc_a, y) * is_probe) / n_probe
     # A derived gate has no parameters of its own: it is trained through q_configs and q_cells.
     l_gate = jnp.where(agent.gate == "derived", 0.0, jnp.sum(huber(g_head, gate_target) * is_probe) / n_probe)
-    l_stop = jnp.sum(huber(q_stop, y_stop) * is_stop) / jnp.maximum(is_stop.sum(), 1.0) if agent.stop == "learned" else 0.0
+    l_stop = jnp.sum(huber(q_head, y_stop) * is_stop) / jnp.maximum(is_stop.sum(), 1.0) if agent.stop == "learned" else 0.0
     loss = l_drive + l_probe + l_gate + l_stop
     return loss, {"loss/drive": l_drive, "loss/probe": l_probe, "loss/gate": l_gate, "loss/stop": l_stop,
                   "q/max_config": jnp.mean(jnp.max(q, -1)), "q/gate": jnp.mean(g), "q/stop": jnp.mean(q_stop)}

@@ -119,13 +119,16 @@ class Agent:
     probe: ProbeNet
     eps: float = EPS
     gate: str = "head"          # "head" (QAT's gate output) or "derived" (from q_configs and q_cells)
+    # (stand cost per STOP decision, gamma), or None: a learned STOP is read as at most what standing in an
+    # unchanging state is worth by the same heads (:meth:`bound_stop`); the head itself is trained unbounded.
+    stop_bound: tuple | None = None
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
-             gate: str = "head", stop: str = "zero") -> Agent:
+             gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate)
+                     eps, gate, stop_bound)
 
     @property
     def stop(self) -> str:
@@ -137,11 +140,26 @@ class Agent:
         x = jnp.zeros((1, n_obs), jnp.float32)
         return {"qat": self.qat.init(k1, x), "probe": self.probe.init(k2, x)}
 
-    def values(self, params: dict, obs: jax.Array):
+    def values(self, params: dict, obs: jax.Array, raw_stop: bool = False):
         """The learned action values in return units: obs [..., n_obs] -> (q_configs [..., 4], q_stop [...],
-        q_cells [..., n_arm], gate head [...], mask [..., n_arm]). What the TD targets use."""
+        q_cells [..., n_arm], gate head [...], mask [..., n_arm]). What the TD targets use. ``q_stop`` is
+        :meth:`bound_stop`'s unless ``raw_stop`` (the STOP head's own output, what its loss trains)."""
         q, g, q_stop = self.qat.apply(params["qat"], obs)
+        if not raw_stop:
+            q_stop = self.bound_stop(q, q_stop)
         return q, q_stop, self.probe.apply(params["probe"], obs), g, self.layout.probe_mask(obs)
+
+    def bound_stop(self, q_configs: jax.Array, q_stop: jax.Array) -> jax.Array:
+        """q_stop [...] read through ``stop_bound`` (unchanged without it). Where standing changes nothing,
+        STOP is worth ``-stand + gamma * max(max_c q_c, -stand / (1 - gamma))`` (stand once, then drive in
+        the best configuration or stand for good), below the best drive wherever that beats standing for
+        good: a STOP head above it is value noise (the action gap is small), never a reason to wait. Below
+        it the head stands (standing that is not harmless: flippers over a pit's edge)."""
+        if self.stop_bound is None or not self.qat.stop_head:
+            return q_stop
+        stand, gamma = self.stop_bound
+        forever = -stand / (1.0 - gamma)
+        return jnp.minimum(q_stop, -stand + gamma * jnp.maximum(jnp.max(q_configs, axis=-1), forever))
 
     def heads(self, params: dict, obs: jax.Array):
         """obs [..., n_obs] -> (q_configs [..., 4], gate [...], q_cells [..., n_arm], mask [..., n_arm]), the

@@ -97,7 +97,8 @@ def training_bank(cfg: RLConfig):
 def make_agent(cfg: RLConfig) -> Agent:
     """The agent (networks and decision rule) an RL config trains."""
     a = cfg.agent
-    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop)
+    bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
+    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound)
 
 
 def build(cfg: RLConfig):
