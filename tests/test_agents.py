@@ -341,6 +341,7 @@ def test_a_bounded_stop_is_never_worth_waiting_where_a_drive_beats_standing_for_
     bound = -stand + gamma * max(float(jnp.max(q)), -stand / (1 - gamma))
     np.testing.assert_allclose(q_stop[0], bound, rtol=1e-5)
     assert int(agent.act(high, obs)[0]) < N_CONFIGS and int(free.act(high, obs)[0]) == STOP
+    np.testing.assert_allclose(dqn.target_value(agent, high, obs, jnp.array([STOP]))[0], bound, rtol=1e-5)
     # Every drive far below standing for good (-10): the bound is -10 and the rule stands.
     grim = shift(params, drive=-100.0)
     np.testing.assert_allclose(agent.values(grim, obs)[1][0], min(float(agent.values(grim, obs, raw_stop=True)[1][0]),

@@ -123,6 +123,6 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     for s in steps:        # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
         assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
                                                         jnp.zeros((1, 25), bool))[0])) or s["action"].startswith("probe")
-        assert s["q_stop"] == 0.0                                         # the tiny config's STOP is fixed
+        assert s["q_stop"] == 0.0 == s["q_stop_head"]                     # the tiny config's STOP is fixed
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
     assert "not in the val suite" in capsys.readouterr().err

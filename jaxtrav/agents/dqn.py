@@ -83,7 +83,7 @@ class AgentConfig:
     bootstrap: str = "rule"            # V(o') in the targets: "rule" (eq. 6.4's choice) or "max" (best action)
     gate: str = "head"                 # "head" (QAT's gate output, trained on probe rows) or "derived"
                                        # (max probeable q_cells - D(o): consistent with the heads; qat.py)
-    stop: str = "zero"                 # the value of STOP: "zero" (fixed) or "learned" (QAT's fourth output,
+    stop: str = "zero"                 # the value of STOP: "zero" (fixed) or "learned" (QAT's STOP output,
                                        # trained on the STOP rows, and STOP is explored like a configuration)
     stop_target: str = "policy"        # what a learned STOP's target assumes follows the wait: "policy" (the
                                        # same V(o') as every other action, probes included) or "no_probe" (the

@@ -8,7 +8,7 @@ cells at 0, the known mask, probe-failed flags of the arm cells, proprioception;
 - ``QAT(obs) -> (q_configs [..., 4], gate [...], q_stop [...])``. ``q_configs[c]`` is the expected discounted
   return of driving on for one decision in configuration c (I, V, L, U) and then following the policy;
   ``q_stop`` that of standing still for one decision (``Agent.stop``: ``"zero"``, fixed at 0, as if standing
-  earned nothing and changed nothing; ``"learned"``, a fourth output trained on the STOP transitions, because
+  earned nothing and changed nothing; ``"learned"``, an output of its own trained on the STOP transitions, because
   standing is not safe everywhere: a robot whose flippers are over a pit's edge topples standing still, and
   on passable ground standing delays the goal). ``gate`` is the NaN value in the thesis's meaning and units
   of return: the *advantage of probing first*, ``gate(o) = Q(o, probe with the probe policy) - D(o)`` with

@@ -34,7 +34,8 @@ def action_name(a: int) -> str:
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
           episode_seed: int = 0) -> dict:
     """{"checkpoint", "family", "seed", "episodes": [{"terrain", "steps": [{x, action, q, gate, q_stop,
-    reward, done, outcome}]}]}; one greedy episode on each of the first ``terrains`` terrains of ``family``,
+    q_stop_head, reward, done, outcome}]}]} (q_stop as the rule reads it, q_stop_head the STOP head's own
+    output: they differ only with ``stop_bound``); one greedy episode on each of the first ``terrains`` terrains of ``family``,
     started in configuration U."""
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import TraverseEnv
@@ -51,16 +52,17 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
 
     @jax.jit
     def look(obs):
-        values = agent.values(params, obs[None])
-        q, g, qc, mask = agent.relative(*values)
-        return q[0], g[0], values[1][0], agent.decide(q, g, qc, mask)[0]
+        values = agent.values(params, obs[None], raw_stop=True)
+        q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
+        q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
+        return q[0], g[0], q_stop[0], values[1][0], agent.decide(q, g, qc, mask)[0]
 
     episodes = []
     for n, tid in enumerate(tids):
         st = reset(jax.random.fold_in(jax.random.PRNGKey(episode_seed), n), jnp.int32(tid), jnp.int32(3))
         steps = []
         for _ in range(rl.sim.env.max_decisions):
-            q, g, q_stop, a = look(st.obs)
+            q, g, q_stop, head, a = look(st.obs)
             x = float(st.pipeline_state.qpos[0])
             st = step(st, a)
             m = {k: float(v) for k, v in st.metrics.items()}
@@ -68,8 +70,8 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                                         "diverged") if m[k] > 0), "")
             steps.append({"x": round(x, 3), "action": action_name(int(a)),
                           "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
-                          "q_stop": round(float(q_stop), 3), "reward": round(float(st.reward), 3),
-                          "outcome": outcome})
+                          "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
+                          "reward": round(float(st.reward), 3), "outcome": outcome})
             if float(st.done) > 0:
                 break
         episodes.append({"terrain": int(tid), "steps": steps})
