@@ -357,8 +357,7 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
     unsafe = None if buf.unsafe is None else buf.unsafe[idx]
     limit = jnp.where(a0 >= FIRST_PROBE, max_chain, jnp.where(a0 < N_CONFIGS, drive_steps, 1))
     going = (limit > 1) & ~buf.done[idx]
-    length = jnp.ones_like(idx)
-    for _ in range(max(max_chain, drive_steps) - 1):      # static and short: a loop over index arithmetic
+    for i in range(max(max_chain, drive_steps) - 1):      # static and short: a loop over index arithmetic
         nxt = (last + num_envs) % n
         follows = jnp.where(a0 < N_CONFIGS, True,
                             (buf.action[nxt] >= FIRST_PROBE) | (through_stops & (buf.action[nxt] == STOP)))
@@ -368,8 +367,7 @@ def sample_batch(buf: Buffer, idx: jax.Array, num_envs: int, max_chain: int, thr
             unsafe = jnp.where(take, unsafe + scale * buf.unsafe[nxt], unsafe)
         scale = jnp.where(take, scale * buf.discount[nxt], scale)
         last = jnp.where(take, nxt, last)
-        length = length + take
-        going = take & ~buf.done[nxt] & (length < limit)
+        going = take & ~buf.done[nxt] & (i + 2 < limit)   # a chain still going holds i + 2 transitions
     out = {"obs": buf.obs[idx], "action": a0, "reward": reward, "next_obs": buf.next_obs[last],
            "discount": scale}
     if unsafe is not None:
