@@ -2,7 +2,8 @@
 
     python eval.py --checkpoint checkpoints/RUN [--baseline tree] [--tree-checkpoint checkpoints/tree_baseline]
                    [--suite test|val|train] [--per-family N] [--episodes-per-terrain K] [--terrain FILE.npz ...]
-                   [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--json OUT.json] [--report DIR]
+                   [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--dynamics nominal|shifted]
+                   [--json OUT.json] [--report DIR]
         the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
         offline; --report writes report.md with figures and GIFs (jaxtrav/compare/report.py)
     python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test|val|train] [--per-family N]
@@ -21,6 +22,7 @@ has none, from the geometric rule of ``jaxtrav.terrain.safety``, and the report 
 the episode outcomes (goal, safe stop, fell, flipped, timeout, ...), unsafe moves and probes.
 """
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -134,8 +136,13 @@ def comparison(args) -> int:
                              episodes_per_terrain=args.episodes_per_terrain, tree_random_probe=args.random_probe,
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
                              n_steps=args.decisions, episode_seed=args.episode_seed)
+    log = lambda m: print(m, file=sys.stderr)
     try:
-        results, _ = report.compare(rc, log=lambda m: print(m, file=sys.stderr))
+        results, _ = report.compare(rc, log=log)
+        if args.dynamics == "shifted":
+            # Every method again on the same terrains and episode key, under dynamics no training met.
+            shifted, _ = report.compare(dataclasses.replace(rc, dynamics="shifted", report_dir=None, render=False,
+                                                            offline=False), log=log)
     except (TerrainFileError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -149,6 +156,14 @@ def comparison(args) -> int:
     md = report.tables(results)
     print(md)
     print("Goals (RL policy):\n" + "\n".join(report._goal_lines(results["goals"])))
+    if args.dynamics == "shifted":
+        shift = report.dynamics_shift(results, shifted)
+        results["shifted"] = shifted
+        results["dynamics_shift"] = shift
+        shift_md = report.dynamics_table(shift)
+        print("\nNominal against shifted dynamics (the same terrains and episode key; shifted: "
+              "every value drawn outside the training ranges, jaxtrav.config.DynamicsConfig):\n" + shift_md)
+        md += "\n\n### Nominal against shifted dynamics\n\n" + shift_md
     if args.json:
         report.write_json(results, args.json)
     if args.markdown:
@@ -197,6 +212,9 @@ def main(argv=None) -> int:
                    help="also run the tree baseline with uniformly random probing (ablation)")
     p.add_argument("--oracle-checkpoint", default=None, metavar="DIR",
                    help="an RL run trained with --set sim.sensing.oracle=true: the oracle column (upper bound)")
+    p.add_argument("--dynamics", choices=["nominal", "shifted"], default="nominal",
+                   help="comparison: shifted also runs every method on the same suite with the robot, ground "
+                        "and sensing drawn outside the training ranges (sim.dynamics), side by side with nominal")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None, metavar="OUT.md",
@@ -209,6 +227,8 @@ def main(argv=None) -> int:
             p.error("give --checkpoint checkpoints/RUN (an RL run) or --baseline tree")
         args.tree_checkpoint = args.tree_checkpoint or "checkpoints/tree_baseline"
         return comparison(args)
+    if args.dynamics != "nominal":
+        p.error("--dynamics shifted runs the comparison: give --checkpoint checkpoints/RUN (an RL run)")
     args.checkpoint = args.checkpoint or "checkpoints/tree_baseline"
     if not args.offline:
         return closed_loop(args)

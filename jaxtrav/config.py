@@ -284,6 +284,86 @@ class EnvConfig:
         self.reward.validate(f"{p}.reward")
 
 
+def _check_range(r: tuple, key: str, low: float | None = None, high: float | None = None) -> None:
+    check_key(len(r) == 2 and r[0] <= r[1], key, f"must be a range [low, high] with low <= high, got {list(r)}")
+    check_key(low is None or r[0] >= low, key, f"must be >= {low}, got {list(r)}")
+    check_key(high is None or r[1] <= high, key, f"must be <= {high}, got {list(r)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsRanges:
+    """Ranges [low, high] of the per-episode draws of the robot, the ground and the sensing. A scale
+    multiplies the value the rest of the config sets (``robot.friction``, ``robot.body_mass``, ...); the
+    other entries are the values themselves."""
+    friction: tuple = (0.7, 1.3)        # scale of every geom's sliding friction (robot.friction)
+    body_mass: tuple = (0.85, 1.15)     # scale of the chassis's mass and inertia
+    flipper_mass: tuple = (0.75, 1.25)  # scale of each flipper arm's mass and inertia (rollers unchanged)
+    com_x: tuple = (-0.02, 0.02)        # m: the chassis's centre of mass moved along the body's x
+    com_y: tuple = (-0.01, 0.01)        # m: ... and y
+    servo_torque: tuple = (0.85, 1.15)  # scale of the flipper servos' torque limits (every configuration's)
+    servo_gain: tuple = (0.8, 1.2)      # scale of the flipper servos' kp and kv
+    roller: tuple = (0.8, 1.2)          # scale of the roller servos' kv and torque limit (track strength)
+    laser_noise: tuple = (0.0, 0.01)    # m: std of one laser return (sensing.height_noise)
+    laser_dropout: tuple = (0.0, 0.05)  # probability that a laser point is lost
+    reflect_return: tuple = (0.0, 0.3)  # probability that a point on reflective ground returns
+    probe_noise: tuple = (0.005, 0.02)  # m: std of a probed height (sensing.probe_noise)
+    speed: tuple = (0.2, 0.4)           # m/s: the operator's commanded speed (env.speed_range)
+    delay: tuple = (0.0, 0.1)           # s from a decision to the servos acting on it
+
+    def validate(self, p: str) -> None:
+        for name in ("friction", "body_mass", "flipper_mass", "servo_torque", "servo_gain", "roller"):
+            _check_range(getattr(self, name), f"{p}.{name}", low=0.05)
+        _check_range(self.com_x, f"{p}.com_x", -0.2, 0.2)
+        _check_range(self.com_y, f"{p}.com_y", -0.1, 0.1)
+        _check_range(self.laser_noise, f"{p}.laser_noise", 0.0, 0.1)
+        _check_range(self.probe_noise, f"{p}.probe_noise", 0.0, 0.1)
+        for name in ("laser_dropout", "reflect_return"):
+            _check_range(getattr(self, name), f"{p}.{name}", 0.0, 1.0)
+        _check_range(self.speed, f"{p}.speed", 0.01, 1.0)
+        _check_range(self.delay, f"{p}.delay", 0.0)
+
+
+def _default_shifted() -> DynamicsRanges:
+    # Outer bounds of the shifted suite: draws fall between these and the training ranges.
+    return DynamicsRanges(friction=(0.5, 1.5), body_mass=(0.7, 1.3), flipper_mass=(0.5, 1.5), com_x=(-0.05, 0.05),
+                          com_y=(-0.025, 0.025), servo_torque=(0.7, 1.3), servo_gain=(0.6, 1.4), roller=(0.6, 1.4),
+                          laser_noise=(0.0, 0.02), laser_dropout=(0.0, 0.12), reflect_return=(0.0, 0.6),
+                          probe_noise=(0.005, 0.035), speed=(0.15, 0.45), delay=(0.0, 0.2))
+
+
+DYNAMICS_DRAWS = ("nominal", "train", "shifted")
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsConfig:
+    """Per-episode domain randomisation, drawn from the episode key (runs stay bit-reproducible).
+
+    ``draw``: ``nominal`` (no randomisation: the values of the rest of the config), ``train`` (each value
+    uniform in its ``train`` range) or ``shifted`` (each value uniform on the part of its ``shifted`` bounds
+    outside its ``train`` range: dynamics and sensing no training episode met; a value whose bounds leave
+    no room outside is drawn from its training range). Evaluation sets the draw itself (nominal unless
+    ``eval.py --dynamics shifted``), whatever the run trained with.
+    """
+    draw: str = "nominal"
+    train: DynamicsRanges = dataclasses.field(default_factory=DynamicsRanges)
+    shifted: DynamicsRanges = dataclasses.field(default_factory=_default_shifted)
+
+    def validate(self, p: str, decision_dt: float) -> None:
+        check_key(self.draw in DYNAMICS_DRAWS, f"{p}.draw", f"must be one of {DYNAMICS_DRAWS}, got {self.draw!r}")
+        self.train.validate(f"{p}.train")
+        self.shifted.validate(f"{p}.shifted")
+        for f in dataclasses.fields(DynamicsRanges):
+            (lo, hi), (olo, ohi) = getattr(self.train, f.name), getattr(self.shifted, f.name)
+            check_key(olo <= lo and hi <= ohi, f"{p}.shifted.{f.name}",
+                      f"must contain the training range {[lo, hi]}, got {[olo, ohi]}")
+        check_key(self.shifted.delay[1] < decision_dt, f"{p}.shifted.delay",
+                  f"must stay below a decision ({decision_dt} s)")
+
+    @property
+    def randomised(self) -> bool:
+        return self.draw != "nominal"
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Everything the simulator needs: robot, physics, terrain, sensing and env."""
@@ -292,6 +372,7 @@ class SimConfig:
     terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
     sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    dynamics: DynamicsConfig = dataclasses.field(default_factory=DynamicsConfig)
 
     def validate(self, p: str = "sim") -> None:
         self.robot.validate(f"{p}.robot")
@@ -299,6 +380,7 @@ class SimConfig:
         self.terrain.validate(f"{p}.terrain")
         self.sensing.validate(f"{p}.sensing")
         self.env.validate(f"{p}.env")
+        self.dynamics.validate(f"{p}.dynamics", self.env.decision_dt)
         t = self.terrain
         banked = self.env.reward.progress * (t.obstacle_x + t.obstacle_jitter + 0.5 - t.start_x)
         check_key(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
@@ -310,6 +392,12 @@ class SimConfig:
     @property
     def substeps(self) -> int:
         return int(round(self.env.decision_dt / self.physics.timestep))
+
+    def under(self, draw: str) -> "SimConfig":
+        """This config with its dynamics drawn as ``draw`` (``nominal``, ``train`` or ``shifted``): what an
+        evaluation runs in, whatever the run trained with."""
+        check_key(draw in DYNAMICS_DRAWS, "dynamics", f"must be one of {DYNAMICS_DRAWS}, got {draw!r}")
+        return dataclasses.replace(self, dynamics=dataclasses.replace(self.dynamics, draw=draw))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,7 +34,7 @@ from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
-from jaxtrav.eval.suite import suite_bank
+from jaxtrav.eval.suite import suite_env
 from jaxtrav.terrain import make_bank
 
 
@@ -166,8 +166,7 @@ def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv |
     from jaxtrav.eval.metrics import seed_aggregate
     from jaxtrav.eval.suite import evaluate_policy
     if env is None:
-        bank = suite_bank(cfg.sim, cfg.eval.suite, cfg.eval.per_family, cfg.eval.terrain_seed)
-        env = TraverseEnv(cfg.sim, bank)
+        env = suite_env(cfg.sim, cfg.eval.suite, cfg.eval.per_family, cfg.eval.terrain_seed)
     policy = policy if policy is not None else agent.policy()
     n = jax.tree.leaves(params_per_seed)[0].shape[0]
     per_seed = [evaluate_policy(env, policy, jax.random.PRNGKey(cfg.eval.seed), cfg.eval.episodes_per_terrain,
@@ -246,7 +245,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     n_chunks = cfg.agent.iterations // cfg.chunk_iters
     greedy_env = greedy_rollouts = greedy_policy = None
     if cfg.eval.greedy_every:
-        greedy_env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed))
+        greedy_env = suite_env(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed)
         greedy_rollouts, greedy_policy = Rollouts(greedy_env), agent.policy()   # one compilation for the run
     tb = TensorBoard(out / "tb", seeds)
     bar = None

@@ -37,6 +37,7 @@ from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
+from jaxtrav.eval.suite import suite_env
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
 
@@ -83,6 +84,7 @@ class ReportConfig:
     video_size: tuple = (320, 240)
     frames_per_decision: int = 3
     n_steps: int | None = None                 # decisions per episode (default: the env's limit)
+    dynamics: str = "nominal"                  # "nominal" or "shifted" (jaxtrav.config.DynamicsConfig)
 
 
 class Missing(Exception):
@@ -129,12 +131,6 @@ def sim_differences(a: SimConfig, b: SimConfig) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------ rollouts
-
-def suite_env(sim: SimConfig, suite: str, per_family: int, seed: int, files=()) -> TraverseEnv:
-    """The env on the suite's terrains (:func:`jaxtrav.eval.suite.suite_bank`)."""
-    from jaxtrav.eval.suite import suite_bank
-    return TraverseEnv(sim, suite_bank(sim, suite, per_family, seed, files=files))
-
 
 def _record(state, action, nxt) -> dict:
     """What :func:`run_logged` keeps of every decision besides the env's metrics."""
@@ -254,7 +250,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if diff:
             notes.append("the RL run's and the tree run's sim configs differ in " + ", ".join(diff)
                          + " (evaluated in the RL run's)")
-    env = suite_env(sim, rc.suite, rc.per_family, rc.seed, rc.terrain)
+    env = suite_env(sim, rc.suite, rc.per_family, rc.seed, rc.terrain, dynamics=rc.dynamics)
     rollouts = Rollouts(env)         # one compilation per policy for every method and seed of this comparison
     bank = env.bank
     tids = terrain_layout(env, rc.episodes_per_terrain)
@@ -288,7 +284,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         else:
             # the same terrains and episode key; only the laser differs
             o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
-                              rc.suite, rc.per_family, rc.seed, rc.terrain)
+                              rc.suite, rc.per_family, rc.seed, rc.terrain, dynamics=rc.dynamics)
             o_seeds = list(orc.seeds)
             methods["oracle"], _ = _rl_seeds(Rollouts(o_env), rl_policy(orc.agent), orc.params, o_seeds, RL_MODES["rl"], k_run,
                                              tids, drawn, rc.n_steps)
@@ -326,7 +322,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     order = [m for m in METHODS if m in methods or m in missing]
     results = {
         "setup": {"checkpoint": rc.checkpoint, "tree_checkpoint": rc.tree_checkpoint if rc.include_tree else None,
-                  "suite": rc.suite, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
+                  "suite": rc.suite, "dynamics": rc.dynamics, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
                   "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
                   "rl_seeds": list(rl.seeds) if rl is not None else None, "families": list(bank.families),
@@ -513,6 +509,49 @@ def goals(results: dict) -> dict:
 
 def _fmt(v, spec="{:.2f}") -> str:
     return "-" if v is None else spec.format(v)
+
+
+def dynamics_shift(nominal: dict, shifted: dict) -> dict:
+    """Every method's success under nominal and shifted dynamics (two :func:`compare` results on the same
+    terrains and episode key): {method: {nominal, shifted, nominal_ci, shifted_ci, retained (shifted /
+    nominal), crashes_nominal, crashes_shifted, unsafe_nominal, unsafe_shifted}}, and for a method with
+    seeds the per-seed success and the worst seed's retention."""
+    out = {}
+    for m, rs in shifted["methods"].items():
+        rn = nominal["methods"].get(m, {})
+        if rs.get("status") != "ok" or rn.get("status") != "ok":
+            continue
+        on, os_ = rn["overall"], rs["overall"]
+        row = {"nominal": on["success_rate"], "shifted": os_["success_rate"],
+               "nominal_ci": on.get("success_ci"), "shifted_ci": os_.get("success_ci"),
+               "retained": os_["success_rate"] / on["success_rate"] if on["success_rate"] > 0 else None,
+               "crashes_nominal": on["flipovers"] + on["falls"], "crashes_shifted": os_["flipovers"] + os_["falls"],
+               "unsafe_nominal": on["unsafe_moves"], "unsafe_shifted": os_["unsafe_moves"]}
+        if "per_seed" in rs:
+            sn = [r["overall"]["success_rate"] for r in rn["per_seed"]]
+            ss = [r["overall"]["success_rate"] for r in rs["per_seed"]]
+            row.update(seeds_nominal=sn, seeds_shifted=ss,
+                       crashes_shifted_max=max(r["overall"]["flipovers"] + r["overall"]["falls"]
+                                               for r in rs["per_seed"]),
+                       retained_worst=min((b / a if a > 0 else 0.0) for a, b in zip(sn, ss)))
+        out[m] = row
+    return out
+
+
+def dynamics_table(shift: dict) -> str:
+    """Markdown of :func:`dynamics_shift`: one row per method."""
+    pct = lambda r, k: _fmt(None if r[k] is None else 100 * r[k], "{:.1f}") + (
+        "" if not r.get(f"{k}_ci") else f" [{100 * r[f'{k}_ci'][0]:.1f}, {100 * r[f'{k}_ci'][1]:.1f}]")
+    lines = ["| method | nominal success % [95 % CI] | shifted success % [95 % CI] | retained % | "
+             "worst seed retained % | flip-overs + falls (nominal / shifted) | unsafe moves (nominal / shifted) |",
+             "|---|---|---|---|---|---|---|"]
+    for m, r in shift.items():
+        ret = _fmt(None if r["retained"] is None else 100 * r["retained"], "{:.1f}")
+        worst = _fmt(100 * r["retained_worst"], "{:.1f}") if "retained_worst" in r else "-"
+        lines.append(f"| {m} | {pct(r, 'nominal')} | {pct(r, 'shifted')} | {ret} | {worst} | "
+                     f"{r['crashes_nominal']:g} / {r['crashes_shifted']:g} | "
+                     f"{r['unsafe_nominal']:g} / {r['unsafe_shifted']:g} |")
+    return "\n".join(lines)
 
 
 def tables(results: dict) -> str:

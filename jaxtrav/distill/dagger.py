@@ -339,13 +339,13 @@ def side_by_side_policy(env: TraverseEnv, agent: Agent, student: Student):
 
 
 def retention(sim, eval_cfg: EvalConfig, teacher: Teacher, student: Student, net, norm, n_steps: int = 0,
-              env: TraverseEnv | None = None, episodes_per_terrain: int = 1) -> dict:
+              env: TraverseEnv | None = None, episodes_per_terrain: int = 1, dynamics: str = "nominal") -> dict:
     """Teacher and student side by side on the eval suite (same key: same start configurations, speeds
-    and sensing noise). Returns {"teacher": result, "student": result, "retention": {...}}."""
+    and sensing noise), under ``dynamics`` (``nominal`` or ``shifted``) unless ``env`` is given. Returns {"teacher": result, "student": result, "retention": {...}}."""
     from jaxtrav.eval.rollout import Rollouts
-    from jaxtrav.eval.suite import evaluate_policy, suite_bank
+    from jaxtrav.eval.suite import evaluate_policy, suite_env
     if env is None:
-        env = TraverseEnv(sim, suite_bank(sim, eval_cfg.suite, eval_cfg.per_family, eval_cfg.terrain_seed))
+        env = suite_env(sim, eval_cfg.suite, eval_cfg.per_family, eval_cfg.terrain_seed, dynamics=dynamics)
     key = jax.random.PRNGKey(eval_cfg.seed)
     pol, rollouts = side_by_side_policy(env, teacher.agent, student), Rollouts(env)
     res = {}
@@ -499,6 +499,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "teacher": {"run": teacher.run_dir, "seed": teacher.seed, "seed_index": cfg.teacher_seed,
                           "eps": teacher.agent.eps, "config": to_dict(teacher.cfg)},
               "sensing": to_dict(sim.sensing),
+              "dynamics": to_dict(sim.dynamics),     # the teacher's, which the DAgger data were collected under
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}

@@ -2,7 +2,7 @@
 
     python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
                                        [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
-                                       [--episodes-per-terrain K] [--json OUT.json]
+                                       [--episodes-per-terrain K] [--dynamics nominal|shifted] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -30,6 +30,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="episode key")
     p.add_argument("--episodes-per-terrain", type=int, default=1)
     p.add_argument("--max-decisions", type=int, default=0, help="decisions per episode (0: the env's limit)")
+    p.add_argument("--dynamics", choices=["nominal", "shifted"], default="nominal",
+                   help="shifted: the robot, ground and sensing drawn outside the training ranges (sim.dynamics)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -54,8 +56,9 @@ def main(argv=None) -> int:
     ev = EvalConfig(suite=args.suite, per_family=args.per_family, terrain_seed=args.terrain_seed, seed=args.seed)
     t0 = time.time()
     res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions,
-                    episodes_per_terrain=args.episodes_per_terrain)
-    res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "wall_s": round(time.time() - t0, 1)}
+                    episodes_per_terrain=args.episodes_per_terrain, dynamics=args.dynamics)
+    res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "dynamics": args.dynamics,
+                    "wall_s": round(time.time() - t0, 1)}
     print(format_retention(res))
     if args.json:
         write_json(args.json, res)

@@ -42,6 +42,16 @@ def action_names(cell_names) -> list:
     return [f"drive_{c}" for c in CONFIG_NAMES] + ["STOP"] + [f"probe_{c}" for c in cell_names]
 
 
+def _trained_under(record: dict) -> dict:
+    """The dynamics ranges of a student record (records older than the randomisation: nominal)."""
+    dyn = record.get("dynamics") or record.get("teacher", {}).get("config", {}).get("sim", {}).get("dynamics")
+    if dyn is None:
+        return {"draw": "nominal", "note": "recorded before domain randomisation existed: one nominal robot"}
+    if dyn.get("draw") == "nominal":
+        return {"draw": "nominal"}
+    return {"draw": dyn.get("draw"), "ranges": dyn.get("train")}
+
+
 def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     """The policy.json content."""
     lay = student.layout
@@ -57,6 +67,9 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
         "teacher": record.get("teacher", {}).get("run"),
         "teacher_seed": record.get("teacher", {}).get("seed"),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        # The domain randomisation the policy was trained under (teacher and DAgger data): draw "nominal"
+        # means one nominal robot and sensor; "train" means every episode drew from the "train" ranges.
+        "trained_under": _trained_under(record),
         "input": {
             "name": "sense", "dtype": "float32", "shape": ["batch", lay.n_inputs],
             "features": feats,

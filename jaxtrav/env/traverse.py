@@ -7,7 +7,8 @@ One ``step`` is one 2 Hz decision (``env.decision_dt`` = 0.5 s = ``substeps`` ph
   4     STOP: stand still in the current configuration (eq. 6.4's "otherwise do not drive forward")
   5..   PROBE(k): halt and touch arm cell k (lines 11..15 x 5 columns, line-major) with the stick
 
-The operator's commanded forward speed is drawn per episode (``env.speed_range``); a heading hold keeps
+The operator's commanded forward speed is drawn per episode (``env.speed_range``, or under domain
+randomisation ``dynamics``: :mod:`jaxtrav.env.dynamics`, with the robot, ground and sensing); a heading hold keeps
 the robot on +x. A probe halts the robot: physics runs one decision with the tracks stopped, and the
 episode clock advances by ``sensing.probe_time`` (the robot stands still for the rest of it).
 
@@ -38,6 +39,8 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from jaxtrav.config import CONFIG_NAMES, SimConfig
+from jaxtrav.env import dynamics as dynamics_lib
+from jaxtrav.env.dynamics import Dynamics
 from jaxtrav.physics.backends import Physics, make_physics
 from jaxtrav.sensing import dem as dem_lib
 from jaxtrav.sensing import features, observation
@@ -59,13 +62,19 @@ class SimState:
     memory: dem_lib.Memory   # world-frame terrain memory [mx, my]
     servo: jax.Array         # [4] flipper servo targets now (rad), FLIPPERS order
     config: jax.Array        # [] int32 configuration being driven (0..3)
-    speed: jax.Array         # [] operator's commanded speed (m/s)
     time: jax.Array          # [] episode clock (s)
     z_start: jax.Array       # [] body height at the start (m)
     stuck: jax.Array         # [] int32 decisions in a row without progress while driving
     force: jax.Array         # [nu] mean actuator forces of the last decision
     v_real: jax.Array        # [] forward speed over the last decision (m/s)
+    ctrl: jax.Array          # [nu] the last control applied (what the servos hold through a delay)
+    dyn: Dynamics            # the episode's dynamics and sensing (domain randomisation; nominal by default)
     key: jax.Array           # PRNG key for sensing noise
+
+    @property
+    def speed(self) -> jax.Array:
+        """[] the operator's commanded speed (m/s), drawn per episode."""
+        return self.dyn.speed
 
 
 class TraverseEnv(Env):
@@ -96,6 +105,8 @@ class TraverseEnv(Env):
         self.family_id = jnp.asarray(bank.family_id)
         self.n_probe = cfg.sensing.arm_cells
         self.time_limit = cfg.env.max_decisions * cfg.env.decision_dt
+        # Static: the nominal program is the one without randomisation, not one with unit scales.
+        self.randomised = cfg.dynamics.randomised
         qpos0 = np.array(self.physics.mj_model.qpos0, np.float32)
         self.qpos0 = jnp.asarray(qpos0)
 
@@ -120,7 +131,8 @@ class TraverseEnv(Env):
         cfg = self.cfg
         tid = jax.random.randint(k_t, (), 0, len(self.bank)) if terrain_id is None else jnp.asarray(terrain_id, jnp.int32)
         conf = jax.random.randint(k_c, (), 0, N_CONFIGS) if config is None else jnp.asarray(config, jnp.int32)
-        speed = jax.random.uniform(k_v, (), minval=cfg.env.speed_range[0], maxval=cfg.env.speed_range[1])
+        # A key of its own (folded, not split), so the nominal env's draws are unchanged by randomisation.
+        dyn = dynamics_lib.draw(cfg, jax.random.fold_in(rng, 0xD1), k_v)
         x, y, yaw = self.start[tid, 0], self.start[tid, 1], self.start[tid, 2]
         h = self.heights[tid]
         # Drop the robot from just above the highest ground under its footprint.
@@ -134,12 +146,15 @@ class TraverseEnv(Env):
         qpos = qpos.at[3:7].set(jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
         qpos = qpos.at[jnp.array(self.layout.flipper_qpos)].set(angles)
         mem = dem_lib.empty_memory(cfg.terrain, cfg.sensing)
-        mem = dem_lib.remember_behind(cfg.terrain, cfg.sensing, mem, h, qpos, k_mem)
-        mem = dem_lib.scan(cfg.terrain, cfg.sensing, mem, h, self.reflective[tid], qpos, k_scan)
+        laser = dyn.laser if self.randomised else None
+        mem = dem_lib.remember_behind(cfg.terrain, cfg.sensing, mem, h, qpos, k_mem,
+                                      noise=None if laser is None else laser.noise)
+        mem = dem_lib.scan(cfg.terrain, cfg.sensing, mem, h, self.reflective[tid], qpos, k_scan, laser=laser)
+        ctrl = jnp.concatenate([angles, jnp.zeros(self.layout.nu - 4, jnp.float32)])
         ps = SimState(qpos=qpos, qvel=jnp.zeros(self.layout.nv, jnp.float32), terrain_id=tid, memory=mem,
-                       servo=angles, config=conf, speed=speed, time=jnp.zeros(()), z_start=z,
+                       servo=angles, config=conf, time=jnp.zeros(()), z_start=z,
                        stuck=jnp.zeros((), jnp.int32), force=jnp.zeros(self.layout.nu, jnp.float32),
-                       v_real=jnp.zeros(()), key=k_next)
+                       v_real=jnp.zeros(()), ctrl=ctrl, dyn=dyn, key=k_next)
         zero = jnp.zeros(())
         metrics = {k: zero for k in self.metric_names()}
         info = {"privileged": self.privileged(ps), "family": self.family_id[tid],
@@ -167,20 +182,27 @@ class TraverseEnv(Env):
 
         # The probe happens while the robot is halted.
         probe_k = jnp.clip(a - FIRST_PROBE, 0, self.n_probe - 1)
-        mem_p, reached = dem_lib.probe(cfg.terrain, cfg.sensing, ps.memory, h, ps.qpos, probe_k, k_probe)
+        dyn = ps.dyn
+        mem_p, reached = dem_lib.probe(cfg.terrain, cfg.sensing, ps.memory, h, ps.qpos, probe_k, k_probe,
+                                       noise=dyn.probe_noise if self.randomised else None)
         memory = jax.tree.map(lambda p, m: jnp.where(is_probe, p, m), mem_p, ps.memory)
 
         config = jnp.where(is_drive, a, ps.config)
         goal_angles = self.config_angles[config]
         ctrl = self._controls(ps, goal_angles, jnp.where(is_drive, ps.speed, 0.0))
-        res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, self.config_torque[config])
+        if self.randomised:
+            res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl,
+                                       self.config_torque[config] * dyn.servo_torque, dyn.model)
+        else:
+            res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, self.config_torque[config])
         diverged = res.diverged
         qpos = jnp.where(diverged, ps.qpos, res.qpos)
         qvel = jnp.where(diverged, jnp.zeros_like(ps.qvel), res.qvel)
         force = jnp.where(diverged, ps.force, res.actuator_force)
         servo = ctrl[-1, :4]
 
-        memory = dem_lib.scan(cfg.terrain, cfg.sensing, memory, h, refl, qpos, k_scan)
+        memory = dem_lib.scan(cfg.terrain, cfg.sensing, memory, h, refl, qpos, k_scan,
+                              laser=dyn.laser if self.randomised else None)
         roll, pitch, _ = dem_lib.quat_to_rpy(qpos[3:7])
         dx = jnp.where(diverged, 0.0, qpos[0] - ps.qpos[0])
         dt_elapsed = jnp.where(is_probe, jnp.maximum(cfg.sensing.probe_time, ecfg.decision_dt), ecfg.decision_dt)
@@ -215,8 +237,8 @@ class TraverseEnv(Env):
         }
         reward = sum(terms.values())
         new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, servo=servo, config=config,
-                       speed=ps.speed, time=time, z_start=ps.z_start, stuck=stuck, force=force,
-                       v_real=dx / ecfg.decision_dt, key=k_next)
+                       time=time, z_start=ps.z_start, stuck=stuck, force=force,
+                       v_real=dx / ecfg.decision_dt, ctrl=ctrl[-1], dyn=dyn, key=k_next)
         f = lambda b: jnp.asarray(b, jnp.float32)
         metrics = {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
         metrics.update(flipped=f(flipped), fell=f(fell), goal_reached=f(goal), left_map=f(left_map),
@@ -231,16 +253,24 @@ class TraverseEnv(Env):
 
     # ------------------------------------------------------------------------------------------ pieces
     def _controls(self, ps: SimState, goal_angles, v) -> jax.Array:
-        """Per-substep controls [substeps, nu]: rate-limited flipper targets, then roller speeds."""
+        """Per-substep controls [substeps, nu]: rate-limited flipper targets, then roller speeds. Under a
+        delay (``ps.dyn.delay_steps``, randomised only) the first substeps hold the last decision's control."""
         cfg = self.cfg
         n = self.physics.substeps
-        steps = jnp.arange(1, n + 1, dtype=jnp.float32)[:, None] * cfg.robot.flipper_rate * cfg.physics.timestep
+        k = jnp.arange(1, n + 1, dtype=jnp.float32)
+        if self.randomised:
+            k = jnp.maximum(k - ps.dyn.delay_steps, 0.0)
+        steps = k[:, None] * cfg.robot.flipper_rate * cfg.physics.timestep
         servo = ps.servo + jnp.clip(goal_angles - ps.servo, -steps, steps)          # [n, 4]
         _, _, yaw = dem_lib.quat_to_rpy(ps.qpos[3:7])
         turn = jnp.where(v > 0, cfg.env.heading_gain * jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw)), 0.0)
         side_v = jnp.stack([v + turn, v - turn])                                   # left, right
         omega = side_v[self.roller_side] / self.roller_radius                      # [n_rollers]
-        return jnp.concatenate([servo, jnp.broadcast_to(omega, (n, omega.shape[0]))], axis=1)
+        ctrl = jnp.concatenate([servo, jnp.broadcast_to(omega, (n, omega.shape[0]))], axis=1)
+        if self.randomised:
+            held = jnp.arange(n) < ps.dyn.delay_steps
+            ctrl = ctrl.at[:, 4:].set(jnp.where(held[:, None], ps.ctrl[None, 4:], ctrl[:, 4:]))
+        return ctrl
 
     def _hazard_dem(self, ps: SimState) -> jax.Array:
         """Privileged: which DEM cells [lines, cols] lie on hazardous ground (arm lines and beyond only)."""

@@ -71,6 +71,13 @@ def suite_bank(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: in
     return concat_banks(procedural, user)
 
 
+def suite_env(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: int = 12345,
+              files: Sequence[str | Path] = (), dynamics: str = "nominal") -> TraverseEnv:
+    """The env every evaluation runs in: the suite's terrains (:func:`suite_bank`) under ``dynamics``
+    (``nominal``, or ``shifted``: :class:`jaxtrav.config.DynamicsConfig`), whatever ``sim`` trained with."""
+    return TraverseEnv(sim.under(dynamics), suite_bank(sim, suite, per_family, seed, files=files))
+
+
 def terrain_layout(env: TraverseEnv, episodes_per_terrain: int = 1) -> np.ndarray:
     """Terrain id of every batch slot: int32 [len(bank) * episodes_per_terrain], slot b on b % len(bank)."""
     if episodes_per_terrain < 1:

@@ -4,8 +4,10 @@ Both step the same MJCF (:func:`jaxtrav.robot.mjcf.build_mjcf`) from the same st
 The env above never knows which one runs. The unit of work is one *decision*: ``substeps`` physics steps
 with a per-substep control sequence (flipper targets are rate-limited inside a decision).
 
-Per environment the backends take a terrain id (into a :class:`TerrainBank`) and the flipper torque limits
-of the current configuration (the servos' compliance). Each decision starts with a zero solver warm start
+Per environment the backends take a terrain id (into a :class:`TerrainBank`), the flipper torque limits
+of the current configuration (the servos' compliance) and, under domain randomisation, the episode's
+:class:`ModelScale` (friction, masses, centre of mass, servo gains, track strength; :func:`scaled_fields` is
+the one place that turns it into model fields, for both backends). Each decision starts with a zero solver warm start
 in both backends, so that a decision's result depends only on (qpos, qvel, controls, terrain).
 
 Native backend: ``jax.pure_callback`` with ``vmap_method="broadcast_all"`` hands the whole batch to
@@ -25,7 +27,7 @@ import mujoco
 import numpy as np
 
 from jaxtrav.config import SimConfig
-from jaxtrav.robot.mjcf import RobotLayout, build_mjcf, heights_to_hfield
+from jaxtrav.robot.mjcf import FLIPPERS, RobotLayout, build_mjcf, heights_to_hfield
 from jaxtrav.terrain import TerrainBank
 
 
@@ -38,6 +40,77 @@ class AdvanceResult:
     actuator_force: jax.Array  # [nu] mean over the decision's substeps (N m)
     max_ang_speed: jax.Array   # [] peak body angular speed over the substeps (rad/s)
     diverged: jax.Array        # [] bool: NaN, huge velocity, or MuJoCo's own reset on a bad acceleration
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ModelScale:
+    """One episode's model parameters, relative to the MJCF's (leading batch dims when vmapped)."""
+    friction: jax.Array      # [] scale of every geom's sliding friction
+    body_mass: jax.Array     # [] scale of the chassis's mass and inertia
+    flipper_mass: jax.Array  # [] scale of each flipper arm body's mass and inertia
+    com: jax.Array           # [2] m: the chassis's centre of mass moved along the body's x and y
+    servo_gain: jax.Array    # [] scale of the flipper servos' kp and kv
+    roller: jax.Array        # [] scale of the roller servos' kv and torque limit
+
+    @staticmethod
+    def nominal() -> "ModelScale":
+        one = jnp.ones((), jnp.float32)
+        return ModelScale(friction=one, body_mass=one, flipper_mass=one, com=jnp.zeros(2, jnp.float32),
+                          servo_gain=one, roller=one)
+
+    def vector(self, xp=jnp):
+        """[..., 7]: the fields in one array (the native backend's per-slot cache key)."""
+        f = lambda v: xp.asarray(v)[..., None]
+        return xp.concatenate([f(self.friction), f(self.body_mass), f(self.flipper_mass), xp.asarray(self.com),
+                               f(self.servo_gain), f(self.roller)], axis=-1)
+
+
+NOMINAL_VECTOR = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0])  # ModelScale.nominal().vector()
+
+
+def base_fields(m: mujoco.MjModel) -> dict:
+    """The nominal values of the fields :func:`scaled_fields` sets, and which bodies are scaled."""
+    flippers = [m.body(f"flipper_{fl}").id for fl in FLIPPERS]
+    return {"geom_friction": m.geom_friction.copy(), "body_mass": m.body_mass.copy(),
+            "body_inertia": m.body_inertia.copy(), "body_ipos": m.body_ipos.copy(),
+            "actuator_gainprm": m.actuator_gainprm.copy(), "actuator_biasprm": m.actuator_biasprm.copy(),
+            "roller_forcerange": m.actuator_forcerange[4:].copy(),
+            "chassis": m.body("chassis").id, "flippers": np.asarray(flippers)}
+
+
+def _set(xp, a, index, value):
+    """``a`` with ``a[index] = value``, for numpy (a copy) and jax alike."""
+    if xp is np:
+        a = np.array(a)
+        a[index] = value
+        return a
+    return a.at[index].set(value)
+
+
+def scaled_fields(base: dict, v, xp=np) -> dict:
+    """Model fields for one scale vector ``v`` [7] (:meth:`ModelScale.vector`): numpy for the native
+    backend, jax for MJX. Masses and inertias scale together (a denser body of the same shape); the
+    flipper servos' forcerange is not here (the env sets it per configuration). The compiled constants
+    derived from masses (``body_invweight0``, ``dof_invweight0``: the constraint solver's regularisation)
+    stay the nominal model's in both backends, as MuJoCo Playground leaves them."""
+    c, fl = base["chassis"], base["flippers"]
+    fric = xp.asarray(base["geom_friction"])
+    fric = _set(xp, fric, (slice(None), 0), fric[:, 0] * v[0])
+    scale = _set(xp, _set(xp, xp.ones(base["body_mass"].shape[0], v.dtype), c, v[1]), fl, v[2])
+    ipos = xp.asarray(base["body_ipos"])
+    ipos = _set(xp, ipos, (c, slice(0, 2)), ipos[c, :2] + v[3:5])
+    n_act = base["actuator_gainprm"].shape[0]
+    g = xp.concatenate([xp.full(4, v[5]), xp.full(n_act - 4, v[6])])     # flipper servos, then rollers
+    gain = xp.asarray(base["actuator_gainprm"])
+    bias = xp.asarray(base["actuator_biasprm"])
+    return {"geom_friction": fric,
+            "body_mass": xp.asarray(base["body_mass"]) * scale,
+            "body_inertia": xp.asarray(base["body_inertia"]) * scale[:, None],
+            "body_ipos": ipos,
+            "actuator_gainprm": _set(xp, gain, (slice(None), 0), gain[:, 0] * g),
+            "actuator_biasprm": _set(xp, bias, (slice(None), slice(1, 3)), bias[:, 1:3] * g[:, None]),
+            "roller_forcerange": xp.asarray(base["roller_forcerange"]) * v[6]}
 
 
 class Physics:
@@ -55,12 +128,14 @@ class Physics:
         self.bank = bank
         self.hfield_bank = np.stack([heights_to_hfield(h) for h in bank.heights])  # [N, ny * nx]
         self.div_speed = float(cfg.env.divergence_speed)
+        self.base = base_fields(self.mj_model)
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit) -> AdvanceResult:
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None) -> AdvanceResult:
         """Step one env through one decision.
 
-        terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m).
-        Vmappable over any leading batch dims.
+        terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m);
+        scale: the episode's model parameters, or None for the MJCF's own. Vmappable over any leading batch
+        dims.
         """
         raise NotImplementedError
 
@@ -83,11 +158,17 @@ class MJXPhysics(Physics):
         self.data0 = mjx.make_data(self.model)
         self.hfield_bank_j = jnp.asarray(self.hfield_bank)
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None):
         mjx = self._mjx
         fr = self.model.actuator_forcerange.at[:4].set(
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
-        model = self.model.replace(hfield_data=self.hfield_bank_j[terrain_id], actuator_forcerange=fr)
+        fields = {}
+        if scale is not None:
+            fields = scaled_fields(self.base, scale.vector().astype(self.model.body_mass.dtype), xp=jnp)
+            rf = fields.pop("roller_forcerange")
+            fr = fr.at[4:].set(rf.astype(fr.dtype))
+            fields = {k: v.astype(getattr(self.model, k).dtype) for k, v in fields.items()}
+        model = self.model.replace(hfield_data=self.hfield_bank_j[terrain_id], actuator_forcerange=fr, **fields)
         # MJX computes in its model's precision (float64 under jax_enable_x64); results keep the env's dtype.
         out_dtype = qpos.dtype
         data = self.data0.replace(qpos=qpos.astype(self.data0.qpos.dtype), qvel=qvel.astype(self.data0.qvel.dtype))
@@ -122,6 +203,7 @@ class NativePhysics(Physics):
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
         self._models: list[mujoco.MjModel] = []
         self._model_terrain: list[int] = []
+        self._model_scale: list[np.ndarray | None] = []
         self._lock = threading.Lock()
         self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(m, self.spec)
@@ -144,9 +226,23 @@ class NativePhysics(Physics):
             model.opt.jacobian = self._jacobian
             self._models.append(model)
             self._model_terrain.append(-1)
+            self._model_scale.append(None)
         return self._models[:n]
 
-    def _host_advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def _set_scale(self, k: int, model: mujoco.MjModel, v: np.ndarray) -> None:
+        """Slot k's model to scale vector v [7], if it is not there already (a new episode's)."""
+        if self._model_scale[k] is not None and np.array_equal(self._model_scale[k], v):
+            return
+        f = scaled_fields(self.base, v)
+        for name in ("geom_friction", "body_mass", "body_inertia", "body_ipos", "actuator_gainprm",
+                     "actuator_biasprm"):
+            getattr(model, name)[:] = f[name]
+        model.actuator_forcerange[4:] = f["roller_forcerange"]
+        # MuJoCo skips body_ipos for a body compiled with its inertia in its own frame; MJX never does.
+        model.body_sameframe[self.base["chassis"]] = 0
+        self._model_scale[k] = v.copy()
+
+    def _host_advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale=None):
         lead = qpos.shape[:-1]
         b = int(np.prod(lead)) if lead else 1
         tid = np.asarray(terrain_id).reshape(b)
@@ -154,12 +250,17 @@ class NativePhysics(Physics):
         qvel = np.asarray(qvel, np.float64).reshape(b, -1)
         ctrl = np.asarray(ctrl, np.float64).reshape(b, self.substeps, -1)
         lim = np.asarray(torque_limit, np.float64).reshape(b, 4)
+        sv = None if scale is None else np.asarray(scale, np.float64).reshape(b, -1)
         with self._lock:
             models = self._slot_models(b)
             for k in range(b):
                 if self._model_terrain[k] != tid[k]:
                     models[k].hfield_data[:] = self.hfield_bank[tid[k]]
                     self._model_terrain[k] = int(tid[k])
+                if sv is not None:
+                    self._set_scale(k, models[k], sv[k])
+                elif self._model_scale[k] is not None:
+                    self._set_scale(k, models[k], NOMINAL_VECTOR)
                 models[k].actuator_forcerange[:4, 0] = -lim[k]
                 models[k].actuator_forcerange[:4, 1] = lim[k]
             state0 = np.zeros((b, self.nstate))
@@ -186,15 +287,16 @@ class NativePhysics(Physics):
                reset.reshape(lead))
         return out
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None):
         lead = qpos.shape[:-1]
         shapes = (jax.ShapeDtypeStruct(lead + (self.mj_model.nq,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.mj_model.nv,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.nu,), jnp.float32),
                   jax.ShapeDtypeStruct(lead, jnp.float32),
                   jax.ShapeDtypeStruct(lead, jnp.bool_))
+        extra = () if scale is None else (scale.vector(),)
         qp, qv, f, w, reset = jax.pure_callback(self._host_advance, shapes, terrain_id, qpos, qvel, ctrl,
-                                                torque_limit, vmap_method="broadcast_all")
+                                                torque_limit, *extra, vmap_method="broadcast_all")
         return AdvanceResult(qpos=qp, qvel=qv, actuator_force=f, max_ang_speed=w,
                               diverged=reset | _diverged(qp, qv, self.div_speed))
 

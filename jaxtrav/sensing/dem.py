@@ -106,8 +106,20 @@ def memory_index(t: TerrainConfig, s: SensingConfig, x, y):
     return jnp.clip(ix, 0, mx - 1), jnp.clip(iy, 0, my - 1), inside
 
 
-def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, qpos, key) -> Memory:
-    """One laser scan from the robot's pose qpos [>=7]; returns the memory with the scan merged in."""
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Laser:
+    """One episode's laser, under domain randomisation (None in :func:`scan`: the config's, nothing lost)."""
+    noise: jax.Array           # [] m: std of one return
+    dropout: jax.Array         # [] probability that a point is lost
+    reflect_return: jax.Array  # [] probability that a point on reflective ground returns
+
+
+def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, qpos, key,
+         laser: Laser | None = None) -> Memory:
+    """One laser scan from the robot's pose qpos [>=7]; returns the memory with the scan merged in.
+    ``laser``: the episode's noise, dropout and partial reflectivity (None: ``s.height_noise``, no dropout,
+    reflective ground never returns)."""
     pos, quat = qpos[:3], qpos[3:7]
     _, _, yaw = quat_to_rpy(quat)
     xr, yr = dem_cell_centres(s)
@@ -131,8 +143,16 @@ def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, q
     occluded = jnp.any(terrain_height(heights, t.cell_size, t.width, rx, ry) > rz + 0.005, axis=0)
     refl = nearest(reflective, t.cell_size, t.width, px, py)
     ix, iy, inside = memory_index(t, s, px, py)
+    noise = s.height_noise
+    if laser is not None:
+        # Keys folded off the noise key, so the noise itself is the nominal draw's.
+        refl = refl & (jax.random.uniform(jax.random.fold_in(key, 1), pz.shape) >= laser.reflect_return)
+        lost = jax.random.uniform(jax.random.fold_in(key, 2), pz.shape) < laser.dropout
+        noise = laser.noise
     ok = inside if s.oracle else (~occluded) & (~refl) & (d <= s.scanner_range) & inside
-    z = pz + s.height_noise * jax.random.normal(key, pz.shape)
+    if laser is not None and not s.oracle:
+        ok = ok & ~lost
+    z = pz + noise * jax.random.normal(key, pz.shape)
     shape = mem.height.shape
     flat = (ix * shape[1] + iy).reshape(-1)
     okf = ok.reshape(-1)
@@ -143,14 +163,15 @@ def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, q
                   count=jnp.where(seen, cnt, mem.count), failed=mem.failed & ~seen)
 
 
-def remember_behind(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, key) -> Memory:
+def remember_behind(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, key, noise=None) -> Memory:
     """At reset: the robot drove here, so the ground under and behind it (lines 1..front_first-1) is in
-    memory already (with laser noise), as the thesis's octomap holds it."""
+    memory already (with laser noise: ``noise`` m, or ``s.height_noise``), as the thesis's octomap holds it."""
     _, _, yaw = quat_to_rpy(qpos[3:7])
     xr, yr = dem_cell_centres(s)
     back = s.front_first_line - 1
     x, y = to_world(qpos[:2], yaw, xr[:back], yr[:back])
-    z = terrain_height(heights, t.cell_size, t.width, x, y) + s.height_noise * jax.random.normal(key, x.shape)
+    noise = s.height_noise if noise is None else noise
+    z = terrain_height(heights, t.cell_size, t.width, x, y) + noise * jax.random.normal(key, x.shape)
     ix, iy, inside = memory_index(t, s, x, y)
     ix, iy = jnp.where(inside, ix, 0), jnp.where(inside, iy, 0)
     h = mem.height.at[ix, iy].set(jnp.where(inside, z, mem.height[ix, iy]))
@@ -183,9 +204,10 @@ def probe_cell_index(s: SensingConfig, k):
     return s.arm_first_line - 1 + k // s.dem_cols, k % s.dem_cols
 
 
-def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key) -> tuple[Memory, jax.Array]:
+def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key,
+          noise=None) -> tuple[Memory, jax.Array]:
     """Touch arm cell k with the stick. Returns (memory, success). The stick returns the true height plus
-    noise; where the floor is deeper than ``arm_depth`` below the robot's ground plane it finds nothing,
+    noise (std ``noise`` m, or ``s.probe_noise``); where the floor is deeper than ``arm_depth`` below the robot's ground plane it finds nothing,
     and the cell stays unknown, flagged ``failed``."""
     line, col = probe_cell_index(s, k)
     _, _, yaw = quat_to_rpy(qpos[3:7])
@@ -195,7 +217,7 @@ def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key
     ix, iy, inside = memory_index(t, s, x, y)
     ground = qpos[2] - NOMINAL_CLEARANCE
     reached = inside & (z >= ground - s.arm_depth)
-    zn = z + s.probe_noise * jax.random.normal(key)
+    zn = z + (s.probe_noise if noise is None else noise) * jax.random.normal(key)
     mem = Memory(height=mem.height.at[ix, iy].set(jnp.where(reached, zn, mem.height[ix, iy])),
                  count=mem.count.at[ix, iy].set(jnp.where(reached, 1, mem.count[ix, iy])),
                  failed=mem.failed.at[ix, iy].set(jnp.where(inside, ~reached, mem.failed[ix, iy])))

@@ -1,0 +1,90 @@
+"""Per-episode domain randomisation: one episode's robot, ground, sensing and operator, drawn from its key.
+
+:func:`draw` turns a :class:`jaxtrav.config.DynamicsConfig` and an episode key into :class:`Dynamics`:
+``train`` draws every value uniformly in its training range, ``shifted`` uniformly on the part of its
+shifted bounds outside that range (both sides, in proportion to their lengths), ``nominal`` returns the
+values of the rest of the config. The env carries the draw in its state for the whole episode, so a run
+stays bit-reproducible from its keys, and evaluating two policies with one key gives both the same robots.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jaxtrav.config import DynamicsConfig, DynamicsRanges, SimConfig
+from jaxtrav.physics.backends import ModelScale
+from jaxtrav.sensing.dem import Laser
+
+# Fields of DynamicsRanges in the order their uniforms are drawn (one per field, from one key).
+FIELDS = tuple(f.name for f in dataclasses.fields(DynamicsRanges))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Dynamics:
+    """One episode's dynamics and sensing (leading batch dims when vmapped)."""
+    model: ModelScale          # friction, masses, centre of mass, servo gains, track strength
+    servo_torque: jax.Array    # [] scale of the flipper servos' torque limits
+    laser: Laser               # noise (m), dropout and partial reflectivity
+    probe_noise: jax.Array     # [] m: std of a probed height
+    speed: jax.Array           # [] m/s: the operator's commanded speed
+    delay_steps: jax.Array     # [] int32 physics steps from a decision to the servos acting on it
+
+
+def _uniform_outside(u, lo, hi, olo, ohi):
+    """u in [0, 1) mapped onto [olo, lo) + [hi, ohi), or onto [lo, hi] where those are empty."""
+    below, above = lo - olo, ohi - hi
+    t = u * (below + above)
+    shifted = jnp.where(t < below, olo + t, hi + (t - below))
+    return jnp.where(below + above > 0, shifted, lo + u * (hi - lo))
+
+
+def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
+    """The episode's :class:`Dynamics` under ``sim.dynamics.draw``, from ``key``; ``speed_key`` draws the
+    nominal operator's speed in ``env.speed_range`` (a randomised one draws it from ``key``)."""
+    dc: DynamicsConfig = sim.dynamics
+    if not dc.randomised:
+        return nominal(sim, jax.random.uniform(speed_key, (), minval=sim.env.speed_range[0],
+                                               maxval=sim.env.speed_range[1]))
+    u = jax.random.uniform(key, (len(FIELDS),))
+    v = {}
+    for i, name in enumerate(FIELDS):
+        lo, hi = getattr(dc.train, name)
+        if dc.draw == "train":
+            v[name] = lo + u[i] * (hi - lo)
+        else:
+            olo, ohi = getattr(dc.shifted, name)
+            v[name] = _uniform_outside(u[i], lo, hi, olo, ohi)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return Dynamics(
+        model=ModelScale(friction=f32(v["friction"]), body_mass=f32(v["body_mass"]),
+                         flipper_mass=f32(v["flipper_mass"]), com=f32(jnp.stack([v["com_x"], v["com_y"]])),
+                         servo_gain=f32(v["servo_gain"]), roller=f32(v["roller"])),
+        servo_torque=f32(v["servo_torque"]),
+        laser=Laser(noise=f32(v["laser_noise"]), dropout=f32(v["laser_dropout"]),
+                    reflect_return=f32(v["reflect_return"])),
+        probe_noise=f32(v["probe_noise"]), speed=f32(v["speed"]),
+        delay_steps=jnp.round(v["delay"] / sim.physics.timestep).astype(jnp.int32))
+
+
+def nominal(sim: SimConfig, speed) -> Dynamics:
+    """The config's own values, with the operator's ``speed`` (m/s)."""
+    one = jnp.ones((), jnp.float32)
+    s = sim.sensing
+    return Dynamics(model=ModelScale.nominal(), servo_torque=one,
+                    laser=Laser(noise=jnp.float32(s.height_noise), dropout=jnp.float32(0.0),
+                                reflect_return=jnp.float32(0.0)),
+                    probe_noise=jnp.float32(s.probe_noise), speed=jnp.asarray(speed, jnp.float32),
+                    delay_steps=jnp.zeros((), jnp.int32))
+
+
+def record(dyn: Dynamics) -> dict:
+    """The drawn values by :class:`jaxtrav.config.DynamicsRanges` name (arrays, any batch dims)."""
+    m = dyn.model
+    return {"friction": m.friction, "body_mass": m.body_mass, "flipper_mass": m.flipper_mass,
+            "com_x": m.com[..., 0], "com_y": m.com[..., 1], "servo_torque": dyn.servo_torque,
+            "servo_gain": m.servo_gain, "roller": m.roller, "laser_noise": dyn.laser.noise,
+            "laser_dropout": dyn.laser.dropout, "reflect_return": dyn.laser.reflect_return,
+            "probe_noise": dyn.probe_noise, "speed": dyn.speed, "delay_steps": dyn.delay_steps}

@@ -1,0 +1,255 @@
+"""Domain randomisation: draws from the episode key inside their ranges, shifted draws outside them, every
+drawn value reaching the physics or the sensing of both backends, and the nominal program unchanged."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrav.config import ConfigError, DynamicsConfig, DynamicsRanges, SimConfig, load
+from jaxtrav.env import dynamics as D
+from jaxtrav.env.traverse import STOP, TraverseEnv
+from jaxtrav.physics.backends import MJXPhysics, ModelScale
+from jaxtrav.terrain import TerrainBank, make_bank, make_terrain
+
+KEYS = jax.random.split(jax.random.PRNGKey(0), 512)
+
+
+def _draws(sim):
+    rec = D.record(jax.vmap(lambda k: D.draw(sim, k, k))(KEYS))
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def test_train_draws_fill_their_ranges_and_repeat_from_the_key():
+    sim = SimConfig().under("train")
+    got, again = _draws(sim), _draws(sim)
+    r = sim.dynamics.train
+    for name in D.FIELDS:
+        lo, hi = getattr(r, name)
+        v = got["delay_steps"] * sim.physics.timestep if name == "delay" else got[name]
+        tol = sim.physics.timestep / 2 if name == "delay" else 1e-6
+        assert v.min() >= lo - tol and v.max() <= hi + tol, name
+        assert v.min() < lo + 0.1 * (hi - lo) + tol and v.max() > hi - 0.1 * (hi - lo) - tol, name  # spread
+        np.testing.assert_array_equal(got[name if name != "delay" else "delay_steps"],
+                                      again[name if name != "delay" else "delay_steps"])
+    # The fields are drawn independently, not from one shared uniform.
+    assert abs(np.corrcoef(got["friction"], got["roller"])[0, 1]) < 0.2
+
+
+def test_shifted_draws_lie_outside_the_training_ranges():
+    sim = SimConfig().under("shifted")
+    got = _draws(sim)
+    t, o = sim.dynamics.train, sim.dynamics.shifted
+    for name in D.FIELDS:
+        if name == "delay":
+            continue
+        (lo, hi), (olo, ohi) = getattr(t, name), getattr(o, name)
+        v = got[name]
+        assert np.all((v >= olo - 1e-6) & (v <= ohi + 1e-6)), name
+        assert np.all((v <= lo + 1e-6) | (v >= hi - 1e-6)), name
+        if olo < lo and hi < ohi:                 # room on both sides: both are drawn
+            assert (v < lo).any() and (v > hi).any(), name
+    assert got["delay_steps"].min() * sim.physics.timestep >= t.delay[1] - 1e-6
+    # A value whose bounds leave no room outside is drawn from its training range.
+    narrow = dataclasses.replace(sim, dynamics=dataclasses.replace(
+        sim.dynamics, shifted=dataclasses.replace(o, friction=t.friction)))
+    f = _draws(narrow)["friction"]
+    assert f.min() >= t.friction[0] and f.max() <= t.friction[1] and f.std() > 0.1
+
+
+def test_nominal_draw_is_the_config_and_speed_as_before():
+    sim = SimConfig()
+    dyn = D.draw(sim, KEYS[0], KEYS[1])
+    assert float(dyn.model.friction) == 1.0 and float(dyn.servo_torque) == 1.0 and int(dyn.delay_steps) == 0
+    assert float(dyn.laser.noise) == pytest.approx(sim.sensing.height_noise)
+    lo, hi = sim.env.speed_range
+    want = jax.random.uniform(KEYS[1], (), minval=lo, maxval=hi)
+    assert float(dyn.speed) == float(want)
+
+
+@pytest.mark.parametrize("override, match", [
+    ("dynamics.draw=random", "sim.dynamics.draw"),
+    ("dynamics.train.friction=[1.3, 0.7]", "sim.dynamics.train.friction"),
+    ("dynamics.train.laser_dropout=[0.0, 1.5]", "sim.dynamics.train.laser_dropout"),
+    ("dynamics.train.roller=[0.5, 1.6]", "sim.dynamics.shifted.roller"),
+    ("dynamics.shifted.delay=[0.0, 0.6]", "sim.dynamics.shifted.delay"),
+    ("dynamics.train.speed=[0.2]", "sim.dynamics.train.speed"),
+])
+def test_bad_dynamics_configs_name_the_key(override, match):
+    from jaxtrav.agents.runner import RLConfig
+    with pytest.raises(ConfigError, match=match.replace(".", r"\.")):
+        load(RLConfig, None, ["sim." + override])
+
+
+def _collapsed(sim: SimConfig) -> SimConfig:
+    """Randomised, with every training range collapsed onto the nominal value."""
+    s = sim.sensing
+    r = DynamicsRanges(friction=(1.0, 1.0), body_mass=(1.0, 1.0), flipper_mass=(1.0, 1.0), com_x=(0.0, 0.0),
+                       com_y=(0.0, 0.0), servo_torque=(1.0, 1.0), servo_gain=(1.0, 1.0), roller=(1.0, 1.0),
+                       laser_noise=(s.height_noise,) * 2, laser_dropout=(0.0, 0.0), reflect_return=(0.0, 0.0),
+                       probe_noise=(s.probe_noise,) * 2, speed=(0.3, 0.3), delay=(0.0, 0.0))
+    env = dataclasses.replace(sim.env, speed_range=(0.3, 0.3))
+    return dataclasses.replace(sim, env=env, dynamics=DynamicsConfig(draw="train", train=r))
+
+
+def _rollout(sim, bank, actions, key=3):
+    env = TraverseEnv(sim, bank)
+    b = actions.shape[1]
+    st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(key), b))
+    step = jax.jit(jax.vmap(env.step))
+    out = []
+    for a in actions:
+        st = step(st, a)
+        out.append((st.obs, st.reward, st.pipeline_state.qpos))
+    return jax.tree.map(np.asarray, out)
+
+
+def test_randomised_program_at_nominal_values_is_the_nominal_program():
+    """The randomised paths (model fields set per slot, laser dropout and reflectivity, probe noise, the
+    delay) with every value at its nominal one give the nominal episodes bit for bit on the native backend."""
+    nominal = dataclasses.replace(SimConfig(), env=dataclasses.replace(SimConfig().env, speed_range=(0.3, 0.3)))
+    bank = make_bank(nominal.terrain, "val", 1, 0, families=("foil_flat", "step_up", "rubble"))
+    actions = jax.random.randint(jax.random.PRNGKey(1), (5, 6), 0, TraverseEnv(nominal, bank).action_size)
+    a, b = _rollout(nominal, bank, actions), _rollout(_collapsed(nominal), bank, actions)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+def _one_decision(backend, scale_kw=None, torque=1.0, delay=0):
+    """x, z (m), the front-left flipper's angle (rad), the flipper servos' summed mean |torque| and every
+    roller's (N m) over one decision driving in V on flat ground, with ``scale_kw`` replacing nominal
+    ModelScale fields."""
+    sim = SimConfig()
+    sim = dataclasses.replace(sim, physics=dataclasses.replace(sim.physics, backend=backend))
+    bank = TerrainBank.stack([make_terrain(sim.terrain, "flat", {"roughness": 0.0}, 0)], sim.terrain.cell_size)
+    env = TraverseEnv(sim, bank)
+    st = env.reset(jax.random.PRNGKey(0), jnp.int32(0), jnp.int32(0))
+    ps = st.pipeline_state
+    ctrl = env._controls(ps, env.config_angles[1], ps.speed)
+    scale = dataclasses.replace(ModelScale.nominal(), **(scale_kw or {}))
+    phys = env.physics if backend == "native" else MJXPhysics(sim, bank)
+    res = jax.jit(phys.advance)(ps.terrain_id, ps.qpos, ps.qvel, ctrl, env.config_torque[1] * torque, scale)
+    q, f = np.asarray(res.qpos), np.abs(np.asarray(res.actuator_force))
+    return np.concatenate([[q[0], q[2], q[env.layout.flipper_qpos[0]], f[:4].sum()], f[4:]])
+
+
+@pytest.mark.parametrize("field, value", [
+    ("friction", 0.15), ("body_mass", 3.0), ("flipper_mass", 6.0), ("com", jnp.array([0.15, 0.0])),
+    ("servo_gain", 0.05), ("roller", 0.1)])
+def test_every_model_field_reaches_the_native_physics(field, value):
+    nominal = _one_decision("native")
+    changed = _one_decision("native", {field: jnp.asarray(value, jnp.float32)})
+    rel = np.abs(changed - nominal) / (np.abs(nominal) + 0.1)
+    assert rel.max() > 0.02, (field, nominal, changed)
+
+
+def test_backends_agree_under_randomised_dynamics():
+    """MJX and native step the same scaled model: one decision from one state with every field off nominal."""
+    kw = {"friction": jnp.float32(0.8), "body_mass": jnp.float32(1.2), "flipper_mass": jnp.float32(1.3),
+          "com": jnp.array([0.03, -0.01], jnp.float32), "servo_gain": jnp.float32(0.7), "roller": jnp.float32(0.75)}
+    native, mjx = _one_decision("native", kw, torque=0.8), _one_decision("mjx", kw, torque=0.8)
+    nominal = _one_decision("native")
+    np.testing.assert_allclose(native[:3], mjx[:3], atol=5e-3)                  # x, z, flipper angle
+    assert np.abs(native[:3] - nominal[:3]).max() > 5e-3                        # and the scales mattered
+
+
+@pytest.fixture(scope="module")
+def randomised():
+    """A randomised env on a flat and a foil terrain, 8 slots each; tests set a slot's dynamics in its state."""
+    sim = SimConfig().under("train")
+    t = sim.terrain
+    bank = TerrainBank.stack([make_terrain(t, "flat", {"roughness": 0.0}, 0),
+                              make_terrain(t, "foil_flat", {"patch": 0.9}, 0)], t.cell_size)
+    env = TraverseEnv(sim, bank)
+    tid = jnp.repeat(jnp.arange(2), 8)
+    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 16), tid, jnp.zeros(16, jnp.int32))
+    return env, st, jax.jit(jax.vmap(env.step))
+
+
+def _set_dyn(st, **fields):
+    """The batch of states with dynamics fields set (``laser=...`` etc.; values broadcast over slots)."""
+    ps = st.pipeline_state
+    dyn = ps.dyn
+    for name, value in fields.items():
+        if name in ("noise", "dropout", "reflect_return"):
+            dyn = dataclasses.replace(dyn, laser=dataclasses.replace(
+                dyn.laser, **{name: jnp.broadcast_to(jnp.asarray(value, jnp.float32), dyn.laser.noise.shape)}))
+        else:
+            old = getattr(dyn, name)
+            dyn = dataclasses.replace(dyn, **{name: jnp.broadcast_to(jnp.asarray(value, old.dtype), old.shape)})
+    return st.replace(pipeline_state=dataclasses.replace(ps, dyn=dyn))
+
+
+def test_draws_differ_per_episode_and_stay_for_the_episode(randomised):
+    env, st, step = randomised
+    f = np.asarray(st.pipeline_state.dyn.model.friction)
+    assert len(np.unique(f)) == 16                                   # each episode key, its own robot
+    nxt = step(st, jnp.full(16, STOP, jnp.int32))
+    for a, b in zip(jax.tree.leaves(st.pipeline_state.dyn), jax.tree.leaves(nxt.pipeline_state.dyn)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_laser_dropout_and_reflectivity():
+    """Unit: a scan that loses every point knows nothing ahead; one whose foil returns knows the foil."""
+    from jaxtrav.sensing import dem as dem_lib
+    from jaxtrav.sensing.dem import Laser
+    sim = SimConfig()
+    t, s = sim.terrain, sim.sensing
+    foil = make_terrain(t, "foil_flat", {"patch": 0.9}, 0)
+    q = jnp.asarray(np.r_[foil.start[0], foil.start[1], 0.11, 1.0, 0.0, 0.0, 0.0], jnp.float32)
+    q = q.at[0].set(float(np.argmax(foil.reflective.any(1))) * t.cell_size - 0.8)   # the foil just ahead
+    known = {}
+    for name, laser in {"config": None, "nominal": Laser(jnp.float32(s.height_noise), jnp.float32(0), jnp.float32(0)),
+                        "lost": Laser(jnp.float32(s.height_noise), jnp.float32(1), jnp.float32(0)),
+                        "returns": Laser(jnp.float32(s.height_noise), jnp.float32(0), jnp.float32(1))}.items():
+        mem = dem_lib.scan(t, s, dem_lib.empty_memory(t, s), jnp.asarray(foil.heights), jnp.asarray(foil.reflective),
+                           q, jax.random.PRNGKey(0), laser=laser)
+        h, _, _ = dem_lib.read_dem(t, s, mem, q)
+        known[name] = np.asarray(h)
+    np.testing.assert_array_equal(known["config"], known["nominal"])
+    assert np.isnan(known["lost"]).all()
+    front = slice(s.front_first_line - 1, None)
+    assert np.isnan(known["returns"][front]).mean() < np.isnan(known["nominal"][front]).mean() - 0.1
+
+
+def test_the_env_scans_and_probes_with_the_episode_s_sensing(randomised):
+    env, st, step = randomised
+    s = env.cfg.sensing
+    foil = slice(8, 16)
+    # Reflective ground that returns: a robot standing 0.8 m before the foil sees more of it.
+    x_foil = float(np.argmax(np.asarray(env.reflective[1]).any(1))) * env.cfg.terrain.cell_size
+    ps = st.pipeline_state
+    st_f = st.replace(pipeline_state=dataclasses.replace(ps, qpos=ps.qpos.at[:, 0].set(x_foil - 0.8)))
+    unknown = {}
+    for r in (0.0, 1.0):
+        after = step(_set_dyn(st_f, reflect_return=r, dropout=0.0), jnp.full(16, STOP, jnp.int32))
+        unknown[r] = np.isnan(np.asarray(jax.vmap(env.dem)(after.pipeline_state)[0]))[foil].mean()
+    assert unknown[1.0] < unknown[0.0] - 0.05, unknown
+    # The probe's noise is the episode's: on flat ground, the probed height's error has its std.
+    from jaxtrav.sensing import dem as dem_lib
+    errs = {}
+    k = s.dem_cols + 2                                             # line 12, the middle column
+    line, col = dem_lib.probe_cell_index(s, k)
+    for noise in (0.0, 0.08):
+        errs[noise] = []
+        for rep in range(4):
+            st_p = _set_dyn(st, probe_noise=noise, dropout=1.0)    # no scan after the probe overwrites it
+            st_p = st_p.replace(pipeline_state=dataclasses.replace(
+                st_p.pipeline_state, key=jax.random.split(jax.random.PRNGKey(rep), 16)))
+            out = step(st_p, jnp.full(16, 5 + k, jnp.int32)).pipeline_state
+            h = np.asarray(jax.vmap(env.dem)(out)[0])[:8, line, col]
+            true = np.asarray(jax.vmap(lambda q: dem_lib.true_dem(env.cfg.terrain, s, env.heights[0], q))(out.qpos))
+            errs[noise] += list(h - true[:8, line, col])
+    assert np.std(errs[0.0]) < 0.005 and 0.05 < np.std(errs[0.08]) < 0.12, {n: np.std(e) for n, e in errs.items()}
+
+
+def test_delay_holds_the_last_decision(randomised):
+    env, st, step = randomised
+    st = step(st, jnp.full(16, STOP, jnp.int32))                  # the last control: standing, rollers still
+    ps = jax.tree.map(lambda x: x[0], _set_dyn(st, delay_steps=10).pipeline_state)
+    ctrl = np.asarray(env._controls(ps, env.config_angles[1], ps.speed))
+    assert np.all(ctrl[:10, 4:] == 0.0) and np.all(ctrl[10:, 4:] > 0.0)
+    assert np.all(ctrl[:10, :4] == np.asarray(ps.servo))           # the flipper servos hold too
+    ps0 = dataclasses.replace(ps, dyn=dataclasses.replace(ps.dyn, delay_steps=jnp.int32(0)))
+    assert np.all(np.asarray(env._controls(ps0, env.config_angles[1], ps.speed))[:, 4:] > 0.0)
