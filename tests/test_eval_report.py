@@ -283,14 +283,25 @@ def test_saved_results_give_the_same_tables(built, tmp_path):
 
 def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
     """Through the CLI: exit 0, every method without a checkpoint is a ``missing`` column with its reason, the
-    fixed configurations still run; the tree-only mode refuses a missing checkpoint."""
+    fixed configurations still run; the tree-only mode refuses a missing checkpoint. With ``--dynamics
+    shifted`` every method that ran runs again on the same terrains and key, its robots, ground and sensing
+    drawn outside the training ranges, and the table and the JSON hold both."""
     import eval as cli
     from jaxtrav.compare import report
     out = tmp_path / "r.json"
     assert cli.main(["--checkpoint", str(tmp_path / "no_rl"), "--tree-checkpoint", str(tmp_path / "no_tree"),
-                     "--per-family", "1", "--decisions", "8", "--no-video", "--json", str(out)]) == 0
-    assert "missing: rl" in capsys.readouterr().out
+                     "--per-family", "1", "--decisions", "8", "--no-video", "--dynamics", "shifted",
+                     "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "missing: rl" in text and "Nominal against shifted dynamics" in text
     results = json.loads(out.read_text())
+    assert results["setup"]["dynamics"] == "nominal" and results["shifted"]["setup"]["dynamics"] == "shifted"
+    assert set(results["dynamics_shift"]) == {"scripted", "I", "V", "L", "U"}
+    x_n = results["methods"]["I"]["episode_outcomes"]["progress_m"]
+    x_s = results["shifted"]["methods"]["I"]["episode_outcomes"]["progress_m"]
+    assert len(x_n) == len(x_s) and x_n != x_s               # the same episodes, other robots
+    with pytest.raises(SystemExit):                           # the tree-only closed loop has no shifted mode
+        cli.main(["--baseline", "tree", "--checkpoint", str(tmp_path / "no_tree"), "--dynamics", "shifted"])
     ms = results["methods"]
     for m in ("rl", "rl_no_gate", "rl_random_probe", "tree"):
         assert ms[m]["status"] == "missing" and "no_" in ms[m]["reason"], m
@@ -311,3 +322,26 @@ def test_an_oracle_run_cannot_be_distilled_or_deployed(runs, tmp_path):
     assert load_teacher(rl).seed == 0
     with pytest.raises(DistillError, match="oracle run"):
         load_teacher(_as_oracle_run(rl, tmp_path / "oracle"))
+
+
+def test_dynamics_shift_rows_and_the_worst_seed():
+    """Known answers: retention is shifted / nominal success, per method and for the worst seed."""
+    from jaxtrav.compare import report
+
+    def res(rate, seeds=None, crashes=0):
+        ov = {"success_rate": rate, "success_ci": [rate - 0.1, rate], "flipovers": crashes, "falls": 0,
+              "unsafe_moves": 2 * crashes}
+        r = {"status": "ok", "overall": ov}
+        if seeds is not None:
+            r["per_seed"] = [{"overall": {"success_rate": s, "flipovers": c, "falls": 0}} for s, c in seeds]
+        return r
+    nominal = {"methods": {"rl": res(0.9, [(1.0, 0), (0.8, 0)]), "I": res(0.5), "tree": {"status": "missing"}}}
+    shifted = {"methods": {"rl": res(0.72, [(0.9, 1), (0.4, 3)], crashes=2), "I": res(0.5, crashes=1),
+                           "tree": {"status": "missing"}}}
+    shift = report.dynamics_shift(nominal, shifted)
+    assert set(shift) == {"rl", "I"}                                  # a missing method has no row
+    assert shift["rl"]["retained"] == pytest.approx(0.8) and shift["rl"]["retained_worst"] == pytest.approx(0.5)
+    assert shift["rl"]["crashes_shifted_max"] == 3 and shift["I"]["retained"] == 1.0
+    table = report.dynamics_table(shift).splitlines()
+    assert len(table) == 4 and table[2].startswith("| rl | 90.0 [80.0, 90.0] | 72.0 [62.0, 72.0] | 80.0 | 50.0 |")
+
