@@ -253,3 +253,9 @@ def test_delay_holds_the_last_decision(randomised):
     assert np.all(ctrl[:10, :4] == np.asarray(ps.servo))           # the flipper servos hold too
     ps0 = dataclasses.replace(ps, dyn=dataclasses.replace(ps.dyn, delay_steps=jnp.int32(0)))
     assert np.all(np.asarray(env._controls(ps0, env.config_angles[1], ps.speed))[:, 4:] > 0.0)
+
+
+def test_the_cost_bench_refuses_a_bad_config_by_key(capsys):
+    from jaxtrav.bench.dynamics import main
+    assert main(["--config", "configs/tiny.yaml", "--set", "sim.dynamics.train.friction=[2.0, 1.0]"]) == 2
+    assert "sim.dynamics.train.friction" in capsys.readouterr().err
