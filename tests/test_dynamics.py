@@ -259,3 +259,17 @@ def test_the_cost_bench_refuses_a_bad_config_by_key(capsys):
     from jaxtrav.bench.dynamics import main
     assert main(["--config", "configs/tiny.yaml", "--set", "sim.dynamics.train.friction=[2.0, 1.0]"]) == 2
     assert "sim.dynamics.train.friction" in capsys.readouterr().err
+
+
+def test_gym_bounds_hold_the_randomised_speeds_and_limits():
+    from jaxtrav.env.gym import observation_bounds
+    from jaxtrav.sensing.observation import PROPRIO_NAMES
+    sim = SimConfig()
+    bank = make_bank(sim.terrain, "val", 1, 0, families=("flat",))
+    lo_n, hi_n = observation_bounds(TraverseEnv(sim, bank))
+    lo_s, hi_s = observation_bounds(TraverseEnv(sim.under("shifted"), bank))
+    at = lambda name: lo_n.size - len(PROPRIO_NAMES) + PROPRIO_NAMES.index(name)
+    v = at("v_cmd")
+    assert lo_s[v] <= sim.dynamics.shifted.speed[0] and hi_s[v] >= sim.dynamics.shifted.speed[1]
+    for name in ("cur_main_l", "cur_fl"):                    # stronger servos and tracks draw more current
+        assert hi_s[at(name)] > hi_n[at(name)] * 1.2, name

@@ -69,6 +69,12 @@ def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
         delay_steps=jnp.round(v["delay"] / sim.physics.timestep).astype(jnp.int32))
 
 
+def reach(dc: DynamicsConfig) -> DynamicsRanges | None:
+    """The ranges a draw can take its values from: the training ranges, the shifted bounds, or None for
+    nominal (no value drawn)."""
+    return {"nominal": None, "train": dc.train, "shifted": dc.shifted}[dc.draw]
+
+
 def nominal(sim: SimConfig, speed) -> Dynamics:
     """The config's own values, with the operator's ``speed`` (m/s)."""
     one = jnp.ones((), jnp.float32)

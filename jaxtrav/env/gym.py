@@ -24,6 +24,7 @@ from gymnasium.vector.utils import batch_space  # noqa: E402
 
 from jaxtrav import ENV_ID  # noqa: E402,F401  (re-exported: jaxtrav.env.gym.ENV_ID)
 from jaxtrav.config import SimConfig  # noqa: E402
+from jaxtrav.env import dynamics  # noqa: E402
 from jaxtrav.env.traverse import AutoReset, TraverseEnv  # noqa: E402
 from jaxtrav.sensing import observation  # noqa: E402
 from jaxtrav.sensing.observation import ObsSpec  # noqa: E402
@@ -44,7 +45,7 @@ def observation_bounds(env: TraverseEnv) -> tuple[np.ndarray, np.ndarray]:
     - pitch +-pi/2, roll +-pi: the ranges of the arcsin / arctan2 taken of the body quaternion;
     - v_real: +-``env.divergence_speed`` (a decision that ends faster counts as diverged and reports 0;
       only a body that went faster inside one decision and slowed down again could exceed it);
-    - v_cmd: ``env.speed_range``;
+    - v_cmd: ``env.speed_range`` (under domain randomisation, the speeds its draw can take);
     - track currents: 0 .. every actuator of the group at its force limit (MuJoCo clamps actuator forces
       to forcerange; the flipper servos' limit is the largest configuration torque), in the observation's
       units;
@@ -59,12 +60,18 @@ def observation_bounds(env: TraverseEnv) -> tuple[np.ndarray, np.ndarray]:
     low[:spec.n_dem], high[:spec.n_dem] = -observation.HEIGHT_CLIP, observation.HEIGHT_CLIP
     force = np.abs(np.asarray(env.physics.mj_model.actuator_forcerange, np.float64)).max(axis=1)
     force[:4] = np.asarray(env.config_torque).max(axis=0)    # flipper servos
+    speeds = tuple(cfg.env.speed_range)
+    reach = dynamics.reach(cfg.dynamics)
+    if reach is not None:                                    # randomised limits and speeds, at their largest
+        force[:4] *= reach.servo_torque[1]
+        force[4:] *= reach.roller[1]
+        speeds = tuple(reach.speed)
     cur_max = np.zeros(6)
     np.add.at(cur_max, np.asarray(env.roller_group), force[4:])
     cur_max[2:] += force[:4]
     cur_max /= cfg.robot.track_torque * observation.CURRENT_PER_TRACK_TORQUE
     ranges = {"pitch": (-np.pi / 2, np.pi / 2), "roll": (-np.pi, np.pi),
-              "v_real": (-cfg.env.divergence_speed, cfg.env.divergence_speed), "v_cmd": tuple(cfg.env.speed_range)}
+              "v_real": (-cfg.env.divergence_speed, cfg.env.divergence_speed), "v_cmd": speeds}
     for i, name in enumerate(("cur_main_l", "cur_main_r", "cur_fl", "cur_fr", "cur_rl", "cur_rr")):
         ranges[name] = (0.0, cur_max[i])
     for name in observation.PROPRIO_NAMES:
