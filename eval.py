@@ -77,7 +77,7 @@ def closed_loop(args) -> int:
     except FileNotFoundError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    sim = closed_loop_sim(cfg.sim)
+    sim = closed_loop_sim(cfg.sim).under("nominal")
     try:
         bank = suite_bank(sim, args.suite, args.per_family, args.seed, files=args.terrain)
     except (TerrainFileError, ValueError) as e:
@@ -164,6 +164,9 @@ def comparison(args) -> int:
         print("\nNominal against shifted dynamics (the same terrains and episode key; shifted: "
               "every value drawn outside the training ranges, jaxtrav.config.DynamicsConfig):\n" + shift_md)
         md += "\n\n### Nominal against shifted dynamics\n\n" + shift_md
+        if args.report:
+            with open(Path(args.report) / "report.md", "a") as f:
+                f.write("\n\n## Nominal against shifted dynamics\n\n" + shift_md + "\n")
     if args.json:
         report.write_json(results, args.json)
     if args.markdown:

@@ -348,8 +348,12 @@ class DynamicsConfig:
     train: DynamicsRanges = dataclasses.field(default_factory=DynamicsRanges)
     shifted: DynamicsRanges = dataclasses.field(default_factory=_default_shifted)
 
-    def validate(self, p: str, decision_dt: float) -> None:
+    def validate(self, p: str, decision_dt: float, timestep: float) -> None:
         check_key(self.draw in DYNAMICS_DRAWS, f"{p}.draw", f"must be one of {DYNAMICS_DRAWS}, got {self.draw!r}")
+        for which in ("train", "shifted"):
+            steps = [v / timestep for v in getattr(self, which).delay]
+            check_key(all(abs(s - round(s)) < 1e-6 for s in steps), f"{p}.{which}.delay",
+                      f"must be whole physics steps ({timestep} s), got {list(getattr(self, which).delay)}")
         self.train.validate(f"{p}.train")
         self.shifted.validate(f"{p}.shifted")
         for f in dataclasses.fields(DynamicsRanges):
@@ -362,6 +366,12 @@ class DynamicsConfig:
     @property
     def randomised(self) -> bool:
         return self.draw != "nominal"
+
+    def check_trainable(self, p: str) -> None:
+        """A training config draws ``nominal`` or ``train``; ``shifted`` is for evaluation only."""
+        check_key(self.draw != "shifted", f"{p}.draw",
+                  "'shifted' draws outside the training ranges: it is for evaluation (eval.py --dynamics "
+                  "shifted); train with 'train' or 'nominal'")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -380,7 +390,16 @@ class SimConfig:
         self.terrain.validate(f"{p}.terrain")
         self.sensing.validate(f"{p}.sensing")
         self.env.validate(f"{p}.env")
-        self.dynamics.validate(f"{p}.dynamics", self.env.decision_dt)
+        self.dynamics.validate(f"{p}.dynamics", self.env.decision_dt, self.physics.timestep)
+        if self.dynamics.randomised:
+            # A randomised value's range holds the value the rest of the config sets for it.
+            tr = self.dynamics.train
+            for name, (lo, hi), key in (("laser_noise", (self.sensing.height_noise,) * 2, "sensing.height_noise"),
+                                        ("probe_noise", (self.sensing.probe_noise,) * 2, "sensing.probe_noise"),
+                                        ("speed", self.env.speed_range, "env.speed_range")):
+                r = getattr(tr, name)
+                check_key(r[0] <= lo and hi <= r[1], f"{p}.dynamics.train.{name}",
+                          f"must contain {p}.{key} ({lo} .. {hi}) when randomised, got {list(r)}")
         t = self.terrain
         banked = self.env.reward.progress * (t.obstacle_x + t.obstacle_jitter + 0.5 - t.start_x)
         check_key(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
@@ -396,7 +415,7 @@ class SimConfig:
     def under(self, draw: str) -> "SimConfig":
         """This config with its dynamics drawn as ``draw`` (``nominal``, ``train`` or ``shifted``): what an
         evaluation runs in, whatever the run trained with."""
-        check_key(draw in DYNAMICS_DRAWS, "dynamics", f"must be one of {DYNAMICS_DRAWS}, got {draw!r}")
+        check_key(draw in DYNAMICS_DRAWS, "dynamics.draw", f"must be one of {DYNAMICS_DRAWS}, got {draw!r}")
         return dataclasses.replace(self, dynamics=dataclasses.replace(self.dynamics, draw=draw))
 
 

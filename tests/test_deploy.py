@@ -142,6 +142,7 @@ def test_export_files_and_metadata(exported):
     assert len(meta["normalisation"]["shift"]) == 143
     assert Policy.load(d).check_test_vectors()["ok"]
     assert meta["network"]["params"] == exported["student"].n_params() == Policy.load(d).n_params
+    assert meta["trained_under"]["draw"] == "nominal"
 
 
 def test_export_cli(exported, tmp_path):

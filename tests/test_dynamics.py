@@ -50,7 +50,11 @@ def test_shifted_draws_lie_outside_the_training_ranges():
         assert np.all((v <= lo + 1e-6) | (v >= hi - 1e-6)), name
         if olo < lo and hi < ohi:                 # room on both sides: both are drawn
             assert (v < lo).any() and (v > hi).any(), name
-    assert got["delay_steps"].min() * sim.physics.timestep >= t.delay[1] - 1e-6
+    steps = lambda r: [round(x / sim.physics.timestep) for x in r]
+    (lo, hi), (olo, ohi) = steps(t.delay), steps(o.delay)
+    d = got["delay_steps"]
+    assert d.min() == hi + 1 and d.max() == ohi and set(np.unique(d)) == set(range(hi + 1, ohi + 1))
+    assert set(np.unique(_draws(SimConfig().under("train"))["delay_steps"])) == set(range(lo, hi + 1))
     # A value whose bounds leave no room outside is drawn from its training range.
     narrow = dataclasses.replace(sim, dynamics=dataclasses.replace(
         sim.dynamics, shifted=dataclasses.replace(o, friction=t.friction)))
@@ -116,42 +120,67 @@ def test_randomised_program_at_nominal_values_is_the_nominal_program():
         np.testing.assert_array_equal(x, y)
 
 
-def _one_decision(backend, scale_kw=None, torque=1.0, delay=0):
-    """x, z (m), the front-left flipper's angle (rad), the flipper servos' summed mean |torque| and every
-    roller's (N m) over one decision driving in V on flat ground, with ``scale_kw`` replacing nominal
-    ModelScale fields."""
-    sim = SimConfig()
-    sim = dataclasses.replace(sim, physics=dataclasses.replace(sim.physics, backend=backend))
-    bank = TerrainBank.stack([make_terrain(sim.terrain, "flat", {"roughness": 0.0}, 0)], sim.terrain.cell_size)
-    env = TraverseEnv(sim, bank)
+# One decision from one state, driving from I into U on flat ground: a nominal slot, one slot per model
+# value far off nominal, the flipper torque limits cut (servo_torque), and every value moderately off.
+CASES = {"nominal": ({}, 1.0), "friction": ({"friction": 0.15}, 1.0), "body_mass": ({"body_mass": 3.0}, 1.0),
+         "flipper_mass": ({"flipper_mass": 6.0}, 1.0), "com": ({"com": [0.15, 0.0]}, 1.0),
+         "servo_gain": ({"servo_gain": 0.05}, 1.0), "roller": ({"roller": 0.1}, 1.0), "servo_torque": ({}, 0.2),
+         "all": ({"friction": 0.8, "body_mass": 1.2, "flipper_mass": 1.3, "com": [0.03, -0.01], "servo_gain": 0.7,
+                  "roller": 0.75}, 0.8)}
+
+
+def _scales():
+    rows = [dataclasses.replace(ModelScale.nominal(), **{k: jnp.asarray(v, jnp.float32) for k, v in kw.items()})
+            for kw, _ in CASES.values()]
+    return jax.tree.map(lambda *x: jnp.stack(x), *rows), jnp.asarray([t for _, t in CASES.values()], jnp.float32)
+
+
+def _decisions(physics, env, scale=True) -> np.ndarray:
+    """[case, 4 + rollers]: x, z (m), the front-left flipper's angle (rad), the flipper servos' summed mean
+    |torque| and every roller's (N m) after the decision, one row per CASES entry (scale=False: the MJCF's
+    own model in every slot)."""
     st = env.reset(jax.random.PRNGKey(0), jnp.int32(0), jnp.int32(0))
     ps = st.pipeline_state
-    ctrl = env._controls(ps, env.config_angles[1], ps.speed)
-    scale = dataclasses.replace(ModelScale.nominal(), **(scale_kw or {}))
-    phys = env.physics if backend == "native" else MJXPhysics(sim, bank)
-    res = jax.jit(phys.advance)(ps.terrain_id, ps.qpos, ps.qvel, ctrl, env.config_torque[1] * torque, scale)
+    ctrl = env._controls(ps, env.config_angles[3], ps.speed)
+    scales, torque = _scales()
+    b = len(CASES)
+    rep = lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x))
+    args = (rep(ps.terrain_id), rep(ps.qpos), rep(ps.qvel), rep(ctrl), env.config_torque[3] * torque[:, None])
+    res = jax.jit(jax.vmap(physics.advance))(*args, scales) if scale else \
+        jax.jit(jax.vmap(physics.advance))(*args[:4], rep(env.config_torque[3]))
     q, f = np.asarray(res.qpos), np.abs(np.asarray(res.actuator_force))
-    return np.concatenate([[q[0], q[2], q[env.layout.flipper_qpos[0]], f[:4].sum()], f[4:]])
+    return np.concatenate([q[:, [0, 2, env.layout.flipper_qpos[0]]], f[:, :4].sum(1, keepdims=True), f[:, 4:]], 1)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("friction", 0.15), ("body_mass", 3.0), ("flipper_mass", 6.0), ("com", jnp.array([0.15, 0.0])),
-    ("servo_gain", 0.05), ("roller", 0.1)])
-def test_every_model_field_reaches_the_native_physics(field, value):
-    nominal = _one_decision("native")
-    changed = _one_decision("native", {field: jnp.asarray(value, jnp.float32)})
-    rel = np.abs(changed - nominal) / (np.abs(nominal) + 0.1)
-    assert rel.max() > 0.02, (field, nominal, changed)
+@pytest.fixture(scope="module")
+def flat_env():
+    sim = SimConfig()
+    bank = TerrainBank.stack([make_terrain(sim.terrain, "flat", {"roughness": 0.0}, 0)], sim.terrain.cell_size)
+    return sim, bank, TraverseEnv(sim, bank)
 
 
-def test_backends_agree_under_randomised_dynamics():
-    """MJX and native step the same scaled model: one decision from one state with every field off nominal."""
-    kw = {"friction": jnp.float32(0.8), "body_mass": jnp.float32(1.2), "flipper_mass": jnp.float32(1.3),
-          "com": jnp.array([0.03, -0.01], jnp.float32), "servo_gain": jnp.float32(0.7), "roller": jnp.float32(0.75)}
-    native, mjx = _one_decision("native", kw, torque=0.8), _one_decision("mjx", kw, torque=0.8)
-    nominal = _one_decision("native")
-    np.testing.assert_allclose(native[:3], mjx[:3], atol=5e-3)                  # x, z, flipper angle
-    assert np.abs(native[:3] - nominal[:3]).max() > 5e-3                        # and the scales mattered
+def test_every_model_value_reaches_both_backends_and_they_agree(flat_env):
+    sim, bank, env = flat_env
+    out = {"native": _decisions(env.physics, env), "mjx": _decisions(MJXPhysics(sim, bank), env)}
+    names = list(CASES)
+    for backend, rows in out.items():
+        nominal = rows[names.index("nominal")]
+        for i, name in enumerate(names[1:], 1):
+            rel = np.abs(rows[i] - nominal) / (np.abs(nominal) + 0.1)
+            assert rel.max() > 0.02, (backend, name, nominal, rows[i])
+    # The backends agree on the scaled model as closely as on the nominal one (x, z, flipper angle; this
+    # manoeuvre, lifting the body onto the flippers, is a hard one: tests/test_backends.py has the typical).
+    gap = np.abs(out["native"][:, :3] - out["mjx"][:, :3])
+    assert np.all(gap[names.index("all")] <= 2 * gap[0] + 5e-3), gap[[0, names.index("all")]]
+
+
+def test_native_slots_return_to_the_nominal_model(flat_env):
+    """A native backend whose slots held randomised models gives, without a scale, what a fresh one gives."""
+    sim, bank, env = flat_env
+    _decisions(env.physics, env)                                      # every slot now holds a scaled model
+    used = _decisions(env.physics, env, scale=False)
+    fresh = _decisions(TraverseEnv(sim, bank).physics, env, scale=False)
+    np.testing.assert_array_equal(used, fresh)
 
 
 @pytest.fixture(scope="module")
@@ -200,9 +229,10 @@ def test_laser_dropout_and_reflectivity():
     q = jnp.asarray(np.r_[foil.start[0], foil.start[1], 0.11, 1.0, 0.0, 0.0, 0.0], jnp.float32)
     q = q.at[0].set(float(np.argmax(foil.reflective.any(1))) * t.cell_size - 0.8)   # the foil just ahead
     known = {}
-    for name, laser in {"config": None, "nominal": Laser(jnp.float32(s.height_noise), jnp.float32(0), jnp.float32(0)),
-                        "lost": Laser(jnp.float32(s.height_noise), jnp.float32(1), jnp.float32(0)),
-                        "returns": Laser(jnp.float32(s.height_noise), jnp.float32(0), jnp.float32(1))}.items():
+    las = lambda drop, ret, seed=0: Laser(jnp.float32(s.height_noise), jnp.float32(drop), jnp.float32(ret),
+                                          jax.random.PRNGKey(seed))
+    for name, laser in {"config": None, "nominal": las(0, 0), "lost": las(1, 0), "returns": las(0, 1),
+                        "half": las(0, 0.5), "half_again": las(0, 0.5), "half_other": las(0, 0.5, 1)}.items():
         mem = dem_lib.scan(t, s, dem_lib.empty_memory(t, s), jnp.asarray(foil.heights), jnp.asarray(foil.reflective),
                            q, jax.random.PRNGKey(0), laser=laser)
         h, _, _ = dem_lib.read_dem(t, s, mem, q)
@@ -211,6 +241,11 @@ def test_laser_dropout_and_reflectivity():
     assert np.isnan(known["lost"]).all()
     front = slice(s.front_first_line - 1, None)
     assert np.isnan(known["returns"][front]).mean() < np.isnan(known["nominal"][front]).mean() - 0.1
+    # Which reflective cells return is the episode's draw: the same key, the same cells; another, others.
+    np.testing.assert_array_equal(np.isnan(known["half"]), np.isnan(known["half_again"]))
+    assert (np.isnan(known["half"]) != np.isnan(known["half_other"])).any()
+    assert np.isnan(known["returns"][front]).mean() < np.isnan(known["half"][front]).mean() < \
+        np.isnan(known["nominal"][front]).mean()
 
 
 def test_the_env_scans_and_probes_with_the_episode_s_sensing(randomised):
@@ -244,15 +279,22 @@ def test_the_env_scans_and_probes_with_the_episode_s_sensing(randomised):
     assert np.std(errs[0.0]) < 0.005 and 0.05 < np.std(errs[0.08]) < 0.12, {n: np.std(e) for n, e in errs.items()}
 
 
-def test_delay_holds_the_last_decision(randomised):
+def test_delay_acts_on_the_last_decision_first(randomised):
+    """Through a delay the rollers keep the last decision's speed and the flippers slew on toward its
+    goal, at their full rate; then the new decision takes over."""
     env, st, step = randomised
     st = step(st, jnp.full(16, STOP, jnp.int32))                  # the last control: standing, rollers still
     ps = jax.tree.map(lambda x: x[0], _set_dyn(st, delay_steps=10).pipeline_state)
-    ctrl = np.asarray(env._controls(ps, env.config_angles[1], ps.speed))
+    ps = dataclasses.replace(ps, config=jnp.int32(1))              # its goal was V, its flippers still at I
+    r = env.cfg.robot.flipper_rate * env.cfg.physics.timestep
+    ctrl = np.asarray(env._controls(ps, env.config_angles[3], ps.speed))    # the new decision: drive in U
+    k = np.arange(1, ctrl.shape[0] + 1)
     assert np.all(ctrl[:10, 4:] == 0.0) and np.all(ctrl[10:, 4:] > 0.0)
-    assert np.all(ctrl[:10, :4] == np.asarray(ps.servo))           # the flipper servos hold too
+    front = np.asarray(ps.servo)[0] + np.where(k <= 10, -k * r, -10 * r + (k - 10) * r)   # toward V, then U
+    np.testing.assert_allclose(ctrl[:, 0], np.minimum(front, float(env.config_angles[3, 0])), atol=1e-6)
     ps0 = dataclasses.replace(ps, dyn=dataclasses.replace(ps.dyn, delay_steps=jnp.int32(0)))
-    assert np.all(np.asarray(env._controls(ps0, env.config_angles[1], ps.speed))[:, 4:] > 0.0)
+    ctrl0 = np.asarray(env._controls(ps0, env.config_angles[3], ps.speed))
+    assert np.all(ctrl0[:, 4:] > 0.0) and np.all(np.diff(ctrl0[:, 0]) >= 0)     # no delay: U at once
 
 
 def test_the_cost_bench_refuses_a_bad_config_by_key(capsys):
@@ -273,3 +315,21 @@ def test_gym_bounds_hold_the_randomised_speeds_and_limits():
     assert lo_s[v] <= sim.dynamics.shifted.speed[0] and hi_s[v] >= sim.dynamics.shifted.speed[1]
     for name in ("cur_main_l", "cur_fl"):                    # stronger servos and tracks draw more current
         assert hi_s[at(name)] > hi_n[at(name)] * 1.2, name
+
+
+def test_policy_json_records_the_ranges_the_policy_was_trained_under():
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.config import to_dict
+    from jaxtrav.distill.export import _trained_under
+    cfg = load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=train", "sim.dynamics.train.friction=[0.6, 1.4]"])
+    rec = {"teacher": {"config": to_dict(cfg)}, "dynamics": to_dict(cfg.sim.dynamics)}
+    got = _trained_under(rec)
+    assert got["draw"] == "train" and got["ranges"]["friction"] == [0.6, 1.4]
+    assert got["nominal"]["friction"] == cfg.sim.robot.friction and got["nominal"]["flipper_torque_nm"]["U"] == [80.0, 80.0]
+    nominal = load(RLConfig, "configs/quick.yaml")
+    got = _trained_under({"teacher": {"config": to_dict(nominal)}})
+    assert got["draw"] == "nominal" and "ranges" not in got
+    with pytest.raises(ConfigError, match=r"sim\.dynamics\.draw"):      # shifted is for evaluation only
+        load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=shifted"])
+    with pytest.raises(ConfigError, match=r"sim\.dynamics\.train\.laser_noise"):
+        load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=train", "sim.sensing.height_noise=0.05"])

@@ -335,13 +335,14 @@ def test_dynamics_shift_rows_and_the_worst_seed():
         if seeds is not None:
             r["per_seed"] = [{"overall": {"success_rate": s, "flipovers": c, "falls": 0}} for s, c in seeds]
         return r
-    nominal = {"methods": {"rl": res(0.9, [(1.0, 0), (0.8, 0)]), "I": res(0.5), "tree": {"status": "missing"}}}
-    shifted = {"methods": {"rl": res(0.72, [(0.9, 1), (0.4, 3)], crashes=2), "I": res(0.5, crashes=1),
+    # A seed that never succeeded in nominal dynamics has no share retained (not 0, not infinite).
+    nominal = {"methods": {"rl": res(0.9, [(1.0, 0), (0.8, 0), (0.0, 0)]), "I": res(0.5), "tree": {"status": "missing"}}}
+    shifted = {"methods": {"rl": res(0.72, [(0.9, 1), (0.4, 3), (0.2, 0)], crashes=2), "I": res(0.5, crashes=1),
                            "tree": {"status": "missing"}}}
     shift = report.dynamics_shift(nominal, shifted)
     assert set(shift) == {"rl", "I"}                                  # a missing method has no row
     assert shift["rl"]["retained"] == pytest.approx(0.8) and shift["rl"]["retained_worst"] == pytest.approx(0.5)
     assert shift["rl"]["crashes_shifted_max"] == 3 and shift["I"]["retained"] == 1.0
     table = report.dynamics_table(shift).splitlines()
-    assert len(table) == 4 and table[2].startswith("| rl | 90.0 [80.0, 90.0] | 72.0 [62.0, 72.0] | 80.0 | 50.0 |")
+    assert len(table) == 4 and table[2] == "| rl | 90.0 [80.0, 90.0] | 72.0 [62.0, 72.0] | 80.0 | 50.0 | 0 / 2; 3 | 0 / 4 |"
 

@@ -76,6 +76,7 @@ class RLConfig:
     def validate(self, p: str = "") -> None:
         check_key(self.job == "rl", "job", "must be 'rl' for this config")
         self.sim.validate("sim")
+        self.sim.dynamics.check_trainable("sim.dynamics")
         self.agent.validate("agent")
         self.eval.validate("eval")
         check_key(self.train_per_family >= 1, "train_per_family", "must be >= 1")

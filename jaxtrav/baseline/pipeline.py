@@ -84,6 +84,7 @@ class TreeBaselineConfig:
 
     def validate(self, p: str = "") -> None:
         self.sim.validate("sim")
+        self.sim.dynamics.check_trainable("sim.dynamics")
         check_key(self.job == "tree_baseline", "job", "must be 'tree_baseline' for this config")
         for k in ("per_family", "repeats", "record_decisions", "horizon", "qex_batch"):
             check_key(getattr(self, k) >= 1, k, "must be >= 1")

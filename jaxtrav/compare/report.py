@@ -127,6 +127,8 @@ def sim_differences(a: SimConfig, b: SimConfig) -> list[str]:
         return out
     fa, fb = flat(to_dict(a)), flat(to_dict(b))
     ignore = ("env.reward.",) + (("physics.mjx_",) if a.physics.backend == b.physics.backend == "native" else ())
+    # What a run trained with is not what it is evaluated in: every method runs in one draw (ReportConfig).
+    ignore += ("dynamics.draw",)
     return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k) and not k.startswith(ignore))
 
 
@@ -221,6 +223,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
     from jaxtrav.baseline.scripted import scripted_policy
     from jaxtrav.eval.suite import terrain_layout
+    if rc.dynamics != "nominal" and rc.report_dir:
+        raise ValueError("a report (GIFs replay the nominal model) is written in nominal dynamics only; "
+                         "the shifted comparison goes to the JSON and the markdown")
     t_start = time.time()
     timing = {}
     missing: dict[str, str] = {}
@@ -514,8 +519,9 @@ def _fmt(v, spec="{:.2f}") -> str:
 def dynamics_shift(nominal: dict, shifted: dict) -> dict:
     """Every method's success under nominal and shifted dynamics (two :func:`compare` results on the same
     terrains and episode key): {method: {nominal, shifted, nominal_ci, shifted_ci, retained (shifted /
-    nominal), crashes_nominal, crashes_shifted, unsafe_nominal, unsafe_shifted}}, and for a method with
-    seeds the per-seed success and the worst seed's retention."""
+    nominal), crashes_nominal, crashes_shifted, unsafe_nominal, unsafe_shifted}} (crashes: flip-overs plus
+    falls, per seed for RL), and for a method with seeds the per-seed success, the worst seed's retention
+    (over seeds with some nominal success) and the most crashes of a seed under shifted dynamics."""
     out = {}
     for m, rs in shifted["methods"].items():
         rn = nominal["methods"].get(m, {})
@@ -533,7 +539,7 @@ def dynamics_shift(nominal: dict, shifted: dict) -> dict:
             row.update(seeds_nominal=sn, seeds_shifted=ss,
                        crashes_shifted_max=max(r["overall"]["flipovers"] + r["overall"]["falls"]
                                                for r in rs["per_seed"]),
-                       retained_worst=min((b / a if a > 0 else 0.0) for a, b in zip(sn, ss)))
+                       retained_worst=min((b / a for a, b in zip(sn, ss) if a > 0), default=None))
         out[m] = row
     return out
 
@@ -543,13 +549,15 @@ def dynamics_table(shift: dict) -> str:
     pct = lambda r, k: _fmt(None if r[k] is None else 100 * r[k], "{:.1f}") + (
         "" if not r.get(f"{k}_ci") else f" [{100 * r[f'{k}_ci'][0]:.1f}, {100 * r[f'{k}_ci'][1]:.1f}]")
     lines = ["| method | nominal success % [95 % CI] | shifted success % [95 % CI] | retained % | "
-             "worst seed retained % | flip-overs + falls (nominal / shifted) | unsafe moves (nominal / shifted) |",
+             "worst seed retained % | flip-overs + falls (nominal / shifted; worst seed shifted) | "
+             "unsafe moves (nominal / shifted) |",
              "|---|---|---|---|---|---|---|"]
     for m, r in shift.items():
         ret = _fmt(None if r["retained"] is None else 100 * r["retained"], "{:.1f}")
-        worst = _fmt(100 * r["retained_worst"], "{:.1f}") if "retained_worst" in r else "-"
+        worst = _fmt(None if r.get("retained_worst") is None else 100 * r["retained_worst"], "{:.1f}")
+        crash_worst = f"; {r['crashes_shifted_max']:g}" if "crashes_shifted_max" in r else ""
         lines.append(f"| {m} | {pct(r, 'nominal')} | {pct(r, 'shifted')} | {ret} | {worst} | "
-                     f"{r['crashes_nominal']:g} / {r['crashes_shifted']:g} | "
+                     f"{r['crashes_nominal']:g} / {r['crashes_shifted']:g}{crash_worst} | "
                      f"{r['unsafe_nominal']:g} / {r['unsafe_shifted']:g} |")
     return "\n".join(lines)
 

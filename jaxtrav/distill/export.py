@@ -43,13 +43,25 @@ def action_names(cell_names) -> list:
 
 
 def _trained_under(record: dict) -> dict:
-    """The dynamics ranges of a student record (records older than the randomisation: nominal)."""
-    dyn = record.get("dynamics") or record.get("teacher", {}).get("config", {}).get("sim", {}).get("dynamics")
-    if dyn is None:
-        return {"draw": "nominal", "note": "recorded before domain randomisation existed: one nominal robot"}
-    if dyn.get("draw") == "nominal":
-        return {"draw": "nominal"}
-    return {"draw": dyn.get("draw"), "ranges": dyn.get("train")}
+    """The robot and sensing the policy was trained under: the nominal values and, with domain
+    randomisation, the ranges every training episode drew from (a record without dynamics: nominal)."""
+    sim = record.get("teacher", {}).get("config", {}).get("sim", {})
+    dyn = record.get("dynamics") or sim.get("dynamics") or {"draw": "nominal"}
+    robot, sens, env = sim.get("robot", {}), sim.get("sensing", {}), sim.get("env", {})
+    out = {"draw": dyn["draw"],
+           "nominal": {"friction": robot.get("friction"), "body_mass_kg": robot.get("body_mass"),
+                       "flipper_mass_kg": robot.get("flipper_mass"), "flipper_kp": robot.get("flipper_kp"),
+                       "flipper_torque_nm": {c: [v.get("front_torque"), v.get("rear_torque")]
+                                             for c, v in robot.get("configs", {}).items()},
+                       "roller_kv": robot.get("track_kv"), "roller_torque_nm": robot.get("track_torque"),
+                       "laser_noise_m": sens.get("height_noise"), "probe_noise_m": sens.get("probe_noise"),
+                       "speed_range_m_s": env.get("speed_range")}}
+    if dyn["draw"] != "nominal":
+        out["ranges"] = dyn["train"]
+        out["ranges_are"] = ("friction, body_mass, flipper_mass, servo_torque, servo_gain, roller: scales of the "
+                             "nominal values; com_x, com_y (m), laser_noise, probe_noise (m), laser_dropout, "
+                             "reflect_return (probabilities), speed (m/s), delay (s): values")
+    return out
 
 
 def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
@@ -67,8 +79,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
         "teacher": record.get("teacher", {}).get("run"),
         "teacher_seed": record.get("teacher", {}).get("seed"),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        # The domain randomisation the policy was trained under (teacher and DAgger data): draw "nominal"
-        # means one nominal robot and sensor; "train" means every episode drew from the "train" ranges.
+        # The robot and sensing of the teacher's training and the DAgger data: draw "nominal" is one robot
+        # and sensor; "train", every episode drawn from "ranges".
         "trained_under": _trained_under(record),
         "input": {
             "name": "sense", "dtype": "float32", "shape": ["batch", lay.n_inputs],

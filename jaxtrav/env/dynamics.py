@@ -41,6 +41,15 @@ def _uniform_outside(u, lo, hi, olo, ohi):
     return jnp.where(below + above > 0, shifted, lo + u * (hi - lo))
 
 
+def _steps_outside(u, lo: int, hi: int, olo: int, ohi: int):
+    """u in [0, 1) mapped onto the whole numbers olo..lo-1 and hi+1..ohi, or onto lo..hi where there are none."""
+    below, above = lo - olo, ohi - hi
+    if below + above == 0:
+        return lo + jnp.minimum(jnp.floor(u * (hi - lo + 1)), hi - lo)
+    t = jnp.minimum(jnp.floor(u * (below + above)), below + above - 1)
+    return jnp.where(t < below, olo + t, hi + 1 + (t - below))
+
+
 def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
     """The episode's :class:`Dynamics` under ``sim.dynamics.draw``, from ``key``; ``speed_key`` draws the
     nominal operator's speed in ``env.speed_range`` (a randomised one draws it from ``key``)."""
@@ -52,10 +61,17 @@ def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
     v = {}
     for i, name in enumerate(FIELDS):
         lo, hi = getattr(dc.train, name)
-        if dc.draw == "train":
+        olo, ohi = getattr(dc.shifted, name)
+        if name == "delay":          # whole physics steps, so a shifted delay is never a training one
+            dt = sim.physics.timestep
+            lo, hi, olo, ohi = (round(x / dt) for x in (lo, hi, olo, ohi))
+            if dc.draw == "train":
+                v[name] = lo + jnp.minimum(jnp.floor(u[i] * (hi - lo + 1)), hi - lo)
+            else:
+                v[name] = _steps_outside(u[i], lo, hi, olo, ohi)
+        elif dc.draw == "train":
             v[name] = lo + u[i] * (hi - lo)
         else:
-            olo, ohi = getattr(dc.shifted, name)
             v[name] = _uniform_outside(u[i], lo, hi, olo, ohi)
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     return Dynamics(
@@ -64,9 +80,9 @@ def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
                          servo_gain=f32(v["servo_gain"]), roller=f32(v["roller"])),
         servo_torque=f32(v["servo_torque"]),
         laser=Laser(noise=f32(v["laser_noise"]), dropout=f32(v["laser_dropout"]),
-                    reflect_return=f32(v["reflect_return"])),
+                    reflect_return=f32(v["reflect_return"]), cells=jax.random.fold_in(key, 1)),
         probe_noise=f32(v["probe_noise"]), speed=f32(v["speed"]),
-        delay_steps=jnp.round(v["delay"] / sim.physics.timestep).astype(jnp.int32))
+        delay_steps=v["delay"].astype(jnp.int32))
 
 
 def reach(dc: DynamicsConfig) -> DynamicsRanges | None:
@@ -81,13 +97,14 @@ def nominal(sim: SimConfig, speed) -> Dynamics:
     s = sim.sensing
     return Dynamics(model=ModelScale.nominal(), servo_torque=one,
                     laser=Laser(noise=jnp.float32(s.height_noise), dropout=jnp.float32(0.0),
-                                reflect_return=jnp.float32(0.0)),
+                                reflect_return=jnp.float32(0.0), cells=jax.random.PRNGKey(0)),
                     probe_noise=jnp.float32(s.probe_noise), speed=jnp.asarray(speed, jnp.float32),
                     delay_steps=jnp.zeros((), jnp.int32))
 
 
 def record(dyn: Dynamics) -> dict:
-    """The drawn values by :class:`jaxtrav.config.DynamicsRanges` name (arrays, any batch dims)."""
+    """The drawn values by :class:`jaxtrav.config.DynamicsRanges` name (arrays, any batch dims); the delay
+    as ``delay_steps`` (physics steps)."""
     m = dyn.model
     return {"friction": m.friction, "body_mass": m.body_mass, "flipper_mass": m.flipper_mass,
             "com_x": m.com[..., 0], "com_y": m.com[..., 1], "servo_torque": dyn.servo_torque,

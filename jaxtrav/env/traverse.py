@@ -60,16 +60,20 @@ class SimState:
     qvel: jax.Array          # [nv]
     terrain_id: jax.Array    # [] int32 into the bank
     memory: dem_lib.Memory   # world-frame terrain memory [mx, my]
-    servo: jax.Array         # [4] flipper servo targets now (rad), FLIPPERS order
     config: jax.Array        # [] int32 configuration being driven (0..3)
     time: jax.Array          # [] episode clock (s)
     z_start: jax.Array       # [] body height at the start (m)
     stuck: jax.Array         # [] int32 decisions in a row without progress while driving
     force: jax.Array         # [nu] mean actuator forces of the last decision
     v_real: jax.Array        # [] forward speed over the last decision (m/s)
-    ctrl: jax.Array          # [nu] the last control applied (what the servos hold through a delay)
+    ctrl: jax.Array          # [nu] the last control applied: flipper servo targets (rad, FLIPPERS order), roller speeds
     dyn: Dynamics            # the episode's dynamics and sensing (domain randomisation; nominal by default)
     key: jax.Array           # PRNG key for sensing noise
+
+    @property
+    def servo(self) -> jax.Array:
+        """[4] the flipper servo targets now (rad), FLIPPERS order."""
+        return self.ctrl[..., :4]
 
     @property
     def speed(self) -> jax.Array:
@@ -131,7 +135,7 @@ class TraverseEnv(Env):
         cfg = self.cfg
         tid = jax.random.randint(k_t, (), 0, len(self.bank)) if terrain_id is None else jnp.asarray(terrain_id, jnp.int32)
         conf = jax.random.randint(k_c, (), 0, N_CONFIGS) if config is None else jnp.asarray(config, jnp.int32)
-        # A key of its own (folded, not split), so the nominal env's draws are unchanged by randomisation.
+        # A key of its own (folded, not split): every other draw is the same with randomisation on or off.
         dyn = dynamics_lib.draw(cfg, jax.random.fold_in(rng, 0xD1), k_v)
         x, y, yaw = self.start[tid, 0], self.start[tid, 1], self.start[tid, 2]
         h = self.heights[tid]
@@ -152,7 +156,7 @@ class TraverseEnv(Env):
         mem = dem_lib.scan(cfg.terrain, cfg.sensing, mem, h, self.reflective[tid], qpos, k_scan, laser=laser)
         ctrl = jnp.concatenate([angles, jnp.zeros(self.layout.nu - 4, jnp.float32)])
         ps = SimState(qpos=qpos, qvel=jnp.zeros(self.layout.nv, jnp.float32), terrain_id=tid, memory=mem,
-                       servo=angles, config=conf, time=jnp.zeros(()), z_start=z,
+                       config=conf, time=jnp.zeros(()), z_start=z,
                        stuck=jnp.zeros((), jnp.int32), force=jnp.zeros(self.layout.nu, jnp.float32),
                        v_real=jnp.zeros(()), ctrl=ctrl, dyn=dyn, key=k_next)
         zero = jnp.zeros(())
@@ -199,7 +203,6 @@ class TraverseEnv(Env):
         qpos = jnp.where(diverged, ps.qpos, res.qpos)
         qvel = jnp.where(diverged, jnp.zeros_like(ps.qvel), res.qvel)
         force = jnp.where(diverged, ps.force, res.actuator_force)
-        servo = ctrl[-1, :4]
 
         memory = dem_lib.scan(cfg.terrain, cfg.sensing, memory, h, refl, qpos, k_scan,
                               laser=dyn.laser if self.randomised else None)
@@ -236,7 +239,7 @@ class TraverseEnv(Env):
             "stand": -rw.stand * (a == STOP),
         }
         reward = sum(terms.values())
-        new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, servo=servo, config=config,
+        new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, config=config,
                        time=time, z_start=ps.z_start, stuck=stuck, force=force,
                        v_real=dx / ecfg.decision_dt, ctrl=ctrl[-1], dyn=dyn, key=k_next)
         f = lambda b: jnp.asarray(b, jnp.float32)
@@ -257,11 +260,18 @@ class TraverseEnv(Env):
         delay (``ps.dyn.delay_steps``, randomised only) the first substeps hold the last decision's control."""
         cfg = self.cfg
         n = self.physics.substeps
-        k = jnp.arange(1, n + 1, dtype=jnp.float32)
+        rate = cfg.robot.flipper_rate * cfg.physics.timestep                       # rad per physics step
+        k = jnp.arange(1, n + 1, dtype=jnp.float32)[:, None]
         if self.randomised:
-            k = jnp.maximum(k - ps.dyn.delay_steps, 0.0)
-        steps = k[:, None] * cfg.robot.flipper_rate * cfg.physics.timestep
-        servo = ps.servo + jnp.clip(goal_angles - ps.servo, -steps, steps)          # [n, 4]
+            # The servos slew on toward the last decision's goal until the new one reaches them.
+            d = ps.dyn.delay_steps.astype(jnp.float32)
+            prev = self.config_angles[ps.config]
+            held = ps.servo + jnp.clip(prev - ps.servo, -k * rate, k * rate)
+            at_d = ps.servo + jnp.clip(prev - ps.servo, -d * rate, d * rate)
+            after = at_d + jnp.clip(goal_angles - at_d, -(k - d) * rate, (k - d) * rate)
+            servo = jnp.where(k <= d, held, after)                                 # [n, 4]
+        else:
+            servo = ps.servo + jnp.clip(goal_angles - ps.servo, -k * rate, k * rate)  # [n, 4]
         _, _, yaw = dem_lib.quat_to_rpy(ps.qpos[3:7])
         turn = jnp.where(v > 0, cfg.env.heading_gain * jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw)), 0.0)
         side_v = jnp.stack([v + turn, v - turn])                                   # left, right

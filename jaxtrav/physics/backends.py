@@ -54,19 +54,21 @@ class ModelScale:
     roller: jax.Array        # [] scale of the roller servos' kv and torque limit
 
     @staticmethod
-    def nominal() -> "ModelScale":
-        one = jnp.ones((), jnp.float32)
-        return ModelScale(friction=one, body_mass=one, flipper_mass=one, com=jnp.zeros(2, jnp.float32),
+    def nominal(xp=jnp) -> "ModelScale":
+        one = xp.ones((), xp.float32)
+        return ModelScale(friction=one, body_mass=one, flipper_mass=one, com=xp.zeros(2, xp.float32),
                           servo_gain=one, roller=one)
 
     def vector(self, xp=jnp):
-        """[..., 7]: the fields in one array (the native backend's per-slot cache key)."""
+        """[..., 7]: the fields in one array, in field order (what crosses into the native backend)."""
         f = lambda v: xp.asarray(v)[..., None]
         return xp.concatenate([f(self.friction), f(self.body_mass), f(self.flipper_mass), xp.asarray(self.com),
                                f(self.servo_gain), f(self.roller)], axis=-1)
 
-
-NOMINAL_VECTOR = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0])  # ModelScale.nominal().vector()
+    @staticmethod
+    def from_vector(v) -> "ModelScale":
+        """The inverse of :meth:`vector`, for one vector [7]."""
+        return ModelScale(friction=v[0], body_mass=v[1], flipper_mass=v[2], com=v[3:5], servo_gain=v[5], roller=v[6])
 
 
 def base_fields(m: mujoco.MjModel) -> dict:
@@ -88,29 +90,29 @@ def _set(xp, a, index, value):
     return a.at[index].set(value)
 
 
-def scaled_fields(base: dict, v, xp=np) -> dict:
-    """Model fields for one scale vector ``v`` [7] (:meth:`ModelScale.vector`): numpy for the native
-    backend, jax for MJX. Masses and inertias scale together (a denser body of the same shape); the
+def scaled_fields(base: dict, scale: ModelScale, xp=np) -> dict:
+    """Model fields for one episode's ``scale`` (numpy arrays for the native backend, jax for MJX). Masses and inertias scale together (a denser body of the same shape); the
     flipper servos' forcerange is not here (the env sets it per configuration). The compiled constants
     derived from masses (``body_invweight0``, ``dof_invweight0``: the constraint solver's regularisation)
     stay the nominal model's in both backends, as MuJoCo Playground leaves them."""
     c, fl = base["chassis"], base["flippers"]
     fric = xp.asarray(base["geom_friction"])
-    fric = _set(xp, fric, (slice(None), 0), fric[:, 0] * v[0])
-    scale = _set(xp, _set(xp, xp.ones(base["body_mass"].shape[0], v.dtype), c, v[1]), fl, v[2])
+    fric = _set(xp, fric, (slice(None), 0), fric[:, 0] * scale.friction)
+    body = xp.ones(base["body_mass"].shape[0], fric.dtype)
+    body = _set(xp, _set(xp, body, c, scale.body_mass), fl, scale.flipper_mass)
     ipos = xp.asarray(base["body_ipos"])
-    ipos = _set(xp, ipos, (c, slice(0, 2)), ipos[c, :2] + v[3:5])
+    ipos = _set(xp, ipos, (c, slice(0, 2)), ipos[c, :2] + scale.com)
     n_act = base["actuator_gainprm"].shape[0]
-    g = xp.concatenate([xp.full(4, v[5]), xp.full(n_act - 4, v[6])])     # flipper servos, then rollers
+    g = xp.concatenate([xp.full(4, scale.servo_gain), xp.full(n_act - 4, scale.roller)])  # flipper servos, rollers
     gain = xp.asarray(base["actuator_gainprm"])
     bias = xp.asarray(base["actuator_biasprm"])
     return {"geom_friction": fric,
-            "body_mass": xp.asarray(base["body_mass"]) * scale,
-            "body_inertia": xp.asarray(base["body_inertia"]) * scale[:, None],
+            "body_mass": xp.asarray(base["body_mass"]) * body,
+            "body_inertia": xp.asarray(base["body_inertia"]) * body[:, None],
             "body_ipos": ipos,
             "actuator_gainprm": _set(xp, gain, (slice(None), 0), gain[:, 0] * g),
             "actuator_biasprm": _set(xp, bias, (slice(None), slice(1, 3)), bias[:, 1:3] * g[:, None]),
-            "roller_forcerange": xp.asarray(base["roller_forcerange"]) * v[6]}
+            "roller_forcerange": xp.asarray(base["roller_forcerange"]) * scale.roller}
 
 
 class Physics:
@@ -164,7 +166,8 @@ class MJXPhysics(Physics):
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
         fields = {}
         if scale is not None:
-            fields = scaled_fields(self.base, scale.vector().astype(self.model.body_mass.dtype), xp=jnp)
+            dt = self.model.body_mass.dtype
+            fields = scaled_fields(self.base, jax.tree.map(lambda x: jnp.asarray(x, dt), scale), xp=jnp)
             rf = fields.pop("roller_forcerange")
             fr = fr.at[4:].set(rf.astype(fr.dtype))
             fields = {k: v.astype(getattr(self.model, k).dtype) for k, v in fields.items()}
@@ -204,6 +207,7 @@ class NativePhysics(Physics):
         self._models: list[mujoco.MjModel] = []
         self._model_terrain: list[int] = []
         self._model_scale: list[np.ndarray | None] = []
+        self._nominal_vector = np.asarray(ModelScale.nominal(np).vector(np), np.float64)
         self._lock = threading.Lock()
         self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(m, self.spec)
@@ -233,7 +237,7 @@ class NativePhysics(Physics):
         """Slot k's model to scale vector v [7], if it is not there already (a new episode's)."""
         if self._model_scale[k] is not None and np.array_equal(self._model_scale[k], v):
             return
-        f = scaled_fields(self.base, v)
+        f = scaled_fields(self.base, ModelScale.from_vector(v))
         for name in ("geom_friction", "body_mass", "body_inertia", "body_ipos", "actuator_gainprm",
                      "actuator_biasprm"):
             getattr(model, name)[:] = f[name]
@@ -260,7 +264,7 @@ class NativePhysics(Physics):
                 if sv is not None:
                     self._set_scale(k, models[k], sv[k])
                 elif self._model_scale[k] is not None:
-                    self._set_scale(k, models[k], NOMINAL_VECTOR)
+                    self._set_scale(k, models[k], self._nominal_vector)
                 models[k].actuator_forcerange[:4, 0] = -lim[k]
                 models[k].actuator_forcerange[:4, 1] = lim[k]
             state0 = np.zeros((b, self.nstate))

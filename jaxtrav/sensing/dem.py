@@ -111,8 +111,9 @@ def memory_index(t: TerrainConfig, s: SensingConfig, x, y):
 class Laser:
     """One episode's laser, under domain randomisation (None in :func:`scan`: the config's, nothing lost)."""
     noise: jax.Array           # [] m: std of one return
-    dropout: jax.Array         # [] probability that a point is lost
-    reflect_return: jax.Array  # [] probability that a point on reflective ground returns
+    dropout: jax.Array         # [] probability that a point is lost (per point and scan)
+    reflect_return: jax.Array  # [] probability that a reflective terrain cell returns (per cell, all episode)
+    cells: jax.Array           # PRNG key of the episode's draw of which reflective cells return
 
 
 def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, qpos, key,
@@ -145,8 +146,14 @@ def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, q
     ix, iy, inside = memory_index(t, s, px, py)
     noise = s.height_noise
     if laser is not None:
-        # Keys folded off the noise key, so the noise itself is the nominal draw's.
-        refl = refl & (jax.random.uniform(jax.random.fold_in(key, 1), pz.shape) >= laser.reflect_return)
+        # A reflective cell returns or not for the whole episode: one uniform per terrain cell, from the
+        # episode's key and the cell's index; the dropout key is folded off the noise key, so the noise
+        # itself is the nominal draw's.
+        nx, ny = reflective.shape
+        ci = jnp.clip(jnp.round(px / t.cell_size).astype(jnp.int32), 0, nx - 1)
+        cj = jnp.clip(jnp.round((py + t.width / 2) / t.cell_size).astype(jnp.int32), 0, ny - 1)
+        cell_u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(laser.cells, c)))((ci * ny + cj).reshape(-1))
+        refl = refl & (cell_u.reshape(pz.shape) >= laser.reflect_return)
         lost = jax.random.uniform(jax.random.fold_in(key, 2), pz.shape) < laser.dropout
         noise = laser.noise
     ok = inside if s.oracle else (~occluded) & (~refl) & (d <= s.scanner_range) & inside

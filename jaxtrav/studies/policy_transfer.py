@@ -34,7 +34,7 @@ def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int =
     bank = suite_bank(cfg.sim, suite, per_family, cfg.eval.terrain_seed)
     out = {"checkpoint": str(run_dir), "trained_on": trained_on, "episodes": len(bank), "seeds": seeds}
     for backend in (trained_on, other):
-        sim = dataclasses.replace(cfg.sim, physics=dataclasses.replace(cfg.sim.physics, backend=backend))
+        sim = dataclasses.replace(cfg.sim, physics=dataclasses.replace(cfg.sim.physics, backend=backend)).under("nominal")
         env = TraverseEnv(sim, bank)
         t0 = time.time()
         rates = []

@@ -47,7 +47,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     if family not in bank.families:
         raise ValueError(f"--family {family!r} is not in the {suite} suite; it has {list(bank.families)}")
     tids = [i for i in range(len(bank)) if bank.families[bank.family_id[i]] == family][:terrains]
-    env, agent, params = TraverseEnv(rl.sim, bank), rl.agent, rl.seed_params(seed_index)
+    env, agent, params = TraverseEnv(rl.sim.under("nominal"), bank), rl.agent, rl.seed_params(seed_index)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
 
     @jax.jit
