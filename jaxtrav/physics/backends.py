@@ -7,8 +7,9 @@ with a per-substep control sequence (flipper targets are rate-limited inside a d
 Per environment the backends take a terrain id (into a :class:`TerrainBank`), the flipper torque limits
 of the current configuration (the servos' compliance) and, under domain randomisation, the episode's
 :class:`ModelScale` (friction, masses, centre of mass, servo gains, track strength; :func:`scaled_fields` is
-the one place that turns it into model fields, for both backends). Each decision starts with a zero solver warm start
-in both backends, so that a decision's result depends only on (qpos, qvel, controls, terrain).
+the one place that turns it into model fields, for both backends). Each decision starts with a zero solver
+warm start in both backends, so that a decision's result depends only on (qpos, qvel, controls, terrain,
+model).
 
 Native backend: ``jax.pure_callback`` with ``vmap_method="broadcast_all"`` hands the whole batch to
 ``mujoco.rollout`` on a persistent thread pool, one ``MjModel`` per batch slot whose height field and
@@ -91,8 +92,10 @@ def _set(xp, a, index, value):
 
 
 def scaled_fields(base: dict, scale: ModelScale, xp=np) -> dict:
-    """Model fields for one episode's ``scale`` (numpy arrays for the native backend, jax for MJX). Masses and inertias scale together (a denser body of the same shape); the
-    flipper servos' forcerange is not here (the env sets it per configuration). The compiled constants
+    """Model fields for one episode's ``scale`` (numpy arrays for the native backend, jax for MJX).
+
+    Masses and inertias scale together (a denser body of the same shape); the flipper servos' forcerange
+    is not here (the env sets it per configuration). The compiled constants
     derived from masses (``body_invweight0``, ``dof_invweight0``: the constraint solver's regularisation)
     stay the nominal model's in both backends, as MuJoCo Playground leaves them."""
     c, fl = base["chassis"], base["flippers"]
