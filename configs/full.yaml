@@ -20,8 +20,14 @@ agent:
   gate: derived               # as quick.yaml (selected on val; docs/results.md)
   bootstrap: max
   unsafe_lagrangian: true    # as quick.yaml (selected on val; docs/results.md)
+  stop: learned              # as quick.yaml: the learned, bounded no-probe STOP and the probe share
+  stop_target: no_probe
+  cap_waiting: true
+  stop_bound: true
+  huber_delta: 50.0
+  probe_share: 0.25
 eval: {suite: val, per_family: 16}
 sim:
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
-  env: {reward: {unsafe: 3.0}}
+  env: {reward: {unsafe: 3.0, stand: 0.5}}   # and the stand cost, as quick.yaml
   physics: {backend: native}

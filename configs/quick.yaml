@@ -24,8 +24,18 @@ agent:
   # The unsafe cost's weight as a Lagrange multiplier (a constrained MDP), selected on val over 5 seeds
   # against the fixed weight (docs/results.md); it starts at lagrange_init = 3, the fixed weight.
   unsafe_lagrangian: true
+  # STOP learned as the value of deciding without probing, its wait capped and read through its own fixed
+  # point, a quarter of each minibatch drawn among probes, and a stand cost (below); selected on val over
+  # 5 seeds (docs/results.md, run (f); why each: docs/training.md).
+  stop: learned
+  stop_target: no_probe
+  cap_waiting: true
+  stop_bound: true
+  huber_delta: 50.0
+  probe_share: 0.25
 eval: {suite: val, per_family: 8}
 sim:
-  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
-  env: {reward: {unsafe: 3.0}}
+  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only), and the
+  # operator's time per decision standing still, which the learned STOP value prices (docs/training.md).
+  env: {reward: {unsafe: 3.0, stand: 0.5}}
   physics: {backend: native}   # ~10x faster than MJX on CPU (docs/physics.md, Speed)
