@@ -20,9 +20,9 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    import jaxtrav
-    jaxtrav.configure_xla()
     import jax
+
+    import jaxtrav
 
     from jaxtrav.agents.runner import RLConfig, build, seed_keys
     from jaxtrav.config import ConfigError, load
@@ -71,4 +71,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    import jaxtrav
+    jaxtrav.configure_xla()  # before jax starts its backend
     sys.exit(main())
