@@ -16,8 +16,18 @@ from jaxtrav.terrain import TerrainBank, make_bank, make_terrain
 KEYS = jax.random.split(jax.random.PRNGKey(0), 512)
 
 
+def _record(dyn: D.Dynamics) -> dict:
+    """The drawn values by DynamicsRanges name; the delay as ``delay_steps`` (physics steps)."""
+    m = dyn.model
+    return {"friction": m.friction, "body_mass": m.body_mass, "flipper_mass": m.flipper_mass,
+            "com_x": m.com[..., 0], "com_y": m.com[..., 1], "servo_torque": dyn.servo_torque,
+            "servo_gain": m.servo_gain, "roller": m.roller, "laser_noise": dyn.laser.noise,
+            "laser_dropout": dyn.laser.dropout, "reflect_return": dyn.laser.reflect_return,
+            "probe_noise": dyn.probe_noise, "speed": dyn.speed, "delay_steps": dyn.delay_steps}
+
+
 def _draws(sim):
-    rec = D.record(jax.vmap(lambda k: D.draw(sim, k, k))(KEYS))
+    rec = _record(jax.vmap(lambda k: D.draw(sim, k, k))(KEYS))
     return {k: np.asarray(v) for k, v in rec.items()}
 
 

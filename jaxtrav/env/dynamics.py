@@ -41,11 +41,16 @@ def _uniform_outside(u, lo, hi, olo, ohi):
     return jnp.where(below + above > 0, shifted, lo + u * (hi - lo))
 
 
+def _steps_in(u, lo: int, hi: int):
+    """u in [0, 1) mapped onto the whole numbers lo..hi, uniformly."""
+    return lo + jnp.minimum(jnp.floor(u * (hi - lo + 1)), hi - lo)
+
+
 def _steps_outside(u, lo: int, hi: int, olo: int, ohi: int):
     """u in [0, 1) mapped onto the whole numbers olo..lo-1 and hi+1..ohi, or onto lo..hi where there are none."""
     below, above = lo - olo, ohi - hi
     if below + above == 0:
-        return lo + jnp.minimum(jnp.floor(u * (hi - lo + 1)), hi - lo)
+        return _steps_in(u, lo, hi)
     t = jnp.minimum(jnp.floor(u * (below + above)), below + above - 1)
     return jnp.where(t < below, olo + t, hi + 1 + (t - below))
 
@@ -65,10 +70,7 @@ def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
         if name == "delay":          # whole physics steps, so a shifted delay is never a training one
             dt = sim.physics.timestep
             lo, hi, olo, ohi = (round(x / dt) for x in (lo, hi, olo, ohi))
-            if dc.draw == "train":
-                v[name] = lo + jnp.minimum(jnp.floor(u[i] * (hi - lo + 1)), hi - lo)
-            else:
-                v[name] = _steps_outside(u[i], lo, hi, olo, ohi)
+            v[name] = _steps_in(u[i], lo, hi) if dc.draw == "train" else _steps_outside(u[i], lo, hi, olo, ohi)
         elif dc.draw == "train":
             v[name] = lo + u[i] * (hi - lo)
         else:
@@ -101,13 +103,3 @@ def nominal(sim: SimConfig, speed) -> Dynamics:
                     probe_noise=jnp.float32(s.probe_noise), speed=jnp.asarray(speed, jnp.float32),
                     delay_steps=jnp.zeros((), jnp.int32))
 
-
-def record(dyn: Dynamics) -> dict:
-    """The drawn values by :class:`jaxtrav.config.DynamicsRanges` name (arrays, any batch dims); the delay
-    as ``delay_steps`` (physics steps)."""
-    m = dyn.model
-    return {"friction": m.friction, "body_mass": m.body_mass, "flipper_mass": m.flipper_mass,
-            "com_x": m.com[..., 0], "com_y": m.com[..., 1], "servo_torque": dyn.servo_torque,
-            "servo_gain": m.servo_gain, "roller": m.roller, "laser_noise": dyn.laser.noise,
-            "laser_dropout": dyn.laser.dropout, "reflect_return": dyn.laser.reflect_return,
-            "probe_noise": dyn.probe_noise, "speed": dyn.speed, "delay_steps": dyn.delay_steps}

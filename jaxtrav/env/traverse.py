@@ -194,11 +194,9 @@ class TraverseEnv(Env):
         config = jnp.where(is_drive, a, ps.config)
         goal_angles = self.config_angles[config]
         ctrl = self._controls(ps, goal_angles, jnp.where(is_drive, ps.speed, 0.0))
-        if self.randomised:
-            res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl,
-                                       self.config_torque[config] * dyn.servo_torque, dyn.model)
-        else:
-            res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, self.config_torque[config])
+        torque, scale = ((self.config_torque[config] * dyn.servo_torque, dyn.model) if self.randomised
+                         else (self.config_torque[config], None))
+        res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, torque, scale)
         diverged = res.diverged
         qpos = jnp.where(diverged, ps.qpos, res.qpos)
         qvel = jnp.where(diverged, jnp.zeros_like(ps.qvel), res.qvel)
@@ -278,8 +276,8 @@ class TraverseEnv(Env):
         omega = side_v[self.roller_side] / self.roller_radius                      # [n_rollers]
         ctrl = jnp.concatenate([servo, jnp.broadcast_to(omega, (n, omega.shape[0]))], axis=1)
         if self.randomised:
-            held = jnp.arange(n) < ps.dyn.delay_steps
-            ctrl = ctrl.at[:, 4:].set(jnp.where(held[:, None], ps.ctrl[None, 4:], ctrl[:, 4:]))
+            holding = jnp.arange(n) < ps.dyn.delay_steps
+            ctrl = ctrl.at[:, 4:].set(jnp.where(holding[:, None], ps.ctrl[None, 4:], ctrl[:, 4:]))
         return ctrl
 
     def _hazard_dem(self, ps: SimState) -> jax.Array:

@@ -62,10 +62,16 @@ def terrain_height(heights: jax.Array, cell: float, width: float, x, y):
     return (1 - a) * (1 - b) * h00 + a * (1 - b) * h10 + (1 - a) * b * h01 + a * b * h11
 
 
-def nearest(mask: jax.Array, cell: float, width: float, x, y):
-    nx, ny = mask.shape
+def nearest_index(shape: tuple, cell: float, width: float, x, y):
+    """(i, j) of the terrain cell [nx, ny] nearest to world (x, y); clamps at the borders."""
+    nx, ny = shape
     i = jnp.clip(jnp.round(x / cell).astype(jnp.int32), 0, nx - 1)
     j = jnp.clip(jnp.round((y + width / 2) / cell).astype(jnp.int32), 0, ny - 1)
+    return i, j
+
+
+def nearest(mask: jax.Array, cell: float, width: float, x, y):
+    i, j = nearest_index(mask.shape, cell, width, x, y)
     return mask[i, j]
 
 
@@ -149,10 +155,9 @@ def scan(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, reflective, q
         # A reflective cell returns or not for the whole episode: one uniform per terrain cell, from the
         # episode's key and the cell's index; the dropout key is folded off the noise key, so the noise
         # itself is the nominal draw's.
-        nx, ny = reflective.shape
-        ci = jnp.clip(jnp.round(px / t.cell_size).astype(jnp.int32), 0, nx - 1)
-        cj = jnp.clip(jnp.round((py + t.width / 2) / t.cell_size).astype(jnp.int32), 0, ny - 1)
-        cell_u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(laser.cells, c)))((ci * ny + cj).reshape(-1))
+        ci, cj = nearest_index(reflective.shape, t.cell_size, t.width, px, py)
+        flat_cell = (ci * reflective.shape[1] + cj).reshape(-1)
+        cell_u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(laser.cells, c)))(flat_cell)
         refl = refl & (cell_u.reshape(pz.shape) >= laser.reflect_return)
         lost = jax.random.uniform(jax.random.fold_in(key, 2), pz.shape) < laser.dropout
         noise = laser.noise
