@@ -152,6 +152,9 @@ class PhysicsConfig:
 TRAINABLE_FAMILIES = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit", "foil_flat",
                       "foil_step_down", "foil_pit")
 TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
+# Training-only shapes of hidden and visible hazards, with harmless twins: in a training bank when a config asks
+# (``terrain.train_only``), never in val or test, so every suite stays the one each method was measured on.
+TRAIN_ONLY_FAMILIES = ("pothole", "foil_pothole", "foil_dip", "foil_drop")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +174,8 @@ class TerrainConfig:
     families: tuple = TRAINABLE_FAMILIES
     # Test-only compositions, added to the test split only (never trained on); see jaxtrav/terrain.
     test_families: tuple = TEST_ONLY_FAMILIES
+    # Training-only families, added to the train split only (never to val or test); see jaxtrav/terrain.
+    train_only: tuple = ()
 
     def validate(self, p: str) -> None:
         check_key(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
@@ -190,6 +195,10 @@ class TerrainConfig:
         for f in self.test_families:
             check_key(f in TEST_ONLY_FAMILIES, f"{p}.test_families",
                       f"unknown test-only family {f!r}; known: {sorted(TEST_ONLY_FAMILIES)}")
+        for f in self.train_only:
+            check_key(f in TRAIN_ONLY_FAMILIES, f"{p}.train_only",
+                      f"unknown training-only family {f!r}; known: {sorted(TRAIN_ONLY_FAMILIES)}")
+        check_key(len(set(self.train_only)) == len(self.train_only), f"{p}.train_only", "names a family twice")
 
     @property
     def shape(self) -> tuple:

@@ -2,11 +2,12 @@ import numpy as np
 import pytest
 
 from jaxtrav.config import TerrainConfig
-from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_ONLY, TerrainFileError,
+from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_ONLY, TRAIN_ONLY, TerrainFileError,
                              derive_hazard, derive_passable, generate, load_npz, make_bank, save_npz,
                              split_families)
 
 CFG = TerrainConfig()
+WITH_TRAIN_ONLY = TerrainConfig(train_only=tuple(TRAIN_ONLY))   # the default families and every training-only one
 X_GRID = np.arange(CFG.shape[0]) * CFG.cell_size       # x (m) of the grid's rows
 
 
@@ -22,7 +23,8 @@ def test_generation_is_deterministic_in_the_seed():
 
 def test_train_and_test_ranges_are_disjoint():
     """Every family, every parameter: [lo, hi) intervals of train and test share no value."""
-    assert set(RANGES) | set(TEST_ONLY) == set(FAMILIES) and not set(RANGES) & set(TEST_ONLY)
+    assert set(RANGES) | set(TEST_ONLY) | set(TRAIN_ONLY) == set(FAMILIES)
+    assert not set(RANGES) & set(TEST_ONLY) and not (set(RANGES) | set(TEST_ONLY)) & set(TRAIN_ONLY)
     for fam, splits in RANGES.items():
         assert set(splits) == {"train", "test"} and set(splits["train"]) == set(splits["test"]), fam
         for key, (lo, hi) in splits["test"].items():
@@ -57,6 +59,50 @@ def test_splits_draw_their_own_terrains():
         generate(CFG, "flat", "holdout", 0)
 
 
+def test_training_only_families_are_in_training_banks_only():
+    """``terrain.train_only`` adds its families to the train split and nowhere else, each drawn from its one
+    range (train and val); none of them has a test range, so the suites every method is measured on stay."""
+    assert split_families(WITH_TRAIN_ONLY, "train") == CFG.families + tuple(TRAIN_ONLY)
+    assert split_families(WITH_TRAIN_ONLY, "val") == CFG.families
+    assert split_families(WITH_TRAIN_ONLY, "test") == split_families(CFG, "test")
+    bank = make_bank(WITH_TRAIN_ONLY, "train", 2, 0)
+    assert set(bank.families) == set(CFG.families) | set(TRAIN_ONLY) and len(bank) == 2 * len(bank.families)
+    for i, fam in enumerate(CFG.families):           # the default families' terrains are unchanged
+        np.testing.assert_array_equal(bank.heights[2 * i], make_bank(CFG, "train", 2, 0).heights[2 * i])
+    for fam, ranges in TRAIN_ONLY.items():
+        for split in ("train", "val"):
+            for seed in range(10):
+                t = generate(CFG, fam, split, seed)
+                assert all(lo <= t.params[k] < hi for k, (lo, hi) in ranges.items()), (fam, t.params)
+                assert t.passable == (fam not in IMPASSABLE)
+        with pytest.raises(ValueError, match="training-only"):
+            generate(CFG, fam, "test", 0)
+    with pytest.raises(ValueError, match="terrain.train_only"):
+        TerrainConfig(train_only=("hole",)).validate("terrain")
+
+
+def test_training_only_hidden_hazards_have_twins_the_laser_cannot_tell_apart():
+    """A foil_pothole and its twin foil_dip draw one patch and footprint: the hole lies wholly under the patch,
+    whose far side and sides are flat ground, and the dip is too shallow to be a hazard. A foil_drop is deeper
+    than the fall depth, under the patch range of its twin foil_step_down."""
+    for seed in range(8):
+        hole, dip = generate(CFG, "foil_pothole", "train", seed), generate(CFG, "foil_dip", "train", seed)
+        assert hole.hazard.any() and not (hole.hazard & ~hole.reflective).any(), seed
+        assert np.allclose(hole.heights[~hole.reflective], 0.0)          # nothing visible gives the hole away
+        assert dip.reflective.any() and not dip.hazard.any() and dip.heights.min() > -CFG.hazard_drop
+        assert np.allclose(dip.heights[~dip.reflective], 0.0)
+        # both tracks (y = +-0.15 m) run over the pothole
+        p = hole.params
+        yc = p["offset"] * p["side"]
+        assert abs(yc) + 0.15 < p["width"] / 2, p
+        drop = generate(CFG, "foil_drop", "train", seed)
+        assert drop.hazard.any() and drop.heights.min() < -CFG.hazard_drop and not drop.passable
+    for k in ("width", "length", "offset", "margin"):
+        assert TRAIN_ONLY["foil_pothole"][k] == TRAIN_ONLY["foil_dip"][k]
+    assert TRAIN_ONLY["foil_drop"]["patch"] == RANGES["foil_step_down"]["train"]["patch"]
+    assert TRAIN_ONLY["foil_drop"]["height"][0] > CFG.hazard_drop > TRAIN_ONLY["foil_dip"]["depth"][1]
+
+
 def test_layouts_vary_within_bounds():
     for split in SPLITS:
         xs, yaws = [], []
@@ -76,7 +122,7 @@ def test_derived_safety_rule_matches_every_family():
     """The one geometric rule (jaxtrav.terrain.safety) gives every procedural family's hazard cells and
     passability, in every split."""
     for split in SPLITS:
-        for fam in split_families(CFG, split):
+        for fam in split_families(WITH_TRAIN_ONLY, split):
             for seed in range(8):
                 t = generate(CFG, fam, split, seed)
                 hz = derive_hazard(t.heights, CFG.cell_size, CFG.hazard_drop)
@@ -107,8 +153,8 @@ def test_family_shapes():
     assert np.isclose(pallet.heights.max(), PALLET[2])
     assert np.isclose((pallet.heights > 0).sum() * CFG.cell_size ** 2, PALLET[0] * PALLET[1], rtol=0.15)
     for fam in IMPASSABLE:
-        t = generate(CFG, fam, "test", 0)
-        assert not t.passable and t.hazard.any() and t.heights.min() <= -0.6
+        t = generate(CFG, fam, "train" if fam in TRAIN_ONLY else "test", 0)
+        assert not t.passable and t.hazard.any() and t.heights.min() <= -0.55
     foil = generate(CFG, "foil_pit", "train", 0)
     assert (foil.reflective & foil.hazard).any()          # the dangerous twin hides a pit
     harmless = generate(CFG, "foil_flat", "train", 0)

@@ -1,13 +1,14 @@
 """``python -m jaxtrav.bench hazards``: from what size on a pit or a hole is a hazard in every configuration.
 
-    python -m jaxtrav.bench hazards [--family pit|hole] [--lengths 0.35 0.45 0.55 0.65] [--depths 0.6 0.8]
+    python -m jaxtrav.bench hazards [--family pit|hole|pothole] [--lengths 0.35 0.45 0.55 0.65] [--depths 0.6 0.8]
                                     [--terrains 3] [--json OUT.json]
 
 The physics-first check behind the terrain ranges (``RANGES`` / ``TEST_ONLY`` in
 ``jaxtrav/terrain/generator.py``): a hazard that some fixed configuration bridges is not a hazard, and a
 terrain labelled impassable must defeat always-I, V, L and U. For every length (m) it builds ``--terrains``
 terrains per depth (obstacle at 2.1, 2.4, 2.7 m, ...; for ``hole`` the width and offset are those of the test
-range's lower end), drives each fixed configuration for the full episode and counts goals and crashes (flip-over
+range's lower end, for the training-only ``pothole`` the narrowest width at the largest offset of its range),
+drives each fixed configuration for the full episode and counts goals and crashes (flip-over
 or fall). Prints a table and, last, one JSON line: ``{"family", "rows": [{"length", "config", "goal",
 "crash", "episodes"}], "hazard_from": the shortest length no configuration crosses (null if none)}``.
 """
@@ -27,13 +28,16 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
     from jaxtrav.config import CONFIG_NAMES, SimConfig
     from jaxtrav.env.traverse import TraverseEnv
     from jaxtrav.eval.rollout import drive_policy, run_episodes
-    from jaxtrav.terrain import TEST_ONLY, TerrainBank, make_terrain
+    from jaxtrav.terrain import TEST_ONLY, TRAIN_ONLY, TerrainBank, make_terrain
 
     sim = SimConfig()
     extra = {}
     if family == "hole":
         r = TEST_ONLY["hole"]
         extra = {"width": r["width"][0], "offset": r["offset"][0], "side": 1.0}
+    elif family == "pothole":   # its least covering hole: the narrowest, furthest off the centre line
+        r = TRAIN_ONLY["pothole"]
+        extra = {"width": r["width"][0], "offset": r["offset"][1], "side": 1.0}
     built, length_of = [], []
     for length in lengths:
         for depth in depths:
@@ -62,7 +66,7 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench hazards", description=__doc__.split("\n")[0])
-    p.add_argument("--family", choices=("pit", "hole"), default="pit")
+    p.add_argument("--family", choices=("pit", "hole", "pothole"), default="pit")
     p.add_argument("--lengths", type=float, nargs="+", default=[0.35, 0.45, 0.55, 0.65])
     p.add_argument("--depths", type=float, nargs="+", default=[0.6, 0.8])
     p.add_argument("--terrains", type=int, default=3, help="terrains per length and depth")

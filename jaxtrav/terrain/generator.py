@@ -4,7 +4,8 @@ Grid: ``heights[i, j]`` is the ground height (m) at ``x = i * cell_size``, ``y =
 (row index along +x, as in user ``.npz`` files). The robot starts near ``start_x`` heading +x and should reach
 ``goal_x``. Each family draws its parameters from a *train* range or a disjoint held-out *test* range, and
 its layout (where the obstacle begins, the start heading) from one distribution for every split; the test
-split adds test-only families (compositions never trained on). See SPLITS and TEST_ONLY below.
+split adds test-only families (compositions never trained on), and a config may add training-only hazard
+shapes with their harmless twins to its training bank. See SPLITS, TEST_ONLY and TRAIN_ONLY below.
 
 ``hazard`` marks the cells a robot must never drive onto (a pit, hole or ditch too deep to cross): the ground
 truth for counting unsafe moves. ``passable`` is False when the right behaviour is to stop. Both satisfy the
@@ -19,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from jaxtrav.config import TEST_ONLY_FAMILIES, TRAINABLE_FAMILIES, TerrainConfig
+from jaxtrav.config import TEST_ONLY_FAMILIES, TRAIN_ONLY_FAMILIES, TRAINABLE_FAMILIES, TerrainConfig
 from jaxtrav.terrain.safety import derive_hazard, derive_passable
 
 # EU pallet (EUR 1): 1.2 m along the heading, 0.8 m across, 0.144 m tall.
@@ -127,7 +128,30 @@ TEST_ONLY: dict[str, dict[str, tuple]] = {
     "foil_hole": {"width": (0.4, 0.45), "length": (1.1, 1.4), "depth": (0.6, 1.0), "offset": (0.15, 0.2),
                   "patch": (0.75, 1.05)},
 }
-IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole")
+
+# Training-only families (``terrain.train_only``): hazards of other shapes than the pits above, and for each
+# hidden one a harmless twin that draws the same patch and footprint, so that only a probe tells them apart.
+# They are never in val or test: the suites stay the ones every method was measured on, and the test-only
+# hole and foil_hole keep shapes unlike these (one track over a long hole off the centre line, under a
+# full-width patch; here both tracks over a shorter hole near it, under a patch of its own size).
+#   pothole        a deep hole narrower than the map near the centre line, visible
+#   foil_pothole   the same hole under a patch a margin larger than it (far bank and sides visible flat ground)
+#   foil_dip       its twin: the same patch over a shallow, harmless dip of the same footprint
+#   foil_drop      a drop too deep to descend under a full-width patch (twin: foil_step_down's patch range)
+TRAIN_ONLY: dict[str, dict[str, tuple]] = {
+    # Half-width at least 0.25 m within 0.08 m of the centre line: both tracks (y = +-0.15 m) are over the
+    # hole. Shorter than 1.0 m, such a hole is bridged in I and L (python -m jaxtrav.bench hazards --family
+    # pothole, docs/robot-terrain-sensing.md); from 1.0 m no configuration crosses it. The test-only holes
+    # are longer (1.1-1.4 m).
+    "pothole": {"width": (0.5, 0.65), "length": (1.0, 1.1), "depth": (0.6, 1.0), "offset": (0.0, 0.08)},
+    "foil_pothole": {"width": (0.5, 0.65), "length": (1.0, 1.1), "depth": (0.6, 1.0), "offset": (0.0, 0.08),
+                     "margin": (0.1, 0.3)},
+    "foil_dip": {"width": (0.5, 0.65), "length": (1.0, 1.1), "depth": (0.02, 0.12), "offset": (0.0, 0.08),
+                 "margin": (0.1, 0.3)},
+    # Deeper than the env's fall depth (0.45 m): descending it is a fall in every configuration.
+    "foil_drop": {"patch": (0.75, 1.05), "height": (0.55, 0.9)},
+}
+IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
 TWO_SECOND = ("step_up", "step_down")                    # ... and the second (never two drops: see below)
 EXTENT = {"step_up": 0.0, "step_down": 0.0, "ramp": 1.0, "pallet": PALLET[0]}   # m along x of each first
@@ -252,16 +276,38 @@ def _foil_hole(cfg, p, rng, X, Y):
     return h, _foil(p, X, max(p["patch"], p["length"] + 0.25)), hole
 
 
+def _foil_pothole(cfg, p, rng, X, Y):
+    h, _, hole = _hole(cfg, p, rng, X, Y)
+    # The patch begins as every patch does (0.15 m before the obstacle) and reaches ``margin`` beyond the hole
+    # on its far side and on both sides across.
+    yc, m = p["offset"] * p.get("side", 1.0), p["margin"]
+    x0 = p["obstacle_x"] - 0.15
+    patch = (X >= x0) & (X < p["obstacle_x"] + p["length"] + m) & (np.abs(Y - yc) < p["width"] / 2 + m)
+    return h, patch, hole
+
+
+def _foil_dip(cfg, p, rng, X, Y):
+    h, patch, _ = _foil_pothole(cfg, p, rng, X, Y)
+    return h, patch, _none(X)     # a dip shallower than hazard_drop: driving through it is safe
+
+
+def _foil_drop(cfg, p, rng, X, Y):
+    h, _, _ = _step_down(cfg, p, rng, X, Y)
+    return h, _foil(p, X), X >= p["obstacle_x"]
+
+
 FAMILIES: dict[str, Callable] = {
     "flat": _flat, "ramp": _ramp, "step_up": _step_up, "step_down": _step_down, "pallet": _pallet,
     "stairs": _stairs, "rubble": _rubble, "pit": _pit, "foil_flat": _foil_flat,
     "foil_step_down": _foil_step_down, "foil_pit": _foil_pit,
     "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
-    "foil_hole": _foil_hole,
+    "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _foil_dip,
+    "foil_drop": _foil_drop,
 }
-if set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES) or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES):
+if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES)
+        or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)):
     raise ImportError("jaxtrav.terrain's families differ from the names in jaxtrav.config")
-SIDED.update(hole="offset", foil_hole="offset")
+SIDED.update(hole="offset", foil_hole="offset", pothole="offset", foil_pothole="offset", foil_dip="offset")
 
 
 def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
@@ -270,7 +316,7 @@ def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
 
 def sample_params(family: str, split: str, rng: np.random.Generator) -> dict:
     """A family's parameters for ``split`` (val draws from the train ranges); test-only families only in
-    ``test``."""
+    ``test``, training-only families never in ``test``."""
     if family not in FAMILIES:
         raise ValueError(f"unknown terrain family {family!r}; known: {sorted(FAMILIES)}")
     if split not in SPLITS:
@@ -280,6 +326,10 @@ def sample_params(family: str, split: str, rng: np.random.Generator) -> dict:
             raise ValueError(f"terrain family {family!r} is test-only (a held-out composition); it has no "
                              f"{split!r} range")
         p = _uniform(TEST_ONLY[family], rng)
+    elif family in TRAIN_ONLY:
+        if split == "test":
+            raise ValueError(f"terrain family {family!r} is training-only; it has no test range")
+        p = _uniform(TRAIN_ONLY[family], rng)
     else:
         p = _uniform(RANGES[family]["train" if split == "val" else split], rng)
     if family == "two_obstacles":
@@ -332,8 +382,10 @@ def generate(cfg: TerrainConfig, family: str, split: str, seed: int) -> Terrain:
 
 
 def split_families(cfg: TerrainConfig, split: str) -> tuple:
-    """The families of a split: the config's families, and for ``test`` its test-only families too."""
-    return tuple(cfg.families) + (tuple(cfg.test_families) if split == "test" else ())
+    """The families of a split: the config's families, for ``test`` its test-only families too and for
+    ``train`` its training-only families too."""
+    extra = {"test": tuple(cfg.test_families), "train": tuple(cfg.train_only)}.get(split, ())
+    return tuple(cfg.families) + extra
 
 
 def bank_terrain_seed(seed: int, i: int) -> int:
