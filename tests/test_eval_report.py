@@ -270,7 +270,10 @@ def test_saved_results_give_the_same_tables(built, tmp_path):
     from jaxtrav.compare import report
     _rc, results, _out = built
     path = tmp_path / "results.json.gz"
-    path.write_bytes(gzip.compress(json.dumps(results, default=report._json_default).encode()))
+    report.write_json(results, path)                  # eval.py --json: gzipped by its name, or plain
+    assert gzip.decompress(path.read_bytes())
+    report.write_json(results, tmp_path / "results.json")
+    assert report.read_results(tmp_path / "results.json") == report.read_results(path)
     assert cli.main([str(path), "--markdown", str(tmp_path / "t.md")]) == 0
     assert (tmp_path / "t.md").read_text() == report.tables(results)
     (tmp_path / "other.json").write_text(json.dumps({"seeds": [0]}))

@@ -367,7 +367,15 @@ def _json_default(o):
 
 
 def write_json(results: dict, path) -> None:
-    Path(path).write_text(json.dumps(results, indent=1, default=_json_default))
+    """Save a comparison (``eval.py --json``), gzipped when ``path`` ends in ``.gz`` (as :func:`read_results`
+    reads it)."""
+    import gzip
+    path = Path(path)
+    text = json.dumps(results, indent=1, default=_json_default)
+    if path.suffix == ".gz":
+        path.write_bytes(gzip.compress(text.encode()))
+    else:
+        path.write_text(text)
 
 
 def read_results(path) -> dict:
