@@ -147,8 +147,8 @@ class PhysicsConfig:
                f"must be 'auto', 'dense' or 'sparse', got {self.native_jacobian!r}")
 
 
-# The terrain families by name: what a config may ask for. jaxtrav/terrain builds each of them (its FAMILIES
-# and TEST_ONLY must name exactly these; it checks on import).
+# The terrain families by name: what a config may ask for. jaxtrav/terrain builds each of them (its FAMILIES,
+# TEST_ONLY and TRAIN_ONLY must name exactly these; it checks on import).
 TRAINABLE_FAMILIES = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs", "rubble", "pit", "foil_flat",
                       "foil_step_down", "foil_pit")
 TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
