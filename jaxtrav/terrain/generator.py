@@ -140,9 +140,9 @@ TEST_ONLY: dict[str, dict[str, tuple]] = {
 #   foil_drop      a drop too deep to descend under a full-width patch (twin: foil_step_down's patch range)
 TRAIN_ONLY: dict[str, dict[str, tuple]] = {
     # Half-width at least 0.25 m within 0.08 m of the centre line: both tracks (y = +-0.15 m) are over the
-    # hole. Shorter than 1.0 m, such a hole is bridged in I and L (python -m jaxtrav.bench hazards --family
-    # pothole, docs/robot-terrain-sensing.md); from 1.0 m no configuration crosses it. The test-only holes
-    # are longer (1.1-1.4 m).
+    # hole. Shorter than 1.0 m, such a hole is bridged in I (in L up to 0.7 m); from 1.0 m no configuration
+    # crosses it (python -m jaxtrav.bench hazards --family pothole, docs/robot-terrain-sensing.md). The
+    # test-only holes are longer (1.1-1.4 m).
     "pothole": {"width": (0.5, 0.65), "length": (1.0, 1.1), "depth": (0.6, 1.0), "offset": (0.0, 0.08)},
     "foil_pothole": {"width": (0.5, 0.65), "length": (1.0, 1.1), "depth": (0.6, 1.0), "offset": (0.0, 0.08),
                      "margin": (0.1, 0.3)},
