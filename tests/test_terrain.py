@@ -67,8 +67,8 @@ def test_training_only_families_are_in_training_banks_only():
     assert split_families(WITH_TRAIN_ONLY, "test") == split_families(CFG, "test")
     bank = make_bank(WITH_TRAIN_ONLY, "train", 2, 0)
     assert set(bank.families) == set(CFG.families) | set(TRAIN_ONLY) and len(bank) == 2 * len(bank.families)
-    for i, fam in enumerate(CFG.families):           # the default families' terrains are unchanged
-        np.testing.assert_array_equal(bank.heights[2 * i], make_bank(CFG, "train", 2, 0).heights[2 * i])
+    default = make_bank(CFG, "train", 2, 0)           # the default families' terrains are unchanged
+    np.testing.assert_array_equal(bank.heights[:len(default)], default.heights)
     for fam, ranges in TRAIN_ONLY.items():
         for split in ("train", "val"):
             for seed in range(10):

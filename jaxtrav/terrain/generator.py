@@ -219,9 +219,12 @@ def _pit(cfg, p, rng, X, Y):
     return np.where(pit, -p["depth"], 0.0), _none(X), pit
 
 
+PATCH_LEAD = 0.15   # m: every reflective patch begins this far before its obstacle
+
+
 def _foil(p, X, length=None):
     # The patch starts a little before the obstacle and spans the full width.
-    x0 = p["obstacle_x"] - 0.15
+    x0 = p["obstacle_x"] - PATCH_LEAD
     return (X >= x0) & (X < x0 + (p["patch"] if length is None else length))
 
 
@@ -239,7 +242,7 @@ FOIL_BEYOND_PIT = 0.05   # m of hidden flat ground between a foil_pit's pit and 
 
 def _foil_pit(cfg, p, rng, X, Y):
     # The pit ends inside the patch (its length is cut to fit; params records the length built).
-    p["length"] = min(p["length"], p["patch"] - 0.15 - FOIL_BEYOND_PIT)
+    p["length"] = min(p["length"], p["patch"] - PATCH_LEAD - FOIL_BEYOND_PIT)
     h, _, pit = _pit(cfg, p, rng, X, Y)
     return h, _foil(p, X), pit
 
@@ -278,11 +281,11 @@ def _foil_hole(cfg, p, rng, X, Y):
 
 def _foil_pothole(cfg, p, rng, X, Y):
     h, _, hole = _hole(cfg, p, rng, X, Y)
-    # The patch begins as every patch does (0.15 m before the obstacle) and reaches ``margin`` beyond the hole
-    # on its far side and on both sides across.
+    # The patch begins as every patch does and reaches ``margin`` beyond the hole on its far side and on both
+    # sides across.
     yc, m = p["offset"] * p.get("side", 1.0), p["margin"]
-    x0 = p["obstacle_x"] - 0.15
-    patch = (X >= x0) & (X < p["obstacle_x"] + p["length"] + m) & (np.abs(Y - yc) < p["width"] / 2 + m)
+    along = _foil(p, X, PATCH_LEAD + p["length"] + m)
+    patch = along & (np.abs(Y - yc) < p["width"] / 2 + m)
     return h, patch, hole
 
 
