@@ -141,12 +141,14 @@ def prepare(out: str | Path, rec: dict, resume: bool, log=print) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Restored:
-    """What :func:`restore` found: the step, the state (shaped like the template), the metric rows, and one
-    message per newer checkpoint that could not be read (the fallback, said out loud)."""
+    """What :func:`restore` found: the step, the state (shaped like the template), the metric rows, one
+    message per newer checkpoint that could not be read (the fallback, said out loud), and the pytrees saved
+    beside the state that were asked for."""
     step: int
     state: object
     rows: list
     errors: list
+    extra: dict = dataclasses.field(default_factory=dict)   # the ``extra`` pytrees asked for, by name
 
 
 def checkpoint_manager(run_dir: str | Path, keep: int):
@@ -158,10 +160,13 @@ def checkpoint_manager(run_dir: str | Path, keep: int):
         max_to_keep=keep, create=True, enable_async_checkpointing=False))
 
 
-def save(mngr, step: int, state, rows: list) -> None:
-    """Checkpoint ``state`` (a pytree) and the metric ``rows`` as ``step``, synchronously."""
+def save(mngr, step: int, state, rows: list, extra: dict | None = None) -> None:
+    """Checkpoint ``state`` (a pytree) and the metric ``rows`` as ``step``, synchronously; ``extra``: more
+    pytrees saved beside the state in the same step, by name (read back with :func:`restore`'s ``extra``)."""
     import orbax.checkpoint as ocp
-    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), rows=ocp.args.JsonSave(rows)))
+    items = {name: ocp.args.StandardSave(tree) for name, tree in (extra or {}).items()}
+    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), rows=ocp.args.JsonSave(rows),
+                                            **items))
     mngr.wait_until_finished()
 
 
@@ -169,8 +174,8 @@ def _newest_readable(mngr, read) -> Restored:
     errors = []
     for step in sorted(mngr.all_steps(), reverse=True):
         try:
-            state, rows = read(step)
-            return Restored(step, state, rows, errors)
+            state, rows, extra = read(step)
+            return Restored(step, state, rows, errors, extra)
         except Exception as e:  # noqa: BLE001 - any unreadable checkpoint: try the one before
             errors.append(f"checkpoint {step} unreadable ({type(e).__name__}: {str(e)[:200]})")
     raise RunError(f"no readable checkpoint under {mngr.directory}" + (": " + "; ".join(errors) if errors else ""))
@@ -181,24 +186,36 @@ def _abstract(template):
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
 
 
-def restore(mngr, template) -> Restored:
-    """The whole state of the newest readable checkpoint, shaped like ``template`` (a pytree of arrays);
-    a damaged newest one falls back to the previous (``errors`` says which, and why)."""
+def restore(mngr, template, extra: dict | None = None) -> Restored:
+    """The whole state of the newest readable checkpoint, shaped like ``template`` (a pytree of arrays),
+    and the pytrees ``extra`` names (:func:`save`), each shaped like its template; a damaged newest one
+    falls back to the previous (``errors`` says which, and why)."""
     import orbax.checkpoint as ocp
-    args = ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(template)), rows=ocp.args.JsonRestore())
+    extra = extra or {}
+    args = ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(template)), rows=ocp.args.JsonRestore(),
+                              **{k: ocp.args.StandardRestore(_abstract(t)) for k, t in extra.items()})
 
     def read(step):
         got = mngr.restore(step, args=args)
-        return got["state"], list(got["rows"])
+        return got["state"], list(got["rows"]), {k: got[k] for k in extra}
     return _newest_readable(mngr, read)
 
 
-def restore_part(mngr, name: str, template) -> Restored:
-    """Only the field ``name`` of the saved state (e.g. ``"params"``), shaped like ``template``, from the
-    newest readable checkpoint (same fallback as :func:`restore`; ``rows`` is empty)."""
+def restore_fields(mngr, templates: dict, item: str = "state") -> Restored:
+    """Only the fields ``templates`` names (e.g. ``{"params": ...}``) of the saved pytree ``item`` (the
+    state, or one saved beside it: :func:`save`'s ``extra``), each shaped like its template, all from the
+    newest checkpoint where every one is readable (same fallback as :func:`restore`); ``state`` is the dict
+    of fields, ``rows`` is empty."""
     import orbax.checkpoint as ocp
-    args = ocp.args.Composite(state=ocp.args.PyTreeRestore(item={name: _abstract(template)}, partial_restore=True))
+    args = ocp.args.Composite(**{item: ocp.args.PyTreeRestore(item=_abstract(dict(templates)), partial_restore=True)})
 
     def read(step):
-        return mngr.restore(step, args=args)["state"][name], []
+        got = mngr.restore(step, args=args)[item]
+        return {k: got[k] for k in templates}, [], {}
     return _newest_readable(mngr, read)
+
+
+def restore_part(mngr, name: str, template, item: str = "state") -> Restored:
+    """Only the field ``name`` of ``item`` (:func:`restore_fields`); ``state`` is that field."""
+    got = restore_fields(mngr, {name: template}, item)
+    return dataclasses.replace(got, state=got.state[name])

@@ -77,3 +77,16 @@ def test_training_never_evaluates_on_the_test_suite():
         load(RLConfig, "configs/quick.yaml", ["sim.terrain.families=[flat, hole]"])
     with pytest.raises(ConfigError, match="obstacle_jitter"):
         load(RLConfig, "configs/quick.yaml", ["sim.terrain.obstacle_jitter=2.0"])
+
+
+def test_iterate_selection_errors_name_the_key():
+    """eval.select picks among the greedy checks, on terrains the training bank does not hold."""
+    from jaxtrav.agents.runner import RLConfig
+    with pytest.raises(ConfigError, match="'eval.select'.*'last' or 'best'"):
+        load(RLConfig, "configs/quick.yaml", ["eval.select=val"])
+    with pytest.raises(ConfigError, match="'eval.select'.*greedy_every"):
+        load(RLConfig, "configs/quick.yaml", ["eval.select=best", "eval.greedy_every=0"])
+    with pytest.raises(ConfigError, match="'eval.select_terrain_seed'.*training bank"):
+        load(RLConfig, "configs/quick.yaml", ["eval.select=best", "eval.select_terrain_seed=0"])
+    with pytest.raises(ConfigError, match="'eval.select_per_family'"):
+        load(RLConfig, "configs/quick.yaml", ["eval.select=best", "eval.select_per_family=0"])

@@ -48,8 +48,14 @@ WALL_CLOCK = WALL_CLOCK_KEYS
 pytestmark = pytest.mark.repro
 
 
+# Every run keeps its best-checked iterate (checked every chunk), so that the kept iterate saved beside the
+# training state is resumed and compared bit for bit too.
+SELECT = ("eval.select=best", "eval.greedy_every=1")
+
+
 def _train_cmd(run: str, *extra) -> list:
-    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", "--no-progress", *extra]
+    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", *SELECT,
+            "--no-progress", *extra]
 
 
 def _run(cmd, cwd) -> subprocess.CompletedProcess:
@@ -105,17 +111,19 @@ def _steps(run_dir: Path) -> list:
 
 
 def _checkpoint(run_dir: Path, step: int) -> tuple:
-    """(state, metric rows) saved at ``step``, restored without a template: the pytree as orbax saved it."""
+    """(state, metric rows, kept iterate) saved at ``step``, restored without a template: the pytrees as
+    orbax saved them."""
     import orbax.checkpoint as ocp
 
     from jaxtrav.runs import checkpoint_manager
     mngr = checkpoint_manager(run_dir, 100)
     try:
         got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
-                                                         rows=ocp.args.JsonRestore()))
+                                                         rows=ocp.args.JsonRestore(),
+                                                         kept=ocp.args.StandardRestore()))
     finally:
         mngr.close()
-    return got["state"], _untimed(list(got["rows"]))
+    return got["state"], _untimed(list(got["rows"])), got["kept"]
 
 
 def _tree_diffs(x, y) -> list:
@@ -206,9 +214,10 @@ def _assert_same_run(x: Path, y: Path) -> None:
     steps = _steps(x)
     assert steps and steps == _steps(y), (steps, _steps(y))
     for step in steps:
-        (sx, rx), (sy, ry) = _checkpoint(x, step), _checkpoint(y, step)
+        (sx, rx, kx), (sy, ry, ky) = _checkpoint(x, step), _checkpoint(y, step)
         _assert_whole_train_state(sx, step, f"{x.name} step {step}")
         _assert_same_tree(sx, sy, f"state/{step}: {x.name} vs {y.name}")
+        _assert_same_tree(kx, ky, f"state/{step} kept iterate: {x.name} vs {y.name}")
         _assert_same_json(rx, ry, f"state/{step} metric rows: {x.name} vs {y.name}")
     _assert_same_json(_rows(x), _rows(y), f"metrics.jsonl: {x.name} vs {y.name}")
     _assert_same_json(_eval(x), _eval(y), f"eval.json: {x.name} vs {y.name}")
@@ -253,7 +262,7 @@ def runs(tmp_path_factory) -> Runs:
         assert len(_rows(run_dir)) < iters // chunk
         assert newest - chunk in steps, steps
         # The kill left the newest checkpoint whole ...
-        state, rows = _checkpoint(run_dir, newest)
+        state, rows, _ = _checkpoint(run_dir, newest)
         _assert_whole_train_state(state, newest, f"killed step {newest}")
         assert [r["iteration"] for r in rows] == list(range(chunk, newest + 1, chunk))
         del state
@@ -295,8 +304,8 @@ def test_damaged_final_checkpoint_falls_back_to_the_previous_in_process(runs, tm
     shutil.copytree(runs.root / "a", run)
     last, prev = runs.iterations, runs.iterations - runs.chunk
     assert _steps(run)[-2:] == [prev, last]
-    saved_prev, rows_prev = _checkpoint(run, prev)
-    saved_last, _ = _checkpoint(run, last)
+    saved_prev, rows_prev, kept_prev = _checkpoint(run, prev)
+    saved_last, _, _ = _checkpoint(run, last)
     assert _tree_diffs(saved_prev["params"], saved_last["params"]), "the last chunk changed no parameter"
     _damage(run / "state" / str(last))
 
@@ -313,7 +322,32 @@ def test_damaged_final_checkpoint_falls_back_to_the_previous_in_process(runs, tm
 
     rl = load_rl(run)
     assert rl.step == prev and len(rl.fallback) == 1 and rl.fallback[0].startswith(f"checkpoint {last} unreadable")
-    _assert_same_tree(rl.params, saved_prev["params"], f"load_rl vs state/{prev} params")
+    _assert_same_tree(rl.params, kept_prev["params"], f"load_rl vs state/{prev} kept params")
+    assert rl.kept_iteration == tuple(int(i) for i in kept_prev["iteration"])
+
+
+def test_the_kept_iterate_is_the_best_checked_one_and_load_rl_reads_it(runs):
+    """``eval.select: best``: the iterate a run keeps is, per seed, the last of the best-scoring checks in
+    metrics.jsonl; load_rl and eval.json say so; and its params score on the selection suite exactly what
+    the row of that iteration recorded (they are that iterate's)."""
+    from jaxtrav.agents.runner import greedy_row, selection_env
+    from jaxtrav.agents.trained import load_rl
+    rows = read_jsonl(runs.root / "a" / "metrics.jsonl")
+    checks = [r for r in rows if "select_success_rate_per_seed" in r]
+    assert [r["iteration"] for r in checks] == list(range(runs.chunk, runs.iterations + 1, runs.chunk))
+    n_seeds = len(checks[0]["select_success_rate_per_seed"])
+    expected = []
+    for s in range(n_seeds):
+        best = max(r["select_success_rate_per_seed"][s] for r in checks)
+        expected.append(max(r["iteration"] for r in checks if r["select_success_rate_per_seed"][s] == best))
+    assert checks[-1]["kept_iteration_per_seed"] == expected
+    assert json.loads((runs.root / "a" / "eval.json").read_text())["kept_iteration"] == expected
+    rl = load_rl(runs.root / "a")
+    assert rl.kept_iteration == tuple(expected) and rl.step == runs.iterations
+    got = greedy_row(rl.cfg, rl.agent, rl.params, selection_env(rl.cfg), prefix="select_")
+    at = {r["iteration"]: r for r in checks}
+    assert got["select_success_rate_per_seed"] == [at[it]["select_success_rate_per_seed"][s]
+                                                   for s, it in enumerate(expected)]
 
 
 def test_corrupt_run_config_is_reported(runs, tmp_path):

@@ -82,6 +82,20 @@ def test_resume_warns_when_versions_differ(tiny_rl, tmp_path):
         load_rl(run)
 
 
+def test_keep_best_keeps_each_seeds_best_iterate_and_the_later_of_equals():
+    """eval.select: best's rule, per seed: a better score replaces the kept iterate, a worse one does not, an
+    equal one does (the later iterate); the params follow the seed's choice."""
+    from jaxtrav.agents.runner import initial_kept, keep_best
+    p = lambda v: {"w": jnp.full((3, 2, 2), v, jnp.float32)}        # 3 seeds
+    kept = initial_kept(p(0.0))
+    kept = keep_best(kept, p(1.0), [0.5, 0.9, 0.0], 10)
+    kept = keep_best(kept, p(2.0), [0.7, 0.8, 0.0], 20)
+    kept = keep_best(kept, p(3.0), [0.6, 0.9, 0.0], 30)
+    assert np.asarray(kept["iteration"]).tolist() == [20, 30, 30]
+    assert np.allclose(np.asarray(kept["score"]), [0.7, 0.9, 0.0])
+    assert np.asarray(kept["params"]["w"])[:, 0, 0].tolist() == [2.0, 3.0, 3.0]
+
+
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
     parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the

@@ -12,6 +12,9 @@ metrics, learning curve and the final greedy evaluation.
       learning_curve.png
       eval.json          greedy policy on the val suite, per seed, every episode, and the across-seed aggregate
 
+With ``eval.select: best`` each checkpoint also holds ``kept``, the iterate each seed keeps (its params,
+selection score and iteration), and the final evaluation and :func:`jaxtrav.agents.trained.load_rl` read it.
+
 Training runs in chunks of ``chunk_iters`` iterations, each one call of a jitted ``vmap`` over seeds of a
 ``lax.scan`` over iterations. Between chunks Python only logs, draws the progress bar and saves. The chunk
 boundaries are fixed by the config, so a resumed run replays the same compiled program from the same saved
@@ -51,12 +54,25 @@ class EvalConfig:
     # the exploring behaviour policy's numbers, so that a collapse of the greedy gate shows in the logs.
     greedy_every: int = 5
     greedy_per_family: int = 2
+    # Which iterate of each seed the run keeps (what the final evaluation, eval.py, distillation and export
+    # read): "last", or "best": at every greedy check, the greedy policy's success on a selection suite of
+    # held-out training-range terrains (the train split's families, training-only ones included,
+    # ``select_per_family`` a family drawn with ``select_terrain_seed``, a stream the training bank does not
+    # use), the later of equal scores winning. Early stopping on data the run may see: val and test are
+    # never read, so val still judges the run.
+    select: str = "last"
+    select_per_family: int = 4
+    select_terrain_seed: int = 777
 
     def validate(self, p: str) -> None:
         check_key(self.suite in ("train", "val"), f"{p}.suite",
                f"must be 'val' or 'train', got {self.suite!r} (the test suite is reached only through eval.py)")
-        check_at_least(self, p, {"per_family": 1, "episodes_per_terrain": 1, "greedy_per_family": 1})
+        check_at_least(self, p, {"per_family": 1, "episodes_per_terrain": 1, "greedy_per_family": 1,
+                                 "select_per_family": 1})
         check_key(self.greedy_every >= 0, f"{p}.greedy_every", "must be >= 0 (0: no greedy eval while training)")
+        check_key(self.select in ("last", "best"), f"{p}.select", f"must be 'last' or 'best', got {self.select!r}")
+        check_key(self.select == "last" or self.greedy_every >= 1, f"{p}.select",
+                  "'best' picks among the greedy checks: needs eval.greedy_every >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +103,8 @@ class RLConfig:
         check_key(all(isinstance(x, int) for x in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
                "must be distinct integers")
         check_key(self.agent.eps > -1e9, "agent.eps", "must be a number")
+        check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
+                  "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
 
 # ------------------------------------------------------------------------------------------ building
@@ -184,20 +202,46 @@ def greedy_eval(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv |
     return out
 
 
-def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv, rollouts=None, policy=None) -> dict:
+def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv, rollouts=None, policy=None,
+               prefix: str = "greedy_") -> dict:
     """The greedy policy's success, unsafe moves, crashes and probes per episode on ``env`` (the small val
-    suite of ``cfg.eval.greedy_per_family`` terrains a family), per seed and their mean, as ``greedy_*``
-    keys of a metrics row (``rollouts``, ``policy``: as :func:`greedy_eval`)."""
+    suite of ``cfg.eval.greedy_per_family`` terrains a family, or the selection suite), one episode a
+    terrain, per seed and their mean, as ``<prefix>*`` keys of a metrics row (``rollouts``, ``policy``: as
+    :func:`greedy_eval`)."""
     ev = greedy_eval(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes_per_terrain=1)),
                      agent, params_per_seed, env, rollouts, policy)
     row = {}
     for k in ("success_rate", "unsafe_moves", "probes_per_episode", "needless_stops"):
         vals = [r["overall"][k] for r in ev["per_seed"]]
-        row[f"greedy_{k}"] = float(np.mean(vals))
-        row[f"greedy_{k}_per_seed"] = [float(v) for v in vals]
+        row[f"{prefix}{k}"] = float(np.mean(vals))
+        row[f"{prefix}{k}_per_seed"] = [float(v) for v in vals]
     crashes = [r["overall"]["flipovers"] + r["overall"]["falls"] for r in ev["per_seed"]]
-    row["greedy_crashes"], row["greedy_crashes_per_seed"] = float(np.mean(crashes)), [float(c) for c in crashes]
+    row[f"{prefix}crashes"], row[f"{prefix}crashes_per_seed"] = float(np.mean(crashes)), [float(c) for c in crashes]
     return row
+
+
+def selection_env(cfg: RLConfig) -> TraverseEnv:
+    """The suite ``eval.select: best`` scores iterates on: held-out terrains of the training split."""
+    return suite_env(cfg.sim, "train", cfg.eval.select_per_family, cfg.eval.select_terrain_seed)
+
+
+def initial_kept(params_per_seed) -> dict:
+    """The kept iterate before any check: {"params": params [S, ...], "score": f32 [S] (-1, below any
+    success rate), "iteration": int32 [S]}."""
+    n = jax.tree.leaves(params_per_seed)[0].shape[0]
+    return {"params": params_per_seed, "score": jnp.full((n,), -1.0, jnp.float32),
+            "iteration": jnp.zeros((n,), jnp.int32)}
+
+
+def keep_best(kept: dict, params_per_seed, score, iteration: int) -> dict:
+    """Per seed, the better of the kept iterate and this one (params with a leading seed axis, ``score``
+    [S], higher is better); on equal scores the later iterate (more trained, same evidence)."""
+    score = jnp.asarray(score, jnp.float32)
+    better = score >= kept["score"]
+    pick = lambda k, p: jnp.where(better.reshape((-1,) + (1,) * (p.ndim - 1)), p, k)
+    return {"params": jax.tree.map(pick, kept["params"], params_per_seed),
+            "score": jnp.where(better, score, kept["score"]),
+            "iteration": jnp.where(better, jnp.int32(iteration), kept["iteration"])}
 
 
 class TensorBoard:
@@ -235,11 +279,15 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     init_v = jax.jit(jax.vmap(init))
     run_v = jax.jit(jax.vmap(lambda ts: run(ts, cfg.chunk_iters)))
     ts = init_v(seed_keys(seeds))
+    select = cfg.eval.select == "best"
+    kept = initial_kept(ts.params) if select else None
+    extra = lambda: {"kept": kept} if select else None
     mngr = runs.checkpoint_manager(out, cfg.keep_checkpoints)
     rows, start = [], 0
     if resume and mngr.latest_step() is not None:
-        got = runs.restore(mngr, ts)
+        got = runs.restore(mngr, ts, extra())
         start, ts, rows = got.step, got.state, got.rows
+        kept = got.extra.get("kept")
         for e in got.errors:
             log(f"warning: {e}")
         log(f"resumed from iteration {start}")
@@ -248,6 +296,9 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     if cfg.eval.greedy_every:
         greedy_env = suite_env(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed)
         greedy_rollouts, greedy_policy = Rollouts(greedy_env), agent.policy()   # one compilation for the run
+    if select:
+        select_env_ = selection_env(cfg)
+        select_rollouts = Rollouts(select_env_)
     tb = TensorBoard(out / "tb", seeds)
     bar = None
     if progress:
@@ -262,10 +313,14 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         if greedy_env is not None and ((c + 1) % cfg.eval.greedy_every == 0 or c + 1 == n_chunks):
             t_g = time.time()
             row.update(greedy_row(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy))
+            if select:
+                row.update(greedy_row(cfg, agent, ts.params, select_env_, select_rollouts, greedy_policy, "select_"))
+                kept = keep_best(kept, ts.params, row["select_success_rate_per_seed"], it)
+                row["kept_iteration_per_seed"] = [int(x) for x in np.asarray(kept["iteration"])]
             row["greedy_eval_s"] = round(time.time() - t_g, 2)
         rows.append(row)
         tb.write(row)
-        runs.save(mngr, it, ts, rows)
+        runs.save(mngr, it, ts, rows, extra())
         runs.write_jsonl(out / "metrics.jsonl", rows)
         if on_chunk is not None:
             on_chunk(row)
@@ -291,12 +346,16 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     summary = {"run": cfg.run, "seeds": list(seeds), "iterations": cfg.agent.iterations,
                "env_steps": cfg.agent.iterations * cfg.agent.num_envs,
                "train_time_s": rows[-1]["time_s"] if rows else 0.0, "wall_s": round(time.time() - t0, 1)}
+    params = ts.params
+    if select:
+        params = kept["params"]
+        summary["kept_iteration"] = [int(x) for x in np.asarray(kept["iteration"])]
     if evaluate:
         t1 = time.time()
         # The small greedy suite is the final one when they coincide: one compiled rollout, not two.
         same = cfg.eval.suite == "val" and cfg.eval.per_family == cfg.eval.greedy_per_family
-        summary["eval"] = (greedy_eval(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy) if same
-                           else greedy_eval(cfg, agent, ts.params))
+        summary["eval"] = (greedy_eval(cfg, agent, params, greedy_env, greedy_rollouts, greedy_policy) if same
+                           else greedy_eval(cfg, agent, params))
         summary["eval_time_s"] = round(time.time() - t1, 1)
         runs.write_json(out / "eval.json", summary)
     return summary
@@ -307,6 +366,9 @@ def format_summary(summary: dict) -> str:
     interval per seed, the worst seed, the across-seed mean and IQM with their intervals)."""
     lines = [(f"run {summary['run']}: {summary['env_steps']} decisions per seed in {summary['train_time_s']:.0f} s "
              f"of training ({summary['wall_s']:.0f} s in all), seeds {summary['seeds']}")]
+    if "kept_iteration" in summary:
+        lines.append("kept iterate per seed (best greedy success on the selection suite): "
+                     + ", ".join(f"{s}: {i}" for s, i in zip(summary["seeds"], summary["kept_iteration"])))
     ev = summary.get("eval")
     if ev:
         from jaxtrav.eval.suite import pct_ci

@@ -7,6 +7,7 @@ import warnings
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
@@ -19,8 +20,9 @@ from jaxtrav.sensing.observation import ObsSpec
 class RLRun:
     """An RL run directory's config, seeds and greedy-policy parameters.
 
-    ``params`` has a leading seed axis [len(seeds), ...] (the newest readable checkpoint's; ``step`` is its
-    iteration, ``fallback`` one message per newer checkpoint that could not be read)."""
+    ``params`` has a leading seed axis [len(seeds), ...], from the newest readable checkpoint (``step`` is
+    its iteration, ``fallback`` one message per newer checkpoint that could not be read): each seed's last
+    iterate, or with ``eval.select: best`` the iterate it kept; ``kept_iteration`` says which, per seed."""
     path: Path
     cfg: RLConfig
     seeds: tuple
@@ -29,6 +31,7 @@ class RLRun:
     versions: dict
     step: int
     fallback: tuple = ()
+    kept_iteration: tuple = ()
 
     @property
     def sim(self) -> SimConfig:
@@ -60,9 +63,15 @@ def load_rl(run_dir: str | Path) -> RLRun:
     try:
         if mngr.latest_step() is None:
             raise runs.RunError(f"{run_dir}: no checkpoint under state/")
-        got = runs.restore_part(mngr, "params", template)
+        if cfg.eval.select == "best":
+            got = runs.restore_fields(mngr, {"params": template, "iteration": jnp.zeros(len(seeds), jnp.int32)},
+                                      item="kept")
+            params, kept_iteration = got.state["params"], tuple(int(i) for i in got.state["iteration"])
+        else:
+            got = runs.restore_part(mngr, "params", template)
+            params, kept_iteration = got.state, (got.step,) * len(seeds)
     finally:
         mngr.close()
-    return RLRun(path=run_dir, cfg=cfg, seeds=seeds, params=got.state, agent=agent, versions=versions,
-                 step=got.step, fallback=tuple(got.errors))
+    return RLRun(path=run_dir, cfg=cfg, seeds=seeds, params=params, agent=agent, versions=versions,
+                 step=got.step, fallback=tuple(got.errors), kept_iteration=kept_iteration)
 
