@@ -281,11 +281,10 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     ts = init_v(seed_keys(seeds))
     select = cfg.eval.select == "best"
     kept = initial_kept(ts.params) if select else None
-    extra = lambda: {"kept": kept} if select else None
     mngr = runs.checkpoint_manager(out, cfg.keep_checkpoints)
     rows, start = [], 0
     if resume and mngr.latest_step() is not None:
-        got = runs.restore(mngr, ts, extra())
+        got = runs.restore(mngr, ts, {"kept": kept} if select else None)
         start, ts, rows = got.step, got.state, got.rows
         kept = got.extra.get("kept")
         for e in got.errors:
@@ -297,8 +296,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         greedy_env = suite_env(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed)
         greedy_rollouts, greedy_policy = Rollouts(greedy_env), agent.policy()   # one compilation for the run
     if select:
-        select_env_ = selection_env(cfg)
-        select_rollouts = Rollouts(select_env_)
+        sel_env = selection_env(cfg)
+        sel_rollouts = Rollouts(sel_env)
     tb = TensorBoard(out / "tb", seeds)
     bar = None
     if progress:
@@ -314,13 +313,13 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
             t_g = time.time()
             row.update(greedy_row(cfg, agent, ts.params, greedy_env, greedy_rollouts, greedy_policy))
             if select:
-                row.update(greedy_row(cfg, agent, ts.params, select_env_, select_rollouts, greedy_policy, "select_"))
+                row.update(greedy_row(cfg, agent, ts.params, sel_env, sel_rollouts, greedy_policy, "select_"))
                 kept = keep_best(kept, ts.params, row["select_success_rate_per_seed"], it)
                 row["kept_iteration_per_seed"] = [int(x) for x in np.asarray(kept["iteration"])]
             row["greedy_eval_s"] = round(time.time() - t_g, 2)
         rows.append(row)
         tb.write(row)
-        runs.save(mngr, it, ts, rows, extra())
+        runs.save(mngr, it, ts, rows, {"kept": kept} if select else None)
         runs.write_jsonl(out / "metrics.jsonl", rows)
         if on_chunk is not None:
             on_chunk(row)
