@@ -356,9 +356,14 @@ class DynamicsConfig:
     draw: str = "nominal"
     train: DynamicsRanges = dataclasses.field(default_factory=DynamicsRanges)
     shifted: DynamicsRanges = dataclasses.field(default_factory=_default_shifted)
+    # Probability that a ``train`` draw's reflective ground returns nothing (the nominal foil) instead of
+    # ``train.reflect_return``'s uniform value: a mixture that keeps invisible foil common in training while
+    # the range teaches partly-returning foil. ``shifted`` draws ignore it.
+    reflect_none: float = 0.0
 
     def validate(self, p: str, decision_dt: float, timestep: float) -> None:
         check_key(self.draw in DYNAMICS_DRAWS, f"{p}.draw", f"must be one of {DYNAMICS_DRAWS}, got {self.draw!r}")
+        check_key(0.0 <= self.reflect_none <= 1.0, f"{p}.reflect_none", f"must be in [0, 1], got {self.reflect_none!r}")
         for which in ("train", "shifted"):
             steps = [v / timestep for v in getattr(self, which).delay]
             check_key(all(abs(s - round(s)) < 1e-6 for s in steps), f"{p}.{which}.delay",

@@ -72,6 +72,23 @@ def test_shifted_draws_lie_outside_the_training_ranges():
     assert f.min() >= t.friction[0] and f.max() <= t.friction[1] and f.std() > 0.1
 
 
+def test_reflect_none_mixes_invisible_foil_into_training_draws_only():
+    base = SimConfig().under("train")
+    with_mix = lambda p: dataclasses.replace(base, dynamics=dataclasses.replace(base.dynamics, reflect_none=p))
+    plain, half, all_none = _draws(base), _draws(with_mix(0.5)), _draws(with_mix(1.0))
+    assert np.all(all_none["reflect_return"] == 0.0)
+    none = half["reflect_return"] == 0.0
+    assert 0.4 < none.mean() < 0.6                                  # about half the episodes see no return
+    # The rest keep the range's own draws, and every other value is the draw it is without the mixture.
+    np.testing.assert_array_equal(half["reflect_return"][~none], plain["reflect_return"][~none])
+    for name in plain:
+        if name != "reflect_return":
+            np.testing.assert_array_equal(half[name], plain[name], err_msg=name)
+    shifted = lambda p: dataclasses.replace(with_mix(p), dynamics=dataclasses.replace(
+        with_mix(p).dynamics, draw="shifted"))
+    np.testing.assert_array_equal(_draws(shifted(1.0))["reflect_return"], _draws(shifted(0.0))["reflect_return"])
+
+
 def test_nominal_draw_is_the_config_and_speed_as_before():
     sim = SimConfig()
     dyn = D.draw(sim, KEYS[0], KEYS[1])
@@ -89,6 +106,7 @@ def test_nominal_draw_is_the_config_and_speed_as_before():
     ("dynamics.train.roller=[0.5, 1.6]", "sim.dynamics.shifted.roller"),
     ("dynamics.shifted.delay=[0.0, 0.6]", "sim.dynamics.shifted.delay"),
     ("dynamics.train.speed=[0.2]", "sim.dynamics.train.speed"),
+    ("dynamics.reflect_none=1.5", "sim.dynamics.reflect_none"),
 ])
 def test_bad_dynamics_configs_name_the_key(override, match):
     from jaxtrav.agents.runner import RLConfig
@@ -331,10 +349,11 @@ def test_policy_json_records_the_ranges_the_policy_was_trained_under():
     from jaxtrav.agents.runner import RLConfig
     from jaxtrav.config import to_dict
     from jaxtrav.distill.export import _trained_under
-    cfg = load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=train", "sim.dynamics.train.friction=[0.6, 1.4]"])
+    cfg = load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=train", "sim.dynamics.train.friction=[0.6, 1.4]",
+                                                "sim.dynamics.reflect_none=0.5"])
     rec = {"teacher": {"config": to_dict(cfg)}, "dynamics": to_dict(cfg.sim.dynamics)}
     got = _trained_under(rec)
-    assert got["draw"] == "train" and got["ranges"]["friction"] == [0.6, 1.4]
+    assert got["draw"] == "train" and got["ranges"]["friction"] == [0.6, 1.4] and got["reflect_none"] == 0.5
     assert got["nominal"]["friction"] == cfg.sim.robot.friction and got["nominal"]["flipper_torque_nm"]["U"] == [80.0, 80.0]
     nominal = load(RLConfig, "configs/quick.yaml")
     got = _trained_under({"teacher": {"config": to_dict(nominal)}})

@@ -61,6 +61,7 @@ def _trained_under(record: dict) -> dict:
         out["ranges_are"] = ("friction, body_mass, flipper_mass, servo_torque, servo_gain, roller: scales of the "
                              "nominal values; com_x, com_y (m), laser_noise, probe_noise (m), laser_dropout, "
                              "reflect_return (probabilities), speed (m/s), delay (s): values")
+        out["reflect_none"] = dyn.get("reflect_none", 0.0)   # share of draws whose foil returned nothing
     return out
 
 

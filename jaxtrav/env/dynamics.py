@@ -1,7 +1,8 @@
 """Per-episode domain randomisation: one episode's robot, ground, sensing and operator, drawn from its key.
 
 :func:`draw` turns a :class:`jaxtrav.config.DynamicsConfig` and an episode key into :class:`Dynamics`:
-``train`` draws every value uniformly in its training range, ``shifted`` uniformly on the part of its
+``train`` draws every value uniformly in its training range (reflectivity from a mixture with none, with
+``reflect_none``), ``shifted`` uniformly on the part of its
 shifted bounds outside that range (both sides, in proportion to their lengths), ``nominal`` returns the
 values of the rest of the config. The env carries the draw in its state for the whole episode, so a run
 stays bit-reproducible from its keys, and evaluating two policies with one key gives both the same robots.
@@ -75,6 +76,10 @@ def draw(sim: SimConfig, key: jax.Array, speed_key: jax.Array) -> Dynamics:
             v[name] = lo + u[i] * (hi - lo)
         else:
             v[name] = _uniform_outside(u[i], lo, hi, olo, ohi)
+    if dc.draw == "train" and dc.reflect_none > 0:
+        # Its own stream (fold_in), so the other values are the draws they are without the mixture.
+        none = jax.random.uniform(jax.random.fold_in(key, 3)) < dc.reflect_none
+        v["reflect_return"] = jnp.where(none, 0.0, v["reflect_return"])
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     return Dynamics(
         model=ModelScale(friction=f32(v["friction"]), body_mass=f32(v["body_mass"]),
