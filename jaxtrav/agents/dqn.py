@@ -111,8 +111,9 @@ class AgentConfig:
                                        # fear a crash (docs/training.md)
     # Safety as a constraint (a constrained MDP, as Safety-Gymnasium's Lagrangian baselines): the weight of the
     # privileged unsafe cost is a multiplier that rises while the greedy policy's drives onto truly hazardous
-    # unknown ground exceed unsafe_target per decision, and falls back towards 0 when they do not; it replaces
-    # the env's fixed reward.unsafe in the TD targets. Off: the fixed weight.
+    # unknown ground exceed unsafe_target per decision, and falls back towards 0 when they stay below it (with
+    # unsafe_target 0 it can only rise); it replaces the env's fixed reward.unsafe in the TD targets. Off: the
+    # fixed weight.
     unsafe_lagrangian: bool = False
     lagrange_init: float = 3.0         # the multiplier's start (return units per unsafe drive)
     lagrange_lr: float = 2.0           # its step per iteration, times (greedy unsafe rate - unsafe_target)
