@@ -282,6 +282,15 @@ def test_saved_results_give_the_same_tables(built, tmp_path):
     rows = cli.per_terrain(results, fam).splitlines()
     assert len(rows) == 2 + results["setup"]["per_family"] and "rl seed 0" in rows[0] and "tree" in rows[0]
     assert cli.main([str(path), "--per-terrain", "no_such_family"]) == 2
+    # The envelope: per family, the share of episodes some baseline got through, at least each baseline's own.
+    rows = cli.envelope(results).splitlines()
+    fams = list(dict.fromkeys(results["methods"]["I"]["episode_outcomes"]["family"]))
+    assert len(rows) == 2 + len(fams) + 1 and rows[0].startswith("| family | some baseline, nominal | rl, nominal")
+    for f, row in zip(fams, rows[2:]):
+        some = float(row.split("|")[2])
+        for m in ("I", "V", "L", "U", "tree"):
+            assert some >= round(100 * results["methods"][m]["per_family"][f]["success_rate"]) - 0.5, (f, m)
+    assert cli.main([str(path), "--envelope"]) == 0
 
 
 def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
