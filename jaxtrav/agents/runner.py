@@ -53,7 +53,7 @@ class EvalConfig:
     # While training: the greedy policy on a small val suite every ``greedy_every`` chunks (0: never), beside
     # the exploring behaviour policy's numbers, so that a collapse of the greedy gate shows in the logs.
     greedy_every: int = 5
-    greedy_per_family: int = 2
+    greedy_per_family: int = 4     # 2 missed a gate that crossed only 54 % of val's foil pits (docs/training.md)
     # Which iterate of each seed the run keeps (what the final evaluation, eval.py, distillation and export
     # read): "last", or "best": at every greedy check, the greedy policy's success on a selection suite of
     # held-out training-range terrains (the train split's families, training-only ones included,
