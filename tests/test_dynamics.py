@@ -84,8 +84,7 @@ def test_reflect_none_mixes_invisible_foil_into_training_draws_only():
     for name in plain:
         if name != "reflect_return":
             np.testing.assert_array_equal(half[name], plain[name], err_msg=name)
-    shifted = lambda p: dataclasses.replace(with_mix(p), dynamics=dataclasses.replace(
-        with_mix(p).dynamics, draw="shifted"))
+    shifted = lambda p: with_mix(p).under("shifted")
     np.testing.assert_array_equal(_draws(shifted(1.0))["reflect_return"], _draws(shifted(0.0))["reflect_return"])
 
 
