@@ -112,6 +112,31 @@ def test_probe_burst_keeps_probing_without_exploring():
     assert (np.asarray(a) >= FIRST_PROBE).all() and (np.asarray(burst) == 2).all()
 
 
+def test_the_learning_rate_decays_to_its_final_fraction_over_the_runs_gradient_steps():
+    """gradient_steps counts the iterations whose buffer holds learning_starts transitions (each writes
+    num_envs before it learns); Adam's step, measured on a constant gradient, falls from lr to
+    lr * lr_final_frac over exactly that many steps, and stays lr when the fraction is 1."""
+    for n_envs, starts, iters in ((32, 256, 100), (256, 8192, 1500), (32, 0, 10), (32, 33, 10)):
+        cfg = dqn.AgentConfig(num_envs=n_envs, learning_starts=starts, iterations=iters, updates_per_iter=3)
+        learning = sum(min((i + 1) * n_envs, cfg.buffer_size) >= starts for i in range(iters))
+        assert dqn.gradient_steps(cfg) == 3 * learning, (n_envs, starts, iters)
+    cfg = dqn.AgentConfig(num_envs=32, learning_starts=256, iterations=40, updates_per_iter=2, lr=1e-2)
+    for frac in (0.1, 1.0):
+        opt = dqn.make_optimizer(dataclasses.replace(cfg, lr_final_frac=frac))
+        w = {"w": jnp.zeros(())}
+        state, steps = opt.init(w), []
+        for _ in range(dqn.gradient_steps(cfg) + 1):
+            upd, state = opt.update({"w": jnp.ones(())}, state, w)
+            steps.append(-float(upd["w"]))
+        np.testing.assert_allclose(steps[0], 1e-2, rtol=1e-3)
+        np.testing.assert_allclose(steps[-1], 1e-2 * frac, rtol=1e-3)   # the schedule holds its end
+        assert all(a >= b * (1 - 1e-5) for a, b in zip(steps, steps[1:]))   # never rises (float32)
+    with pytest.raises(ConfigError, match="agent.lr_final_frac"):
+        dqn.AgentConfig(lr_final_frac=0.0).validate("agent")
+    with pytest.raises(ConfigError, match="agent.learning_starts"):
+        dqn.AgentConfig(learning_starts=100_000).validate("agent")
+
+
 def test_stop_probe_bursts_anneal_with_exploration_when_asked():
     """anneal_stop_probe: the chance of a probe burst where the rule stops falls linearly to 0 over
     explore_fraction; without it, it stays explore_stop_probe. At 0, a rule that stops is left standing."""

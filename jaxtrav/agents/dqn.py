@@ -57,7 +57,10 @@ class AgentConfig:
     batch_size: int = 256
     buffer_size: int = 65536           # transitions kept for replay
     learning_starts: int = 8192        # transitions collected before the first gradient step
-    lr: float = 3e-4
+    lr: float = 3e-4                   # Adam's step size at the first gradient step, ...
+    lr_final_frac: float = 1.0         # ... cosine-decayed to lr * this by the last one (1: constant). A
+                                       # constant step keeps the greedy policy changing to the end, so the
+                                       # iterate training stops at is one draw of that churn
     max_grad_norm: float = 10.0
     gamma: float = 0.95                # per decision (0.5 s): a horizon of about 10 s
     target_tau: float = 0.01           # Polyak rate of the target networks per gradient step
@@ -127,8 +130,11 @@ class AgentConfig:
             check_key(getattr(self, name) >= 1, f"{p}.{name}", "must be >= 1")
         check_key(self.learning_starts >= 0, f"{p}.learning_starts", "must be >= 0")
         check_key(self.buffer_size >= self.num_envs, f"{p}.buffer_size", "must hold at least one batch of envs")
+        check_key(self.learning_starts <= self.buffer_size, f"{p}.learning_starts",
+                  "must not exceed buffer_size (the buffer would never hold enough to learn)")
         check_key(self.batch_size <= self.buffer_size, f"{p}.batch_size", "must not exceed buffer_size")
         check_key(self.lr > 0, f"{p}.lr", "must be > 0")
+        check_key(0 < self.lr_final_frac <= 1, f"{p}.lr_final_frac", "must be in (0, 1]")
         check_key(self.max_grad_norm > 0, f"{p}.max_grad_norm", "must be > 0")
         check_key(0 < self.gamma < 1, f"{p}.gamma", "must be in (0, 1)")
         check_key(self.huber_delta > 0, f"{p}.huber_delta", "must be > 0")
@@ -192,8 +198,17 @@ class TrainState:
     lagrange: jax.Array | None = None   # [] the unsafe cost's multiplier (with unsafe_lagrangian; else None)
 
 
+def gradient_steps(cfg: AgentConfig) -> int:
+    """Gradient steps in a whole run: updates_per_iter at every iteration once the buffer holds
+    learning_starts transitions (each iteration writes num_envs before it learns)."""
+    first = min(max(-(-cfg.learning_starts // cfg.num_envs) - 1, 0), cfg.iterations)   # the first that learns
+    return (cfg.iterations - first) * cfg.updates_per_iter
+
+
 def make_optimizer(cfg: AgentConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    lr = cfg.lr if cfg.lr_final_frac == 1 else optax.cosine_decay_schedule(
+        cfg.lr, max(gradient_steps(cfg), 1), alpha=cfg.lr_final_frac)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
 
 
 def explore_rate(cfg: AgentConfig, iteration: jax.Array) -> jax.Array:
