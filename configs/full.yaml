@@ -26,8 +26,13 @@ agent:
   stop_bound: true
   huber_delta: 50.0
   probe_share: 0.25
-eval: {suite: val, per_family: 16}
+  lr_final_frac: 0.1          # as quick.yaml (run (p), docs/results.md)
+  burst_follows: true
+eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
+  # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training
+  # only (never in val or test; docs/evaluation.md).
+  terrain: {train_only: [pothole, foil_pothole, foil_dip, foil_drop]}
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
   env: {reward: {unsafe: 3.0, stand: 0.5}}   # and the stand cost, as quick.yaml
   physics: {backend: native}

@@ -33,8 +33,16 @@ agent:
   stop_bound: true
   huber_delta: 50.0
   probe_share: 0.25
-eval: {suite: val, per_family: 8}
+  # Adam's step cosine-decayed to a tenth by the last gradient step, and exploratory probe bursts that
+  # follow the probe network until a configuration beats standing: selected on val over 5 seeds
+  # with the training-only hazards and best-iterate selection below (docs/results.md, run (p)).
+  lr_final_frac: 0.1
+  burst_follows: true
+eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
+  # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training
+  # only (never in val or test; docs/evaluation.md).
+  terrain: {train_only: [pothole, foil_pothole, foil_dip, foil_drop]}
   # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only), and the
   # operator's time per decision standing still, which the learned STOP value prices (docs/training.md).
   env: {reward: {unsafe: 3.0, stand: 0.5}}
