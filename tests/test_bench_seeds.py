@@ -46,3 +46,29 @@ def test_summary_takes_the_worst_seed_and_hidden_ground_probes():
     assert summary(_results(seeds, tree), None, None)["beats_tree_every_family"] is True
     md = table(_results(seeds, tree))
     assert "| foil_flat | 75 | 62 | 62 | 50 (I) |" in md
+
+
+def test_from_json_reads_a_gzipped_comparison_and_names_a_bad_file(tmp_path, capsys):
+    """--from-json takes what `eval.py --json X.json.gz` writes; a file that is not a comparison is an error
+    naming it, and a comparison of another run is refused."""
+    import json as _json
+
+    from jaxtrav.bench.seeds import main
+    from jaxtrav.compare import report
+    ck = tmp_path / "run"
+    ck.mkdir()
+    seeds = [{"flat": _fam(1.0), "pit": _fam(0.875, unsafe=3, crashes=1)}, {"flat": _fam(1.0), "pit": _fam(1.0)}]
+    res = _results(seeds, {"flat": _fam(1.0), "pit": _fam(0.5)})
+    res["setup"]["checkpoint"] = str(ck)
+    report.write_json(res, tmp_path / "test.json.gz")
+    assert main(["--checkpoint", str(ck), "--from-json", str(tmp_path / "test.json.gz")]) == 0
+    last = _json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["seeds"] == [0, 1] and last["crashes_max"] == 1 and last["unsafe_moves_max"] == 3
+    assert last["probes_per_episode_min"] is None              # no family with hidden ground in this suite
+    (tmp_path / "bad.json.gz").write_bytes(b"not gzip")
+    assert main(["--checkpoint", str(ck), "--from-json", str(tmp_path / "bad.json.gz")]) == 2
+    assert "bad.json.gz" in capsys.readouterr().err
+    res["setup"]["checkpoint"] = "checkpoints/another_run"
+    report.write_json(res, tmp_path / "other.json")
+    assert main(["--checkpoint", str(ck), "--from-json", str(tmp_path / "other.json")]) == 2
+    assert "is not the test-suite comparison" in capsys.readouterr().err

@@ -55,7 +55,7 @@ def summary(results: dict, val: dict | None, train_s_per_seed: float | None) -> 
            "success_iqm_ci": rl["seeds"]["iqm_ci"],
            "unsafe_moves_max": int(max(o["unsafe_moves"] for o in overall)),
            "crashes_max": int(max(o["flipovers"] + o["falls"] for o in overall)),
-           "probes_per_episode_min": min((probes_hidden(r) for r in per_seed), default=None),
+           "probes_per_episode_min": min((p for p in map(probes_hidden, per_seed) if p is not None), default=None),
            "beats_tree_every_family": beats,
            "tree_success": tree.get("overall", {}).get("success_rate"),
            "oracle_success": (ms["oracle"]["overall"]["success_rate"]
@@ -107,9 +107,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     p.add_argument("--run", default=None, help="run name (default: <config's run>_seeds)")
     p.add_argument("--checkpoint", default=None, help="evaluate this finished run instead of training")
-    p.add_argument("--from-json", default=None, metavar="EVAL.json",
+    p.add_argument("--from-json", default=None, metavar="EVAL.json[.gz]",
                    help="with --checkpoint: take the test results from this `eval.py --json` output of that "
-                        "run (same suite and episodes) instead of evaluating again")
+                        "run (.json or .json.gz; same suite and episodes) instead of evaluating again")
     p.add_argument("--tree-checkpoint", default="checkpoints/tree_baseline")
     p.add_argument("--oracle-checkpoint", default=None, metavar="DIR",
                    help="an RL run trained with --set sim.sensing.oracle=true: the oracle upper bound")
@@ -148,8 +148,12 @@ def main(argv=None) -> int:
                              per_family=args.per_family, episodes_per_terrain=args.episodes_per_terrain,
                              offline=False, render=False, rl_ablations=False)
     if args.from_json:
-        results = json.loads(Path(args.from_json).read_text())
-        if results["setup"]["checkpoint"] != str(out) or results["setup"]["suite"] != "test":
+        try:
+            results = report.read_results(args.from_json)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if results["setup"].get("checkpoint") != str(out) or results["setup"].get("suite") != "test":
             print(f"error: {args.from_json} is not the test-suite comparison of {out}", file=sys.stderr)
             return 2
     else:
