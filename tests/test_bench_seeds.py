@@ -1,7 +1,10 @@
 """python -m jaxtrav.bench seeds: the JSON line and the table from a comparison's results."""
+import json
+
 import numpy as np
 
-from jaxtrav.bench.seeds import summary, table
+from jaxtrav.bench.seeds import main, summary, table
+from jaxtrav.compare import report
 from jaxtrav.eval import metrics as M
 
 
@@ -51,10 +54,6 @@ def test_summary_takes_the_worst_seed_and_hidden_ground_probes():
 def test_from_json_reads_a_gzipped_comparison_and_names_a_bad_file(tmp_path, capsys):
     """--from-json takes what `eval.py --json X.json.gz` writes; a file that is not a comparison is an error
     naming it, and a comparison of another run is refused."""
-    import json as _json
-
-    from jaxtrav.bench.seeds import main
-    from jaxtrav.compare import report
     ck = tmp_path / "run"
     ck.mkdir()
     seeds = [{"flat": _fam(1.0), "pit": _fam(0.875, unsafe=3, crashes=1)}, {"flat": _fam(1.0), "pit": _fam(1.0)}]
@@ -62,7 +61,7 @@ def test_from_json_reads_a_gzipped_comparison_and_names_a_bad_file(tmp_path, cap
     res["setup"]["checkpoint"] = str(ck)
     report.write_json(res, tmp_path / "test.json.gz")
     assert main(["--checkpoint", str(ck), "--from-json", str(tmp_path / "test.json.gz")]) == 0
-    last = _json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert last["seeds"] == [0, 1] and last["crashes_max"] == 1 and last["unsafe_moves_max"] == 3
     assert last["probes_per_episode_min"] is None              # no family with hidden ground in this suite
     (tmp_path / "bad.json.gz").write_bytes(b"not gzip")
