@@ -31,11 +31,14 @@ class RunError(RuntimeError):
 # ------------------------------------------------------------------------------------------ files
 
 def write_json(path: str | Path, obj, default=None) -> None:
-    """``obj`` as indented JSON at ``path``, replacing it at once (a crash mid-write leaves the previous
-    file; ``default``: json.dump's, for values JSON lacks)."""
+    """``obj`` as indented JSON at ``path``, gzipped when its name ends in ``.gz``, replacing it at once (a
+    crash mid-write leaves the previous file; ``default``: json.dump's, for values JSON lacks)."""
+    import gzip
     path = Path(path)
+    text = json.dumps(obj, indent=1, default=default)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=default))
+    # mtime 0: the same object gives the same bytes
+    tmp.write_bytes(gzip.compress(text.encode(), mtime=0) if path.suffix == ".gz" else text.encode())
     tmp.replace(path)
 
 

@@ -82,6 +82,27 @@ def test_resume_warns_when_versions_differ(tiny_rl, tmp_path):
         load_rl(run)
 
 
+def test_json_files_are_gzipped_by_their_name_and_replaced_whole(tmp_path):
+    """Every ``--json`` and run file goes through ``runs.write_json``: ``.gz`` gzips (the same object, the same
+    bytes), anything else is plain JSON, and a value JSON lacks fails before the old file is touched."""
+    import gzip
+    import json
+
+    from jaxtrav import runs
+    obj = {"a": [1, 2.5], "b": {"c": "d"}}
+    runs.write_json(tmp_path / "x.json.gz", obj)
+    first = (tmp_path / "x.json.gz").read_bytes()
+    assert json.loads(gzip.decompress(first)) == obj
+    runs.write_json(tmp_path / "x.json.gz", obj)
+    assert (tmp_path / "x.json.gz").read_bytes() == first
+    runs.write_json(tmp_path / "x.json", obj)
+    assert json.loads((tmp_path / "x.json").read_text()) == obj
+    with pytest.raises(TypeError):
+        runs.write_json(tmp_path / "x.json", {"bad": object()})
+    assert json.loads((tmp_path / "x.json").read_text()) == obj
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json", "x.json.gz"]
+
+
 def test_keep_best_keeps_each_seeds_best_iterate_and_the_later_of_equals():
     """eval.select: best's rule, per seed: a better score replaces the kept iterate, a worse one does not, an
     equal one does (the later iterate); the params follow the seed's choice."""

@@ -38,6 +38,7 @@ from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
 from jaxtrav.eval.suite import suite_env
+from jaxtrav.runs import write_json as write_json_file
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
 
@@ -369,13 +370,7 @@ def _json_default(o):
 def write_json(results: dict, path) -> None:
     """Save a comparison (``eval.py --json``), gzipped when ``path`` ends in ``.gz`` (as :func:`read_results`
     reads it)."""
-    import gzip
-    path = Path(path)
-    text = json.dumps(results, indent=1, default=_json_default)
-    if path.suffix == ".gz":
-        path.write_bytes(gzip.compress(text.encode()))
-    else:
-        path.write_text(text)
+    write_json_file(path, results, default=_json_default)
 
 
 def read_results(path) -> dict:
