@@ -1,17 +1,19 @@
 """Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
 
-One module fixture trains ``configs/tiny.yaml`` three times, each in its own process (run concurrently to
-save wall time; results do not depend on the load):
+One module fixture trains ``configs/tiny.yaml`` twice, each in its own process (run concurrently to save
+wall time; results do not depend on the load):
 
-- ``a`` and ``b``: uninterrupted;
-- ``killed``: SIGKILLed once its first two checkpoints exist, its newest checkpoint then damaged (every
-  data file truncated, as a torn write or a bad disk would leave it), then continued with ``--resume`` in
-  a fourth process, which must say that checkpoint N is unreadable and that it resumed from N - chunk.
+- ``a``: uninterrupted, keeping every checkpoint;
+- ``killed``: SIGKILLed once its first two checkpoints exist; those two are copied aside (what one
+  uninterrupted process computed up to there), then its newest checkpoint is damaged (every data file
+  truncated, as a torn write or a bad disk would leave it), and it is continued with ``--resume`` in a third
+  process, which must say that checkpoint N is unreadable and that it resumed from N - chunk.
 
 The checks:
 
-- ``a`` and ``b`` are bit-identical, and so is ``killed`` after the kill, the damaged checkpoint and the
-  resume: the WHOLE saved training state of every retained checkpoint (params, target params, optimiser
+- two processes compute the same bits: the checkpoints ``killed`` wrote before the kill equal ``a``'s at the
+  same iterations; and ``killed``, after the kill, the damaged checkpoint and the resume, ends equal to
+  ``a``: the WHOLE saved training state of every checkpoint compared (params, target params, optimiser
   state, replay buffer, env states, PRNG keys: every leaf of the orbax pytree under ``state/<iteration>/``,
   compared leaf by leaf: same tree, dtype, shape and bytes; a failure names the leaf paths), the metric rows
   saved with each checkpoint, ``metrics.jsonl`` and ``eval.json`` (wall-clock times aside);
@@ -39,7 +41,7 @@ from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
-TIMEOUT = 600        # seconds per subprocess (a tiny run takes 1.5 to 3 min here, three at once on 2 cores)
+TIMEOUT = 600        # seconds per subprocess (a tiny run takes 1.5 to 3 min here, two at once on 2 cores)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 # Wall-clock seconds in metric rows and eval.json, which no two runs share; every other key must match. A new
 # wall-clock key makes the test fail naming it: add it to runner.WALL_CLOCK_KEYS.
@@ -53,8 +55,10 @@ pytestmark = pytest.mark.repro
 SELECT = ("eval.select=best", "eval.greedy_every=1")
 
 
-def _train_cmd(run: str, *extra) -> list:
-    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", *SELECT,
+def _train_cmd(run: str, *extra, sets: tuple = ()) -> list:
+    """train.py on the tiny config; ``sets``: more KEY=VALUE overrides (one ``--set`` list: a second
+    ``--set`` would replace the first)."""
+    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", *SELECT, *sets,
             "--no-progress", *extra]
 
 
@@ -208,17 +212,23 @@ def _eval(run_dir: Path) -> dict:
     return d
 
 
-def _assert_same_run(x: Path, y: Path) -> None:
-    """Two finished runs are bit-identical: the whole saved state and rows of every retained checkpoint,
-    metrics.jsonl and eval.json."""
-    steps = _steps(x)
-    assert steps and steps == _steps(y), (steps, _steps(y))
+def _assert_same_checkpoints(x: Path, y: Path) -> None:
+    """Every checkpoint ``y`` holds is in ``x`` and bit-identical there: the whole saved state, the kept
+    iterate and the metric rows."""
+    steps = _steps(y)
+    assert steps and set(steps) <= set(_steps(x)), (_steps(x), steps)
     for step in steps:
         (sx, rx, kx), (sy, ry, ky) = _checkpoint(x, step), _checkpoint(y, step)
         _assert_whole_train_state(sx, step, f"{x.name} step {step}")
         _assert_same_tree(sx, sy, f"state/{step}: {x.name} vs {y.name}")
         _assert_same_tree(kx, ky, f"state/{step} kept iterate: {x.name} vs {y.name}")
         _assert_same_json(rx, ry, f"state/{step} metric rows: {x.name} vs {y.name}")
+
+
+def _assert_same_run(x: Path, y: Path) -> None:
+    """Two finished runs are bit-identical: every checkpoint ``y`` retains (as in
+    :func:`_assert_same_checkpoints`), metrics.jsonl and eval.json."""
+    _assert_same_checkpoints(x, y)
     _assert_same_json(_rows(x), _rows(y), f"metrics.jsonl: {x.name} vs {y.name}")
     _assert_same_json(_eval(x), _eval(y), f"eval.json: {x.name} vs {y.name}")
 
@@ -228,6 +238,7 @@ def _assert_same_run(x: Path, y: Path) -> None:
 @dataclasses.dataclass
 class Runs:
     root: Path               # .../checkpoints
+    before_kill: Path        # a copy of ``killed`` as the kill left it (its two checkpoints whole)
     iterations: int
     chunk: int
     killed_at: int           # newest checkpoint when the run was killed (then damaged)
@@ -236,8 +247,8 @@ class Runs:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> Runs:
-    """``a`` and ``b`` trained from scratch in two processes; ``killed`` in a third, SIGKILLed once two
-    checkpoints exist, its newest checkpoint damaged, then resumed in a fourth. All run at once."""
+    """``a`` trained from scratch in one process, keeping every checkpoint; ``killed`` in a second, SIGKILLed
+    once two checkpoints exist, copied aside, its newest checkpoint damaged, then resumed in a third."""
     from jaxtrav.agents.runner import RLConfig
     from jaxtrav.config import load
     cfg = load(RLConfig, TINY)
@@ -248,7 +259,8 @@ def runs(tmp_path_factory) -> Runs:
     procs = []
     try:
         killed = _Proc(_train_cmd("killed"), cwd, "killed")
-        procs += [killed, _Proc(_train_cmd("a"), cwd, "a"), _Proc(_train_cmd("b"), cwd, "b")]
+        # ``a`` keeps every checkpoint, so that the ones ``killed`` wrote before the kill can be compared.
+        procs += [killed, _Proc(_train_cmd("a", sets=(f"keep_checkpoints={iters // chunk}",)), cwd, "a")]
         # Kill it mid-way: once its first two checkpoints exist (the second to damage, the first to fall
         # back on), and before its last.
         while not (run_dir / "state" / str(2 * chunk)).exists():
@@ -266,6 +278,8 @@ def runs(tmp_path_factory) -> Runs:
         _assert_whole_train_state(state, newest, f"killed step {newest}")
         assert [r["iteration"] for r in rows] == list(range(chunk, newest + 1, chunk))
         del state
+        before_kill = cwd / "before_kill"
+        shutil.copytree(run_dir, before_kill)
         # ... which is now damaged: the resume must fall back to the one before.
         _damage(run_dir / "state" / str(newest))
         procs.append(_Proc(_train_cmd("killed", "--resume"), cwd, "resume"))
@@ -273,19 +287,24 @@ def runs(tmp_path_factory) -> Runs:
     finally:
         for p in procs:
             p.kill()
-    return Runs(cwd / "checkpoints", iters, chunk, newest, logs[-1])
+    return Runs(cwd / "checkpoints", before_kill, iters, chunk, newest, logs[-1])
 
 
 def test_two_uninterrupted_runs_are_bit_identical(runs):
-    """The same config and seed in two processes give the same bits: every leaf of the saved train state."""
-    _assert_same_run(runs.root / "a", runs.root / "b")
+    """The same config and seed in two processes give the same bits: every leaf of the saved train state of
+    the two checkpoints ``killed`` wrote before the kill equals ``a``'s, and so do its metric rows so far."""
+    assert _steps(runs.before_kill) == [runs.killed_at - runs.chunk, runs.killed_at]
+    _assert_same_checkpoints(runs.root / "a", runs.before_kill)
+    before, a = _rows(runs.before_kill), _rows(runs.root / "a")
+    assert len(before) >= 2
+    _assert_same_json(a[:len(before)], before, "metrics.jsonl: a vs killed before the kill")
 
 
 def test_sigkill_damaged_checkpoint_and_resume_match_an_uninterrupted_run_bit_for_bit(runs):
     """Killed mid-way, its newest checkpoint damaged, resumed from the one before in another process: it ends
-    bit-identical to the uninterrupted runs (so it replayed exactly the chunks it had lost)."""
+    bit-identical to the uninterrupted run (so it replayed exactly the chunks it had lost)."""
+    assert _steps(runs.root / "killed") == [runs.iterations - runs.chunk, runs.iterations]
     _assert_same_run(runs.root / "a", runs.root / "killed")
-    assert _steps(runs.root / "killed")[-1] == runs.iterations
 
 
 def test_resume_from_a_damaged_checkpoint_uses_the_previous_and_says_so(runs):

@@ -145,19 +145,28 @@ def test_divergence_in_one_env_does_not_poison_training():
 
 
 def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsys):
-    """python -m jaxtrav.studies.value_trace: one greedy episode a terrain, each decision's values as the
-    rule read them (its action is the rule's on them), the episode's end named; bad arguments exit 2."""
+    """python -m jaxtrav.studies.value_trace: greedy episodes a terrain, each decision's values as the
+    rule read them (its action is the rule's on them), what each probe found, the unknown arm cells, the
+    episode's end named and counted; bad arguments exit 2."""
     from jaxtrav.agents.qat import decide
     from jaxtrav.studies import value_trace as vt
-    _, out, _ = tiny_rl
-    res = vt.trace(str(out), "pit", seed_index=1, terrains=1)
-    assert res["seed"] == 1 and len(res["episodes"]) == 1
-    steps = res["episodes"][0]["steps"]
-    assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
-    no_cells = jnp.zeros((1, 25))
-    for s in steps:        # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
-        assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
-                                                        jnp.zeros((1, 25), bool))[0])) or s["action"].startswith("probe")
-        assert s["q_stop"] == 0.0 == s["q_stop_head"]                     # the tiny config's STOP is fixed
+    cfg, out, _ = tiny_rl
+    res = vt.trace(str(out), "pit", seed_index=1, terrains=1, episodes=2)
+    assert res["seed"] == 1 and [ep["episode"] for ep in res["episodes"]] == [0, 1]
+    assert sum(res["outcomes"].values()) == 2
+    n_arm = cfg.sim.sensing.arm_cells
+    no_cells = jnp.zeros((1, n_arm))
+    for ep in res["episodes"]:
+        steps = ep["steps"]
+        assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
+        for s in steps:    # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
+            assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
+                                                            jnp.zeros((1, n_arm), bool))[0])) or s["action"].startswith("probe")
+            assert s["q_stop"] == 0.0 == s["q_stop_head"]                 # the tiny config's STOP is fixed
+            assert 0 <= s["unknown_arm"] <= n_arm and isinstance(s["unsafe"], bool)
+            assert (s["probe"] is None) == (not s["action"].startswith("probe"))
+    text = vt.format_trace(res)
+    assert "episode 1" in text and text.splitlines()[-1].startswith("outcomes: ")
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
     assert "not in the val suite" in capsys.readouterr().err
+    assert vt.main(["--checkpoint", str(out), "--episodes", "0"]) == 2

@@ -1,14 +1,19 @@
 """What a trained policy believes along its own episodes: the values behind every greedy decision.
 
     python -m jaxtrav.studies.value_trace --checkpoint checkpoints/rl_quick --family pit [--seed-index 0]
-        [--suite val] [--terrains 2] [--json OUT]
+        [--suite val] [--per-family 4] [--terrains 2] [--episodes 1] [--json OUT]
 
-For the first ``--terrains`` terrains of ``--family`` in the suite (the val suite's 4 a family, the run's
-terrain seed), one greedy episode each, decision by decision: the body's x (m) when it decides, the action, the four
-configuration values and the gate the rule read (relative to standing still, ``Agent.heads``), the learned
-STOP value (0 where it is fixed), the reward and how the decision ended. A policy that drives into a pit
-it can see shows here as configuration values that stay above standing still's until the crash. Prints a
-table per episode; the last line is JSON (every decision of every episode).
+For the first ``--terrains`` terrains of ``--family`` in the suite (``--per-family`` terrains a family, the
+run's terrain seed; eval.py's val suite has 8), ``--episodes`` greedy episodes each (nominal dynamics),
+decision by decision: the body's x (m) when it decides, the action, the four configuration values and the
+gate the rule read (relative to standing still, ``Agent.heads``), the learned STOP value (0 where it is
+fixed), the reward, what a probe found (the cell, 1-based line.column, and its height relative to the
+robot's ground plane in m, or X where the stick found nothing in reach), how many cells of the arm's lines
+were unknown when it decided, whether a drive was onto unknown hazardous ground (unsafe), and how the
+decision ended. A policy that drives into a pit it can see shows here as configuration values that stay
+above standing still's until the crash; one that drives on blind, as a drive marked unsafe after the probes
+that convinced it. Prints a table per episode; the last line is JSON (every decision of every episode, and
+the count of each episode outcome).
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -32,18 +38,26 @@ def action_name(a: int) -> str:
 
 
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
-          episode_seed: int = 0) -> dict:
-    """{"checkpoint", "family", "seed", "episodes": [{"terrain", "steps": [{x, action, q, gate, q_stop,
-    q_stop_head, reward, done, outcome}]}]} (q_stop as the rule reads it, q_stop_head the STOP head's own
-    output: they differ only with ``stop_bound``); one greedy episode on each of the first ``terrains`` terrains of ``family``,
-    started in configuration U."""
+          episode_seed: int = 0, per_family: int = 4, episodes: int = 1) -> dict:
+    """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
+    "steps": [{x, action, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe, outcome}]}]}
+    (q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
+    ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
+    a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
+    episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
+    suite), started in configuration U; episode e on the n-th terrain uses key fold_in(episode_seed,
+    n * episodes + e)."""
     from jaxtrav.agents.trained import load_rl
-    from jaxtrav.env.traverse import TraverseEnv
+    from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
     from jaxtrav.eval.suite import suite_bank
+    from jaxtrav.sensing.observation import ObsSpec
+    if per_family < 1 or episodes < 1:
+        raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
     rl = load_rl(run_dir)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
-    bank = suite_bank(rl.sim, suite, 4, rl.cfg.eval.terrain_seed)
+    spec = ObsSpec.of(rl.sim.sensing)
+    bank = suite_bank(rl.sim, suite, per_family, rl.cfg.eval.terrain_seed)
     if family not in bank.families:
         raise ValueError(f"--family {family!r} is not in the {suite} suite; it has {list(bank.families)}")
     tids = [i for i in range(len(bank)) if bank.families[bank.family_id[i]] == family][:terrains]
@@ -57,37 +71,55 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         return q[0], g[0], q_stop[0], values[1][0], agent.decide(q, g, qc, mask)[0]
 
-    episodes = []
+    arm = slice(spec.n_dem + spec.arm_first, spec.n_dem + spec.arm_first + spec.n_arm)   # known flags
+    out_episodes = []
     for n, tid in enumerate(tids):
-        st = reset(jax.random.fold_in(jax.random.PRNGKey(episode_seed), n), jnp.int32(tid), jnp.int32(3))
-        steps = []
-        for _ in range(rl.sim.env.max_decisions):
-            q, g, q_stop, head, a = look(st.obs)
-            x = float(st.pipeline_state.qpos[0])
-            st = step(st, a)
-            m = {k: float(v) for k, v in st.metrics.items()}
-            outcome = next((k for k in ("flipped", "fell", "goal_reached", "stuck_out", "left_map", "timeout",
-                                        "diverged") if m[k] > 0), "")
-            steps.append({"x": round(x, 3), "action": action_name(int(a)),
-                          "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
-                          "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
-                          "reward": round(float(st.reward), 3), "outcome": outcome})
-            if float(st.done) > 0:
-                break
-        episodes.append({"terrain": int(tid), "steps": steps})
+        for e in range(episodes):
+            key = jax.random.fold_in(jax.random.PRNGKey(episode_seed), n * episodes + e)
+            st = reset(key, jnp.int32(tid), jnp.int32(3))
+            steps = []
+            for _ in range(rl.sim.env.max_decisions):
+                q, g, q_stop, head, a = look(st.obs)
+                x = float(st.pipeline_state.qpos[0])
+                unknown = int(np.sum(np.asarray(st.obs[arm]) < 0.5))
+                st = step(st, a)
+                m = {k: float(v) for k, v in st.metrics.items()}
+                outcome = next((k for k in ("flipped", "fell", "goal_reached", "stuck_out", "left_map", "timeout",
+                                            "diverged") if m[k] > 0), "")
+                probe = None
+                if int(a) >= FIRST_PROBE:           # the robot stands while it probes: the same cell after
+                    k = int(a) - FIRST_PROBE
+                    obs = np.asarray(st.obs)
+                    found = obs[spec.n_dem + spec.arm_first + k] > 0.5
+                    probe = {"cell": f"{spec.arm_first_line + k // spec.cols}.{k % spec.cols + 1}",
+                             "height": round(float(obs[spec.arm_first + k]), 3) if found else None}
+                steps.append({"x": round(x, 3), "action": action_name(int(a)),
+                              "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
+                              "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
+                              "reward": round(float(st.reward), 3), "probe": probe, "unknown_arm": unknown,
+                              "unsafe": m["unsafe"] > 0, "outcome": outcome})
+                if float(st.done) > 0:
+                    break
+            out_episodes.append({"terrain": int(tid), "episode": e, "steps": steps})
+    ends = [ep["steps"][-1]["outcome"] or "running" for ep in out_episodes]
     return {"checkpoint": str(run_dir), "family": family, "suite": suite, "seed": rl.seeds[seed_index],
-            "episodes": episodes}
+            "outcomes": {o: ends.count(o) for o in sorted(set(ends))}, "episodes": out_episodes}
 
 
 def format_trace(res: dict) -> str:
     lines = []
     for ep in res["episodes"]:
-        lines.append(f"{res['family']} terrain {ep['terrain']} (seed {res['seed']}); values relative to STOP")
-        lines.append("  x (m)  action   q_I     q_V     q_L     q_U     gate   q_stop  reward  end")
+        lines.append(f"{res['family']} terrain {ep['terrain']} episode {ep.get('episode', 0)} (seed {res['seed']}); "
+                     "values relative to STOP")
+        lines.append("  x (m)  action   q_I     q_V     q_L     q_U     gate   q_stop  reward  unknown  found       end")
         for s in ep["steps"]:
             q = "".join(f"{v:8.2f}" for v in s["q"])
+            p = s.get("probe")
+            found = "" if p is None else f"{p['cell']} " + ("X" if p["height"] is None else f"{p['height']:.2f}")
+            found = found or ("unsafe" if s.get("unsafe") else "")
             lines.append(f"  {s['x']:5.2f}  {s['action']:<6}{q}{s['gate']:8.2f}{s['q_stop']:8.2f}"
-                         f"{s['reward']:8.2f}  {s['outcome']}")
+                         f"{s['reward']:8.2f}  {s.get('unknown_arm', 0):7d}  {found:<10}  {s['outcome']}")
+    lines.append("outcomes: " + ", ".join(f"{k} {v}" for k, v in res.get("outcomes", {}).items()))
     return "\n".join(lines)
 
 
@@ -97,11 +129,14 @@ def main(argv=None) -> int:
     p.add_argument("--family", default="pit")
     p.add_argument("--seed-index", type=int, default=0, help="which of the run's seeds (0-based)")
     p.add_argument("--suite", default="val", choices=["train", "val", "test"])
-    p.add_argument("--terrains", type=int, default=2)
+    p.add_argument("--per-family", type=int, default=4, help="terrains a family in the suite (eval.py's val: 8)")
+    p.add_argument("--terrains", type=int, default=2, help="the first this many of --family's terrains")
+    p.add_argument("--episodes", type=int, default=1, help="greedy episodes a terrain")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
-    return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains), args.json, format_trace)
+    return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains,
+                                   per_family=args.per_family, episodes=args.episodes), args.json, format_trace)
 
 
 if __name__ == "__main__":
