@@ -1,6 +1,7 @@
 """Studies that run the whole stack to answer one question each (the top layer, beside ``bench/``):
 ``backend_agreement`` (MJX and native MuJoCo are one simulator), ``policy_transfer`` (a policy trained on
-one backend, evaluated on the other) and ``value_trace`` (the values behind a policy's greedy decisions)."""
+one backend, evaluated on the other), ``value_trace`` (the values behind a policy's greedy decisions) and
+``gate_eps`` (a trained run's greedy rule at other thresholds eps on its gate)."""
 from __future__ import annotations
 
 import json
