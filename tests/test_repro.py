@@ -263,7 +263,9 @@ def runs(tmp_path_factory) -> Runs:
         procs += [killed, _Proc(_train_cmd("a", sets=(f"keep_checkpoints={iters // chunk}",)), cwd, "a")]
         # Kill it mid-way: once its first two checkpoints exist (the second to damage, the first to fall
         # back on), and before its last.
-        while not (run_dir / "state" / str(2 * chunk)).exists():
+        # (metrics.jsonl is replaced whole after each save: read while the run writes, it is never torn)
+        while not ((run_dir / "state" / str(2 * chunk)).exists() and (run_dir / "metrics.jsonl").exists()
+                   and len(_rows(run_dir)) >= 2):
             killed.check_alive()
             time.sleep(0.2)
         time.sleep(1.0)
@@ -290,7 +292,7 @@ def runs(tmp_path_factory) -> Runs:
     return Runs(cwd / "checkpoints", before_kill, iters, chunk, newest, logs[-1])
 
 
-def test_two_uninterrupted_runs_are_bit_identical(runs):
+def test_two_processes_compute_the_same_bits(runs):
     """The same config and seed in two processes give the same bits: every leaf of the saved train state of
     the two checkpoints ``killed`` wrote before the kill equals ``a``'s, and so do its metric rows so far."""
     assert _steps(runs.before_kill) == [runs.killed_at - runs.chunk, runs.killed_at]

@@ -7,8 +7,8 @@ For the first ``--terrains`` terrains of ``--family`` in the suite (``--per-fami
 run's terrain seed; eval.py's val suite has 8), ``--episodes`` greedy episodes each (nominal dynamics),
 decision by decision: the body's x (m) when it decides, the action, the four configuration values and the
 gate the rule read (relative to standing still, ``Agent.heads``), the learned STOP value (0 where it is
-fixed), the reward, what a probe found (the cell, 1-based line.column, and its height relative to the
-robot's ground plane in m, or X where the stick found nothing in reach), how many cells of the arm's lines
+fixed), the reward, what a probe found (the cell, 1-based line.column, and its height in m relative to the
+ground plane of the pose the probe was chosen from, or X where the stick found nothing in reach), how many cells of the arm's lines
 were unknown when it decided, whether a drive was onto unknown hazardous ground (unsafe), and how the
 decision ended. A policy that drives into a pit it can see shows here as configuration values that stay
 above standing still's until the crash; one that drives on blind, as a drive marked unsafe after the probes
@@ -50,6 +50,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
     from jaxtrav.eval.suite import suite_bank
+    from jaxtrav.sensing import dem as dem_lib
     from jaxtrav.sensing.observation import ObsSpec
     if per_family < 1 or episodes < 1:
         raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
@@ -72,6 +73,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         return q[0], g[0], q_stop[0], values[1][0], agent.decide(q, g, qc, mask)[0]
 
     arm = slice(spec.n_dem + spec.arm_first, spec.n_dem + spec.arm_first + spec.n_arm)   # known flags
+    read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
     for n, tid in enumerate(tids):
         for e in range(episodes):
@@ -82,17 +84,20 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                 q, g, q_stop, head, a = look(st.obs)
                 x = float(st.pipeline_state.qpos[0])
                 unknown = int(np.sum(np.asarray(st.obs[arm]) < 0.5))
+                before = st.pipeline_state.qpos
                 st = step(st, a)
                 m = {k: float(v) for k, v in st.metrics.items()}
                 outcome = next((k for k in ("flipped", "fell", "goal_reached", "stuck_out", "left_map", "timeout",
                                             "diverged") if m[k] > 0), "")
                 probe = None
-                if int(a) >= FIRST_PROBE:           # the robot stands while it probes: the same cell after
+                if int(a) >= FIRST_PROBE:
+                    # The body may coast or settle during the probe's decision: read the probed cell in the
+                    # new memory at the pose it was chosen from (its height relative to that ground plane).
                     k = int(a) - FIRST_PROBE
-                    obs = np.asarray(st.obs)
-                    found = obs[spec.n_dem + spec.arm_first + k] > 0.5
-                    probe = {"cell": f"{spec.arm_first_line + k // spec.cols}.{k % spec.cols + 1}",
-                             "height": round(float(obs[spec.arm_first + k]), 3) if found else None}
+                    line, col = dem_lib.probe_cell_index(rl.sim.sensing, k)
+                    heights, _, _ = read_dem(st.pipeline_state.memory, before)
+                    probe = {"cell": f"{line + 1}.{col + 1}",
+                             "height": None if m["probe_failed"] > 0 else round(float(heights[line, col]), 3)}
                 steps.append({"x": round(x, 3), "action": action_name(int(a)),
                               "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
                               "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
