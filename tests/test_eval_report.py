@@ -293,24 +293,24 @@ def test_saved_results_give_the_same_tables(built, tmp_path):
     assert cli.main([str(path), "--envelope"]) == 0
 
 
-def test_gate_eps_study_at_the_trained_eps_is_the_comparisons_rl_column(built, capsys):
+def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built, capsys):
     """python -m jaxtrav.studies.gate_eps: at the run's own eps it reproduces the comparison's rl column
-    seed by seed on the same suite and key; an eps below every gate probes while anything is probeable
-    (at least as many probes); a bad --eps exits 2."""
+    seed by seed on the same suite and key, and at an eps above every gate its no-gate column (the same
+    decisions: never probe); a bad --eps exits 2."""
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.studies import gate_eps
     rc, results, _ = built
-    rl = results["methods"]["rl"]
     trained = float(load_rl(rc.checkpoint).agent.eps)
-    res = gate_eps.sweep(rc.checkpoint, [trained, -1e9], suite=rc.suite, per_family=rc.per_family,
+    res = gate_eps.sweep(rc.checkpoint, [trained, 1e9], suite=rc.suite, per_family=rc.per_family,
                          episodes_per_terrain=rc.episodes_per_terrain, seed=rc.seed, n_steps=rc.n_steps)
-    assert res["trained_eps"] == trained and [r["eps"] for r in res["per_eps"]] == [trained, -1e9]
-    own, low = res["per_eps"]
-    assert own["per_seed"] == [s["overall"]["success_rate"] for s in rl["per_seed"]]
-    assert own["unsafe_moves"] == rl["overall"]["unsafe_moves"]
-    assert own["probes_per_episode"] == rl["overall"]["probes_per_episode"]
-    assert own["per_family"] == {f: v["success_rate"] for f, v in rl["per_family"].items()}
-    assert low["probes_per_episode"] >= own["probes_per_episode"]
+    assert res["trained_eps"] == trained and [r["eps"] for r in res["per_eps"]] == [trained, 1e9]
+    for got, column in zip(res["per_eps"], ("rl", "rl_no_gate")):
+        want = results["methods"][column]
+        assert got["per_seed"] == [s["overall"]["success_rate"] for s in want["per_seed"]], column
+        for k in ("unsafe_moves", "probes_per_episode", "needless_stops"):
+            assert got[k] == want["overall"][k], (column, k)
+        assert got["per_family"] == {f: v["success_rate"] for f, v in want["per_family"].items()}, column
+    assert res["per_eps"][1]["probes_per_episode"] == 0.0
     assert "| eps |" in gate_eps.format_sweep(res)
     assert gate_eps.main(["--checkpoint", rc.checkpoint, "--eps", "a,b"]) == 2
     assert "comma-separated numbers" in capsys.readouterr().err
