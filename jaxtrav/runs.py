@@ -12,6 +12,7 @@ RL job's config class, which lives above this module.
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import json
 from pathlib import Path
 
@@ -33,7 +34,6 @@ class RunError(RuntimeError):
 def write_json(path: str | Path, obj, default=None) -> None:
     """``obj`` as indented JSON at ``path``, gzipped when its name ends in ``.gz``, replacing it at once (a
     crash mid-write leaves the previous file; ``default``: json.dump's, for values JSON lacks)."""
-    import gzip
     path = Path(path)
     text = json.dumps(obj, indent=1, default=default)
     tmp = path.with_name(path.name + ".tmp")

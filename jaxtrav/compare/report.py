@@ -37,7 +37,7 @@ from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
-from jaxtrav.eval.suite import suite_env
+from jaxtrav.eval.suite import suite_env, terrain_layout
 from jaxtrav.runs import write_json as write_json_file
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY
@@ -218,12 +218,20 @@ def across_seeds(per_seed: list[dict]) -> dict:
 
 # ------------------------------------------------------------------------------------------ the comparison
 
+def episode_draws(env: TraverseEnv, episodes_per_terrain: int, episode_seed: int):
+    """The comparison's episodes on ``env``: (terrain id [B] int32, start configuration [B] int32, the rollouts'
+    key), every method's the same; B = len(env.bank) * episodes_per_terrain."""
+    tids = terrain_layout(env, episodes_per_terrain)
+    k_conf, k_run = jax.random.split(jax.random.PRNGKey(episode_seed))
+    drawn = np.asarray(jax.random.randint(k_conf, (len(tids),), 0, N_CONFIGS), np.int32)   # as evaluate_policy draws
+    return tids, drawn, k_run
+
+
 def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     """Run every method; returns (results for the JSON, artefacts: env, logs, loaded models) and writes the
     report if ``rc.report_dir``."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
     from jaxtrav.baseline.scripted import scripted_policy
-    from jaxtrav.eval.suite import terrain_layout
     if rc.dynamics != "nominal" and rc.report_dir:
         raise ValueError("a report (GIFs replay the nominal model) is written in nominal dynamics only; "
                          "the shifted comparison goes to the JSON and the markdown")
@@ -259,12 +267,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     env = suite_env(sim, rc.suite, rc.per_family, rc.seed, rc.terrain, dynamics=rc.dynamics)
     rollouts = Rollouts(env)         # one compilation per policy for every method and seed of this comparison
     bank = env.bank
-    tids = terrain_layout(env, rc.episodes_per_terrain)
-    b = len(tids)
     episode_seed = rc.seed if rc.episode_seed is None else rc.episode_seed
-    key = jax.random.PRNGKey(episode_seed)
-    k_conf, k_run = jax.random.split(key)
-    drawn = np.asarray(jax.random.randint(k_conf, (b,), 0, N_CONFIGS), np.int32)   # as evaluate_policy draws
+    tids, drawn, k_run = episode_draws(env, rc.episodes_per_terrain, episode_seed)
+    b = len(tids)
     timing["setup_s"] = round(time.time() - t_start, 1)
 
     methods: dict[str, dict] = {}

@@ -22,9 +22,7 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
-import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -48,19 +46,15 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.baseline.closed_loop import closed_loop_sim
-    from jaxtrav.compare.report import across_seeds, log_summary, run_logged
-    from jaxtrav.env.traverse import N_CONFIGS
+    from jaxtrav.compare.report import across_seeds, episode_draws, log_summary, run_logged
     from jaxtrav.eval.rollout import Rollouts
-    from jaxtrav.eval.suite import suite_env, terrain_layout
+    from jaxtrav.eval.suite import suite_env
     eps_values = [float(e) for e in eps_values]
     if not eps_values:
         raise ValueError("--eps: give at least one value")
     rl = load_rl(run_dir)
     env = suite_env(closed_loop_sim(rl.sim), suite, per_family, seed, dynamics=dynamics)
-    tids = terrain_layout(env, episodes_per_terrain)
-    # The comparison's draws (jaxtrav.compare.report.compare): start configurations, then the episodes' key.
-    k_conf, k_run = jax.random.split(jax.random.PRNGKey(seed))
-    drawn = np.asarray(jax.random.randint(k_conf, (len(tids),), 0, N_CONFIGS), np.int32)
+    tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     rollouts, pol = Rollouts(env), eps_policy(rl.agent)
     out = []
     for eps in eps_values:

@@ -26,7 +26,6 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -72,7 +71,6 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         return q[0], g[0], q_stop[0], values[1][0], agent.decide(q, g, qc, mask)[0]
 
-    arm = slice(spec.n_dem + spec.arm_first, spec.n_dem + spec.arm_first + spec.n_arm)   # known flags
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
     for n, tid in enumerate(tids):
@@ -83,7 +81,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
             for _ in range(rl.sim.env.max_decisions):
                 q, g, q_stop, head, a = look(st.obs)
                 x = float(st.pipeline_state.qpos[0])
-                unknown = int(np.sum(np.asarray(st.obs[arm]) < 0.5))
+                unknown = int(jnp.sum(~spec.known_arm(st.obs)))
                 before = st.pipeline_state.qpos
                 st = step(st, a)
                 m = {k: float(v) for k, v in st.metrics.items()}
