@@ -32,6 +32,11 @@ The rule (eq. 6.4, ``eps`` in return units, ``jaxtrav.config.EPS`` by default; v
     probe (cell argmax_k q_cells)     if gate >= eps and some arm cell is probeable,
     drive on in c* = argmax_c q_c      elif q_c* > 0,
     STOP                               otherwise.
+
+With ``Agent.veto_drop`` set (m), the policy's rule is followed by the hazard veto (:func:`veto_drives`): a
+drive while the arm's reach holds a failed probe or a known cell more than ``veto_drop`` below the tracks
+becomes STOP. It is a hand-written safety filter on the learned rule, not learned (the TD targets use the
+rule without it); it can only stop, and only at hazards already sensed.
 """
 from __future__ import annotations
 
@@ -111,6 +116,20 @@ def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
     return act.astype(jnp.int32)
 
 
+def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
+    """[...] bool: the arm's reach holds ground the robot knows it must not drive onto: a cell probed in vain
+    (deeper than the stick reaches) or a known cell more than ``drop`` m below the tracks. heights_arm
+    [..., n_arm] (m; any value where unknown), known_arm, failed_arm [..., n_arm] bool. It reads sensed
+    cells only, whatever their shape: a rule of the robot, not of the training terrains."""
+    return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
+
+
+def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
+    """The hazard veto, a filter on any rule's action [...]: a drive (0..3) becomes STOP where ``hazard``
+    [...]; probes and STOP pass. Safe by construction against hazards already sensed, blind to unknown ones."""
+    return jnp.where((action < N_CONFIGS) & hazard, STOP, action).astype(jnp.int32)
+
+
 @dataclasses.dataclass(frozen=True)
 class Agent:
     """The two networks and the rule; ``params = {"qat": ..., "probe": ...}``."""
@@ -122,13 +141,15 @@ class Agent:
     # (stand cost per STOP decision, gamma), or None: a learned STOP is read as at most what standing in an
     # unchanging state is worth by the same heads (:meth:`bound_stop`); the head itself is trained unbounded.
     stop_bound: tuple | None = None
+    veto_drop: float | None = None   # m: the hazard veto's drop (module docstring), or None: no veto
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
-             gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None) -> Agent:
+             gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
+             veto_drop: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound)
+                     eps, gate, stop_bound, veto_drop)
 
     @property
     def stop(self) -> str:
@@ -175,13 +196,25 @@ class Agent:
         return q, g, qc, mask
 
     def decide(self, q_configs, gate, q_cells, mask) -> jax.Array:
+        """The rule alone (no veto): what the TD targets and the behaviour policy follow."""
         return decide(q_configs, gate, q_cells, mask, self.eps)
 
+    def hazard(self, obs: jax.Array, drop: float) -> jax.Array:
+        """[...] bool: :func:`known_hazard` of obs [..., n_obs]."""
+        lay = self.layout
+        heights = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]
+        return known_hazard(heights, lay.known_arm(obs), lay.failed_arm(obs), drop)
+
+    def filtered(self, action: jax.Array, obs: jax.Array) -> jax.Array:
+        """action [...] through the hazard veto when ``veto_drop`` is set, else unchanged."""
+        return action if self.veto_drop is None else veto_drives(action, self.hazard(obs, self.veto_drop))
+
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
-        """Greedy action [...] by the rule. ``use_gate=False`` is the no-gate ablation (never probes)."""
+        """Greedy action [...] by the rule (and the veto, if set). ``use_gate=False`` is the no-gate ablation
+        (never probes)."""
         q, g, qc, m = self.heads(params, obs)
         g = g if use_gate else jnp.full_like(g, -jnp.inf)
-        return decide(q, g, qc, m, self.eps)
+        return self.filtered(decide(q, g, qc, m, self.eps), obs)
 
     def policy(self, use_gate: bool = True, random_probe: bool = False):
         """An eval policy ``(params, obs [B, n], state, key) -> action [B]`` (jaxtrav.eval.rollout.ParamPolicyFn).
@@ -193,5 +226,5 @@ class Agent:
                 qc = jax.random.uniform(key, qc.shape)
             if not use_gate:
                 g = jnp.full_like(g, -jnp.inf)
-            return decide(q, g, qc, m, self.eps)
+            return self.filtered(decide(q, g, qc, m, self.eps), obs)
         return pol

@@ -1,15 +1,18 @@
 """How the rule's eps trades probes for safety: a trained run's greedy policy on one suite at several eps.
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
-        [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--json OUT]
+        [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto off|on|both]
+        [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
 probes on where the networks see less to gain from it; a higher one drives sooner. Every eps runs on the
 terrains, episode key and start configurations of eval.py's comparison with the same ``--suite``,
 ``--per-family``, ``--episodes-per-terrain``, ``--seed`` and ``--dynamics``, so the run's own eps reproduces
-its ``rl`` column; eps is an input of the one compiled rollout. Choose on val, and read test once for the
-choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
+its ``rl`` column; eps is an input of the one compiled rollout. ``--veto on`` puts the hazard veto
+(:func:`jaxtrav.agents.qat.veto_drives`, at the run's ``terrain.hazard_drop``) after the rule, ``both`` runs
+every eps with and without it (also an input of the same compiled rollout). Choose on val, and read test once
+for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
 """
@@ -27,20 +30,25 @@ import jax.numpy as jnp  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
-def eps_policy(agent):
+def eps_policy(agent, drop: float):
     """A ParamPolicyFn: the greedy rule of ``agent`` with its eps an input, params = {"net": one seed's
-    params, "eps": float32 []}; with ``eps == agent.eps`` it acts as ``agent.policy()``."""
-    from jaxtrav.agents.qat import decide
+    params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule}; with
+    ``eps == agent.eps`` and no veto it acts as the rule of ``agent.policy()``."""
+    from jaxtrav.agents.qat import decide, veto_drives
 
     def pol(p, obs, state, key):
         q, g, qc, m = agent.heads(p["net"], obs)
-        return decide(q, g, qc, m, p["eps"])
+        act = decide(q, g, qc, m, p["eps"])
+        return jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
     return pol
 
 
+VETO_CHOICES = {"off": (False,), "on": (True,), "both": (False, True)}
+
+
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
-          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None) -> dict:
-    """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "per_eps": [{"eps",
+          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "off") -> dict:
+    """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}]}: counts are means over the run's seeds."""
     from jaxtrav.agents.runner import seed_slice
@@ -52,20 +60,23 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     eps_values = [float(e) for e in eps_values]
     if not eps_values:
         raise ValueError("--eps: give at least one value")
+    if veto not in VETO_CHOICES:
+        raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
     env = suite_env(closed_loop_sim(rl.sim), suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
-    rollouts, pol = Rollouts(env), eps_policy(rl.agent)
+    drop = float(rl.sim.terrain.hazard_drop)
+    rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop)
     out = []
-    for eps in eps_values:
+    for eps, v in [(e, v) for e in eps_values for v in VETO_CHOICES[veto]]:
         per_seed = []
         for i, s in enumerate(rl.seeds):
             lg = run_logged(rollouts, pol, k_run, tids, drawn, n_steps,
-                            params={"net": seed_slice(rl.params, i), "eps": jnp.float32(eps)})
+                            params={"net": seed_slice(rl.params, i), "eps": jnp.float32(eps), "veto": jnp.bool_(v)})
             per_seed.append(dict(log_summary(env, lg), seed=s))
         r = across_seeds(per_seed)
         o = r["overall"]
-        out.append({"eps": eps, "success_rate": o["success_rate"], "success_ci": o["success_ci"],
+        out.append({"eps": eps, "veto": v, "success_rate": o["success_rate"], "success_ci": o["success_ci"],
                     "success_worst": r["seeds"]["worst"],
                     "per_seed": [p["overall"]["success_rate"] for p in per_seed],
                     "crashes": o["flipovers"] + o["falls"], "unsafe_moves": o["unsafe_moves"],
@@ -73,23 +84,27 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
                     "outcomes": o["outcomes"],
                     "per_family": {f: v["success_rate"] for f, v in r["per_family"].items()}})
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
-            "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "per_eps": out}
+            "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out}
 
 
 def format_sweep(res: dict) -> str:
     lines = [f"{res['checkpoint']}: {res['suite']} suite, {res['dynamics']} dynamics, {res['episodes']} episodes "
-             f"a seed, seeds {res['seeds']}; trained with eps = {res['trained_eps']:g}; counts are a seed's",
-             "| eps | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
-             "|---|---|---|---|---|---|---|"]
+             f"a seed, seeds {res['seeds']}; trained with eps = {res['trained_eps']:g}; counts are a seed's; "
+             f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below",
+             "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
+             "|---|---|---|---|---|---|---|---|"]
+
+    def row(r):
+        return f"{r['eps']:g} | {'on' if r['veto'] else 'off'}"
     for r in res["per_eps"]:
         lo, hi = r["success_ci"]
-        lines.append(f"| {r['eps']:g} | {100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] | "
+        lines.append(f"| {row(r)} | {100 * r['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] | "
                      f"{100 * r['success_worst']:.1f} | {r['crashes']:.1f} | {r['unsafe_moves']:.1f} | "
                      f"{r['needless_stops']:.1f} | {r['probes_per_episode']:.2f} |")
     fams = list(res["per_eps"][0]["per_family"])
-    lines += ["", "| eps | " + " | ".join(fams) + " |", "|---" * (len(fams) + 1) + "|"]
+    lines += ["", "| eps | veto | " + " | ".join(fams) + " |", "|---" * (len(fams) + 2) + "|"]
     for r in res["per_eps"]:
-        lines.append(f"| {r['eps']:g} | " + " | ".join(f"{100 * r['per_family'][f]:.0f}" for f in fams) + " |")
+        lines.append(f"| {row(r)} | " + " | ".join(f"{100 * r['per_family'][f]:.0f}" for f in fams) + " |")
     return "\n".join(lines)
 
 
@@ -102,6 +117,8 @@ def main(argv=None) -> int:
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key (eval.py's default)")
+    p.add_argument("--veto", default="off", choices=sorted(VETO_CHOICES),
+                   help="the hazard veto after the rule: off, on, or both (every eps with and without)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     try:
@@ -111,7 +128,7 @@ def main(argv=None) -> int:
         return 2
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: sweep(args.checkpoint, eps, args.suite, args.per_family, args.episodes_per_terrain,
-                                   args.seed, args.dynamics), args.json, format_sweep)
+                                   args.seed, args.dynamics, veto=args.veto), args.json, format_sweep)
 
 
 if __name__ == "__main__":
