@@ -135,7 +135,8 @@ def comparison(args) -> int:
                              per_family=args.per_family, terrain=tuple(args.terrain), seed=args.seed,
                              episodes_per_terrain=args.episodes_per_terrain, tree_random_probe=args.random_probe,
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
-                             n_steps=args.decisions, episode_seed=args.episode_seed)
+                             n_steps=args.decisions, episode_seed=args.episode_seed,
+                             hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on")
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)
@@ -218,6 +219,10 @@ def main(argv=None) -> int:
     p.add_argument("--dynamics", choices=["nominal", "shifted"], default="nominal",
                    help="comparison: shifted also runs every method on the same suite with the robot, ground "
                         "and sensing drawn outside the training ranges (sim.dynamics), side by side with nominal")
+    p.add_argument("--hazard-veto", choices=["on", "off"], default=None,
+                   help="comparison: the RL columns act with or without the hazard veto (a hand-written filter: "
+                        "a drive at a failed probe or a known cell deeper than terrain.hazard_drop becomes STOP); "
+                        "default: as the run was configured (agent.hazard_veto)")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None, metavar="OUT.md",

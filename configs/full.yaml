@@ -28,6 +28,7 @@ agent:
   probe_share: 0.25
   lr_final_frac: 0.1          # as quick.yaml (run (p), docs/results.md)
   burst_follows: true
+  hazard_veto: true           # as quick.yaml (candidate (s), docs/results.md)
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -38,6 +38,10 @@ agent:
   # with the training-only hazards and best-iterate selection below (docs/results.md, run (p)).
   lr_final_frac: 0.1
   burst_follows: true
+  # The acting policy (greedy evaluation, selection, export) ends with the hazard veto: a drive at a failed
+  # probe or a known cell deeper than terrain.hazard_drop in the arm's reach becomes STOP. A hand-written
+  # filter, not learned; selected on val over 5 seeds (docs/results.md, candidate (s)).
+  hazard_veto: true
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

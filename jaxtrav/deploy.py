@@ -15,7 +15,9 @@ another dtype (TypeError), another shape (ValueError), NaN outside the DEM heigh
 
 The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step, in float32:
     v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
-    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP).
+    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP); then, if policy.json's
+    rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
+    known more than veto_drop m below the tracks (a hand-written filter, not learned).
 """
 from __future__ import annotations
 
@@ -64,6 +66,8 @@ class Policy:
         self.arm = slice(*meta["rule"]["arm_cells_dem_index"])
         self.n_arm = self.arm.stop - self.arm.start
         self.eps = np.float32(meta["rule"]["eps"])
+        veto = meta["rule"].get("veto_drop")         # absent or null: no veto
+        self.veto_drop = None if veto is None else np.float32(veto)
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         self.cell_names = [c["name"] for c in meta["cells"]]
@@ -173,8 +177,15 @@ class Policy:
         probe = (gate >= self.eps) & mask.any(axis=1)
         cell = np.argmax(np.where(mask, qc, -np.inf), axis=1)
         drive = np.where(q.max(axis=1) > 0, np.argmax(q, axis=1), nc)
+        if self.veto_drop is not None:
+            drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed]), nc, drive)
         action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
         return {"q_configs": q, "gate": gate, "q_cells": qc, "probe_mask": mask, "action": action}
+
+    def _hazard(self, heights, failed):
+        """The veto's test on arm heights [..., n_arm] (NaN unknown) and failed flags [..., n_arm]."""
+        with np.errstate(invalid="ignore"):
+            return np.any((failed >= 0.5) | (heights < -self.veto_drop), axis=-1)
 
     def decide(self, x, check: bool = True) -> Decision:
         """One sample x [n] (or [1, n]) -> its Decision. The same computation as :meth:`forward`, on 1-D
@@ -195,7 +206,7 @@ class Policy:
             a = nc + 1 + k
             return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask)
         c = int(np.argmax(q))
-        if q[c] > 0:
+        if q[c] > 0 and not (self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed])):
             return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
         return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask)
 

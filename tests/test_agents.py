@@ -57,6 +57,31 @@ def _obs(known_arm=(), failed_arm=()):
     return jnp.asarray(o)
 
 
+def test_the_hazard_veto_stops_drives_only_at_sensed_hazards():
+    """A failed probe or a known arm cell deeper than the drop turns a drive into STOP; a shallow known cell
+    or unknown ground (height 0 in the obs: the veto must not read it as flat) lets it pass; probes and STOP
+    always pass; without veto_drop the agent's policy is the rule alone."""
+    from jaxtrav.agents.qat import veto_drives
+    agent = Agent.make(SENS)
+    deep = np.array(_obs(known_arm=(12,)))
+    deep[LAY.arm_first + 12] = -0.5                           # a known cell 0.5 m below the tracks
+    shallow = deep.copy()
+    shallow[LAY.arm_first + 12] = -0.3
+    blind = np.array(_obs())                                  # every arm cell unknown
+    blind[LAY.arm_first + 12] = -0.9                          # a stale height behind the mask is not read
+    obs = jnp.asarray(np.stack([deep, shallow, blind, np.asarray(_obs(failed_arm=(4,)))]))
+    hazard = agent.hazard(obs, 0.45)
+    np.testing.assert_array_equal(np.asarray(hazard), [True, False, False, True])
+    for a in (0, 3):
+        np.testing.assert_array_equal(np.asarray(veto_drives(jnp.full(4, a), hazard)), [STOP, a, a, STOP])
+    for a in (STOP, FIRST_PROBE + 2):
+        np.testing.assert_array_equal(np.asarray(veto_drives(jnp.full(4, a), hazard)), [a] * 4)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    vetoed = dataclasses.replace(agent, veto_drop=0.45)
+    free, held = agent.policy()(params, obs, None, None), vetoed.policy()(params, obs, None, None)
+    np.testing.assert_array_equal(np.asarray(held), np.asarray(veto_drives(free, hazard)))
+
+
 def test_probe_mask_excludes_known_and_failed_cells():
     m = np.asarray(LAY.probe_mask(_obs(known_arm=(0, 1, 7), failed_arm=(3, 7))))
     expect = np.ones(25, bool)

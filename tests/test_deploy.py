@@ -26,9 +26,9 @@ LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
 
 
-def _student_params():
+def _student_params(veto_drop=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
-    st = Student(LAY, (64, 32))
+    st = Student(LAY, (64, 32), veto_drop=veto_drop)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -51,12 +51,13 @@ def recorded(native_env):
     return np.concatenate(xs)
 
 
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory, recorded):
-    st, net, norm = _student_params()
+@pytest.fixture(scope="module", params=[None, SIM.terrain.hazard_drop], ids=["rule", "rule+veto"])
+def exported(tmp_path_factory, recorded, request):
+    """An exported random student, with the rule alone and with the hazard veto after it."""
+    st, net, norm = _student_params(request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
-           "student": {"hidden": list(st.hidden), "eps": st.eps}}
+           "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop}}
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -76,7 +77,8 @@ def _jax(exported, x):
     st = exported["student"]
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
     return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
-            "action": np.asarray(decide(q, g, qc, m, st.eps))}
+            "action": np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x))),
+            "rule_action": np.asarray(decide(q, g, qc, m, st.eps))}
 
 
 def _err(a, b):
@@ -102,7 +104,15 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
         a = ref["action"]
         kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
-    assert kinds == {"drive", "stop", "probe"}          # every branch of the rule is exercised
+        if exported["student"].veto_drop is not None:
+            vetoed = (ref["rule_action"] < STOP) & (a == STOP)
+            kinds |= {"vetoed"} if vetoed.any() else set()
+            np.testing.assert_array_equal(a[~vetoed], ref["rule_action"][~vetoed], err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, ref["rule_action"], err_msg=name)
+    # every branch of the rule (and of the veto, when on) is exercised
+    assert kinds == {"drive", "stop", "probe"} | ({"vetoed"} if exported["student"].veto_drop is not None else set())
+    assert pol.veto_drop == exported["student"].veto_drop
 
 
 def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
@@ -134,6 +144,7 @@ def test_export_files_and_metadata(exported):
     assert names[0] == "dem_h_l01_c1" and names[99] == "dem_h_l20_c5" and names[100] == "arm_failed_l11_c1"
     assert tuple(names[-18:]) == PROPRIO_NAMES        # the same proprioception, in the env's order
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
+    assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -164,7 +175,7 @@ def test_decide_one_sample(exported, recorded):
     pol = Policy.load(exported["dir"])
     for x in recorded[:20]:
         d = pol.decide(x)
-        assert d.name == pol.actions[d.action]
+        assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         if d.kind == "probe":
             assert d.probe_cell == d.action - FIRST_PROBE and d.probe_mask[d.probe_cell]
             assert d.name == f"probe_{d.probe_cell_name}"

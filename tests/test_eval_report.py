@@ -302,16 +302,26 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     rc, results, _ = built
     trained = float(load_rl(rc.checkpoint).agent.eps)
     res = gate_eps.sweep(rc.checkpoint, [trained, 1e9], suite=rc.suite, per_family=rc.per_family,
-                         episodes_per_terrain=rc.episodes_per_terrain, seed=rc.seed, n_steps=rc.n_steps)
-    assert res["trained_eps"] == trained and [r["eps"] for r in res["per_eps"]] == [trained, 1e9]
-    for got, column in zip(res["per_eps"], ("rl", "rl_no_gate")):
+                         episodes_per_terrain=rc.episodes_per_terrain, seed=rc.seed, n_steps=rc.n_steps,
+                         veto="both")
+    assert res["trained_eps"] == trained and res["veto_drop"] == load_rl(rc.checkpoint).sim.terrain.hazard_drop
+    assert [(r["eps"], r["veto"]) for r in res["per_eps"]] == [(trained, False), (trained, True), (1e9, False),
+                                                               (1e9, True)]
+    for got, column in zip(res["per_eps"][::2], ("rl", "rl_no_gate")):
         want = results["methods"][column]
         assert got["per_seed"] == [s["overall"]["success_rate"] for s in want["per_seed"]], column
         for k in ("unsafe_moves", "probes_per_episode", "needless_stops"):
             assert got[k] == want["overall"][k], (column, k)
         assert got["per_family"] == {f: v["success_rate"] for f, v in want["per_family"].items()}, column
-    assert res["per_eps"][1]["probes_per_episode"] == 0.0
-    assert "| eps |" in gate_eps.format_sweep(res)
+    assert res["per_eps"][2]["probes_per_episode"] == 0.0
+    run = load_rl(rc.checkpoint)                             # eval.py --hazard-veto on|off: the same networks
+    assert results["setup"]["rl_hazard_veto_drop"] == run.agent.veto_drop
+    on, off = run.with_hazard_veto(True), run.with_hazard_veto(False)
+    assert on.agent.veto_drop == run.sim.terrain.hazard_drop and on.cfg.agent.hazard_veto
+    assert off.agent.veto_drop is None and not off.cfg.agent.hazard_veto and on.params is run.params
+    assert "| eps | veto |" in gate_eps.format_sweep(res)
+    with pytest.raises(SystemExit):                           # argparse names the choices
+        gate_eps.main(["--checkpoint", rc.checkpoint, "--veto", "maybe"])
     assert gate_eps.main(["--checkpoint", rc.checkpoint, "--eps", "a,b"]) == 2
     assert "comma-separated numbers" in capsys.readouterr().err
 

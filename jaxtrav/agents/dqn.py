@@ -107,6 +107,11 @@ class AgentConfig:
                                        # only by (1 - gamma) per target update; the cap ends that drift and
                                        # still lets a crash while standing (a low q_stop(o')) flow back
     eps: float = EPS                   # the gate threshold of eq. 6.4, in return units
+    hazard_veto: bool = False          # the policy's rule is followed by the hazard veto at terrain.hazard_drop
+                                       # (qat.veto_drives: a drive at a failed probe or a known cell that deep
+                                       # in the arm's reach becomes STOP): a hand-written filter of the acting
+                                       # policy (greedy evaluation, selection, export), not of the behaviour
+                                       # policy nor of the targets
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

@@ -117,7 +117,8 @@ def make_agent(cfg: RLConfig) -> Agent:
     """The agent (networks and decision rule) an RL config trains."""
     a = cfg.agent
     bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
-    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound)
+    veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
+    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto)
 
 
 def build(cfg: RLConfig):

@@ -54,6 +54,8 @@ DESCRIPTIONS = {
     "scripted": "hand-written prober: a centre-line probe per 0.2 m of hidden ground, STOP at a failed probe or drop, else I",
     **{c: f"always {c}" for c in CONFIG_NAMES},
 }
+VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a failed probe or a known arm cell "
+                    "over {:g} m below becomes STOP)")
 GOAL_INCORRECT_PCT = 2.0
 # offline quality key -> its name in a method's overall / per-family statistics
 OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
@@ -86,6 +88,8 @@ class ReportConfig:
     frames_per_decision: int = 3
     n_steps: int | None = None                 # decisions per episode (default: the env's limit)
     dynamics: str = "nominal"                  # "nominal" or "shifted" (jaxtrav.config.DynamicsConfig)
+    hazard_veto: bool | None = None            # the RL columns act with (True) or without (False) the hazard
+                                               # veto (jaxtrav.agents.qat.veto_drives); None: as the run's config
 
 
 class Missing(Exception):
@@ -241,6 +245,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     rl = tree = None
     try:
         rl = load_rl_or_missing(rc.checkpoint)
+        if rc.hazard_veto is not None:
+            rl = rl.with_hazard_veto(rc.hazard_veto)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -336,7 +342,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "suite": rc.suite, "dynamics": rc.dynamics, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
                   "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
-                  "rl_seeds": list(rl.seeds) if rl is not None else None, "families": list(bank.families),
+                  "rl_seeds": list(rl.seeds) if rl is not None else None,
+                  "rl_hazard_veto_drop": rl.agent.veto_drop if rl is not None else None,
+                  "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "passable": {f: bool(np.asarray(bank.passable)[np.asarray(bank.family_id) == i].all())
                                for i, f in enumerate(bank.families)}, "notes": notes},
@@ -345,6 +353,10 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                     for m in order},
         "offline_dataset": offline_info,
     }
+    if rl is not None and rl.agent.veto_drop is not None:
+        for m in RL_MODES:
+            if m in methods:
+                results["methods"][m]["description"] += VETO_DESCRIPTION.format(rl.agent.veto_drop)
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

@@ -169,7 +169,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
         key, k_mix = jax.random.split(key)
         x = jax.vmap(env.sense)(st.pipeline_state)
         q_t, g_t, qc_t, m_t = agent.heads(tparams, st.obs)
-        a_t = decide(q_t, g_t, qc_t, m_t, agent.eps)
+        a_t = agent.filtered(decide(q_t, g_t, qc_t, m_t, agent.eps), st.obs)    # the teacher's policy
         a_s = student.act(net, norm, x)
         use_student = jax.random.uniform(k_mix, (num_envs,)) >= beta
         a = jnp.where(use_student, a_s, a_t)
@@ -190,8 +190,10 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
         if n_aug:
             idx = jax.random.randint(k_pick, (n_aug,), 0, steps * num_envs)
             xa = hide_cells(lay, env.cfg.sensing.front_first_line, flat["x"][idx], k_hide)
-            q, g, qc, mk = agent.heads(tparams, to_observation(env.cfg, xa))
-            aug = {"x": xa, "q": q, "gate": g, "q_cells": qc, "a_teacher": decide(q, g, qc, mk, agent.eps),
+            obs_a = to_observation(env.cfg, xa)
+            q, g, qc, mk = agent.heads(tparams, obs_a)
+            aug = {"x": xa, "q": q, "gate": g, "q_cells": qc,
+                   "a_teacher": agent.filtered(decide(q, g, qc, mk, agent.eps), obs_a),
                    "a_student": student.act(net, norm, xa), "student_acted": flat["student_acted"][idx]}
         return st, flat, aug, jax.tree.map(jnp.sum, stats)
 
@@ -397,7 +399,9 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     except runs.RunError as e:
         raise DistillError(str(e)) from None
     sens = from_dict(SensingConfig, rec["sensing"], "sensing")
-    st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]))
+    veto = rec["student"].get("veto_drop")           # absent in runs distilled before the veto
+    st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
+                 None if veto is None else float(veto))
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -428,7 +432,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
-    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps)
+    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -501,7 +505,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "sensing": to_dict(sim.sensing),
               "dynamics": to_dict(sim.dynamics),     # the teacher's, which the DAgger data were collected under
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
-                          "eps": student.eps, "inputs": lay.input_names()},
+                          "eps": student.eps, "veto_drop": student.veto_drop, "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):
@@ -511,7 +515,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     rec_x = recorded_sample(data.x[:data.size], cfg.recorded, np.random.default_rng(cfg.seed))
     q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(rec_x)))
     np.savez(out / "recorded_inputs.npz", x=rec_x, q_configs=q, gate=g, q_cells=qc, probe_mask=m,
-             action=np.asarray(decide(q, g, qc, m, student.eps)))
+             action=np.asarray(student.filtered(decide(q, g, qc, m, student.eps), jnp.asarray(rec_x))))
     if cfg.save_dataset:
         data.save(out / "dataset.npz")
     log(f"student agrees with the teacher on {100 * final_agree:.1f} % of the {data.size} dataset states "

@@ -116,7 +116,11 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "eps": float(student.eps),
             "probe_mask": "isnan(x[arm cells' heights]) and x[arm_failed] < 0.5",
             "text": "probe argmax over probeable cells of q_cells if gate >= eps and some cell is probeable; "
-                    "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)",
+                    "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)"
+                    + ("" if student.veto_drop is None else
+                       "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
+                       "a known height below -veto_drop"),
+            "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
             "arm_cells_dem_index": [arm.start, arm.stop],
         },
         "configurations": list(CONFIG_NAMES),
@@ -189,8 +193,24 @@ def build_onnx(student, net: dict, norm: dict):
         N("ReduceMax", ["q_configs"], ["q_max"], axes=[1], keepdims=0),
         N("Greater", ["q_max", "zero"], ["drive"]),
         N("Where", ["drive", "best", "stop"], ["drive_or_stop"]),
-        N("Where", ["probe", "probe_action", "drive_or_stop"], ["action"]),
+        N("Where", ["probe", "probe_action", "drive_or_stop"], ["rule_action" if student.veto_drop is not None
+                                                                else "action"]),
     ]
+    if student.veto_drop is not None:
+        # the hazard veto: a drive (action < STOP) becomes STOP at a failed probe or a known cell below -drop
+        inits["neg_drop"] = f32(-student.veto_drop)
+        nodes += [
+            N("Slice", ["sense", "arm_start", "arm_end", "ax1"], ["arm_h"]),
+            N("Less", ["arm_h", "neg_drop"], ["arm_deep"]),                   # False where NaN (unknown)
+            N("Not", ["not_failed"], ["arm_failed"]),
+            N("Or", ["arm_deep", "arm_failed"], ["arm_hazard"]),
+            N("Cast", ["arm_hazard"], ["arm_hazard_f"], to=TensorProto.FLOAT),
+            N("ReduceMax", ["arm_hazard_f"], ["hazard_f"], axes=[1], keepdims=0),
+            N("Greater", ["hazard_f", "zero"], ["hazard"]),
+            N("Less", ["rule_action", "stop"], ["is_drive"]),
+            N("And", ["is_drive", "hazard"], ["vetoed"]),
+            N("Where", ["vetoed", "stop", "rule_action"], ["action"]),
+        ]
     inp = helper.make_tensor_value_info("sense", TensorProto.FLOAT, ["batch", n])
     outs = [helper.make_tensor_value_info("q_configs", TensorProto.FLOAT, ["batch", n_conf]),
             helper.make_tensor_value_info("gate", TensorProto.FLOAT, ["batch"]),
@@ -262,10 +282,9 @@ def _jax_outputs(student, net, norm, x) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jaxtrav.agents.qat import decide
     q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(x)))
     return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
-            "action": np.asarray(decide(q, g, qc, m, student.eps))}
+            "action": np.asarray(student.act(net, norm, jnp.asarray(x)))}
 
 
 def check_parity(out: Path, x: np.ndarray, ref: dict) -> dict:

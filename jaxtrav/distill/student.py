@@ -12,7 +12,9 @@
 clipped to +-1 m like the teacher's observation; shift and scale are the mean and standard deviation of
 the first DAgger round's data (known values only). The decision is the teacher's rule
 (:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
-(unknown and not failed arm cells). ``jaxtrav.deploy`` (numpy) and the exported ONNX graph compute exactly
+(unknown and not failed arm cells); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
+(:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
+-veto_drop). ``jaxtrav.deploy`` (numpy) and the exported ONNX graph compute exactly
 this, in float32.
 """
 from __future__ import annotations
@@ -24,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide
+from jaxtrav.agents.qat import decide, known_hazard, veto_drives
 from jaxtrav.config import EPS
 from jaxtrav.sensing.observation import ObsSpec
 from jaxtrav.env.traverse import N_CONFIGS
@@ -38,6 +40,7 @@ class Student:
     layout: ObsSpec
     hidden: tuple = (64, 32)
     eps: float = EPS
+    veto_drop: float | None = None   # m: the hazard veto after the rule (the teacher's), or None
 
     @property
     def n_out(self) -> int:
@@ -112,8 +115,19 @@ class Student:
         return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.input_probe_mask(x)
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
+        """x [..., n] -> the action [...] by the rule, then the veto (if ``veto_drop``)."""
         q, g, qc, m = self.heads(params, norm, x)
-        return decide(q, g, qc, m, self.eps)
+        return self.filtered(decide(q, g, qc, m, self.eps), x)
+
+    def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
+        """action [...] through the hazard veto read from the raw input x [..., n] (unchanged without
+        ``veto_drop``)."""
+        if self.veto_drop is None:
+            return action
+        lay = self.layout
+        h = x[..., lay.arm_dem_slice]
+        hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
+        return veto_drives(action, hazard)
 
     def policy(self, env):
         """An eval ParamPolicyFn ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:
