@@ -2,13 +2,16 @@
 
     python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
                                        [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
-                                       [--episodes-per-terrain K] [--dynamics nominal|shifted] [--json OUT.json]
+                                       [--episodes-per-terrain K] [--dynamics nominal|shifted]
+                                       [--hazard-veto on|off] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
 sensing noise); the student decides on its raw input built from the simulator state, NaN and all. Prints
 the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
-table of ``jaxtrav.eval.suite.format_table``.
+table of ``jaxtrav.eval.suite.format_table``. ``--hazard-veto`` makes both act with or without the hazard
+veto (:func:`jaxtrav.agents.qat.veto_drives`, at the teacher's ``terrain.hazard_drop``) whatever they were
+configured with; the networks are unchanged.
 """
 from __future__ import annotations
 
@@ -32,6 +35,8 @@ def main(argv=None) -> int:
     p.add_argument("--max-decisions", type=int, default=0, help="decisions per episode (0: the env's limit)")
     p.add_argument("--dynamics", choices=["nominal", "shifted"], default="nominal",
                    help="shifted: the robot, ground and sensing drawn outside the training ranges (sim.dynamics)")
+    p.add_argument("--hazard-veto", choices=["on", "off"], default=None,
+                   help="teacher and student act with or without the hazard veto (default: as configured)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -52,12 +57,18 @@ def main(argv=None) -> int:
     if args.per_family < 1 or args.episodes_per_terrain < 1:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
+    if args.hazard_veto is not None:
+        import dataclasses
+        drop = float(teacher.cfg.sim.terrain.hazard_drop) if args.hazard_veto == "on" else None
+        teacher = dataclasses.replace(teacher, agent=dataclasses.replace(teacher.agent, veto_drop=drop))
+        student = dataclasses.replace(student, veto_drop=drop)
     jaxtrav.enable_compilation_cache()
     ev = EvalConfig(suite=args.suite, per_family=args.per_family, terrain_seed=args.terrain_seed, seed=args.seed)
     t0 = time.time()
     res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions,
                     episodes_per_terrain=args.episodes_per_terrain, dynamics=args.dynamics)
     res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "dynamics": args.dynamics,
+                    "veto_drop": student.veto_drop,
                     "wall_s": round(time.time() - t0, 1)}
     print(format_retention(res))
     if args.json:
