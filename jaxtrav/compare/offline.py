@@ -269,7 +269,7 @@ def rl_offline(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, use_
     q, g, qc, m = heads(params, jnp.asarray(data["obs"], jnp.float32))
     if not use_gate:
         g = jnp.full_like(g, -jnp.inf)
-    action = np.asarray(agent.decide(q, g, qc, m))
+    action = np.asarray(agent.filtered(agent.decide(q, g, qc, m), jnp.asarray(data["obs"], jnp.float32)))
     cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"], may_stop)
     return {"cat": cat, "probing": rl_probing(agent, params, data, sensing, cfg, heads, use_gate, random_probe, seed)}
 
@@ -336,7 +336,7 @@ def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sens
             g = np.full_like(g, -np.inf)
         if random_probe:
             qc = rng.random(qc.shape)
-        act = np.asarray(agent.decide(q, g, qc, mask))
+        act = np.asarray(agent.filtered(agent.decide(q, g, qc, mask), jnp.asarray(obs)))   # the acting policy
         probe = act >= FIRST_PROBE
         action = np.where(~done & ~probe, act, action)
         done |= ~probe
