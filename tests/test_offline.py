@@ -83,6 +83,9 @@ class CautiousAgent:
     def decide(self, q, g, qc, m):
         return qat.decide(q, g, qc, m, self.eps)
 
+    def filtered(self, action, obs):           # no hazard veto (qat.Agent.filtered without veto_drop)
+        return action
+
 
 class HandTree:
     """A tree baseline by hand, as eq. 6.4 and the probe MDP see it: Q_NaN 1.0 while an arm cell is unknown
