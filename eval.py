@@ -3,7 +3,7 @@
     python eval.py --checkpoint checkpoints/RUN [--baseline tree] [--tree-checkpoint checkpoints/tree_baseline]
                    [--suite test|val|train] [--per-family N] [--episodes-per-terrain K] [--terrain FILE.npz ...]
                    [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--dynamics nominal|shifted]
-                   [--json OUT.json] [--report DIR]
+                   [--hazard-veto on|off] [--json OUT.json] [--report DIR]
         the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
         offline; --report writes report.md with figures and GIFs (jaxtrav/compare/report.py)
     python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test|val|train] [--per-family N]

@@ -27,7 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-FORMAT = "jaxtrav-policy/1"
+FORMAT = "jaxtrav-policy/2"        # /2: the rule may end with the hazard veto (rule.veto_drop)
+FORMATS = ("jaxtrav-policy/1", FORMAT)   # /1 has no veto; a /1-only runtime refuses /2 instead of dropping it
 
 
 class PolicyFormatError(ValueError):
@@ -47,14 +48,15 @@ class Decision(NamedTuple):
     q_configs: np.ndarray        # [4]
     q_cells: np.ndarray          # [n_arm]
     probe_mask: np.ndarray       # [n_arm] bool: probeable cells
+    vetoed: bool = False         # the rule would have driven; the hazard veto made it STOP
 
 
 class Policy:
     """An exported student: weights, normalisation and the rule."""
 
     def __init__(self, arrays: dict, meta: dict, source: str = ""):
-        if meta.get("format") != FORMAT:
-            raise PolicyFormatError(f"{source}: policy.json format {meta.get('format')!r}, expected {FORMAT!r}")
+        if meta.get("format") not in FORMATS:
+            raise PolicyFormatError(f"{source}: policy.json format {meta.get('format')!r}, expected one of {FORMATS}")
         self.meta = meta
         self.source = source
         inp = meta["input"]
@@ -206,9 +208,10 @@ class Policy:
             a = nc + 1 + k
             return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask)
         c = int(np.argmax(q))
-        if q[c] > 0 and not (self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed])):
+        vetoed = bool(q[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
+        if q[c] > 0 and not vetoed:
             return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
-        return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask)
+        return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed)
 
     __call__ = decide
 

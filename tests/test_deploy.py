@@ -12,7 +12,7 @@ import pytest
 
 from jaxtrav.agents.qat import decide
 from jaxtrav.config import SimConfig, to_dict
-from jaxtrav.deploy import Policy
+from jaxtrav.deploy import Policy, PolicyFormatError
 from jaxtrav.distill.dagger import save_student
 from jaxtrav.distill.export import build_onnx, export
 from jaxtrav.distill.export import main as export_main
@@ -145,6 +145,8 @@ def test_export_files_and_metadata(exported):
     assert tuple(names[-18:]) == PROPRIO_NAMES        # the same proprioception, in the env's order
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
+    # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1
+    assert meta["format"] == ("jaxtrav-policy/1" if exported["student"].veto_drop is None else "jaxtrav-policy/2")
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -173,9 +175,11 @@ def test_onnx_graph_is_valid_and_small(exported):
 
 def test_decide_one_sample(exported, recorded):
     pol = Policy.load(exported["dir"])
-    for x in recorded[:20]:
+    rule = _jax(exported, recorded[:20])["rule_action"]
+    for x, a_rule in zip(recorded[:20], rule):
         d = pol.decide(x)
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
+        assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         if d.kind == "probe":
             assert d.probe_cell == d.action - FIRST_PROBE and d.probe_mask[d.probe_cell]
             assert d.name == f"probe_{d.probe_cell_name}"
@@ -184,6 +188,34 @@ def test_decide_one_sample(exported, recorded):
         else:
             assert d.action == STOP
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
+
+
+def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
+    """policy.json of format /1 (before the veto) loads, with no veto; an unknown format is refused."""
+    import shutil
+    d = tmp_path / "old"
+    shutil.copytree(exported["dir"], d)
+    meta = json.loads((d / "policy.json").read_text())
+    meta["rule"].pop("veto_drop")
+    meta["format"] = "jaxtrav-policy/1"
+    (d / "policy.json").write_text(json.dumps(meta))
+    assert Policy.load(d).veto_drop is None
+    meta["format"] = "jaxtrav-policy/9"
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="format"):
+        Policy.load(d)
+
+
+def test_the_student_and_the_agent_read_the_same_hazards():
+    """The veto's test on the raw input x (student, runtime) and on the observation made from it (agent)."""
+    from jaxtrav.agents.qat import Agent, known_hazard
+    from jaxtrav.sensing.observation import to_observation
+    x = synthetic_inputs(LAY, 256, seed=13)
+    h = x[:, LAY.arm_dem_slice]
+    on_x = np.asarray(known_hazard(jnp.asarray(h), ~np.isnan(h), x[:, LAY.failed_slice] >= 0.5, 0.45))
+    on_obs = np.asarray(Agent.make(SIM.sensing).hazard(to_observation(SIM, jnp.asarray(x)), 0.45))
+    np.testing.assert_array_equal(on_x, on_obs)
+    assert 0 < on_x.sum() < len(x)
 
 
 def test_wrong_inputs_give_clear_errors(exported):

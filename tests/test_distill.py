@@ -28,7 +28,8 @@ SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
 TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
-        "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1}}
+        "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1},
+        "hazard_veto": True}     # the teacher has none: the override reaches the student and its record
 
 
 def _teacher():
@@ -171,8 +172,10 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert r["success_teacher"] == ev["teacher"]["overall"]["success_rate"]
     assert s["retention"] == r
     st, net, norm, _ = load_student(out)
+    assert rec["student"]["veto_drop"] == st.veto_drop == SIM.terrain.hazard_drop
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto included
     with pytest.raises(DistillError, match="already holds a run"):
         distill(tiny_run["cfg"], teacher=tiny_run["teacher"], out=out, log=lambda m: None)
 

@@ -35,6 +35,7 @@ from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
+from jaxtrav.sensing.observation import HEIGHT_CLIP
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
@@ -103,6 +104,8 @@ class RLConfig:
         check_key(all(isinstance(x, int) for x in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
                "must be distinct integers")
         check_key(self.agent.eps > -1e9, "agent.eps", "must be a number")
+        check_key(not self.agent.hazard_veto or self.sim.terrain.hazard_drop < HEIGHT_CLIP, "sim.terrain.hazard_drop",
+                  f"must be below the observation's height clip ({HEIGHT_CLIP} m) for agent.hazard_veto to see it")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 

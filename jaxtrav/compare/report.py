@@ -5,7 +5,8 @@ closed loop and offline, written as JSON and as a markdown report with figures a
                    [--per-family N] [--terrain FILE.npz ...] --json OUT.json --report DIR
 
 Methods (:data:`METHODS`): ``rl`` (the run's greedy rule policy: probe while the gate >= eps and a cell is
-probeable, else drive in argmax Q if Q > 0, else STOP), ``rl_no_gate`` (the same networks, never probing),
+probeable, else drive in argmax Q if Q > 0, else STOP; then the hazard veto where the run has it, or as
+``ReportConfig.hazard_veto`` says, for every RL column), ``rl_no_gate`` (the same networks, never probing),
 ``rl_random_probe`` (probing a uniformly random probeable cell), ``tree`` (Model 4 forests, eq. 6.4, Q_EX
 probing), ``scripted`` (:mod:`jaxtrav.baseline.scripted`, a hand-written prober), optionally
 ``tree_random_probe`` and ``oracle`` (an RL run trained with ``sim.sensing.oracle``, evaluated
@@ -294,6 +295,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         t0 = time.time()
         try:
             orc = load_rl_or_missing(rc.oracle_checkpoint)
+            if rc.hazard_veto is not None:
+                orc = orc.with_hazard_veto(rc.hazard_veto)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -353,10 +356,12 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                     for m in order},
         "offline_dataset": offline_info,
     }
-    if rl is not None and rl.agent.veto_drop is not None:
-        for m in RL_MODES:
-            if m in methods:
-                results["methods"][m]["description"] += VETO_DESCRIPTION.format(rl.agent.veto_drop)
+    vetoed = {m: rl for m in RL_MODES if rl is not None}
+    if rc.oracle_checkpoint is not None and "oracle" in methods:
+        vetoed["oracle"] = orc
+    for m, run in vetoed.items():
+        if m in methods and run.agent.veto_drop is not None:
+            results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

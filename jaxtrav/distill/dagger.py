@@ -85,6 +85,9 @@ class DistillConfig:
     evaluate: bool = True
     recorded: int = 512                # raw inputs kept in recorded_inputs.npz
     save_dataset: bool = False         # also write the whole aggregated dataset (dataset.npz)
+    hazard_veto: bool | None = None    # teacher and student act with (true) or without (false) the hazard veto
+                                       # (qat.veto_drives, at the teacher's terrain.hazard_drop), whatever the
+                                       # teacher run was configured with; null: as it was (agent.hazard_veto)
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -133,6 +136,11 @@ class Teacher:
     agent: Agent
     params: dict
     versions: dict
+
+    def with_hazard_veto(self, on: bool) -> Teacher:
+        """The same teacher acting with or without the hazard veto (at its ``terrain.hazard_drop``)."""
+        drop = float(self.cfg.sim.terrain.hazard_drop) if on else None
+        return dataclasses.replace(self, agent=dataclasses.replace(self.agent, veto_drop=drop))
 
 
 def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
@@ -429,6 +437,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         raise DistillError(f"{out} already holds a run; pick another (--set out=DIR) or --set overwrite=true")
     t0 = time.time()
     teacher = teacher or load_teacher(cfg.teacher, cfg.teacher_seed)
+    if cfg.hazard_veto is not None:
+        teacher = teacher.with_hazard_veto(cfg.hazard_veto)
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")

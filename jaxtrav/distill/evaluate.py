@@ -59,9 +59,8 @@ def main(argv=None) -> int:
         return 2
     if args.hazard_veto is not None:
         import dataclasses
-        drop = float(teacher.cfg.sim.terrain.hazard_drop) if args.hazard_veto == "on" else None
-        teacher = dataclasses.replace(teacher, agent=dataclasses.replace(teacher.agent, veto_drop=drop))
-        student = dataclasses.replace(student, veto_drop=drop)
+        teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
+        student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
     jaxtrav.enable_compilation_cache()
     ev = EvalConfig(suite=args.suite, per_family=args.per_family, terrain_seed=args.terrain_seed, seed=args.seed)
     t0 = time.time()

@@ -34,7 +34,8 @@ import numpy as np
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
 
-FORMAT = "jaxtrav-policy/1"
+FORMAT = "jaxtrav-policy/2"        # the rule ends with the hazard veto (rule.veto_drop); without it: /1, which
+FORMAT_NO_VETO = "jaxtrav-policy/1"  # runtimes that predate the veto still read (jaxtrav.deploy.FORMATS)
 OPSET = 17
 
 
@@ -74,7 +75,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     return {
-        "format": FORMAT,
+        "format": FORMAT if student.veto_drop is not None else FORMAT_NO_VETO,
         "jaxtrav_version": jaxtrav.__version__,
         "source_checkpoint": str(source),
         "teacher": record.get("teacher", {}).get("run"),
@@ -202,7 +203,7 @@ def build_onnx(student, net: dict, norm: dict):
         nodes += [
             N("Slice", ["sense", "arm_start", "arm_end", "ax1"], ["arm_h"]),
             N("Less", ["arm_h", "neg_drop"], ["arm_deep"]),                   # False where NaN (unknown)
-            N("Not", ["not_failed"], ["arm_failed"]),
+            N("GreaterOrEqual", ["failed", "half"], ["arm_failed"]),        # as the runtimes: NaN is not failed
             N("Or", ["arm_deep", "arm_failed"], ["arm_hazard"]),
             N("Cast", ["arm_hazard"], ["arm_hazard_f"], to=TensorProto.FLOAT),
             N("ReduceMax", ["arm_hazard_f"], ["hazard_f"], axes=[1], keepdims=0),

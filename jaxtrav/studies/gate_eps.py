@@ -1,7 +1,7 @@
 """How the rule's eps trades probes for safety: a trained run's greedy policy on one suite at several eps.
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
-        [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto off|on|both]
+        [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
         [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
@@ -9,9 +9,10 @@ eps is the rule's threshold on the gate: probe while the gate is at or above eps
 probes on where the networks see less to gain from it; a higher one drives sooner. Every eps runs on the
 terrains, episode key and start configurations of eval.py's comparison with the same ``--suite``,
 ``--per-family``, ``--episodes-per-terrain``, ``--seed`` and ``--dynamics``, so the run's own eps reproduces
-its ``rl`` column; eps is an input of the one compiled rollout. ``--veto on`` puts the hazard veto
-(:func:`jaxtrav.agents.qat.veto_drives`, at the run's ``terrain.hazard_drop``) after the rule, ``both`` runs
-every eps with and without it (also an input of the same compiled rollout). Choose on val, and read test once
+its ``rl`` column; eps is an input of the one compiled rollout. ``--veto`` is the hazard veto after the rule
+(:func:`jaxtrav.agents.qat.veto_drives`, at the run's ``terrain.hazard_drop``): ``run`` (the default) as the
+run is configured (``agent.hazard_veto``), ``on``, ``off``, or ``both``, every eps with and without it (also an
+input of the same compiled rollout). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -43,11 +44,11 @@ def eps_policy(agent, drop: float):
     return pol
 
 
-VETO_CHOICES = {"off": (False,), "on": (True,), "both": (False, True)}
+VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, True)}   # None: the run's own
 
 
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
-          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "off") -> dict:
+          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run") -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}]}: counts are means over the run's seeds."""
@@ -68,7 +69,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     drop = float(rl.sim.terrain.hazard_drop)
     rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop)
     out = []
-    for eps, v in [(e, v) for e in eps_values for v in VETO_CHOICES[veto]]:
+    vetoes = VETO_CHOICES[veto] or (rl.agent.veto_drop is not None,)
+    for eps, v in [(e, v) for e in eps_values for v in vetoes]:
         per_seed = []
         for i, s in enumerate(rl.seeds):
             lg = run_logged(rollouts, pol, k_run, tids, drawn, n_steps,
@@ -117,8 +119,9 @@ def main(argv=None) -> int:
     p.add_argument("--per-family", type=int, default=8)
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key (eval.py's default)")
-    p.add_argument("--veto", default="off", choices=sorted(VETO_CHOICES),
-                   help="the hazard veto after the rule: off, on, or both (every eps with and without)")
+    p.add_argument("--veto", default="run", choices=sorted(VETO_CHOICES),
+                   help="the hazard veto after the rule: run (as the run is configured), off, on, or both "
+                        "(every eps with and without)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     try:
