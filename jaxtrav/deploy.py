@@ -27,8 +27,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-FORMAT = "jaxtrav-policy/2"        # /2: the rule may end with the hazard veto (rule.veto_drop)
-FORMATS = ("jaxtrav-policy/1", FORMAT)   # /1 has no veto; a /1-only runtime refuses /2 instead of dropping it
+FORMAT_NO_VETO = "jaxtrav-policy/1"  # the rule alone
+FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop): a runtime that reads /1
+FORMATS = (FORMAT_NO_VETO, FORMAT)   # only refuses it instead of dropping the veto
 
 
 class PolicyFormatError(ValueError):

@@ -35,10 +35,10 @@ from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
 from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
-from jaxtrav.sensing.observation import HEIGHT_CLIP
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
+from jaxtrav.sensing.observation import HEIGHT_CLIP
 from jaxtrav.terrain import make_bank
 
 

@@ -40,9 +40,8 @@ class RLRun:
     def with_hazard_veto(self, on: bool) -> RLRun:
         """The same run acting with the hazard veto (at its ``terrain.hazard_drop``) or without it, whatever
         its ``agent.hazard_veto``: the networks are unchanged, only the acting rule differs."""
-        drop = float(self.sim.terrain.hazard_drop) if on else None
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, hazard_veto=bool(on)))
-        return dataclasses.replace(self, cfg=cfg, agent=dataclasses.replace(self.agent, veto_drop=drop))
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""

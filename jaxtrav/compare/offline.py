@@ -266,10 +266,11 @@ def rl_offline(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, use_
     (never probes; its probing entry has 0 probes and no histogram)."""
     may_stop, _ = criterion(data, cfg)
     heads = jax.jit(agent.heads)
-    q, g, qc, m = heads(params, jnp.asarray(data["obs"], jnp.float32))
+    obs = jnp.asarray(data["obs"], jnp.float32)
+    q, g, qc, m = heads(params, obs)
     if not use_gate:
         g = jnp.full_like(g, -jnp.inf)
-    action = np.asarray(agent.filtered(agent.decide(q, g, qc, m), jnp.asarray(data["obs"], jnp.float32)))
+    action = np.asarray(agent.filtered(agent.decide(q, g, qc, m), obs))
     cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"], may_stop)
     return {"cat": cat, "probing": rl_probing(agent, params, data, sensing, cfg, heads, use_gate, random_probe, seed)}
 

@@ -356,10 +356,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                     for m in order},
         "offline_dataset": offline_info,
     }
-    vetoed = {m: rl for m in RL_MODES if rl is not None}
-    if rc.oracle_checkpoint is not None and "oracle" in methods:
-        vetoed["oracle"] = orc
-    for m, run in vetoed.items():
+    run_of = {m: rl for m in RL_MODES} | ({"oracle": orc} if "oracle" in methods else {})
+    for m, run in run_of.items():
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
     results["goals"] = goals(results)

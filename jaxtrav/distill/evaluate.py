@@ -16,6 +16,7 @@ configured with; the networks are unchanged.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -58,7 +59,6 @@ def main(argv=None) -> int:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
     if args.hazard_veto is not None:
-        import dataclasses
         teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
         student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
     jaxtrav.enable_compilation_cache()

@@ -33,9 +33,7 @@ import numpy as np
 
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
-
-FORMAT = "jaxtrav-policy/2"        # the rule ends with the hazard veto (rule.veto_drop); without it: /1, which
-FORMAT_NO_VETO = "jaxtrav-policy/1"  # runtimes that predate the veto still read (jaxtrav.deploy.FORMATS)
+from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO   # numpy only: the runtime reads what this writes
 OPSET = 17
 
 
