@@ -203,6 +203,33 @@ def test_tree_policy_probes_the_env_cells_the_nan_forest_asks_for(native_env):
     assert bool(reached) and not np.isnan(h1[10:15]).any()
 
 
+def test_finished_episodes_pay_no_physics_and_change_nothing(native_env):
+    """An evaluation steps only the slots whose episode is still running, with the same results as stepping
+    every slot to the end."""
+    env = native_env.env
+    b = len(env.bank)
+    policy = fixed_config_policy(jnp.full(b, I, jnp.int32))   # pit episodes end early, flat ones at the goal
+    stepped = []
+    host = env.physics._host_advance
+
+    def counting(*args, **kw):
+        stepped.append(int(np.asarray(args[5], bool).sum()))   # args[5]: the active mask
+        return host(*args, **kw)
+    env.physics._host_advance = counting
+    try:
+        key = jax.random.PRNGKey(4)
+        fast = evaluate_policy(env, policy, key, start_configs=I, rollouts=Rollouts(env))
+        n_fast = sum(stepped)
+        stepped.clear()
+        full = evaluate_policy(env, policy, key, start_configs=I, rollouts=Rollouts(env, skip_finished=False))
+        n_full = sum(stepped)
+    finally:
+        del env.physics._host_advance
+    assert fast == full
+    assert n_full == b * env.cfg.env.max_decisions
+    assert n_fast == sum(fast["episode_outcomes"]["steps"]) < n_full
+
+
 def test_evaluate_policy_on_known_outcomes(native_env):
     env = native_env.env                    # one train terrain per family
     fams = env.bank.families

@@ -172,7 +172,10 @@ class TraverseEnv(Env):
             "flipped", "fell", "goal_reached", "left_map", "stuck_out", "timeout", "diverged", "success",
             "probes", "probe_failed", "unsafe", "switches", "x", "abs_pitch", "abs_roll")
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def step(self, state: State, action: jax.Array, active: jax.Array | None = None) -> State:
+        """One decision. ``active`` ([] bool, None: True): where False the physics is not stepped (the robot
+        stays as it is; :meth:`Physics.advance`), for a caller that discards this step, such as a rollout's
+        finished episode. The returned state is then not a step of the task."""
         cfg, ecfg, rw = self.cfg, self.cfg.env, self.cfg.env.reward
         ps: SimState = state.pipeline_state
         a = jnp.asarray(action, jnp.int32)
@@ -196,7 +199,7 @@ class TraverseEnv(Env):
         ctrl = self._controls(ps, goal_angles, jnp.where(is_drive, ps.speed, 0.0))
         torque, scale = ((self.config_torque[config] * dyn.servo_torque, dyn.model) if self.randomised
                          else (self.config_torque[config], None))
-        res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, torque, scale)
+        res = self.physics.advance(ps.terrain_id, ps.qpos, ps.qvel, ctrl, torque, scale, active)
         diverged = res.diverged
         qpos = jnp.where(diverged, ps.qpos, res.qpos)
         qvel = jnp.where(diverged, jnp.zeros_like(ps.qvel), res.qvel)

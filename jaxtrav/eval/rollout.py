@@ -1,7 +1,9 @@
 """Batched fixed-length episodes with a policy, in one jitted ``lax.scan``; per-episode statistics.
 
 Unlike :class:`AutoReset`, an env here is not reset when done: its later steps are masked out, so every
-batch slot is exactly one episode (what evaluation needs).
+batch slot is exactly one episode (what evaluation needs). A finished slot's physics is not stepped
+(``TraverseEnv.step``'s ``active``): about half of an evaluation's slot-decisions come after the episode's
+end, and they are discarded either way, so the results are the same with and without (``skip_finished``).
 """
 from __future__ import annotations
 
@@ -35,8 +37,9 @@ class Rollouts:
     with or without params, record) asked for, kept while this object lives (drop it to free them). Run the
     same policy object again, with new params if it takes them, to reuse its compilation."""
 
-    def __init__(self, env: TraverseEnv):
+    def __init__(self, env: TraverseEnv, skip_finished: bool = True):
         self.env = env
+        self.skip_finished = skip_finished   # False: step every slot to the end (for the speed comparison)
         self._compiled: dict = {}
 
     def run(self, policy: PolicyFn | ParamPolicyFn, key: jax.Array, terrain_ids, configs, n_steps: int | None = None,
@@ -51,7 +54,7 @@ class Rollouts:
         n_steps = n_steps or self.env.cfg.env.max_decisions
         k = (policy, n_steps, params is not None, record)
         if k not in self._compiled:
-            self._compiled[k] = _compile(self.env, policy, n_steps, params is not None, record)
+            self._compiled[k] = _compile(self.env, policy, n_steps, params is not None, record, self.skip_finished)
         metrics, alive = self._compiled[k](params, key, jnp.asarray(terrain_ids, jnp.int32),
                                            jnp.asarray(configs, jnp.int32))
         return {k: np.asarray(v) for k, v in metrics.items()}, np.asarray(alive)
@@ -68,7 +71,7 @@ def run_episodes(env: TraverseEnv, policy: PolicyFn | ParamPolicyFn, key: jax.Ar
     return rollouts.run(policy, key, terrain_ids, configs, n_steps, params, record)
 
 
-def _compile(env, policy, n_steps: int, with_params: bool, record=None):
+def _compile(env, policy, n_steps: int, with_params: bool, record=None, skip_finished: bool = True):
     def run(params, key, terrain_ids, configs):
         b = terrain_ids.shape[0]
         k0, key = jax.random.split(key)
@@ -78,8 +81,8 @@ def _compile(env, policy, n_steps: int, with_params: bool, record=None):
             state, done, key = carry
             key, ka = jax.random.split(key)
             action = policy(params, state.obs, state, ka) if with_params else policy(state.obs, state, ka)
-            nxt = jax.vmap(env.step)(state, action)
             alive = ~done
+            nxt = jax.vmap(env.step)(state, action, alive if skip_finished else None)
             out = nxt.metrics if record is None else dict(nxt.metrics, **record(state, action, nxt))
             # Frozen once done: keep the terminal state.
             state = where_batch(done, state, nxt)

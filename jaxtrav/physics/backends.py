@@ -135,14 +135,27 @@ class Physics:
         self.div_speed = float(cfg.env.divergence_speed)
         self.base = base_fields(self.mj_model)
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None) -> AdvanceResult:
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
+                active=None) -> AdvanceResult:
         """Step one env through one decision.
 
         terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m);
-        scale: the episode's model parameters, or None for the MJCF's own. Vmappable over any leading batch
-        dims.
+        scale: the episode's model parameters, or None for the MJCF's own; active: [] bool, or None (True):
+        where False the env is not stepped and comes back as it went in (zero force and angular speed, not
+        diverged), so that a batch whose finished slots are discarded pays no physics for them (the native
+        backend skips them; MJX computes them and discards). Vmappable over any leading batch dims.
         """
         raise NotImplementedError
+
+
+def _frozen_where_inactive(res: AdvanceResult, qpos, qvel, active) -> AdvanceResult:
+    """``res`` with the inactive env (``active`` False) as it went in: same state, no force, not diverged."""
+    if active is None:
+        return res
+    a = jnp.asarray(active, bool)
+    return AdvanceResult(qpos=jnp.where(a, res.qpos, qpos), qvel=jnp.where(a, res.qvel, qvel),
+                         actuator_force=jnp.where(a, res.actuator_force, 0.0),
+                         max_ang_speed=jnp.where(a, res.max_ang_speed, 0.0), diverged=res.diverged & a)
 
 
 def _diverged(qpos, qvel, limit):
@@ -163,7 +176,8 @@ class MJXPhysics(Physics):
         self.data0 = mjx.make_data(self.model)
         self.hfield_bank_j = jnp.asarray(self.hfield_bank)
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
+                active=None):
         mjx = self._mjx
         fr = self.model.actuator_forcerange.at[:4].set(
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
@@ -187,10 +201,11 @@ class MJXPhysics(Physics):
         zero = jnp.zeros((), data.qvel.dtype)
         (data, fsum, wmax), _ = jax.lax.scan(substep, (data, jnp.zeros(self.mj_model.nu, zero.dtype), zero),
                                              ctrl.astype(zero.dtype))
-        return AdvanceResult(qpos=data.qpos.astype(out_dtype), qvel=data.qvel.astype(out_dtype),
-                              actuator_force=(fsum / self.substeps).astype(out_dtype),
-                              max_ang_speed=wmax.astype(out_dtype),
-                              diverged=_diverged(data.qpos, data.qvel, self.div_speed))
+        res = AdvanceResult(qpos=data.qpos.astype(out_dtype), qvel=data.qvel.astype(out_dtype),
+                            actuator_force=(fsum / self.substeps).astype(out_dtype),
+                            max_ang_speed=wmax.astype(out_dtype),
+                            diverged=_diverged(data.qpos, data.qvel, self.div_speed))
+        return _frozen_where_inactive(res, qpos, qvel, active)
 
 
 class NativePhysics(Physics):
@@ -249,7 +264,7 @@ class NativePhysics(Physics):
         model.body_sameframe[self.base["chassis"]] = 0
         self._model_scale[k] = v.copy()
 
-    def _host_advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale=None):
+    def _host_advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, active, scale=None):
         lead = qpos.shape[:-1]
         b = int(np.prod(lead)) if lead else 1
         tid = np.asarray(terrain_id).reshape(b)
@@ -258,9 +273,16 @@ class NativePhysics(Physics):
         ctrl = np.asarray(ctrl, np.float64).reshape(b, self.substeps, -1)
         lim = np.asarray(torque_limit, np.float64).reshape(b, 4)
         sv = None if scale is None else np.asarray(scale, np.float64).reshape(b, -1)
+        run = np.flatnonzero(np.broadcast_to(np.asarray(active, bool), lead).reshape(b))   # slots to step
+        # Inactive slots come back as they went in (Physics.advance; float32 -> float64 -> float32 is exact).
+        qp = qpos.copy()
+        qv = qvel.copy()
+        force = np.zeros((b, self.nu))
+        wmax = np.zeros(b)
+        reset = np.zeros(b, bool)
         with self._lock:
             models = self._slot_models(b)
-            for k in range(b):
+            for k in run:
                 if self._model_terrain[k] != tid[k]:
                     models[k].hfield_data[:] = self.hfield_bank[tid[k]]
                     self._model_terrain[k] = int(tid[k])
@@ -270,23 +292,26 @@ class NativePhysics(Physics):
                     self._set_scale(k, models[k], self._nominal_vector)
                 models[k].actuator_forcerange[:4, 0] = -lim[k]
                 models[k].actuator_forcerange[:4, 1] = lim[k]
-            state0 = np.zeros((b, self.nstate))
-            state0[:, self._i_qpos:self._i_qpos + qpos.shape[1]] = qpos
-            state0[:, self._i_qvel:self._i_qvel + qvel.shape[1]] = qvel
-            # Inputs are built here with the right shapes, so rollout's checks and allocations are skipped.
-            states = np.empty((b, self.substeps, self.nstate))
-            sens = np.empty((b, self.substeps, self.mj_model.nsensordata))
-            self._rollout.rollout(models, self._datas, state0, np.ascontiguousarray(ctrl), skip_checks=True,
-                                  nstep=self.substeps, initial_warmstart=np.zeros((b, qvel.shape[1])),
-                                  state=states, sensordata=sens, chunk_size=max(1, b // (4 * self.nthread)))
-        last = states[:, -1]
-        qp = last[:, self._i_qpos:self._i_qpos + qpos.shape[1]]
-        qv = last[:, self._i_qvel:self._i_qvel + qvel.shape[1]]
-        ang = states[:, :, self._i_qvel + 3:self._i_qvel + 6]
-        wmax = np.sqrt((ang ** 2).sum(-1)).max(1)
-        # MuJoCo resets the data (time back to 0) when an acceleration goes bad: a divergence.
-        reset = np.abs(last[:, self._i_time] - self._t_end) > 1e-6
-        force = sens[:, :, :self.nu].mean(1)
+            n = len(run)
+            if n:
+                state0 = np.zeros((n, self.nstate))
+                state0[:, self._i_qpos:self._i_qpos + qpos.shape[1]] = qpos[run]
+                state0[:, self._i_qvel:self._i_qvel + qvel.shape[1]] = qvel[run]
+                # Inputs are built here with the right shapes, so rollout's checks and allocations are skipped.
+                states = np.empty((n, self.substeps, self.nstate))
+                sens = np.empty((n, self.substeps, self.mj_model.nsensordata))
+                self._rollout.rollout([models[k] for k in run], self._datas, state0,
+                                      np.ascontiguousarray(ctrl[run]), skip_checks=True, nstep=self.substeps,
+                                      initial_warmstart=np.zeros((n, qvel.shape[1])), state=states,
+                                      sensordata=sens, chunk_size=max(1, n // (4 * self.nthread)))
+                last = states[:, -1]
+                qp[run] = last[:, self._i_qpos:self._i_qpos + qpos.shape[1]]
+                qv[run] = last[:, self._i_qvel:self._i_qvel + qvel.shape[1]]
+                ang = states[:, :, self._i_qvel + 3:self._i_qvel + 6]
+                wmax[run] = np.sqrt((ang ** 2).sum(-1)).max(1)
+                # MuJoCo resets the data (time back to 0) when an acceleration goes bad: a divergence.
+                reset[run] = np.abs(last[:, self._i_time] - self._t_end) > 1e-6
+                force[run] = sens[:, :, :self.nu].mean(1)
         out = (qp.reshape(lead + qp.shape[1:]).astype(np.float32),
                qv.reshape(lead + qv.shape[1:]).astype(np.float32),
                force.reshape(lead + (self.nu,)).astype(np.float32),
@@ -294,7 +319,8 @@ class NativePhysics(Physics):
                reset.reshape(lead))
         return out
 
-    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None):
+    def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
+                active=None):
         lead = qpos.shape[:-1]
         shapes = (jax.ShapeDtypeStruct(lead + (self.mj_model.nq,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.mj_model.nv,), jnp.float32),
@@ -302,10 +328,11 @@ class NativePhysics(Physics):
                   jax.ShapeDtypeStruct(lead, jnp.float32),
                   jax.ShapeDtypeStruct(lead, jnp.bool_))
         extra = () if scale is None else (scale.vector(),)
+        act = jnp.ones(lead, bool) if active is None else jnp.asarray(active, bool)
         qp, qv, f, w, reset = jax.pure_callback(self._host_advance, shapes, terrain_id, qpos, qvel, ctrl,
-                                                torque_limit, *extra, vmap_method="broadcast_all")
+                                                torque_limit, act, *extra, vmap_method="broadcast_all")
         return AdvanceResult(qpos=qp, qvel=qv, actuator_force=f, max_ang_speed=w,
-                              diverged=reset | _diverged(qp, qv, self.div_speed))
+                              diverged=(reset | _diverged(qp, qv, self.div_speed)) & act)
 
 
 def make_physics(cfg: SimConfig, bank: TerrainBank) -> Physics:
