@@ -1,5 +1,5 @@
 """Benchmarks, measured side by side in one run, and studies.
-``python -m jaxtrav.bench {sim,frontier,deploy,hazards,seeds,dynamics,rollout}``.
+``python -m jaxtrav.bench {sim,frontier,deploy,hazards,seeds,dynamics,train,rollout}``.
 
 sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends, and raw
           ``mujoco.rollout`` (2 threads) on the same MJCF, states and controls; the last line is one JSON
@@ -13,6 +13,8 @@ hazards   from what length a full-width pit (or a hole) defeats every fixed conf
           the terrain ranges (``jaxtrav/bench/hazards.py``; one JSON line).
 dynamics  training s/iteration of a config nominal and under domain randomisation, alternated in one run
           (``jaxtrav/bench/dynamics.py``; one JSON line with the ratio).
+train     a config's training s/iteration and the share of it in MuJoCo's calls (``jaxtrav/bench/train.py``;
+          one JSON line with the share and the budget it implies).
 rollout   an evaluation's episodes with every slot stepped to the limit and with finished ones skipped,
           alternated in one run (``jaxtrav/bench/rollout.py``; one JSON line with the speedup).
 seeds     a learner over N seeds (default: the quick config, 5 seeds) on val and on the test suite, against
@@ -197,6 +199,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["dynamics"]:
         from jaxtrav.bench.dynamics import main as dynamics_main
         return dynamics_main(argv[1:])
+    if argv[:1] == ["train"]:
+        from jaxtrav.bench.train import main as train_main
+        return train_main(argv[1:])
     if argv[:1] == ["rollout"]:
         from jaxtrav.bench.rollout import main as rollout_main
         return rollout_main(argv[1:])
