@@ -9,7 +9,8 @@ train_per_family: 24          # train-range terrains per family (x 11 families)
 chunk_iters: 50               # progress / metrics / checkpoint every 50 iterations
 agent:
   num_envs: 256
-  # 256k decisions a seed: MuJoCo is 85 % of training, and 1500 iterations did not fit the 15-minute budget
+  # 256k decisions a seed: the native backend's MuJoCo calls are 85 % of training (python -m jaxtrav.bench
+  # train), and 1500 iterations did not fit the 15-minute budget
   # for 2 seeds; 1000 held (p)'s val success over 5 seeds (docs/results.md, run (t)).
   iterations: 1000
   updates_per_iter: 4

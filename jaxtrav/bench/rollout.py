@@ -6,8 +6,8 @@ timed side by side in one run.
 
 The policy drives in a configuration drawn per episode (I, V, L or U), so pit episodes end early and flat
 ones at the goal, as an evaluation's do. Both variants are compiled and run once first; then each round runs
-both, alternating, so that a change in the machine's load hits both. Every round checks that the two give the
-same results. Prints one line per round; the last line is JSON: ``s_all_slots``, ``s_running_slots``
+both, alternating which goes first, so that a change in the machine's load hits both. Every round checks
+that the two give the same results. Prints one line per round; the last line is JSON: ``s_all_slots``, ``s_running_slots``
 (medians over rounds), ``speedup``, ``slot_decisions_stepped`` (the running slots' share) and the per-round
 times.
 """
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
           f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
     times = {name: [] for name in variants}
     for r in range(args.rounds):
-        for name in variants:
+        for name in (list(variants) if r % 2 == 0 else list(variants)[::-1]):   # either goes first in turn
             t0 = time.perf_counter()
             res = run(name)
             times[name].append(time.perf_counter() - t0)

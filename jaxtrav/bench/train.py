@@ -5,8 +5,9 @@ MuJoCo calls inside them, measured in one run.
 
 The config's seeds train at once (vmapped) as ``train.py`` trains them. The program is compiled and run past
 ``agent.learning_starts`` (so the timed iterations include the gradient steps), then ``--iters`` iterations
-are timed; the host side of the native backend (``NativePhysics._host_advance``: ``mujoco.rollout`` and its
-inputs) is timed by wrapping that one instance's method. The rest of an iteration is the JAX side: sensing,
+are timed; the host side of the native backend (``NativePhysics._host_advance``: ``mujoco.rollout`` and the
+numpy that builds its inputs and reads its outputs, "MuJoCo's calls" below) is timed by wrapping that one
+instance's method. The rest of an iteration is the JAX side: sensing,
 the observation, the behaviour policy, the replay buffer and the gradient steps. The last line is JSON:
 ``s_per_iter``, ``physics_s_per_iter``, ``physics_share``, ``decisions_per_s`` (all seeds), and the
 budget it implies, ``s_for_iterations`` (the config's iterations at this rate, checks and compilation apart).
@@ -30,14 +31,18 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench train", description=__doc__.split("\n")[0])
     p.add_argument("--config", default="configs/quick.yaml")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
-    p.add_argument("--seeds", default="0,1", help="comma-separated seeds, trained at once (vmapped)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds, trained at once (vmapped); default: "
+                                                 "the config's")
     p.add_argument("--iters", type=int, default=20, help="timed iterations")
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     try:
         cfg = load(RLConfig, args.config, args.set)
-        seeds = [int(s) for s in args.seeds.split(",")]
+        seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else list(cfg.seeds or (cfg.seed,))
     except (ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    if len(set(seeds)) != len(seeds):
+        print(f"error: --seeds must be distinct, got {seeds}", file=sys.stderr)
         return 2
     if args.iters < 1:
         print("error: --iters must be >= 1", file=sys.stderr)

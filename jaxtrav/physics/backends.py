@@ -136,7 +136,7 @@ class Physics:
         self.base = base_fields(self.mj_model)
 
     def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
-                active=None) -> AdvanceResult:
+                active: jax.Array | None = None) -> AdvanceResult:
         """Step one env through one decision.
 
         terrain_id: [] int32; qpos: [nq]; qvel: [nv]; ctrl: [substeps, nu]; torque_limit: [4] (N m);
@@ -177,7 +177,7 @@ class MJXPhysics(Physics):
         self.hfield_bank_j = jnp.asarray(self.hfield_bank)
 
     def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
-                active=None):
+                active: jax.Array | None = None):
         mjx = self._mjx
         fr = self.model.actuator_forcerange.at[:4].set(
             jnp.stack([-torque_limit, torque_limit], axis=-1).astype(self.model.actuator_forcerange.dtype))
@@ -320,7 +320,7 @@ class NativePhysics(Physics):
         return out
 
     def advance(self, terrain_id, qpos, qvel, ctrl, torque_limit, scale: ModelScale | None = None,
-                active=None):
+                active: jax.Array | None = None):
         lead = qpos.shape[:-1]
         shapes = (jax.ShapeDtypeStruct(lead + (self.mj_model.nq,), jnp.float32),
                   jax.ShapeDtypeStruct(lead + (self.mj_model.nv,), jnp.float32),
