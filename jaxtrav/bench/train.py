@@ -24,10 +24,8 @@ def main(argv=None) -> int:
     import jax
 
     import jaxtrav
-    from jaxtrav.agents.runner import RLConfig, make_agent, seed_keys, training_bank
-    from jaxtrav.agents.dqn import make_train
+    from jaxtrav.agents.runner import RLConfig, build, seed_keys
     from jaxtrav.config import ConfigError, load
-    from jaxtrav.env.traverse import TraverseEnv
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench train", description=__doc__.split("\n")[0])
     p.add_argument("--config", default="configs/quick.yaml")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
@@ -52,7 +50,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     jaxtrav.enable_compilation_cache()
-    env = TraverseEnv(cfg.sim, training_bank(cfg))
+    env, _agent, init, run = build(cfg)   # as train.py builds it
     physics = env.physics
     host = {"s": 0.0}
     advance = physics._host_advance
@@ -62,8 +60,8 @@ def main(argv=None) -> int:
         out = advance(*a, **kw)
         host["s"] += time.perf_counter() - t
         return out
-    physics._host_advance = timed          # this instance only; traced into the programs below
-    init, run = make_train(env, make_agent(cfg), cfg.agent)
+    # This instance only; the callback is looked up when the programs below are traced.
+    physics._host_advance = timed
     a = cfg.agent
     warm = -(-a.learning_starts // a.num_envs) + 2           # iterations until the updates run, and two more
     run_w = jax.jit(jax.vmap(lambda ts: run(ts, warm)))
