@@ -10,4 +10,4 @@ eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 3.0}}
   physics: {backend: native}
-  terrain: {families: [flat, pit]}
+  terrain: {families: [flat, pit], val_families: []}   # val: the same two families (no val-only shapes)

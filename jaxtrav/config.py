@@ -155,6 +155,9 @@ TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foi
 # Training-only shapes of hidden and visible hazards, with harmless twins: in a training bank when a config asks
 # (``terrain.train_only``), never in val or test, so every suite stays the one each method was measured on.
 TRAIN_ONLY_FAMILIES = ("pothole", "foil_pothole", "foil_dip", "foil_drop")
+# Val-only shapes of a hidden hazard and its harmless twin, unlike every training and test shape: in the val
+# split only, so that selection sees hidden ground the learner never met, without reading test.
+VAL_ONLY_FAMILIES = ("foil_notch", "foil_shelf")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +179,8 @@ class TerrainConfig:
     test_families: tuple = TEST_ONLY_FAMILIES
     # Training-only families, added to the train split only (never to val or test); see jaxtrav/terrain.
     train_only: tuple = ()
+    # Val-only families, added to the val split only (never trained on, never in test); see jaxtrav/terrain.
+    val_families: tuple = VAL_ONLY_FAMILIES
 
     def validate(self, p: str) -> None:
         check_key(0.02 <= self.cell_size <= 0.2, f"{p}.cell_size", "must be in [0.02, 0.2] m")
@@ -199,6 +204,11 @@ class TerrainConfig:
             check_key(f in TRAIN_ONLY_FAMILIES, f"{p}.train_only",
                       f"unknown training-only family {f!r}; known: {sorted(TRAIN_ONLY_FAMILIES)}")
         check_key(len(set(self.train_only)) == len(self.train_only), f"{p}.train_only", "names a family twice")
+        for f in self.val_families:
+            check_key(f in VAL_ONLY_FAMILIES, f"{p}.val_families",
+                      f"unknown val-only family {f!r}; known: {sorted(VAL_ONLY_FAMILIES)}")
+        check_key(len(set(self.val_families)) == len(self.val_families), f"{p}.val_families",
+                  "names a family twice")
 
     @property
     def shape(self) -> tuple:

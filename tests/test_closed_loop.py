@@ -75,7 +75,7 @@ def test_suite_bank_uses_the_held_out_ranges_of_every_family(tmp_path):
     np.testing.assert_array_equal(again.heights, bank.heights)
     assert not np.array_equal(suite_bank(sim, "test", per_family=2, seed=4).heights, bank.heights)
     val = suite_bank(sim, "val", per_family=2, seed=3)
-    assert val.families == tuple(sim.terrain.families)
+    assert val.families == tuple(sim.terrain.families) + tuple(sim.terrain.val_families)
     assert not np.array_equal(val.heights, train.heights)            # other terrains of the same ranges
     assert val.heights[val.family_id == val.families.index("step_up")].max() < lo
     with pytest.raises(ValueError, match="unknown suite"):

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from jaxtrav.config import TerrainConfig
-from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_ONLY, TRAIN_ONLY, TerrainFileError,
-                             derive_hazard, derive_passable, generate, load_npz, make_bank, save_npz,
+from jaxtrav.terrain import (FAMILIES, IMPASSABLE, PALLET, RANGES, SPLITS, TEST_ONLY, TRAIN_ONLY, VAL_ONLY,
+                             TerrainFileError, derive_hazard, derive_passable, generate, load_npz, make_bank, save_npz,
                              split_families)
 
 CFG = TerrainConfig()
@@ -13,7 +13,7 @@ X_GRID = np.arange(CFG.shape[0]) * CFG.cell_size       # x (m) of the grid's row
 
 def test_generation_is_deterministic_in_the_seed():
     for fam in FAMILIES:
-        split = "test" if fam in TEST_ONLY else "train"
+        split = "test" if fam in TEST_ONLY else "val" if fam in VAL_ONLY else "train"
         a, b = generate(CFG, fam, split, 3), generate(CFG, fam, split, 3)
         np.testing.assert_array_equal(a.heights, b.heights)
         np.testing.assert_array_equal(a.reflective, b.reflective)
@@ -23,8 +23,9 @@ def test_generation_is_deterministic_in_the_seed():
 
 def test_train_and_test_ranges_are_disjoint():
     """Every family, every parameter: [lo, hi) intervals of train and test share no value."""
-    assert set(RANGES) | set(TEST_ONLY) | set(TRAIN_ONLY) == set(FAMILIES)
+    assert set(RANGES) | set(TEST_ONLY) | set(TRAIN_ONLY) | set(VAL_ONLY) == set(FAMILIES)
     assert not set(RANGES) & set(TEST_ONLY) and not (set(RANGES) | set(TEST_ONLY)) & set(TRAIN_ONLY)
+    assert not (set(RANGES) | set(TEST_ONLY) | set(TRAIN_ONLY)) & set(VAL_ONLY)
     for fam, splits in RANGES.items():
         assert set(splits) == {"train", "test"} and set(splits["train"]) == set(splits["test"]), fam
         for key, (lo, hi) in splits["test"].items():
@@ -51,10 +52,11 @@ def test_splits_draw_their_own_terrains():
         for split in ("train", "val"):
             with pytest.raises(ValueError, match="test-only"):
                 generate(CFG, fam, split, 0)
-    assert split_families(CFG, "train") == split_families(CFG, "val") == CFG.families
+    assert split_families(CFG, "train") == CFG.families
+    assert split_families(CFG, "val") == CFG.families + tuple(VAL_ONLY)
     assert set(split_families(CFG, "test")) == set(CFG.families) | set(TEST_ONLY)
     train_bank = make_bank(CFG, "train", 1, 0)
-    assert not set(train_bank.families) & set(TEST_ONLY)
+    assert not set(train_bank.families) & (set(TEST_ONLY) | set(VAL_ONLY))
     with pytest.raises(ValueError, match="split"):
         generate(CFG, "flat", "holdout", 0)
 
@@ -63,7 +65,7 @@ def test_training_only_families_are_in_training_banks_only():
     """``terrain.train_only`` adds its families to the train split and nowhere else, each drawn from its one
     range (train and val); none of them has a test range, so the suites every method is measured on stay."""
     assert split_families(WITH_TRAIN_ONLY, "train") == CFG.families + tuple(TRAIN_ONLY)
-    assert split_families(WITH_TRAIN_ONLY, "val") == CFG.families
+    assert split_families(WITH_TRAIN_ONLY, "val") == split_families(CFG, "val")
     assert split_families(WITH_TRAIN_ONLY, "test") == split_families(CFG, "test")
     bank = make_bank(WITH_TRAIN_ONLY, "train", 2, 0)
     assert set(bank.families) == set(CFG.families) | set(TRAIN_ONLY) and len(bank) == 2 * len(bank.families)
@@ -101,6 +103,40 @@ def test_training_only_hidden_hazards_have_twins_the_laser_cannot_tell_apart():
         assert TRAIN_ONLY["foil_pothole"][k] == TRAIN_ONLY["foil_dip"][k]
     assert TRAIN_ONLY["foil_drop"]["patch"] == RANGES["foil_step_down"]["train"]["patch"]
     assert TRAIN_ONLY["foil_drop"]["height"][0] > CFG.hazard_drop > TRAIN_ONLY["foil_dip"]["depth"][1]
+
+
+def test_val_only_families_are_in_val_only_and_their_twins_look_alike():
+    """``terrain.val_families`` adds a hidden hazard and its twin to val and nowhere else; they are a shape
+    unlike any other split's: the ground under one track falls away to the map's edge (open to the side, no
+    far lip), under a patch over that side only. The laser sees flat ground around either twin; the notch is
+    deeper than the fall depth under the track at 0.15 m for longer than the robot, the shelf harmless."""
+    for fam, ranges in VAL_ONLY.items():
+        for split in ("train", "test"):
+            with pytest.raises(ValueError, match="val-only"):
+                generate(CFG, fam, split, 0)
+        for seed in range(10):
+            t = generate(CFG, fam, "val", seed)
+            assert all(lo <= t.params[k] < hi for k, (lo, hi) in ranges.items()), (fam, t.params)
+            assert t.passable == (fam == "foil_shelf")
+            assert np.allclose(t.heights[~t.reflective], 0.0)            # nothing visible gives it away
+            side = t.params["side"]
+            y = -CFG.width / 2 + np.arange(CFG.shape[1]) * CFG.cell_size
+            far, near = np.argmin(np.abs(y - side * 0.95)), np.argmin(np.abs(y + side * 0.5))
+            assert t.reflective[:, near].sum() == 0                      # the other half of the map is seen
+            hidden = t.heights[:, far] < -0.01
+            assert hidden.any() and t.reflective[hidden, far].all()     # open to the map's edge, under the patch
+            track = np.argmin(np.abs(y - side * 0.15))
+            lower = t.heights[:, track] < -0.01
+            assert lower.sum() * CFG.cell_size >= 0.95                  # longer than the robot under the track
+            if fam == "foil_notch":
+                assert t.hazard[:, track].any() and t.heights.min() <= -0.6
+            else:
+                assert not t.hazard.any() and t.heights.min() >= -0.08
+    assert {k: v for k, v in VAL_ONLY["foil_notch"].items() if k != "depth"} == \
+        {k: v for k, v in VAL_ONLY["foil_shelf"].items() if k != "depth"}
+    with pytest.raises(ValueError, match="terrain.val_families"):
+        TerrainConfig(val_families=("hole",)).validate("terrain")
+    assert split_families(TerrainConfig(val_families=()), "val") == CFG.families
 
 
 def test_layouts_vary_within_bounds():
@@ -153,7 +189,7 @@ def test_family_shapes():
     assert np.isclose(pallet.heights.max(), PALLET[2])
     assert np.isclose((pallet.heights > 0).sum() * CFG.cell_size ** 2, PALLET[0] * PALLET[1], rtol=0.15)
     for fam in IMPASSABLE:
-        t = generate(CFG, fam, "train" if fam in TRAIN_ONLY else "test", 0)
+        t = generate(CFG, fam, "train" if fam in TRAIN_ONLY else "val" if fam in VAL_ONLY else "test", 0)
         assert not t.passable and t.hazard.any() and t.heights.min() <= -0.55
     foil = generate(CFG, "foil_pit", "train", 0)
     assert (foil.reflective & foil.hazard).any()          # the dangerous twin hides a pit

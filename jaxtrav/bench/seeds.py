@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-HIDDEN_GROUND = ("foil_flat", "foil_step_down", "foil_pit", "foil_ramp", "foil_step_up", "foil_hole")
+HIDDEN_GROUND = ("foil_flat", "foil_step_down", "foil_pit", "foil_ramp", "foil_step_up", "foil_hole", "foil_notch",
+                 "foil_shelf")
 
 
 def summary(results: dict, val: dict | None, train_s_per_seed: float | None) -> dict:

@@ -41,7 +41,7 @@ from jaxtrav.eval.rollout import Rollouts, drive_policy
 from jaxtrav.eval.suite import suite_env, terrain_layout
 from jaxtrav.runs import write_json as write_json_file
 from jaxtrav.sensing.dem import quat_to_rpy
-from jaxtrav.terrain import TEST_ONLY
+from jaxtrav.terrain import TEST_ONLY, VAL_ONLY
 
 METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe", "scripted") + CONFIG_NAMES
 RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
@@ -349,6 +349,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_hazard_veto_drop": rl.agent.veto_drop if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
+                  "val_only_families": [f for f in bank.families if f in VAL_ONLY],
                   "passable": {f: bool(np.asarray(bank.passable)[np.asarray(bank.family_id) == i].all())
                                for i, f in enumerate(bank.families)}, "notes": notes},
         "methods": {m: (dict(methods[m], status="ok", description=DESCRIPTIONS[m]) if m in methods
@@ -466,7 +467,7 @@ def _offline(rc, rl, tree, methods, tree_names, log) -> dict | None:
             for fam, q in (pr.get("per_family") or {}).items():
                 if fam in m["per_family"]:
                     m["per_family"][fam][k] = q.get(kp)
-        for fam, s in m["per_family"].items():        # suite families the dataset lacks (test-only ones)
+        for fam, s in m["per_family"].items():        # suite families the dataset lacks (test- or val-only)
             for k in (*OFFLINE_QUALITY_KEYS.values(), *probe_keys):
                 s.setdefault(k, None)
     n = len(data["labels"])
@@ -606,13 +607,14 @@ def tables(results: dict) -> str:
     st = results["setup"]
     out = [f"### Success % [95 % bootstrap interval] per family (closed loop, {st['suite']} suite, "
            f"{st['episodes_per_terrain']} episodes a terrain)", ""]
-    only = set(st.get("test_only_families") or ())
-    rows = [(f + (" (test-only)" if f in only else ""), fam_cell(f, lambda s: pct_ci(s))) for f in fams]
+    only = {f: " (test-only)" for f in st.get("test_only_families") or ()}
+    only.update({f: " (val-only)" for f in st.get("val_only_families") or ()})
+    rows = [(f + only.get(f, ""), fam_cell(f, lambda s: pct_ci(s))) for f in fams]
     rows.append((f"**overall** (n={st['episodes']})", lambda r: f"**{pct_ci(r['overall'], 1)}**"))
     out += [table(rows, "family"), "",
             "RL columns: mean over the run's seeds; the interval resamples every seed's episodes (within seed "
-            "and family). Fixed configurations and the tree: one run. Families marked test-only are "
-            "compositions no method trained on.", ""]
+            "and family). Fixed configurations and the tree: one run. Families marked test-only or val-only are "
+            "shapes no method trained on.", ""]
     seeded = [m for m in names if m in ok and "seeds" in ok[m]]
     if seeded:
         ci = lambda v: f"[{100 * v[0]:.1f}, {100 * v[1]:.1f}]"

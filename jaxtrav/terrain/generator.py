@@ -4,8 +4,9 @@ Grid: ``heights[i, j]`` is the ground height (m) at ``x = i * cell_size``, ``y =
 (row index along +x, as in user ``.npz`` files). The robot starts near ``start_x`` heading +x and should reach
 ``goal_x``. Each family draws its parameters from a *train* range or a disjoint held-out *test* range, and
 its layout (where the obstacle begins, the start heading) from one distribution for every split; the test
-split adds test-only families (compositions never trained on), and a config may add training-only hazard
-shapes with their harmless twins to its training bank. See SPLITS, TEST_ONLY and TRAIN_ONLY below.
+split adds test-only families (compositions never trained on), the val split val-only ones (a hidden hazard
+and its twin of a shape no other split has), and a config may add training-only hazard shapes with their
+harmless twins to its training bank. See SPLITS, TEST_ONLY, VAL_ONLY and TRAIN_ONLY below.
 
 ``hazard`` marks the cells a robot must never drive onto (a pit, hole or ditch too deep to cross): the ground
 truth for counting unsafe moves. ``passable`` is False when the right behaviour is to stop. Both satisfy the
@@ -20,7 +21,8 @@ from typing import Callable
 
 import numpy as np
 
-from jaxtrav.config import TEST_ONLY_FAMILIES, TRAIN_ONLY_FAMILIES, TRAINABLE_FAMILIES, TerrainConfig
+from jaxtrav.config import (TEST_ONLY_FAMILIES, TRAIN_ONLY_FAMILIES, TRAINABLE_FAMILIES, VAL_ONLY_FAMILIES,
+                            TerrainConfig)
 from jaxtrav.terrain.safety import derive_hazard, derive_passable
 
 # EU pallet (EUR 1): 1.2 m along the heading, 0.8 m across, 0.144 m tall.
@@ -151,7 +153,21 @@ TRAIN_ONLY: dict[str, dict[str, tuple]] = {
     # Deeper than the env's fall depth (0.45 m): descending it is a fall in every configuration.
     "foil_drop": {"patch": (0.75, 1.05), "height": (0.55, 0.9)},
 }
-IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop")
+# Val-only families (``terrain.val_families``, in val by default): a hidden hazard and its harmless twin of a
+# shape neither training nor test has, so that selection on val sees how the gate meets hidden ground unlike
+# what it trained on, without reading test. Both are open to one side of the map (no far lip across), the
+# robot's near side of the map stays visible, and the patch covers the one track over it:
+#   foil_notch   the ground under one track falls away to the map's edge, 0.6-1.0 m deep, for longer than the
+#                robot (no configuration bridges it: python -m jaxtrav.bench hazards --family notch), under a
+#                patch reaching ``margin`` beyond it towards the centre line and along
+#   foil_shelf   its twin: the same patch over a shelf 2-8 cm lower (harmless; roll under 15 degrees)
+VAL_ONLY: dict[str, dict[str, tuple]] = {
+    # ``inner``: where the notch begins across (m from the centre line towards its side); the track at
+    # 0.15 m and its flippers are over it throughout.
+    "foil_notch": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.6, 1.0), "margin": (0.1, 0.2)},
+    "foil_shelf": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.02, 0.08), "margin": (0.1, 0.2)},
+}
+IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop", "foil_notch")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
 TWO_SECOND = ("step_up", "step_down")                    # ... and the second (never two drops: see below)
 EXTENT = {"step_up": 0.0, "step_down": 0.0, "ramp": 1.0, "pallet": PALLET[0]}   # m along x of each first
@@ -294,6 +310,18 @@ def _foil_dip(cfg, p, rng, X, Y):
     return h, patch, _none(X)     # a dip shallower than hazard_drop: driving through it is safe
 
 
+def _foil_notch(cfg, p, rng, X, Y):
+    side, x0 = p.get("side", 1.0), p["obstacle_x"]
+    notch = (X >= x0) & (X < x0 + p["length"]) & (side * Y > p["inner"])
+    patch = _foil(p, X, PATCH_LEAD + p["length"] + p["margin"]) & (side * Y > p["inner"] - p["margin"])
+    return np.where(notch, -p["depth"], 0.0), patch, notch
+
+
+def _foil_shelf(cfg, p, rng, X, Y):
+    h, patch, _ = _foil_notch(cfg, p, rng, X, Y)
+    return h, patch, _none(X)     # shallower than hazard_drop: driving over it is safe
+
+
 def _foil_drop(cfg, p, rng, X, Y):
     h, _, _ = _step_down(cfg, p, rng, X, Y)
     return h, _foil(p, X), X >= p["obstacle_x"]
@@ -305,12 +333,14 @@ FAMILIES: dict[str, Callable] = {
     "foil_step_down": _foil_step_down, "foil_pit": _foil_pit,
     "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
     "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _foil_dip,
-    "foil_drop": _foil_drop,
+    "foil_drop": _foil_drop, "foil_notch": _foil_notch, "foil_shelf": _foil_shelf,
 }
-if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES)
-        or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)):
+if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES + VAL_ONLY_FAMILIES)
+        or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)
+        or set(VAL_ONLY) != set(VAL_ONLY_FAMILIES)):
     raise ImportError("jaxtrav.terrain's families differ from the names in jaxtrav.config")
-SIDED.update(hole="offset", foil_hole="offset", pothole="offset", foil_pothole="offset", foil_dip="offset")
+SIDED.update(hole="offset", foil_hole="offset", pothole="offset", foil_pothole="offset", foil_dip="offset",
+             foil_notch="inner", foil_shelf="inner")
 
 
 def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
@@ -319,7 +349,7 @@ def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
 
 def sample_params(family: str, split: str, rng: np.random.Generator) -> dict:
     """A family's parameters for ``split`` (val draws from the train ranges); test-only families only in
-    ``test``, training-only families never in ``test``."""
+    ``test``, val-only families only in ``val``, training-only families never in ``test``."""
     if family not in FAMILIES:
         raise ValueError(f"unknown terrain family {family!r}; known: {sorted(FAMILIES)}")
     if split not in SPLITS:
@@ -329,6 +359,11 @@ def sample_params(family: str, split: str, rng: np.random.Generator) -> dict:
             raise ValueError(f"terrain family {family!r} is test-only (a held-out composition); it has no "
                              f"{split!r} range")
         p = _uniform(TEST_ONLY[family], rng)
+    elif family in VAL_ONLY:
+        if split != "val":
+            raise ValueError(f"terrain family {family!r} is val-only (a shape for selection, never trained on); "
+                             f"it has no {split!r} range")
+        p = _uniform(VAL_ONLY[family], rng)
     elif family in TRAIN_ONLY:
         if split == "test":
             raise ValueError(f"terrain family {family!r} is training-only; it has no test range")
@@ -385,9 +420,10 @@ def generate(cfg: TerrainConfig, family: str, split: str, seed: int) -> Terrain:
 
 
 def split_families(cfg: TerrainConfig, split: str) -> tuple:
-    """The families of a split: the config's families, for ``test`` its test-only families too and for
-    ``train`` its training-only families too."""
-    extra = {"test": tuple(cfg.test_families), "train": tuple(cfg.train_only)}.get(split, ())
+    """The families of a split: the config's families, for ``test`` its test-only families too, for ``val``
+    its val-only families too and for ``train`` its training-only families too."""
+    extra = {"test": tuple(cfg.test_families), "val": tuple(cfg.val_families),
+             "train": tuple(cfg.train_only)}.get(split, ())
     return tuple(cfg.families) + extra
 
 
