@@ -271,11 +271,15 @@ class RewardConfig:
     unsafe: float = 0.0            # per drive onto unknown ground that is truly hazardous (privileged)
     stand: float = 0.0             # per decision standing still (STOP): the operator waits. Keep
                                    # stand / (1 - gamma) far below terminal, or a pit pays again
+    # Also charge stand for the time a probe holds the robot (sensing.probe_time, per decision_dt of it):
+    # the operator waits as long as for STOP, and a probe priced at ``probe`` alone is the cheap way to wait.
+    stand_probes: bool = False
     comfort_angle: float = 0.35    # rad of |pitch| or |roll| that costs nothing
 
     def validate(self, p: str) -> None:
         for f in dataclasses.fields(self):
-            check_key(getattr(self, f.name) >= 0, f"{p}.{f.name}", "must be >= 0")
+            if f.type in (float, "float"):
+                check_key(getattr(self, f.name) >= 0, f"{p}.{f.name}", "must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

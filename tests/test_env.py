@@ -63,7 +63,8 @@ def test_probe_halts_the_robot_and_costs_time(native_env):
 
 
 def test_standing_still_costs_the_operators_time(native_env):
-    """env.reward.stand is paid per STOP and only per STOP (0 by default)."""
+    """env.reward.stand is paid per STOP and only per STOP (0 by default), and with stand_probes also per
+    decision of time a probe holds the robot."""
     from jaxtrav.env.traverse import TraverseEnv
     env = native_env.env
     cfg = dataclasses.replace(env.cfg, env=dataclasses.replace(
@@ -74,6 +75,14 @@ def test_standing_still_costs_the_operators_time(native_env):
     stood, drove = step(st, jnp.int32(STOP)), step(st, jnp.int32(I))
     assert float(stood.metrics["reward/stand"]) == -0.5 and float(drove.metrics["reward/stand"]) == 0.0
     assert float(native_env.step(st, jnp.int32(STOP)).metrics["reward/stand"]) == 0.0
+    assert float(step(st, jnp.int32(FIRST_PROBE + 7)).metrics["reward/stand"]) == 0.0
+    # stand_probes: a probe holds the robot for probe_time (1 s, two decisions) and pays stand for each
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(
+        cfg.env, reward=dataclasses.replace(cfg.env.reward, stand_probes=True)))
+    probed = jax.jit(TraverseEnv(cfg, env.bank, physics=env.physics).step)(st, jnp.int32(FIRST_PROBE + 7))
+    held = max(cfg.sensing.probe_time, cfg.env.decision_dt) / cfg.env.decision_dt
+    assert np.isclose(float(probed.metrics["reward/stand"]), -0.5 * held) and held == 2.0
+    assert np.isclose(float(probed.metrics["reward/probe"]), -cfg.env.reward.probe)
 
 
 def test_divergence_ends_only_that_episode(native_env):

@@ -17,7 +17,8 @@ Reward (per decision; scales in ``env.reward``; each term also in ``metrics["rew
   - ang_rate * peak body angular speed      - terminal (once, on flip-over or fall)
   - stuck (driving without progress)        - probe (per probe)
   - switch (per configuration change)       + goal (once, on reaching goal_x)
-  - stand (per STOP: the operator's time; 0 by default)
+  - stand (per STOP: the operator's time; 0 by default; with ``stand_probes`` also per decision_dt that a
+    probe holds the robot)
   - unsafe (per drive while a truly hazardous arm-zone cell is unknown: a safety cost computed from the
     simulator's privileged hazard map; 0 by default, the RL configs set it; the policy never sees the map)
 
@@ -237,7 +238,7 @@ class TraverseEnv(Env):
             "switch": -rw.switch * (is_drive & (a != ps.config)),
             "goal": rw.goal * goal,
             "unsafe": -rw.unsafe * unsafe,
-            "stand": -rw.stand * (a == STOP),
+            "stand": -rw.stand * ((a == STOP) + rw.stand_probes * is_probe * dt_elapsed / ecfg.decision_dt),
         }
         reward = sum(terms.values())
         new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, config=config,
