@@ -154,7 +154,7 @@ TRAINABLE_FAMILIES = ("flat", "ramp", "step_up", "step_down", "pallet", "stairs"
 TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole")
 # Training-only shapes of hidden and visible hazards, with harmless twins: in a training bank when a config asks
 # (``terrain.train_only``), never in val or test, so every suite stays the one each method was measured on.
-TRAIN_ONLY_FAMILIES = ("pothole", "foil_pothole", "foil_dip", "foil_drop")
+TRAIN_ONLY_FAMILIES = ("pothole", "foil_pothole", "foil_dip", "foil_drop", "foil_skew_pit", "foil_skew_dip")
 # Val-only shapes of a hidden hazard and its harmless twin, unlike every training and test shape: in the val
 # split only, so that selection sees hidden ground the learner never met, without reading test.
 VAL_ONLY_FAMILIES = ("foil_notch", "foil_shelf")

@@ -86,7 +86,8 @@ def test_training_only_families_are_in_training_banks_only():
 def test_training_only_hidden_hazards_have_twins_the_laser_cannot_tell_apart():
     """A foil_pothole and its twin foil_dip draw one patch and footprint: the hole lies wholly under the patch,
     whose far side and sides are flat ground, and the dip is too shallow to be a hazard. A foil_drop is deeper
-    than the fall depth, under the patch range of its twin foil_step_down."""
+    than the fall depth, under the patch range of its twin foil_step_down. A foil_skew_pit and its twin
+    foil_skew_dip draw one skewed patch and footprint, and the pit reaches the leading track first."""
     for seed in range(8):
         hole, dip = generate(CFG, "foil_pothole", "train", seed), generate(CFG, "foil_dip", "train", seed)
         assert hole.hazard.any() and not (hole.hazard & ~hole.reflective).any(), seed
@@ -99,8 +100,19 @@ def test_training_only_hidden_hazards_have_twins_the_laser_cannot_tell_apart():
         assert abs(yc) + 0.15 < p["width"] / 2, p
         drop = generate(CFG, "foil_drop", "train", seed)
         assert drop.hazard.any() and drop.heights.min() < -CFG.hazard_drop and not drop.passable
+        skew, sdip = generate(CFG, "foil_skew_pit", "train", seed), generate(CFG, "foil_skew_dip", "train", seed)
+        assert skew.hazard.any() and not (skew.hazard & ~skew.reflective).any() and not skew.passable
+        assert np.allclose(skew.heights[~skew.reflective], 0.0) and np.allclose(sdip.heights[~sdip.reflective], 0.0)
+        assert not sdip.hazard.any() and sdip.passable and sdip.heights.min() > -CFG.hazard_drop
+        # the leading track (y = 0.15 m on the side drawn) meets the pit a grid cell or more before the centre line
+        y = -CFG.width / 2 + np.arange(CFG.shape[1]) * CFG.cell_size
+        first = lambda j: X_GRID[np.flatnonzero(skew.hazard[:, j])[0]]
+        lead, centre = np.argmin(np.abs(y - 0.15 * skew.params["side"])), np.argmin(np.abs(y))
+        assert first(centre) - first(lead) >= CFG.cell_size - 1e-6, skew.params
     for k in ("width", "length", "offset", "margin"):
         assert TRAIN_ONLY["foil_pothole"][k] == TRAIN_ONLY["foil_dip"][k]
+    for k in ("angle", "length", "margin"):
+        assert TRAIN_ONLY["foil_skew_pit"][k] == TRAIN_ONLY["foil_skew_dip"][k]
     assert TRAIN_ONLY["foil_drop"]["patch"] == RANGES["foil_step_down"]["train"]["patch"]
     assert TRAIN_ONLY["foil_drop"]["height"][0] > CFG.hazard_drop > TRAIN_ONLY["foil_dip"]["depth"][1]
 

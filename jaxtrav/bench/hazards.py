@@ -1,6 +1,6 @@
 """``python -m jaxtrav.bench hazards``: from what size on a pit or a hole is a hazard in every configuration.
 
-    python -m jaxtrav.bench hazards [--family pit|hole|pothole|notch] [--lengths 0.35 0.45 0.55 0.65] [--depths 0.6 0.8]
+    python -m jaxtrav.bench hazards [--family pit|hole|pothole|notch|skew_pit] [--lengths 0.35 0.45 0.55 0.65] [--depths 0.6 0.8]
                                     [--terrains 3] [--json OUT.json]
 
 The physics-first check behind the terrain ranges (``RANGES`` / ``TEST_ONLY`` in
@@ -9,7 +9,8 @@ terrain labelled impassable must defeat always-I, V, L and U. For every length (
 terrains per depth (obstacle at 2.1, 2.4, 2.7 m, ...; for ``hole`` the width and offset are those of the test
 range's lower end, for the training-only ``pothole`` the narrowest width at the largest offset of its range,
 for the val-only ``notch`` (``foil_notch``; fixed configurations do not sense, so its patch changes nothing)
-its inner edge furthest from the centre line),
+its inner edge furthest from the centre line, for the training-only ``skew_pit`` (``foil_skew_pit``) its
+steepest angle, whose pit is the narrowest across its edges),
 drives each fixed configuration for the full episode and counts goals and crashes (flip-over
 or fall). Prints a table and, last, one JSON line: ``{"family", "rows": [{"length", "config", "goal",
 "crash", "episodes"}], "hazard_from": the shortest length no configuration crosses (null if none)}``.
@@ -21,6 +22,9 @@ import json
 import sys
 
 import numpy as np
+
+
+BUILT = {"notch": "foil_notch", "skew_pit": "foil_skew_pit"}   # families checked through their hidden variant
 
 
 def run(family: str, lengths, depths, terrains: int) -> dict:
@@ -43,13 +47,16 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
     elif family == "notch":     # its least covering notch: the inner edge furthest from the centre line
         r = VAL_ONLY["foil_notch"]
         extra = {"inner": r["inner"][1], "margin": r["margin"][0], "side": 1.0}
+    elif family == "skew_pit":  # its least covering pit: the steepest edges
+        r = TRAIN_ONLY["foil_skew_pit"]
+        extra = {"angle": r["angle"][1], "margin": r["margin"][0], "side": 1.0}
     built, length_of = [], []
     for length in lengths:
         for depth in depths:
             for i in range(terrains):
                 ox = sim.terrain.obstacle_x + (i - (terrains - 1) / 2) * 0.3
                 p = {"depth": depth, "length": length, "obstacle_x": ox, "start_yaw": 0.0, **extra}
-                built.append(make_terrain(sim.terrain, "foil_notch" if family == "notch" else family, p, i))
+                built.append(make_terrain(sim.terrain, BUILT.get(family, family), p, i))
                 length_of.append(length)
     bank = TerrainBank.stack(built, sim.terrain.cell_size)
     env = TraverseEnv(sim, bank)
@@ -71,7 +78,7 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench hazards", description=__doc__.split("\n")[0])
-    p.add_argument("--family", choices=("pit", "hole", "pothole", "notch"), default="pit")
+    p.add_argument("--family", choices=("pit", "hole", "pothole", "notch", "skew_pit"), default="pit")
     p.add_argument("--lengths", type=float, nargs="+", default=[0.35, 0.45, 0.55, 0.65])
     p.add_argument("--depths", type=float, nargs="+", default=[0.6, 0.8])
     p.add_argument("--terrains", type=int, default=3, help="terrains per length and depth")

@@ -140,6 +140,10 @@ TEST_ONLY: dict[str, dict[str, tuple]] = {
 #   foil_pothole   the same hole under a patch a margin larger than it (far bank and sides visible flat ground)
 #   foil_dip       its twin: the same patch over a shallow, harmless dip of the same footprint
 #   foil_drop      a drop too deep to descend under a full-width patch (twin: foil_step_down's patch range)
+#   foil_skew_pit  a full-width pit whose edges run obliquely across the path, under a patch skewed with it: one
+#                  track meets the pit before the centre line does, so a reassuring probe on the centre line
+#                  does not clear the ground under the leading track
+#   foil_skew_dip  its twin: the same patch and footprint over a shallow, harmless dip
 TRAIN_ONLY: dict[str, dict[str, tuple]] = {
     # Half-width at least 0.25 m within 0.08 m of the centre line: both tracks (y = +-0.15 m) are over the
     # hole. Shorter than 1.0 m, such a hole is bridged in I (in L up to 0.7 m); from 1.0 m no configuration
@@ -152,6 +156,11 @@ TRAIN_ONLY: dict[str, dict[str, tuple]] = {
                  "margin": (0.1, 0.3)},
     # Deeper than the env's fall depth (0.45 m): descending it is a fall in every configuration.
     "foil_drop": {"patch": (0.75, 1.05), "height": (0.55, 0.9)},
+    # ``angle``: of the edges against the across direction (deg); the tracks (0.3 m apart) meet an edge
+    # 0.14-0.25 m apart. ``length`` is along the heading; at the steepest angle I and L cross 0.65 m and no
+    # configuration reaches the goal from 0.75 m (python -m jaxtrav.bench hazards --family skew_pit).
+    "foil_skew_pit": {"angle": (25.0, 40.0), "length": (0.75, 0.95), "depth": (0.6, 1.0), "margin": (0.1, 0.3)},
+    "foil_skew_dip": {"angle": (25.0, 40.0), "length": (0.75, 0.95), "depth": (0.02, 0.12), "margin": (0.1, 0.3)},
 }
 # Val-only families (``terrain.val_families``, in val by default): a hidden hazard and its harmless twin of a
 # shape neither training nor test has, so that selection on val sees how the gate meets hidden ground unlike
@@ -167,7 +176,8 @@ VAL_ONLY: dict[str, dict[str, tuple]] = {
     "foil_notch": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.6, 1.0), "margin": (0.1, 0.2)},
     "foil_shelf": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.02, 0.08), "margin": (0.1, 0.2)},
 }
-IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop", "foil_notch")
+IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop", "foil_notch",
+              "foil_skew_pit")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
 TWO_SECOND = ("step_up", "step_down")                    # ... and the second (never two drops: see below)
 EXTENT = {"step_up": 0.0, "step_down": 0.0, "ramp": 1.0, "pallet": PALLET[0]}   # m along x of each first
@@ -310,6 +320,19 @@ def _foil_dip(cfg, p, rng, X, Y):
     return h, patch, _none(X)     # a dip shallower than hazard_drop: driving through it is safe
 
 
+def _foil_skew_pit(cfg, p, rng, X, Y):
+    # The near edge crosses the centre line at obstacle_x; ``side`` says which track meets it first.
+    u = X - (p["obstacle_x"] - p.get("side", 1.0) * np.tan(np.radians(p["angle"])) * Y)
+    pit = (u >= 0.0) & (u < p["length"])
+    patch = (u >= -PATCH_LEAD) & (u < p["length"] + p["margin"])
+    return np.where(pit, -p["depth"], 0.0), patch, pit
+
+
+def _foil_skew_dip(cfg, p, rng, X, Y):
+    h, patch, _ = _foil_skew_pit(cfg, p, rng, X, Y)
+    return h, patch, _none(X)     # shallower than hazard_drop: driving through it is safe
+
+
 def _foil_notch(cfg, p, rng, X, Y):
     side, x0 = p.get("side", 1.0), p["obstacle_x"]
     notch = (X >= x0) & (X < x0 + p["length"]) & (side * Y > p["inner"])
@@ -333,14 +356,15 @@ FAMILIES: dict[str, Callable] = {
     "foil_step_down": _foil_step_down, "foil_pit": _foil_pit,
     "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
     "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _foil_dip,
-    "foil_drop": _foil_drop, "foil_notch": _foil_notch, "foil_shelf": _foil_shelf,
+    "foil_drop": _foil_drop, "foil_skew_pit": _foil_skew_pit, "foil_skew_dip": _foil_skew_dip,
+    "foil_notch": _foil_notch, "foil_shelf": _foil_shelf,
 }
 if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES + VAL_ONLY_FAMILIES)
         or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)
         or set(VAL_ONLY) != set(VAL_ONLY_FAMILIES)):
     raise ImportError("jaxtrav.terrain's families differ from the names in jaxtrav.config")
 SIDED.update(hole="offset", foil_hole="offset", pothole="offset", foil_pothole="offset", foil_dip="offset",
-             foil_notch="inner", foil_shelf="inner")
+             foil_notch="inner", foil_shelf="inner", foil_skew_pit="angle", foil_skew_dip="angle")
 
 
 def _uniform(ranges: dict, rng: np.random.Generator) -> dict:
