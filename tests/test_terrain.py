@@ -102,7 +102,8 @@ def test_training_only_hidden_hazards_have_twins_the_laser_cannot_tell_apart():
         assert drop.hazard.any() and drop.heights.min() < -CFG.hazard_drop and not drop.passable
         skew, sdip = generate(CFG, "foil_skew_pit", "train", seed), generate(CFG, "foil_skew_dip", "train", seed)
         assert skew.hazard.any() and not (skew.hazard & ~skew.reflective).any() and not skew.passable
-        assert np.allclose(skew.heights[~skew.reflective], 0.0) and np.allclose(sdip.heights[~sdip.reflective], 0.0)
+        assert np.allclose(skew.heights[~skew.reflective], 0.0)
+        assert np.allclose(sdip.heights[~sdip.reflective], 0.0)
         assert not sdip.hazard.any() and sdip.passable and sdip.heights.min() > -CFG.hazard_drop
         # the leading track (y = 0.15 m on the side drawn) meets the pit a grid cell or more before the centre line
         y = -CFG.width / 2 + np.arange(CFG.shape[1]) * CFG.cell_size

@@ -1,7 +1,7 @@
 """``python -m jaxtrav.bench hazards``: from what size on a pit or a hole is a hazard in every configuration.
 
-    python -m jaxtrav.bench hazards [--family pit|hole|pothole|notch|skew_pit] [--lengths 0.35 0.45 0.55 0.65] [--depths 0.6 0.8]
-                                    [--terrains 3] [--json OUT.json]
+    python -m jaxtrav.bench hazards [--family pit|hole|pothole|notch|skew_pit] [--lengths 0.35 0.45 0.55 0.65]
+                                    [--depths 0.6 0.8] [--terrains 3] [--json OUT.json]
 
 The physics-first check behind the terrain ranges (``RANGES`` / ``TEST_ONLY`` in
 ``jaxtrav/terrain/generator.py``): a hazard that some fixed configuration bridges is not a hazard, and a

@@ -1,9 +1,9 @@
 """Closed-loop evaluation on a terrain suite: the bank, batched episodes of one policy, and the report.
 
 Suites are the terrain splits (:data:`jaxtrav.terrain.SPLITS`): ``val`` (the train ranges on terrain seeds
-no training bank uses, plus the val-only hidden shapes) is what training runs, sweeps and every selection evaluate on; ``test`` (every
-family's held-out range plus the test-only compositions) is reported once, through ``eval.py``; ``train``
-is allowed for comparison. User terrain files (:func:`jaxtrav.terrain.load_npz`) can be added to any.
+no training bank uses, plus the val-only hidden shapes) is what training runs, sweeps and every selection
+evaluate on; ``test`` (every family's held-out range plus the test-only compositions) is reported once,
+through ``eval.py``; ``train`` is allowed for comparison. User terrain files (:func:`jaxtrav.terrain.load_npz`) can be added to any.
 
 :func:`evaluate_policy` runs one jitted batch: slot ``b`` of ``B = len(bank) * episodes_per_terrain`` runs
 terrain ``b % len(bank)``. Everything random comes from its key: the starting configurations (unless given),
@@ -57,8 +57,8 @@ def concat_banks(*banks: TerrainBank) -> TerrainBank:
 def suite_bank(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: int = 12345,
                files: Sequence[str | Path] = ()) -> TerrainBank:
     """``per_family`` terrains of every family of the ``suite`` split (``sim.terrain.families``, and for
-    ``test`` its test-only families, for ``val`` its val-only ones; family-major order), then the user terrain ``files``; deterministic in
-    ``seed``.
+    ``test`` its test-only families, for ``val`` its val-only ones; family-major order), then the user
+    terrain ``files``; deterministic in ``seed``.
 
     ``per_family = 0`` with ``files`` evaluates on the files only.
     """
