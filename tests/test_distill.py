@@ -23,6 +23,7 @@ from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 from jaxtrav.sensing.observation import ObsSpec, to_observation
+from jaxtrav.terrain import split_families
 
 SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
@@ -166,7 +167,9 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["config"]["job"] == "distill" and "versions" in rec
     ev = json.loads((out / "eval.json").read_text())
     assert set(ev) >= {"teacher", "student", "retention"}
-    assert ev["teacher"]["overall"]["episodes"] == ev["student"]["overall"]["episodes"] == 11
+    val_families = split_families(SIM.terrain, "val")          # one episode a val terrain, one terrain a family
+    assert ev["teacher"]["overall"]["episodes"] == ev["student"]["overall"]["episodes"] == len(val_families)
+    assert set(ev["teacher"]["per_family"]) == set(val_families)
     r = ev["retention"]
     assert r["unsafe_student"] == ev["student"]["overall"]["unsafe_moves"] and "success_ratio" in r
     assert r["success_teacher"] == ev["teacher"]["overall"]["success_rate"]
