@@ -24,7 +24,25 @@ import sys
 import numpy as np
 
 
-BUILT = {"notch": "foil_notch", "skew_pit": "foil_skew_pit"}   # families checked through their hidden variant
+def _least_covering(family: str, test_only: dict, train_only: dict, val_only: dict) -> tuple[str, dict]:
+    """The terrain family a check builds and the fixed parameters of its least covering hazard (the one a
+    configuration is likeliest to bridge). The notch and the skewed pit are built through their hidden
+    variant: fixed configurations do not sense, so the patch changes nothing."""
+    side = {"side": 1.0}
+    return {
+        "pit": ("pit", {}),
+        "hole": ("hole", {"width": test_only["hole"]["width"][0], "offset": test_only["hole"]["offset"][0],
+                          **side}),
+        "pothole": ("pothole", {"width": train_only["pothole"]["width"][0],
+                                "offset": train_only["pothole"]["offset"][1], **side}),
+        "notch": ("foil_notch", {"inner": val_only["foil_notch"]["inner"][1],
+                                 "margin": val_only["foil_notch"]["margin"][0], **side}),
+        "skew_pit": ("foil_skew_pit", {"angle": train_only["foil_skew_pit"]["angle"][1],
+                                       "margin": train_only["foil_skew_pit"]["margin"][0], **side}),
+    }[family]
+
+
+FAMILIES_CHECKED = ("pit", "hole", "pothole", "notch", "skew_pit")
 
 
 def run(family: str, lengths, depths, terrains: int) -> dict:
@@ -37,26 +55,14 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
     from jaxtrav.terrain import TEST_ONLY, TRAIN_ONLY, VAL_ONLY, TerrainBank, make_terrain
 
     sim = SimConfig()
-    extra = {}
-    if family == "hole":
-        r = TEST_ONLY["hole"]
-        extra = {"width": r["width"][0], "offset": r["offset"][0], "side": 1.0}
-    elif family == "pothole":   # its least covering hole: the narrowest, furthest off the centre line
-        r = TRAIN_ONLY["pothole"]
-        extra = {"width": r["width"][0], "offset": r["offset"][1], "side": 1.0}
-    elif family == "notch":     # its least covering notch: the inner edge furthest from the centre line
-        r = VAL_ONLY["foil_notch"]
-        extra = {"inner": r["inner"][1], "margin": r["margin"][0], "side": 1.0}
-    elif family == "skew_pit":  # its least covering pit: the steepest edges
-        r = TRAIN_ONLY["foil_skew_pit"]
-        extra = {"angle": r["angle"][1], "margin": r["margin"][0], "side": 1.0}
+    built_family, extra = _least_covering(family, TEST_ONLY, TRAIN_ONLY, VAL_ONLY)
     built, length_of = [], []
     for length in lengths:
         for depth in depths:
             for i in range(terrains):
                 ox = sim.terrain.obstacle_x + (i - (terrains - 1) / 2) * 0.3
                 p = {"depth": depth, "length": length, "obstacle_x": ox, "start_yaw": 0.0, **extra}
-                built.append(make_terrain(sim.terrain, BUILT.get(family, family), p, i))
+                built.append(make_terrain(sim.terrain, built_family, p, i))
                 length_of.append(length)
     bank = TerrainBank.stack(built, sim.terrain.cell_size)
     env = TraverseEnv(sim, bank)
@@ -78,7 +84,7 @@ def run(family: str, lengths, depths, terrains: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxtrav.bench hazards", description=__doc__.split("\n")[0])
-    p.add_argument("--family", choices=("pit", "hole", "pothole", "notch", "skew_pit"), default="pit")
+    p.add_argument("--family", choices=FAMILIES_CHECKED, default="pit")
     p.add_argument("--lengths", type=float, nargs="+", default=[0.35, 0.45, 0.55, 0.65])
     p.add_argument("--depths", type=float, nargs="+", default=[0.6, 0.8])
     p.add_argument("--terrains", type=int, default=3, help="terrains per length and depth")

@@ -7,8 +7,8 @@ timed side by side in one run.
 The policy drives in a configuration drawn per episode (I, V, L or U), so pit episodes end early and flat
 ones at the goal, as an evaluation's do. Both variants are compiled and run once first; then each round runs
 both, alternating which goes first, so that a change in the machine's load hits both. Every round checks
-that the two give the same results. Prints one line per round; the last line is JSON: ``s_all_slots``, ``s_running_slots``
-(medians over rounds), ``speedup``, ``slot_decisions_stepped`` (the running slots' share) and the per-round
+that the two give the same results. Prints one line per round; the last line is JSON: ``s_all_slots``,
+``s_running_slots`` (medians over rounds), ``speedup``, ``slot_decisions_stepped`` (the running slots' share) and the per-round
 times.
 """
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Unlike :class:`AutoReset`, an env here is not reset when done: its later steps are masked out, so every
 batch slot is exactly one episode (what evaluation needs). A finished slot's physics is not stepped
-(``TraverseEnv.step``'s ``active``; the native backend skips it, MJX computes and discards it): about half of an evaluation's slot-decisions come after the episode's
-end, and they are discarded either way, so the results are the same with and without (``skip_finished``).
+(``TraverseEnv.step``'s ``active``; the native backend skips it, MJX computes and discards it): about half
+of an evaluation's slot-decisions come after the episode's end, and they are discarded either way, so the results are the same with and without (``skip_finished``).
 """
 from __future__ import annotations
 

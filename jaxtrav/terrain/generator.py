@@ -315,22 +315,12 @@ def _foil_pothole(cfg, p, rng, X, Y):
     return h, patch, hole
 
 
-def _foil_dip(cfg, p, rng, X, Y):
-    h, patch, _ = _foil_pothole(cfg, p, rng, X, Y)
-    return h, patch, _none(X)     # a dip shallower than hazard_drop: driving through it is safe
-
-
 def _foil_skew_pit(cfg, p, rng, X, Y):
     # The near edge crosses the centre line at obstacle_x; ``side`` says which track meets it first.
     u = X - (p["obstacle_x"] - p.get("side", 1.0) * np.tan(np.radians(p["angle"])) * Y)
     pit = (u >= 0.0) & (u < p["length"])
     patch = (u >= -PATCH_LEAD) & (u < p["length"] + p["margin"])
     return np.where(pit, -p["depth"], 0.0), patch, pit
-
-
-def _foil_skew_dip(cfg, p, rng, X, Y):
-    h, patch, _ = _foil_skew_pit(cfg, p, rng, X, Y)
-    return h, patch, _none(X)     # shallower than hazard_drop: driving through it is safe
 
 
 def _foil_notch(cfg, p, rng, X, Y):
@@ -340,9 +330,13 @@ def _foil_notch(cfg, p, rng, X, Y):
     return np.where(notch, -p["depth"], 0.0), patch, notch
 
 
-def _foil_shelf(cfg, p, rng, X, Y):
-    h, patch, _ = _foil_notch(cfg, p, rng, X, Y)
-    return h, patch, _none(X)     # shallower than hazard_drop: driving over it is safe
+def _harmless_twin(hidden: Callable) -> Callable:
+    """A hidden hazard's twin: the same ground and patch, no hazard cell. Its family draws a depth below
+    ``hazard_drop`` (a dip, a shelf), so driving over it is safe."""
+    def twin(cfg, p, rng, X, Y):
+        h, patch, _ = hidden(cfg, p, rng, X, Y)
+        return h, patch, _none(X)
+    return twin
 
 
 def _foil_drop(cfg, p, rng, X, Y):
@@ -355,9 +349,9 @@ FAMILIES: dict[str, Callable] = {
     "stairs": _stairs, "rubble": _rubble, "pit": _pit, "foil_flat": _foil_flat,
     "foil_step_down": _foil_step_down, "foil_pit": _foil_pit,
     "two_obstacles": _two_obstacles, "foil_ramp": _foil_ramp, "foil_step_up": _foil_step_up, "hole": _hole,
-    "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _foil_dip,
-    "foil_drop": _foil_drop, "foil_skew_pit": _foil_skew_pit, "foil_skew_dip": _foil_skew_dip,
-    "foil_notch": _foil_notch, "foil_shelf": _foil_shelf,
+    "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _harmless_twin(_foil_pothole),
+    "foil_drop": _foil_drop, "foil_skew_pit": _foil_skew_pit, "foil_skew_dip": _harmless_twin(_foil_skew_pit),
+    "foil_notch": _foil_notch, "foil_shelf": _harmless_twin(_foil_notch),
 }
 if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES + VAL_ONLY_FAMILIES)
         or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)
