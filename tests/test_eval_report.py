@@ -326,6 +326,7 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     assert "comma-separated numbers" in capsys.readouterr().err
 
 
+@pytest.mark.xdist_group("eval_cli")   # reads no run: free to go to the worker that is not training tiny_rl
 def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
     """Through the CLI: exit 0, every method without a checkpoint is a ``missing`` column with its reason, the
     fixed configurations still run; the tree-only mode refuses a missing checkpoint. With ``--dynamics

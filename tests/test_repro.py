@@ -1,7 +1,7 @@
 """Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
 
 One module fixture trains ``configs/tiny.yaml`` twice, each in its own process (run concurrently to save
-wall time; results do not depend on the load):
+wall time, the second started once the first has compiled; results do not depend on the load):
 
 - ``a``: uninterrupted, keeping every checkpoint;
 - ``killed``: SIGKILLed once its first two checkpoints exist; those two are copied aside (what one
@@ -259,8 +259,15 @@ def runs(tmp_path_factory) -> Runs:
     procs = []
     try:
         killed = _Proc(_train_cmd("killed"), cwd, "killed")
-        # ``a`` keeps every checkpoint, so that the ones ``killed`` wrote before the kill can be compared.
-        procs += [killed, _Proc(_train_cmd("a", sets=(f"keep_checkpoints={iters // chunk}",)), cwd, "a")]
+        procs.append(killed)
+        # ``a`` starts once ``killed`` has compiled (its first checkpoint exists), so that it loads the
+        # programs from the persistent compilation cache, as a rerun does, instead of compiling them beside
+        # it on the same cores. ``a`` keeps every checkpoint, so that the ones ``killed`` wrote before the
+        # kill can be compared.
+        while not (run_dir / "state" / str(chunk)).exists():
+            killed.check_alive()
+            time.sleep(0.2)
+        procs.append(_Proc(_train_cmd("a", sets=(f"keep_checkpoints={iters // chunk}",)), cwd, "a"))
         # Kill it mid-way: once its first two checkpoints exist (the second to damage, the first to fall
         # back on), and before its last.
         # (metrics.jsonl is replaced whole after each save: read while the run writes, it is never torn)
