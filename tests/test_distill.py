@@ -205,3 +205,48 @@ def test_evaluate_cli_names_a_missing_teacher(tiny_run, capsys):
     from jaxtrav.distill.evaluate import main
     assert main(["--checkpoint", str(tiny_run["out"])]) == 2          # its teacher was not a run directory
     assert "teacher:" in capsys.readouterr().err
+
+
+def _reading(t_success, s_success, families, dynamics="shifted", t_flipped=0):
+    """A reading as ``jaxtrav.distill.evaluate --json`` writes it (only what the pooling reads)."""
+    def role(succ, flipped):
+        n = len(succ)
+        return {"episode_outcomes": {"success": list(succ), "family": list(families), "flipped": [1] * flipped + [0] * (n - flipped),
+                                     "fell": [0] * n, "unsafe": [1] * n}}
+    return {"teacher": role(t_success, t_flipped), "student": role(s_success, 0), "setup": {"dynamics": dynamics}}
+
+
+def test_pooled_readings_known_answers_and_bad_files(tmp_path, capsys):
+    """Known answers: per pair retention, the pooled rates over every episode, the worst pair; the CLI reads
+    .json and .json.gz, ends in a JSON line, and refuses a file that is not a reading or mixed dynamics."""
+    import gzip
+
+    from jaxtrav.distill import pool
+    fam = ["a", "a", "b", "b"]
+    r0 = _reading([1, 1, 1, 0], [1, 0, 1, 0], fam, t_flipped=1)       # teacher 75 %, student 50 %
+    r1 = _reading([1, 1, 1, 1], [1, 1, 1, 1], fam)                    # 100 % both
+    res = pool.pool([r0, r1])
+    assert res["retained_per_pair"] == [pytest.approx(2 / 3), 1.0] and res["retained_worst"] == pytest.approx(2 / 3)
+    assert res["teacher_success"] == pytest.approx(7 / 8) and res["student_success"] == pytest.approx(6 / 8)
+    assert res["retained"] == pytest.approx(6 / 7) and res["crashes_teacher"] == 1 and res["crashes_student"] == 0
+    assert res["unsafe_teacher"] == 8 and res["dynamics"] == "shifted"
+    lo, hi = res["student_success_ci"]
+    assert lo <= 6 / 8 <= hi and lo < hi
+    # Episodes are resampled within pair and family: where each of those is all success or all failure,
+    # the interval has no width.
+    assert pool.pool([_reading([1, 1, 0, 0], [1, 1, 0, 0], fam)])["student_success_ci"] == [0.5, 0.5]
+    assert pool.pool([_reading([0, 0], [1, 0], ["a", "b"])])["retained"] is None    # nothing to retain
+    with pytest.raises(pool.ReadingError, match="different dynamics"):
+        pool.pool([r0, _reading([1] * 4, [1] * 4, fam, dynamics="nominal")])
+    f0, f1 = tmp_path / "s0.json", tmp_path / "s1.json.gz"
+    f0.write_text(json.dumps(r0))
+    f1.write_bytes(gzip.compress(json.dumps(r1).encode()))
+    assert pool.main([str(f0), str(f1), "--json", str(tmp_path / "out.json")]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert "**pooled**" in out[-2] and json.loads(out[-1])["retained"] == pytest.approx(6 / 7)
+    assert json.loads((tmp_path / "out.json").read_text())["per_pair"][1]["retained"] == 1.0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"teacher": {}}))
+    assert pool.main([str(f0), str(bad)]) == 2
+    assert "bad.json" in capsys.readouterr().err
+    assert pool.main([str(tmp_path / "none.json")]) == 2
