@@ -238,6 +238,9 @@ def test_pooled_readings_known_answers_and_bad_files(tmp_path, capsys):
     assert pool.pool([_reading([0, 0], [1, 0], ["a", "b"])])["retained"] is None    # nothing to retain
     with pytest.raises(pool.ReadingError, match="different dynamics"):
         pool.pool([r0, _reading([1] * 4, [1] * 4, fam, dynamics="nominal")])
+    other_suite = dict(_reading([1] * 4, [1] * 4, fam), retention={"suite": "val"})
+    with pytest.raises(pool.ReadingError, match="different suites"):
+        pool.pool([r0, other_suite])
     f0, f1 = tmp_path / "s0.json", tmp_path / "s1.json.gz"
     f0.write_text(json.dumps(r0))
     f1.write_bytes(gzip.compress(json.dumps(r1).encode()))

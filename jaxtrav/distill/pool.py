@@ -61,6 +61,10 @@ def pool(readings: list[dict]) -> dict:
     dyn = {r.get("setup", {}).get("dynamics") for r in readings}
     if len(dyn) > 1:
         raise ReadingError(f"readings under different dynamics cannot be pooled: {sorted(map(str, dyn))}")
+    suites = {tuple(r.get("retention", {}).get(k) for k in ("suite", "terrain_seed", "per_family", "episodes"))
+              for r in readings}
+    if len(suites) > 1:   # (suite, terrain seed, terrains a family, episodes): pairs must meet the same terrains
+        raise ReadingError(f"readings on different suites cannot be pooled: {sorted(map(str, suites))}")
     per_pair, pooled = [], {role: ([], []) for role in ROLES}
     for i, r in enumerate(readings):
         row = {"dynamics": r.get("setup", {}).get("dynamics")}
