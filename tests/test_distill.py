@@ -209,11 +209,16 @@ def test_evaluate_cli_names_a_missing_teacher(tiny_run, capsys):
 
 def _reading(t_success, s_success, families, dynamics="shifted", t_flipped=0):
     """A reading as ``jaxtrav.distill.evaluate --json`` writes it (only what the pooling reads)."""
+    from jaxtrav.eval.metrics import bootstrap_ci
+
     def role(succ, flipped):
         n = len(succ)
-        return {"episode_outcomes": {"success": list(succ), "family": list(families), "flipped": [1] * flipped + [0] * (n - flipped),
-                                     "fell": [0] * n, "unsafe": [1] * n}}
-    return {"teacher": role(t_success, t_flipped), "student": role(s_success, 0), "setup": {"dynamics": dynamics}}
+        return {"episode_outcomes": {"success": list(succ), "family": list(families)},
+                "overall": {"success_rate": float(np.mean(succ)), "success_ci": bootstrap_ci(succ, families),
+                            "flipovers": flipped, "falls": 0, "unsafe_moves": n}}
+    t, s = role(t_success, t_flipped), role(s_success, 0)
+    ratio = s["overall"]["success_rate"] / t["overall"]["success_rate"] if t["overall"]["success_rate"] > 0 else None
+    return {"teacher": t, "student": s, "retention": {"success_ratio": ratio}, "setup": {"dynamics": dynamics}}
 
 
 def test_pooled_readings_known_answers_and_bad_files(tmp_path, capsys):

@@ -38,18 +38,16 @@ def load_reading(path: str | Path) -> dict:
     except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ReadingError(f"{path}: cannot read it as JSON ({e})") from e
     for role in ROLES:
-        eo = d.get(role, {}).get("episode_outcomes") if isinstance(d.get(role), dict) else None
-        if not isinstance(eo, dict) or not {"success", "family", "flipped", "fell", "unsafe"} <= set(eo):
+        r = d.get(role) if isinstance(d.get(role), dict) else {}
+        eo, ov = r.get("episode_outcomes"), r.get("overall")
+        if not (isinstance(eo, dict) and {"success", "family"} <= set(eo) and isinstance(ov, dict)
+                and {"success_rate", "success_ci", "flipovers", "falls", "unsafe_moves"} <= set(ov)):
             raise ReadingError(f"{path}: no {role} episodes (not written by python -m jaxtrav.distill.evaluate --json)")
+    if not isinstance(d.get("retention"), dict) or "success_ratio" not in d["retention"]:
+        raise ReadingError(f"{path}: no retention (not written by python -m jaxtrav.distill.evaluate --json)")
     if d["teacher"]["episode_outcomes"]["family"] != d["student"]["episode_outcomes"]["family"]:
         raise ReadingError(f"{path}: teacher and student did not run the same episodes")
     return d
-
-
-def _role(d: dict, role: str) -> dict:
-    eo = d[role]["episode_outcomes"]
-    return {"success": np.asarray(eo["success"], np.float64), "family": list(eo["family"]),
-            "crashes": int(np.sum(eo["flipped"]) + np.sum(eo["fell"])), "unsafe": int(np.sum(eo["unsafe"]))}
 
 
 def pool(readings: list[dict]) -> dict:
@@ -67,15 +65,15 @@ def pool(readings: list[dict]) -> dict:
         raise ReadingError(f"readings on different suites cannot be pooled: {sorted(map(str, suites))}")
     per_pair, pooled = [], {role: ([], []) for role in ROLES}
     for i, r in enumerate(readings):
-        row = {"dynamics": r.get("setup", {}).get("dynamics")}
+        # A pair's own numbers are the evaluator's (jaxtrav.distill.dagger.retention); only the pooled rates
+        # need the episodes.
+        row = {"dynamics": r.get("setup", {}).get("dynamics"), "retained": r["retention"]["success_ratio"]}
         for role in ROLES:
-            x = _role(r, role)
-            row[role], row[f"{role}_ci"] = float(x["success"].mean()), bootstrap_ci(x["success"], x["family"])
-            row[f"crashes_{role}"], row[f"unsafe_{role}"] = x["crashes"], x["unsafe"]
-            pooled[role][0].extend(x["success"])
-            pooled[role][1].extend(f"{i}:{f}" for f in x["family"])     # strata: pair x family
-        # A teacher that never succeeded has no share to retain (None, not 0 or infinite).
-        row["retained"] = row["student"] / row["teacher"] if row["teacher"] > 0 else None
+            ov, eo = r[role]["overall"], r[role]["episode_outcomes"]
+            row[role], row[f"{role}_ci"] = ov["success_rate"], ov["success_ci"]
+            row[f"crashes_{role}"], row[f"unsafe_{role}"] = ov["flipovers"] + ov["falls"], ov["unsafe_moves"]
+            pooled[role][0].extend(map(float, eo["success"]))
+            pooled[role][1].extend(f"{i}:{f}" for f in eo["family"])     # strata: pair x family
         per_pair.append(row)
     out = {"pairs": len(readings), "dynamics": dyn.pop()}
     for role in ROLES:
