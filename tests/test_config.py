@@ -62,6 +62,28 @@ def test_every_config_file_in_the_repo_loads_for_its_job():
         load(jobs[job], path)
 
 
+# What sets a run's size and schedule, not what it learns: the configs may differ in these.
+BUDGET = ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size", "learning_starts",
+          "explore_fraction")
+
+
+def test_tiny_and_full_train_the_quick_configs_learner():
+    """The tests that train read configs/tiny.yaml, and full.yaml is quick's long run: both train the
+    default learner, every agent key but the budget equal to quick.yaml's, with its rewards."""
+    import dataclasses
+
+    from jaxtrav.agents.dqn import AgentConfig
+    from jaxtrav.agents.runner import RLConfig
+    quick = load(RLConfig, "configs/quick.yaml")
+    assert quick.agent != AgentConfig(), "quick.yaml trains the dataclass defaults: nothing to hold tiny to"
+    for path in ("configs/tiny.yaml", "configs/full.yaml"):
+        cfg = load(RLConfig, path)
+        differ = [f.name for f in dataclasses.fields(AgentConfig)
+                  if f.name not in BUDGET and getattr(cfg.agent, f.name) != getattr(quick.agent, f.name)]
+        assert not differ, f"{path}: agent keys not as in quick.yaml: {differ}"
+        assert cfg.sim.env.reward == quick.sim.env.reward, path
+
+
 def test_override_syntax_error():
     with pytest.raises(ConfigError, match="key=value"):
         apply_overrides({}, ["novalue"])

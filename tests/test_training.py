@@ -17,7 +17,8 @@ pytestmark = pytest.mark.xdist_group("tiny_rl")
 
 def test_training_learns(tiny_rl):
     """The greedy policy after training does measurably better than the initial parameters on a fixed
-    set of evaluation episodes (both seeds)."""
+    set of evaluation episodes (both seeds). Both act by the learned rule alone: the hazard veto the run
+    acts with would stop before these visible pits whatever the networks had learnt."""
     from jaxtrav.agents.runner import seed_keys, seed_slice
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import TraverseEnv
@@ -26,7 +27,8 @@ def test_training_learns(tiny_rl):
     cfg, out, _ = tiny_rl
     rl = load_rl(out)
     assert rl.cfg == cfg and rl.seeds == (0, 1) and rl.step == cfg.agent.iterations and not rl.fallback
-    agent, params = rl.agent, rl.params
+    assert rl.agent.veto_drop is not None                                    # the run acts with the veto ...
+    agent, params = dataclasses.replace(rl.agent, veto_drop=None), rl.params  # ... which this test leaves out
     # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
     init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
     env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
@@ -52,7 +54,8 @@ def test_run_dir_is_complete_and_not_overwritten(tiny_rl):
     for f in ("config.json", "metrics.jsonl", "learning_curve.png"):
         assert (out / f).exists(), f
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [20, 40, 60, 80, 100]
+    assert [r["iteration"] for r in rows] == list(range(cfg.chunk_iters, cfg.agent.iterations + 1, cfg.chunk_iters))
+    assert len(rows) == 5
     assert len(rows[-1]["return_per_seed"]) == 2
     with pytest.raises(RunError, match="already holds a run"):
         train(cfg, out, seeds=(0, 1), progress=False, evaluate=False)
@@ -119,15 +122,13 @@ def test_keep_best_keeps_each_seeds_best_iterate_and_the_later_of_equals():
 
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
-    parameters stay finite and the other envs carry on. With the unsafe cost as a Lagrange multiplier (the
-    default fixed weight is what the tiny runs train with), which stays within its bounds, with a
-    guaranteed share of probe rows in each minibatch, n-step drive targets and a bounded learned STOP."""
+    parameters stay finite and the other envs carry on. The tiny config's learner (the default: the unsafe
+    cost as a Lagrange multiplier, which stays within its bounds, a share of probe rows in each minibatch, a
+    bounded learned STOP), with n-step drive targets as well."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8",
-                                               "agent.unsafe_lagrangian=true", "agent.probe_share=0.25",
-                                               "agent.drive_steps=3", "agent.stop=learned",
-                                               "agent.stop_target=no_probe", "agent.stop_bound=true"])
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8", "agent.drive_steps=3"])
+    assert cfg.agent.unsafe_lagrangian and cfg.agent.probe_share > 0 and cfg.agent.stop_bound
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
     ps = ts.env_state.pipeline_state
