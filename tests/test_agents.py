@@ -587,7 +587,7 @@ def test_cli_rejects_bad_seeds_and_unknown_keys(capsys):
 def test_sweep_grid_and_results_table(tmp_path):
     """Every grid point becomes one rl config with its overrides; the table has mean ± std per setting."""
     from jaxtrav.agents.sweep import SweepConfig, result_row, results_table, trial_configs
-    cfg = SweepConfig(name="s", base="configs/tiny.yaml", set={"agent.iterations": 40}, seeds=(0, 1),
+    cfg = SweepConfig(name="s", base="configs/tiny.yaml", set={"agent.iterations": 40, "chunk_iters": 20}, seeds=(0, 1),
                       grid={"agent.lr": [1e-3, 3e-4], "agent.updates_per_iter": [1, 2]})
     cfg.validate()
     trials = trial_configs(cfg)

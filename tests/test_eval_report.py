@@ -307,13 +307,15 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     assert res["trained_eps"] == trained and res["veto_drop"] == load_rl(rc.checkpoint).sim.terrain.hazard_drop
     assert [(r["eps"], r["veto"]) for r in res["per_eps"]] == [(trained, False), (trained, True), (1e9, False),
                                                                (1e9, True)]
-    for got, column in zip(res["per_eps"][::2], ("rl", "rl_no_gate")):
+    # the comparison's columns act as the run does: with its veto if it has one
+    acting = [r for r in res["per_eps"] if r["veto"] == (results["setup"]["rl_hazard_veto_drop"] is not None)]
+    for got, column in zip(acting, ("rl", "rl_no_gate")):
         want = results["methods"][column]
         assert got["per_seed"] == [s["overall"]["success_rate"] for s in want["per_seed"]], column
         for k in ("unsafe_moves", "probes_per_episode", "needless_stops"):
             assert got[k] == want["overall"][k], (column, k)
         assert got["per_family"] == {f: v["success_rate"] for f, v in want["per_family"].items()}, column
-    assert res["per_eps"][2]["probes_per_episode"] == 0.0
+    assert res["per_eps"][2]["probes_per_episode"] == res["per_eps"][3]["probes_per_episode"] == 0.0
     run = load_rl(rc.checkpoint)                             # eval.py --hazard-veto on|off: the same networks
     assert results["setup"]["rl_hazard_veto_drop"] == run.agent.veto_drop
     on, off = run.with_hazard_veto(True), run.with_hazard_veto(False)

@@ -150,6 +150,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     rule read them (its action is the rule's on them), what each probe found, the unknown arm cells, the
     episode's end named and counted; bad arguments exit 2."""
     from jaxtrav.agents.qat import decide
+    from jaxtrav.env.traverse import STOP
     from jaxtrav.studies import value_trace as vt
     cfg, out, _ = tiny_rl
     res = vt.trace(str(out), "pit", seed_index=1, terrains=1, episodes=2)
@@ -157,15 +158,22 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     assert sum(res["outcomes"].values()) == 2
     n_arm = cfg.sim.sensing.arm_cells
     no_cells = jnp.zeros((1, n_arm))
+    stop = vt.action_name(STOP)
+    assert cfg.agent.stop == "learned" and cfg.agent.stop_bound and cfg.agent.hazard_veto
     for ep in res["episodes"]:
         steps = ep["steps"]
         assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
-        for s in steps:    # nothing is probeable in front of a visible pit: the rule is drive-or-stop on q
-            assert s["action"] == vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
-                                                            jnp.zeros((1, n_arm), bool))[0])) or s["action"].startswith("probe")
-            assert s["q_stop"] == 0.0 == s["q_stop_head"]                 # the tiny config's STOP is fixed
+        for s in steps:
+            # Where it does not probe, the rule is drive-or-stop on q, and the veto may only turn a drive into
+            # STOP: a drive is the rule's own.
+            rule = vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
+                                             jnp.zeros((1, n_arm), bool))[0]))
+            if not s["action"].startswith("probe") and s["action"] != stop:
+                assert s["action"] == rule, (s, rule)
+            assert s["q_stop"] <= s["q_stop_head"]          # the bound reads the learned STOP, never above it
             assert 0 <= s["unknown_arm"] <= n_arm and isinstance(s["unsafe"], bool)
             assert (s["probe"] is None) == (not s["action"].startswith("probe"))
+    assert any(s["q_stop_head"] != 0.0 for ep in res["episodes"] for s in ep["steps"])   # a learned STOP
     text = vt.format_trace(res)
     assert "episode 1" in text and text.splitlines()[-1].startswith("outcomes: ")
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
