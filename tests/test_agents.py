@@ -568,8 +568,8 @@ def test_agent_config_errors_name_the_key():
 def test_hazard_veto_config_sets_the_agents_drop_and_checks_it_can_be_seen():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import load
-    on = load(RLConfig, "configs/tiny.yaml", ["agent.hazard_veto=true"])
-    assert make_agent(on).veto_drop == on.sim.terrain.hazard_drop
+    on = load(RLConfig, "configs/tiny.yaml")
+    assert on.agent.hazard_veto and make_agent(on).veto_drop == on.sim.terrain.hazard_drop
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.hazard_veto=false"])).veto_drop is None
     assert load(RLConfig, "configs/quick.yaml").agent.hazard_veto            # the default policy has it
     with pytest.raises(ConfigError, match="sim.terrain.hazard_drop"):       # deeper than the obs' height clip

@@ -62,14 +62,16 @@ def test_every_config_file_in_the_repo_loads_for_its_job():
         load(jobs[job], path)
 
 
-# What sets a run's size and schedule, not what it learns: the configs may differ in these.
-BUDGET = ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size", "learning_starts",
-          "explore_fraction")
+# What sets a run's size, not what it learns: the configs may differ in these; full.yaml's longer run also
+# explores over a shorter share of its iterations.
+BUDGET = ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size", "learning_starts")
+SCHEDULE = {"configs/full.yaml": ("explore_fraction",)}
 
 
 def test_tiny_and_full_train_the_quick_configs_learner():
     """The tests that train read configs/tiny.yaml, and full.yaml is quick's long run: both train the
-    default learner, every agent key but the budget equal to quick.yaml's, with its rewards."""
+    default learner, every agent key but the budget equal to quick.yaml's, with its env (rewards, time
+    limit), sensing and hazard depth (the veto's)."""
     import dataclasses
 
     from jaxtrav.agents.dqn import AgentConfig
@@ -78,10 +80,12 @@ def test_tiny_and_full_train_the_quick_configs_learner():
     assert quick.agent != AgentConfig(), "quick.yaml trains the dataclass defaults: nothing to hold tiny to"
     for path in ("configs/tiny.yaml", "configs/full.yaml"):
         cfg = load(RLConfig, path)
+        free = BUDGET + SCHEDULE.get(path, ())
         differ = [f.name for f in dataclasses.fields(AgentConfig)
-                  if f.name not in BUDGET and getattr(cfg.agent, f.name) != getattr(quick.agent, f.name)]
+                  if f.name not in free and getattr(cfg.agent, f.name) != getattr(quick.agent, f.name)]
         assert not differ, f"{path}: agent keys not as in quick.yaml: {differ}"
-        assert cfg.sim.env.reward == quick.sim.env.reward, path
+        assert cfg.sim.env == quick.sim.env and cfg.sim.sensing == quick.sim.sensing, path
+        assert cfg.sim.terrain.hazard_drop == quick.sim.terrain.hazard_drop, path
 
 
 def test_override_syntax_error():

@@ -37,7 +37,7 @@ def test_training_learns(tiny_rl):
     for name, p in (("init", init_params), ("trained", params)):
         res[name] = [evaluate_policy(env, pol, jax.random.PRNGKey(0), 2, params=seed_slice(p, i),
                                      rollouts=rollouts)["overall"] for i in range(2)]
-    # Measured: 0.56 / 0.50 success before (drives into every pit), 1.0 / 1.0 after (stops before them).
+    # Untrained, the rule drives into most pits; trained, it stops before them.
     for before, after in zip(res["init"], res["trained"]):
         keys = ("success_rate", "falls", "flipovers", "unsafe_moves")
         msg = {k: (before[k], after[k]) for k in keys}
@@ -147,8 +147,8 @@ def test_divergence_in_one_env_does_not_poison_training():
 
 def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsys):
     """python -m jaxtrav.studies.value_trace: greedy episodes a terrain, each decision's values as the
-    rule read them (its action is the rule's on them), what each probe found, the unknown arm cells, the
-    episode's end named and counted; bad arguments exit 2."""
+    rule read them (its action is the rule's on them, or the veto's STOP), what each probe found, the
+    unknown arm cells, the episode's end named and counted; bad arguments exit 2."""
     from jaxtrav.agents.qat import decide
     from jaxtrav.env.traverse import STOP
     from jaxtrav.studies import value_trace as vt
@@ -158,22 +158,25 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     assert sum(res["outcomes"].values()) == 2
     n_arm = cfg.sim.sensing.arm_cells
     no_cells = jnp.zeros((1, n_arm))
-    stop = vt.action_name(STOP)
+    stop, stand, checked = vt.action_name(STOP), cfg.sim.env.reward.stand, []
     assert cfg.agent.stop == "learned" and cfg.agent.stop_bound and cfg.agent.hazard_veto
     for ep in res["episodes"]:
         steps = ep["steps"]
         assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
         for s in steps:
-            # Where it does not probe, the rule is drive-or-stop on q, and the veto may only turn a drive into
-            # STOP: a drive is the rule's own.
-            rule = vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
-                                             jnp.zeros((1, n_arm), bool))[0]))
-            if not s["action"].startswith("probe") and s["action"] != stop:
-                assert s["action"] == rule, (s, rule)
-            assert s["q_stop"] <= s["q_stop_head"]          # the bound reads the learned STOP, never above it
+            # Where it does not probe, the rule is drive-or-stop on q; the veto may only turn its drive into STOP.
+            if not s["action"].startswith("probe"):
+                rule = vt.action_name(int(decide(jnp.array([s["q"]]), jnp.array([-1.0]), no_cells,
+                                                 jnp.zeros((1, n_arm), bool))[0]))
+                assert s["action"] == (stop if s["vetoed"] else rule) and (rule != stop or not s["vetoed"]), s
+                checked.append(s["action"])
+            # q_stop is the head, or the bound below it: stand once, then drive or stand for good
+            # (q are relative to q_stop; values rounded to 3 decimals)
+            bound = -stand + cfg.agent.gamma * max(max(s["q"]) + s["q_stop"], -stand / (1 - cfg.agent.gamma))
+            assert s["q_stop"] <= s["q_stop_head"] and (s["q_stop"] == s["q_stop_head"] or abs(s["q_stop"] - bound) < 0.01), s
             assert 0 <= s["unknown_arm"] <= n_arm and isinstance(s["unsafe"], bool)
             assert (s["probe"] is None) == (not s["action"].startswith("probe"))
-    assert any(s["q_stop_head"] != 0.0 for ep in res["episodes"] for s in ep["steps"])   # a learned STOP
+    assert any(a != stop for a in checked) and stop in checked, checked   # drives and STOPs were both checked
     text = vt.format_trace(res)
     assert "episode 1" in text and text.splitlines()[-1].startswith("outcomes: ")
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
