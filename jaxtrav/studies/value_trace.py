@@ -39,9 +39,10 @@ def action_name(a: int) -> str:
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
           episode_seed: int = 0, per_family: int = 4, episodes: int = 1) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
-    "steps": [{x, action, vetoed, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe, outcome}]}]}
-    (action: what the policy did; vetoed: the hazard veto turned the rule's drive into that STOP; q_stop as
-    the rule reads it, q_stop_head the STOP head's own output: they differ only with ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
+    "steps": [{x, action, vetoed, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
+    outcome}]}]} (action: what the policy did; vetoed: the hazard veto turned the rule's drive into that
+    STOP; q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
+    ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
     episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
     suite), started in configuration U; episode e on the n-th terrain uses key fold_in(episode_seed,
