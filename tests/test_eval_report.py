@@ -394,3 +394,27 @@ def test_dynamics_shift_rows_and_the_worst_seed():
     table = report.dynamics_table(shift).splitlines()
     assert len(table) == 4 and table[2] == "| rl | 90.0 [80.0, 90.0] | 72.0 [62.0, 72.0] | 80.0 | 50.0 | 0 / 2; 3 | 0 / 4 |"
 
+
+
+def test_probe_budget_study_runs_eval_pys_episodes_and_the_cautious_prober_is_safe(built, capsys):
+    """python -m jaxtrav.studies.probe_budget: on a run's sim, suite and key its scripted prober reproduces the
+    comparison's scripted column; probing every column makes no unsafe move; bad probers exit 2."""
+    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.studies import probe_budget
+    rc, results, _ = built
+    res = probe_budget.measure(load_rl(rc.checkpoint).sim, suite=rc.suite, per_family=rc.per_family,
+                               episodes_per_terrain=rc.episodes_per_terrain, seed=rc.seed, n_steps=rc.n_steps,
+                               probers=("scripted", "every"))
+    want = results["methods"]["scripted"]
+    got = res["probers"]["scripted"]
+    for k in ("success_rate", "unsafe_moves", "probes_per_episode", "needless_stops"):
+        assert got[k] == want["overall"][k], k
+    assert {f: v["success_rate"] for f, v in got["per_family"].items()} == {
+        f: v["success_rate"] for f, v in want["per_family"].items()}
+    every = res["probers"]["every"]
+    assert every["columns"] == list(range(load_rl(rc.checkpoint).sim.sensing.dem_cols))
+    assert every["unsafe_moves"] == 0 and every["probes_per_episode"] > got["probes_per_episode"]
+    assert res["episodes"] == results["methods"]["I"]["overall"]["episodes"]
+    assert "| prober |" in probe_budget.format_budget(res)
+    assert probe_budget.main(["--checkpoint", rc.checkpoint, "--probers", "nope"]) == 2
+    assert "choose among" in capsys.readouterr().err

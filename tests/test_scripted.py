@@ -40,3 +40,54 @@ def test_probes_the_centre_then_stops_at_a_failed_probe_or_a_drop_else_drives():
     ]))
     np.testing.assert_array_equal(np.asarray(pol(obs, None, None)),
                                   [FIRST_PROBE + c, DRIVE, FIRST_PROBE + c, STOP, STOP, DRIVE])
+
+
+def test_column_prober_probes_its_columns_nearest_line_first_and_stops_at_a_hazard():
+    from jaxtrav.baseline.scripted import column_prober, columns_mask, probe_order
+    pol = column_prober(S, TerrainConfig().hazard_drop)
+    c, cols = S.dem_cols // 2, S.dem_cols
+    order = np.asarray(probe_order(S))
+    assert sorted(order.tolist()) == list(range(LAY.n_arm)) and order[0] == c       # every cell once, centre first
+    every, tracks = columns_mask(S, range(cols)), columns_mask(S, (c - 1, c + 1))
+    obs = jnp.asarray(np.stack([
+        _obs(unknown=(3 * cols, cols + 4)),               # the nearest unknown line first
+        _obs(unknown=(cols + c, cols + c - 1)),           # within a line: the centre first
+        _obs(unknown=(4 * cols + 4,)),                    # the farthest line's edge cell: still probed
+        _obs(unknown=(cols,), failed=(2 * cols,)),        # a failed probe: STOP, whatever is unknown
+        _obs(heights={7: -0.6}),                          # a visible drop: STOP
+        _obs(heights={7: -0.3}),                          # nothing unknown, a step down: drive
+    ]))
+    np.testing.assert_array_equal(np.asarray(pol(every, obs, None, None)),
+                                  [FIRST_PROBE + cols + 4, FIRST_PROBE + cols + c, FIRST_PROBE + 4 * cols + 4,
+                                   STOP, STOP, DRIVE])
+    # over the track columns only, an unknown cell of another column does not hold it
+    np.testing.assert_array_equal(np.asarray(pol(tracks, obs, None, None)),
+                                  [DRIVE, FIRST_PROBE + cols + c - 1, DRIVE, STOP, STOP, DRIVE])
+
+
+def test_probing_every_column_never_drives_while_an_arm_cell_is_unknown():
+    from jaxtrav.baseline.scripted import column_prober, columns_mask
+    pol = column_prober(S, TerrainConfig().hazard_drop)
+    rng = np.random.default_rng(0)
+    obs = []
+    for _ in range(256):
+        cells = np.flatnonzero(rng.random(LAY.n_arm) < 0.03)
+        failed = tuple(k for k in cells if rng.random() < 0.2)
+        obs.append(_obs(unknown=tuple(k for k in cells if k not in failed), failed=failed,
+                        heights={int(rng.integers(LAY.n_arm)): -float(rng.uniform(0, 0.5))}))
+    obs = jnp.asarray(np.stack(obs))
+    act = np.asarray(pol(columns_mask(S, range(S.dem_cols)), obs, None, None))
+    any_unknown = ~np.asarray(LAY.known_arm(obs)).all(axis=-1)
+    assert any_unknown.sum() > 80 and (act == DRIVE).sum() > 80
+    assert not np.any((act < STOP) & any_unknown)                     # no drive while a cell is unknown
+    probed = act >= FIRST_PROBE
+    assert np.all(np.asarray(LAY.probe_mask(obs))[probed, act[probed] - FIRST_PROBE])   # only probeable cells
+
+
+def test_columns_mask_names_bad_columns():
+    from jaxtrav.baseline.scripted import columns_mask
+    import pytest
+    with pytest.raises(ValueError, match="0-based DEM columns"):
+        columns_mask(S, (S.dem_cols,))
+    with pytest.raises(ValueError, match="0-based DEM columns"):
+        columns_mask(S, ())

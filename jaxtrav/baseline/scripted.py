@@ -12,6 +12,12 @@ On hidden ground it probes about once per 0.2 m, on the centre line only: it cro
 few probes, but it drives onto unknown cells between its probes (unsafe moves), and a hidden hole off the
 centre line (``foil_hole``) escapes it. It is the physics-first check of the foil families (a policy can
 cross every test patch inside the time limit) and a baseline that any learned gate should beat.
+
+:func:`column_prober` is the other end: it probes every probeable arm cell of a set of DEM columns before it
+drives. Over every column it never drives while an arm cell is unknown, so it makes no unsafe
+move by construction (the env counts a drive while a hazardous arm cell is unknown) and it pays for that in
+time: a probe holds the robot ``sensing.probe_time``. It measures what the time limit leaves for probing
+(``python -m jaxtrav.studies.probe_budget``).
 """
 from __future__ import annotations
 
@@ -38,3 +44,42 @@ def scripted_policy(sensing: SensingConfig, drop: float):
         hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
         return jnp.where(probe, FIRST_PROBE + centre, jnp.where(hazard, STOP, DRIVE)).astype(jnp.int32)
     return policy
+
+
+def probe_order(sensing: SensingConfig) -> jax.Array:
+    """int32 [n_arm]: the arm cells (line-major indices) in the order :func:`column_prober` probes them:
+    the nearest line first, and within a line the centre column first, then outwards."""
+    cols, centre = sensing.dem_cols, sensing.dem_cols // 2
+    lines = sensing.arm_last_line - sensing.arm_first_line + 1
+    by_col = sorted(range(cols), key=lambda c: (abs(c - centre), c))
+    return jnp.asarray([li * cols + c for li in range(lines) for c in by_col], jnp.int32)
+
+
+def column_prober(sensing: SensingConfig, drop: float):
+    """A ParamPolicyFn ``(columns [cols] bool, obs [B, n_obs], state, key) -> env action [B]``
+    (:data:`jaxtrav.eval.rollout.ParamPolicyFn`; one compilation for every column set). Per decision:
+    STOP if a probe in the arm's reach failed or a known arm cell lies more than ``drop`` m below the tracks;
+    else probe the first probeable arm cell in ``columns`` (:func:`probe_order`); else drive on in I."""
+    lay = ObsSpec.of(sensing)
+    order = probe_order(sensing)
+    lines = sensing.arm_last_line - sensing.arm_first_line + 1
+
+    def policy(columns: jax.Array, obs: jax.Array, state, key) -> jax.Array:
+        known, failed, can = lay.known_arm(obs), lay.failed_arm(obs), lay.probe_mask(obs)
+        height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]           # 0 where unknown
+        hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
+        wanted = (can & jnp.tile(columns, lines))[..., order]                # [B, n_arm] in probe order
+        probe = jnp.any(wanted, axis=-1)
+        cell = order[jnp.argmax(wanted, axis=-1)]
+        return jnp.where(hazard, STOP, jnp.where(probe, FIRST_PROBE + cell, DRIVE)).astype(jnp.int32)
+    return policy
+
+
+def columns_mask(sensing: SensingConfig, columns) -> jax.Array:
+    """bool [cols]: :func:`column_prober`'s params for the 0-based DEM ``columns`` (0 on the left)."""
+    columns = list(columns)
+    bad = [c for c in columns if not 0 <= c < sensing.dem_cols]
+    if bad or not columns:
+        raise ValueError(f"columns {columns}: need 0-based DEM columns in 0..{sensing.dem_cols - 1}")
+    return jnp.zeros(sensing.dem_cols, bool).at[jnp.asarray(columns)].set(True)
+
