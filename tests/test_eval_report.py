@@ -322,6 +322,9 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     assert on.agent.veto_drop == run.sim.terrain.hazard_drop and on.cfg.agent.hazard_veto
     assert off.agent.veto_drop is None and not off.cfg.agent.hazard_veto and on.params is run.params
     assert "| eps | veto |" in gate_eps.format_sweep(res)
+    assert res["time_limit_s"] == run.sim.env.max_decisions * run.sim.env.decision_dt
+    assert gate_eps.main(["--checkpoint", rc.checkpoint, "--max-decisions", "0"]) == 2     # before any rollout
+    assert "--max-decisions" in capsys.readouterr().err
     with pytest.raises(SystemExit):                           # argparse names the choices
         gate_eps.main(["--checkpoint", rc.checkpoint, "--veto", "maybe"])
     assert gate_eps.main(["--checkpoint", rc.checkpoint, "--eps", "a,b"]) == 2

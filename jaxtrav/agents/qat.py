@@ -130,6 +130,13 @@ def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
     return jnp.where((action < N_CONFIGS) & hazard, STOP, action).astype(jnp.int32)
 
 
+def shield_drives(action: jax.Array, blind: jax.Array, cell: jax.Array) -> jax.Array:
+    """The track shield, a filter on any rule's action [...] after the veto: a drive (0..3) becomes PROBE(cell)
+    where ``blind`` [...] (the ground right ahead of a track is unknown: :meth:`ObsSpec.blind_ahead`, which
+    gives ``cell``); probes and STOP pass. It bounds how far the robot drives blind, not where the gate probes."""
+    return jnp.where((action < N_CONFIGS) & blind, FIRST_PROBE + cell, action).astype(jnp.int32)
+
+
 @dataclasses.dataclass(frozen=True)
 class Agent:
     """The two networks and the rule; ``params = {"qat": ..., "probe": ...}``."""

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from jaxtrav.config import CONFIG_NAMES, SensingConfig
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
-from jaxtrav.sensing.observation import ObsSpec
+from jaxtrav.sensing.observation import SHIELD_LINES, ObsSpec
 
 DRIVE = CONFIG_NAMES.index("I")
 
@@ -72,6 +72,22 @@ def column_prober(sensing: SensingConfig, drop: float):
         probe = jnp.any(wanted, axis=-1)
         cell = order[jnp.argmax(wanted, axis=-1)]
         return jnp.where(hazard, STOP, jnp.where(probe, FIRST_PROBE + cell, DRIVE)).astype(jnp.int32)
+    return policy
+
+
+def shielded_prober(sensing: SensingConfig, drop: float, columns=None, lines: int = SHIELD_LINES):
+    """A policy ``(obs [B, n_obs], state, key) -> env action [B]``: STOP at a failed probe or a known drop in the
+    arm's reach (as :func:`column_prober`); else, where a column of ``columns`` has none of its nearest
+    ``lines`` arm cells known, probe the nearest (:meth:`ObsSpec.blind_ahead`); else drive on in I. Over the
+    track columns (the default) and two lines, one probe a track per 0.2 m of hidden ground."""
+    lay = ObsSpec.of(sensing)
+
+    def policy(obs: jax.Array, state, key) -> jax.Array:
+        known, failed = lay.known_arm(obs), lay.failed_arm(obs)
+        height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]
+        hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
+        blind, cell = lay.blind_ahead(obs, columns, lines)
+        return jnp.where(hazard, STOP, jnp.where(blind, FIRST_PROBE + cell, DRIVE)).astype(jnp.int32)
     return policy
 
 

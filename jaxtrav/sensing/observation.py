@@ -37,6 +37,9 @@ from jaxtrav.robot.mjcf import FLIPPERS
 HEIGHT_CLIP = 1.0                 # m
 ANGLE_SCALE = 3.0                 # rad per unit of the observation's flipper angles
 CURRENT_PER_TRACK_TORQUE = 4      # the observation's currents are in units of this many track torques
+# The track shield's reach: one of each track column's nearest this many arm lines known (0.2 m at 0.1 m
+# cells, about one drive and a half at the operator's speed).
+SHIELD_LINES = 2
 
 PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"),
            ("cur_main_l", "N m"), ("cur_main_r", "N m"), ("cur_fl", "N m"), ("cur_fr", "N m"),
@@ -135,6 +138,25 @@ class ObsSpec:
         """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells
         would reveal nothing; failed ones would fail again."""
         return ~self.known_arm(obs) & ~self.failed_arm(obs)
+
+    @property
+    def track_columns(self) -> tuple:
+        """The DEM columns (0-based) beside the centre line: under the tracks (0.15 m either side of it)."""
+        return (self.cols // 2 - 1, self.cols // 2 + 1)
+
+    def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
+        """Where the ground right ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
+        default :attr:`track_columns`), are all of its nearest ``lines`` arm cells probeable (unknown, not failed)? Returns (blind [...] bool: some
+        column is, cell [...] int32: the arm index of the nearest such cell, of the first such column)."""
+        cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
+        if not cols or not all(0 <= c < self.cols for c in cols) or not 1 <= lines <= self.n_arm // self.cols:
+            raise ValueError(f"blind_ahead: columns {cols} and lines {lines} outside the arm's "
+                             f"{self.n_arm // self.cols} lines x {self.cols} columns")
+        can = self.probe_mask(obs)
+        idx = jnp.asarray([[li * self.cols + c for li in range(lines)] for c in cols], jnp.int32)   # [C, lines]
+        col_blind = jnp.all(can[..., idx], axis=-1)                                                 # [..., C]
+        first = jnp.argmax(col_blind, axis=-1)
+        return jnp.any(col_blind, axis=-1), idx[first, 0]
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""

@@ -2,7 +2,7 @@
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
-        [--json OUT]
+        [--max-decisions N] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -12,7 +12,10 @@ terrains, episode key and start configurations of eval.py's comparison with the 
 its ``rl`` column; eps is an input of the one compiled rollout. ``--veto`` is the hazard veto after the rule
 (:func:`jaxtrav.agents.qat.veto_drives`, at the run's ``terrain.hazard_drop``): ``run`` (the default) as the
 run is configured (``agent.hazard_veto``), ``on``, ``off``, or ``both``, every eps with and without it (also an
-input of the same compiled rollout). Choose on val, and read test once
+input of the same compiled rollout). ``--shield`` acts with the track shield after the veto
+(:func:`jaxtrav.agents.qat.shield_drives`: no drive while the nearest two arm cells of a track's column are
+unknown; it probes the nearer instead). ``--max-decisions`` evaluates under another time limit than the run's
+``env.max_decisions`` (a diagnostic: the networks trained under their own). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -33,14 +36,18 @@ from jaxtrav.studies import run_study  # noqa: E402
 
 def eps_policy(agent, drop: float):
     """A ParamPolicyFn: the greedy rule of ``agent`` with its eps an input, params = {"net": one seed's
-    params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule}; with
-    ``eps == agent.eps`` and no veto it acts as the rule of ``agent.policy()``."""
-    from jaxtrav.agents.qat import decide, veto_drives
+    params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
+    []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`)}; with ``eps == agent.eps``, no veto
+    and no shield it acts as the rule of ``agent.policy()``."""
+    from jaxtrav.agents.qat import decide, shield_drives, veto_drives
+    lay = agent.layout
 
     def pol(p, obs, state, key):
         q, g, qc, m = agent.heads(p["net"], obs)
         act = decide(q, g, qc, m, p["eps"])
-        return jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
+        act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
+        blind, cell = lay.blind_ahead(obs)
+        return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
     return pol
 
 
@@ -48,10 +55,13 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 
 
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
-          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run") -> dict:
+          seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
+          max_decisions: int | None = None, shield: bool = False) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
-    "probes_per_episode", "outcomes", "per_family"}]}: counts are means over the run's seeds."""
+    "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
+    seeds; with ``shield`` every row acts with the track shield after the veto."""
+    import dataclasses
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.baseline.closed_loop import closed_loop_sim
@@ -64,7 +74,12 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
-    env = suite_env(closed_loop_sim(rl.sim), suite, per_family, seed, dynamics=dynamics)
+    sim = closed_loop_sim(rl.sim)
+    if max_decisions is not None:
+        if max_decisions < 1:
+            raise ValueError(f"--max-decisions: {max_decisions}; need at least 1")
+        sim = dataclasses.replace(sim, env=dataclasses.replace(sim.env, max_decisions=max_decisions))
+    env = suite_env(sim, suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     drop = float(rl.sim.terrain.hazard_drop)
     rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop)
@@ -74,7 +89,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         per_seed = []
         for i, s in enumerate(rl.seeds):
             lg = run_logged(rollouts, pol, k_run, tids, drawn, n_steps,
-                            params={"net": seed_slice(rl.params, i), "eps": jnp.float32(eps), "veto": jnp.bool_(v)})
+                            params={"net": seed_slice(rl.params, i), "eps": jnp.float32(eps), "veto": jnp.bool_(v),
+                                    "shield": jnp.bool_(shield)})
             per_seed.append(dict(log_summary(env, lg), seed=s))
         r = across_seeds(per_seed)
         o = r["overall"]
@@ -86,13 +102,15 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
                     "outcomes": o["outcomes"],
                     "per_family": {f: v["success_rate"] for f, v in r["per_family"].items()}})
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
-            "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out}
+            "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
+            "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield)}
 
 
 def format_sweep(res: dict) -> str:
     lines = [f"{res['checkpoint']}: {res['suite']} suite, {res['dynamics']} dynamics, {res['episodes']} episodes "
              f"a seed, seeds {res['seeds']}; trained with eps = {res['trained_eps']:g}; counts are a seed's; "
-             f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below",
+             f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below; "
+             f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else ""),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
 
@@ -122,6 +140,11 @@ def main(argv=None) -> int:
     p.add_argument("--veto", default="run", choices=sorted(VETO_CHOICES),
                    help="the hazard veto after the rule: run (as the run is configured), off, on, or both "
                         "(every eps with and without)")
+    p.add_argument("--max-decisions", type=int, default=None,
+                   help="evaluate under this time limit (decisions) instead of the run's env.max_decisions")
+    p.add_argument("--shield", action="store_true",
+                   help="act with the track shield after the veto: no drive while the ground right ahead of a "
+                        "track (the nearest two arm cells of its column) is unknown; probe it instead")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     try:
@@ -131,7 +154,9 @@ def main(argv=None) -> int:
         return 2
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: sweep(args.checkpoint, eps, args.suite, args.per_family, args.episodes_per_terrain,
-                                   args.seed, args.dynamics, veto=args.veto), args.json, format_sweep)
+                                   args.seed, args.dynamics, veto=args.veto, max_decisions=args.max_decisions,
+                                   shield=args.shield),
+                     args.json, format_sweep)
 
 
 if __name__ == "__main__":

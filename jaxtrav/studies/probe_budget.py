@@ -10,9 +10,11 @@ The probers (:mod:`jaxtrav.baseline.scripted`; each STOPs at a failed probe or a
   every     probes every arm cell before it drives: it never drives while an arm cell is unknown, so it
             makes no unsafe move by construction (the env's unsafe move is a drive while a hazardous arm
             cell is unknown). What such safety costs in time on harmless patches.
-  tracks    probes every arm cell of the two columns beside the centre line (0-based 1 and 3 of 5) and no
-            other: it may drive while a cell of the map's edge columns or of the centre line is unknown.
+  tracks    probes every arm cell of the two columns beside the centre line, under the tracks (0-based 1 and
+            3 of 5), and no other: it may drive while a cell of the map's edge columns or of the centre line is unknown.
   centre    probes every arm cell of the centre column, and no other.
+  pairs     keeps one of the two nearest arm cells of each of those two columns known (the track shield,
+            :func:`jaxtrav.baseline.scripted.shielded_prober`): one probe a track per 0.2 m of hidden ground.
   scripted  eval.py's hand-written prober (the centre cells of the first two arm lines).
 
 A learned gate that tells a hazard from its harmless twin only by probing is bounded by what these pay: if
@@ -22,7 +24,7 @@ without knowing more than the probes tell. The sim (terrains, sensing, time limi
 default reward scales as every closed-loop comparison uses. Prints a table; the last line is JSON: per
 prober, the success with its bootstrap interval, flip-overs plus falls, unsafe moves, timeouts on passable
 ground (needless stops), probes an episode, each outcome's episodes and the per-family success with
-intervals and probes.
+intervals, probes and the time to the goal.
 """
 from __future__ import annotations
 
@@ -35,9 +37,9 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 from jaxtrav.studies import run_study  # noqa: E402
 
-# name -> the 0-based DEM columns it probes, given the number of columns (None: eval.py's scripted prober)
-PROBERS = {"every": lambda n: tuple(range(n)), "tracks": lambda n: (n // 2 - 1, n // 2 + 1),
-           "centre": lambda n: (n // 2,), "scripted": None}
+# name -> the 0-based DEM columns it probes, given the number of columns (None: a policy of its own below)
+PROBERS = {"every": lambda lay: tuple(range(lay.cols)), "tracks": lambda lay: lay.track_columns,
+           "centre": lambda lay: (lay.cols // 2,), "pairs": None, "scripted": None}
 
 
 def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3, seed: int = 12345,
@@ -45,12 +47,14 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
     """{"source", "suite", "dynamics", "episodes", "time_limit_s", "probe_time_s", "probers": {name: {"columns",
     "success_rate", "success_ci", "crashes", "unsafe_moves", "needless_stops", "probes_per_episode",
     "outcomes", "per_family": {family: {"success_rate", "success_ci", "probes_per_episode", "unsafe_moves",
-    "needless_stops"}}}}}: counts are over the suite's episodes."""
+    "needless_stops", "time_to_traverse_s"}}}}}: counts are over the suite's episodes; time_to_traverse_s is
+    the mean time (s) to the goal of the family's crossed episodes (None if none crossed)."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim
-    from jaxtrav.baseline.scripted import column_prober, columns_mask, scripted_policy
+    from jaxtrav.baseline.scripted import column_prober, columns_mask, scripted_policy, shielded_prober
     from jaxtrav.compare.report import episode_draws, log_summary, run_logged
     from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import suite_env
+    from jaxtrav.sensing.observation import ObsSpec
     unknown = [p for p in probers if p not in PROBERS]
     if unknown or not probers:
         raise ValueError(f"--probers: {unknown or 'none'}; choose among {sorted(PROBERS)}")
@@ -59,11 +63,14 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
     env = suite_env(sim, suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     drop = float(sim.terrain.hazard_drop)
-    rollouts, prober = Rollouts(env), column_prober(s, drop)
+    rollouts, prober, lay = Rollouts(env), column_prober(s, drop), ObsSpec.of(s)
     out = {}
     for name in probers:
-        cols = None if PROBERS[name] is None else PROBERS[name](s.dem_cols)
-        if cols is None:
+        cols = None if PROBERS[name] is None else PROBERS[name](lay)
+        if name == "pairs":
+            cols = lay.track_columns
+            lg = run_logged(rollouts, shielded_prober(s, drop), k_run, tids, drawn, n_steps)
+        elif cols is None:
             lg = run_logged(rollouts, scripted_policy(s, drop), k_run, tids, drawn, n_steps)
         else:
             lg = run_logged(rollouts, prober, k_run, tids, drawn, n_steps, params=columns_mask(s, cols))
@@ -75,7 +82,7 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
                      "needless_stops": o["needless_stops"], "probes_per_episode": o["probes_per_episode"],
                      "outcomes": o["outcomes"],
                      "per_family": {f: {k: v[k] for k in ("success_rate", "success_ci", "probes_per_episode",
-                                                          "unsafe_moves", "needless_stops")}
+                                                          "unsafe_moves", "needless_stops", "time_to_traverse_s")}
                                     for f, v in r["per_family"].items()}}
     return {"source": source, "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "probe_time_s": s.probe_time,
@@ -94,14 +101,16 @@ def format_budget(res: dict) -> str:
                      f"{r['probes_per_episode']:.2f} |")
     names = list(res["probers"])
     fams = list(res["probers"][names[0]]["per_family"])
-    lines += ["", "success % [95 % CI] (probes an episode) per family:", "",
+    lines += ["", "success % [95 % CI] (probes an episode; mean s to the goal where crossed) per family:", "",
               "| family | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for f in fams:
         cells = []
         for n in names:
             v = res["probers"][n]["per_family"][f]
             lo, hi = v["success_ci"]
-            cells.append(f"{100 * v['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] ({v['probes_per_episode']:.1f})")
+            t = v["time_to_traverse_s"]
+            cells.append(f"{100 * v['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] "
+                         f"({v['probes_per_episode']:.1f}" + ("" if t is None else f"; {t:.0f} s") + ")")
         lines.append(f"| {f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
