@@ -91,3 +91,32 @@ def test_columns_mask_names_bad_columns():
         columns_mask(S, (S.dem_cols,))
     with pytest.raises(ValueError, match="0-based DEM columns"):
         columns_mask(S, ())
+
+
+def test_blind_ahead_and_the_shield_turn_a_blind_drive_into_a_probe_of_the_nearest_track_cell():
+    """Blind: both of a track column's nearest two arm cells unknown; a failed or known one is not blind. The
+    shielded prober and the agents' shield probe the nearer; a drive elsewhere, probes and STOP pass."""
+    from jaxtrav.agents.qat import shield_drives
+    from jaxtrav.baseline.scripted import shielded_prober
+    cols = S.dem_cols
+    left, right = LAY.track_columns
+    assert (left, right) == (S.dem_cols // 2 - 1, S.dem_cols // 2 + 1)
+    obs = jnp.asarray(np.stack([
+        _obs(unknown=(right, cols + right)),                       # right track blind: probe its nearest cell
+        _obs(unknown=(cols + left, 2 * cols + left, 3 * cols)),    # line 1 of the left column known: not blind
+        _obs(unknown=(left, cols + left, right, cols + right)),    # both blind: the left column first
+        _obs(unknown=(right,), failed=(cols + right,)),            # one failed: a hazard, not blind
+        _obs(unknown=(S.dem_cols // 2, cols + S.dem_cols // 2)),   # the centre column is no track's
+    ]))
+    blind, cell = LAY.blind_ahead(obs)
+    np.testing.assert_array_equal(np.asarray(blind), [True, False, True, False, False])
+    np.testing.assert_array_equal(np.asarray(cell)[[0, 2]], [right, left])
+    act = jnp.asarray([DRIVE, 2, DRIVE, STOP, FIRST_PROBE + 7])
+    np.testing.assert_array_equal(np.asarray(shield_drives(act, blind, cell)),
+                                  [FIRST_PROBE + right, 2, FIRST_PROBE + left, STOP, FIRST_PROBE + 7])
+    pol = shielded_prober(S, TerrainConfig().hazard_drop)
+    np.testing.assert_array_equal(np.asarray(pol(obs, None, None)),
+                                  [FIRST_PROBE + right, DRIVE, FIRST_PROBE + left, STOP, DRIVE])
+    import pytest
+    with pytest.raises(ValueError, match="blind_ahead"):
+        LAY.blind_ahead(obs, lines=S.arm_last_line - S.arm_first_line + 2)
