@@ -644,3 +644,32 @@ def test_derived_gate_is_the_advantage_of_the_best_probeable_cell():
     cfg.validate("agent")
     with pytest.raises(ConfigError, match="agent.gate"):
         from_dict(dqn.AgentConfig, {"gate": "learned"}).validate("agent")
+
+
+def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
+    """agent.track_shield: the acting policy (after the veto) and the behaviour policy turn every drive while
+    both nearest arm cells of a track column are unknown into a probe of the nearer; elsewhere both are the
+    policies without it."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true"])
+    agent = make_agent(cfg)
+    assert agent.shield and not make_agent(load(RLConfig, "configs/tiny.yaml")).shield
+    left = LAY.track_columns[0]
+    blind = _obs(known_arm=[k for k in range(25) if k not in (left, 5 + left)])   # the left track's ground unknown
+    seen = _obs(known_arm=range(25))
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    plain = dataclasses.replace(agent, shield=False)
+    obs = jnp.stack([blind, seen] * 100)
+    act, free = np.asarray(agent.policy()(params, obs, None, None)), np.asarray(plain.policy()(params, obs, None, None))
+    np.testing.assert_array_equal(act[1::2], free[1::2])
+    np.testing.assert_array_equal(act[0::2], np.where(free[0::2] < N_CONFIGS, FIRST_PROBE + left, free[0::2]))
+    a, _, greedy = dqn.behaviour_action(agent, cfg.agent, params, obs, jnp.zeros(len(obs), jnp.int32),
+                                        jax.random.PRNGKey(1), explore=1.0)
+    a, greedy = np.asarray(a), np.asarray(greedy)
+    assert not (a[0::2] < N_CONFIGS).any() and not (greedy[0::2] < N_CONFIGS).any()     # no blind drive
+    probes = a[0::2][a[0::2] >= FIRST_PROBE] - FIRST_PROBE
+    assert len(probes) > 50 and set(probes.tolist()) <= {left, 5 + left} and (a[1::2] <= STOP).all()
+    b, _, _ = dqn.behaviour_action(plain, dataclasses.replace(cfg.agent, track_shield=False), params, obs,
+                                   jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1), explore=1.0)
+    assert (np.asarray(b)[0::2] < N_CONFIGS).any()                   # without it the same draws drive blind

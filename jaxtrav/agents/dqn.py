@@ -112,6 +112,11 @@ class AgentConfig:
                                        # in the arm's reach becomes STOP): a hand-written filter of the acting
                                        # policy (greedy evaluation, selection, export), not of the behaviour
                                        # policy nor of the targets
+    track_shield: bool = False         # the acting policy's rule (after the veto) is followed by the track
+                                       # shield (qat.shield_drives: a drive while the nearest two arm cells of
+                                       # a track's column are unknown becomes a probe of the nearer), and so is
+                                       # the behaviour policy: the networks learn under the filter they act
+                                       # with, and the replay holds the shield's probes
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta
@@ -268,6 +273,8 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
                          masked_argmax(qc, mask))
     random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS + (agent.stop == "learned"))
     action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
+    if cfg.track_shield:        # the networks learn under the filter they act with
+        action, greedy = agent.shielded(action, obs), agent.shielded(greedy, obs)
     return action.astype(jnp.int32), jnp.where(in_burst, burst - 1, 0).astype(jnp.int32), greedy
 
 

@@ -149,14 +149,15 @@ class Agent:
     # unchanging state is worth by the same heads (:meth:`bound_stop`); the head itself is trained unbounded.
     stop_bound: tuple | None = None
     veto_drop: float | None = None   # m: the hazard veto's drop (module docstring), or None: no veto
+    shield: bool = False             # the track shield after the veto (:func:`shield_drives`)
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
-             veto_drop: float | None = None) -> Agent:
+             veto_drop: float | None = None, shield: bool = False) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound, veto_drop)
+                     eps, gate, stop_bound, veto_drop, shield)
 
     @property
     def stop(self) -> str:
@@ -213,11 +214,18 @@ class Agent:
         return known_hazard(heights, lay.known_arm(obs), lay.failed_arm(obs), drop)
 
     def filtered(self, action: jax.Array, obs: jax.Array) -> jax.Array:
-        """action [...] through the hazard veto when ``veto_drop`` is set, else unchanged."""
-        return action if self.veto_drop is None else veto_drives(action, self.hazard(obs, self.veto_drop))
+        """action [...] through the hazard veto when ``veto_drop`` is set, then the track shield when
+        ``shield``; else unchanged."""
+        if self.veto_drop is not None:
+            action = veto_drives(action, self.hazard(obs, self.veto_drop))
+        return self.shielded(action, obs)
+
+    def shielded(self, action: jax.Array, obs: jax.Array) -> jax.Array:
+        """action [...] through the track shield when ``shield`` (:func:`shield_drives`), else unchanged."""
+        return shield_drives(action, *self.layout.blind_ahead(obs)) if self.shield else action
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
-        """Greedy action [...] by the rule (and the veto, if set). ``use_gate=False`` is the no-gate ablation
+        """Greedy action [...] by the rule (and the veto and the shield, if set). ``use_gate=False`` is the no-gate ablation
         (never probes)."""
         q, g, qc, m = self.heads(params, obs)
         g = g if use_gate else jnp.full_like(g, -jnp.inf)

@@ -121,7 +121,8 @@ def make_agent(cfg: RLConfig) -> Agent:
     a = cfg.agent
     bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
     veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
-    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto)
+    return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
+                      a.track_shield)
 
 
 def build(cfg: RLConfig):

@@ -155,6 +155,10 @@ def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
     if cfg.sim.sensing.oracle:
         # its inputs are privileged (the true DEM): an upper bound to compare with, never a robot's policy
         raise DistillError(f"teacher {run_dir}: an oracle run (sim.sensing.oracle) cannot be distilled or deployed")
+    if rl.agent.shield:
+        # the student, jaxtrav.deploy and the exported graph compute the rule and the veto only
+        raise DistillError(f"teacher {run_dir}: acts with the track shield (agent.track_shield), which the "
+                           "student and the exported policy do not compute; distil a run without it")
     return Teacher(str(run_dir), seeds[seed_index], cfg, rl.agent, rl.seed_params(seed_index), rl.versions)
 
 

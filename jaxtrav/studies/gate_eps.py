@@ -12,9 +12,10 @@ terrains, episode key and start configurations of eval.py's comparison with the 
 its ``rl`` column; eps is an input of the one compiled rollout. ``--veto`` is the hazard veto after the rule
 (:func:`jaxtrav.agents.qat.veto_drives`, at the run's ``terrain.hazard_drop``): ``run`` (the default) as the
 run is configured (``agent.hazard_veto``), ``on``, ``off``, or ``both``, every eps with and without it (also an
-input of the same compiled rollout). ``--shield`` acts with the track shield after the veto
+input of the same compiled rollout). ``--shield on`` acts with the track shield after the veto
 (:func:`jaxtrav.agents.qat.shield_drives`: no drive while the nearest two arm cells of a track's column are
-unknown; it probes the nearer instead). ``--max-decisions`` evaluates under another time limit than the run's
+unknown; it probes the nearer instead); ``run`` (the default) as the run is configured, ``off`` without it.
+``--max-decisions`` evaluates under another time limit than the run's
 ``env.max_decisions`` (a diagnostic: the networks trained under their own). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
@@ -56,11 +57,12 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
-          max_decisions: int | None = None, shield: bool = False) -> dict:
+          max_decisions: int | None = None, shield: bool | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
-    seeds; with ``shield`` every row acts with the track shield after the veto."""
+    seeds; every row acts with the track shield after the veto if ``shield`` (None: as the run does,
+    ``agent.track_shield``)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
@@ -74,6 +76,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
+    shield = rl.agent.shield if shield is None else bool(shield)
     sim = closed_loop_sim(rl.sim)
     if max_decisions is not None:
         if max_decisions < 1:
@@ -142,9 +145,10 @@ def main(argv=None) -> int:
                         "(every eps with and without)")
     p.add_argument("--max-decisions", type=int, default=None,
                    help="evaluate under this time limit (decisions) instead of the run's env.max_decisions")
-    p.add_argument("--shield", action="store_true",
-                   help="act with the track shield after the veto: no drive while the ground right ahead of a "
-                        "track (the nearest two arm cells of its column) is unknown; probe it instead")
+    p.add_argument("--shield", default="run", choices=["run", "on", "off"],
+                   help="the track shield after the veto (no drive while the ground right ahead of a track, the "
+                        "nearest two arm cells of its column, is unknown; probe it instead): run (as the run is "
+                        "configured, agent.track_shield), on or off")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     try:
@@ -155,7 +159,7 @@ def main(argv=None) -> int:
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: sweep(args.checkpoint, eps, args.suite, args.per_family, args.episodes_per_terrain,
                                    args.seed, args.dynamics, veto=args.veto, max_decisions=args.max_decisions,
-                                   shield=args.shield),
+                                   shield={"run": None, "on": True, "off": False}[args.shield]),
                      args.json, format_sweep)
 
 
