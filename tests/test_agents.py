@@ -670,6 +670,11 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
     assert not (a[0::2] < N_CONFIGS).any() and not (greedy[0::2] < N_CONFIGS).any()     # no blind drive
     probes = a[0::2][a[0::2] >= FIRST_PROBE] - FIRST_PROBE
     assert len(probes) > 50 and set(probes.tolist()) <= {left, 5 + left} and (a[1::2] <= STOP).all()
+    from jaxtrav.studies.gate_eps import eps_policy       # the study's shield is the agent's
+    drop = cfg.sim.terrain.hazard_drop
+    study = eps_policy(plain, drop)(dict(net=params, eps=jnp.float32(agent.eps), veto=jnp.bool_(True),
+                                         shield=jnp.bool_(True)), obs, None, None)
+    np.testing.assert_array_equal(np.asarray(study), act)
     b, _, _ = dqn.behaviour_action(plain, dataclasses.replace(cfg.agent, track_shield=False), params, obs,
                                    jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1), explore=1.0)
     assert (np.asarray(b)[0::2] < N_CONFIGS).any()                   # without it the same draws drive blind

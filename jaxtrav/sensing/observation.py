@@ -146,8 +146,9 @@ class ObsSpec:
 
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
         """Where the ground right ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
-        default :attr:`track_columns`), are all of its nearest ``lines`` arm cells probeable (unknown, not failed)? Returns (blind [...] bool: some
-        column is, cell [...] int32: the arm index of the nearest such cell, of the first such column)."""
+        default :attr:`track_columns`), are all of its nearest ``lines`` arm cells probeable (unknown, not
+        failed)? obs [..., n_obs] -> (blind [...] bool: some column is, cell [...] int32: the arm index of the
+        nearest such cell of the first such column; meaningless where not blind)."""
         cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
         if not cols or not all(0 <= c < self.cols for c in cols) or not 1 <= lines <= self.n_arm // self.cols:
             raise ValueError(f"blind_ahead: columns {cols} and lines {lines} outside the arm's "

@@ -2,7 +2,7 @@
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
-        [--max-decisions N] [--json OUT]
+        [--shield run|on|off] [--max-decisions N] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
