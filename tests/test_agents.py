@@ -675,6 +675,4 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
     study = eps_policy(plain, drop)(dict(net=params, eps=jnp.float32(agent.eps), veto=jnp.bool_(True),
                                          shield=jnp.bool_(True)), obs, None, None)
     np.testing.assert_array_equal(np.asarray(study), act)
-    b, _, _ = dqn.behaviour_action(plain, dataclasses.replace(cfg.agent, track_shield=False), params, obs,
-                                   jnp.zeros(len(obs), jnp.int32), jax.random.PRNGKey(1), explore=1.0)
-    assert (np.asarray(b)[0::2] < N_CONFIGS).any()                   # without it the same draws drive blind
+    assert (a[1::2] < N_CONFIGS).sum() > 50           # the same exploration drives where the ground is known
