@@ -230,7 +230,7 @@ def test_report_builds_with_every_method(built):
         closed = ("success_rate", "unsafe_moves", "flipovers", "probes_per_episode", "needless_stops", "falls", "episodes")
         offline = ("incorrect_pct", "incorrect3_pct", "offline_needless_stops", "offline_needless_stops_pct",
                    "probes_to_safe_safe_pct")
-        graded = m not in ("oracle", "scripted")     # the oracle sees no hidden cells; the script has no offline form
+        graded = m not in ("oracle", "scripted", "pairs")   # the oracle sees no hidden cells; scripts have no offline form
         for k in closed + (offline if graded else ()):
             assert r["overall"][k] is not None, (m, k)
             assert all(k in r["per_family"][f] for f in fams), (m, k)
@@ -347,7 +347,7 @@ def test_missing_checkpoints_are_reported_not_skipped(tmp_path, capsys):
     assert "missing: rl" in text and "Nominal against shifted dynamics" in text
     results = json.loads(out.read_text())
     assert results["setup"]["dynamics"] == "nominal" and results["shifted"]["setup"]["dynamics"] == "shifted"
-    assert set(results["dynamics_shift"]) == {"scripted", "I", "V", "L", "U"}
+    assert set(results["dynamics_shift"]) == {"scripted", "pairs", "I", "V", "L", "U"}
     x_n = results["methods"]["I"]["episode_outcomes"]["progress_m"]
     x_s = results["shifted"]["methods"]["I"]["episode_outcomes"]["progress_m"]
     assert len(x_n) == len(x_s) and x_n != x_s               # the same episodes, other robots

@@ -8,7 +8,8 @@ Methods (:data:`METHODS`): ``rl`` (the run's greedy rule policy: probe while the
 probeable, else drive in argmax Q if Q > 0, else STOP; then the hazard veto where the run has it, or as
 ``ReportConfig.hazard_veto`` says, for every RL column), ``rl_no_gate`` (the same networks, never probing),
 ``rl_random_probe`` (probing a uniformly random probeable cell), ``tree`` (Model 4 forests, eq. 6.4, Q_EX
-probing), ``scripted`` (:mod:`jaxtrav.baseline.scripted`, a hand-written prober), optionally
+probing), ``scripted`` and ``pairs`` (:mod:`jaxtrav.baseline.scripted`: hand-written probers, the second with
+the track shield), optionally
 ``tree_random_probe`` and ``oracle`` (an RL run trained with ``sim.sensing.oracle``, evaluated
 with the true DEM on the same terrains and keys: how much of the gap is missing data), and ``I``, ``V``, ``L``, ``U`` (always that configuration). RL
 numbers are means over the run's training seeds, each seed's in ``per_seed``. A method whose checkpoint is
@@ -43,7 +44,8 @@ from jaxtrav.runs import write_json as write_json_file
 from jaxtrav.sensing.dem import quat_to_rpy
 from jaxtrav.terrain import TEST_ONLY, VAL_ONLY
 
-METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe", "scripted") + CONFIG_NAMES
+METHODS = ("rl", "rl_no_gate", "rl_random_probe", "oracle", "tree", "tree_random_probe", "scripted",
+           "pairs") + CONFIG_NAMES
 RL_MODES = {"rl": 0, "rl_no_gate": 1, "rl_random_probe": 2}
 DESCRIPTIONS = {
     "rl": "RL policy, greedy: probe while gate >= eps, else argmax Q_AT if > 0, else STOP",
@@ -53,6 +55,8 @@ DESCRIPTIONS = {
     "tree": "tree baseline: Model 4 forests, eq. 6.4, Q_EX probing",
     "tree_random_probe": "tree baseline probing uniformly random unknown cells",
     "scripted": "hand-written prober: a centre-line probe per 0.2 m of hidden ground, STOP at a failed probe or drop, else I",
+    "pairs": "hand-written prober with the track shield: one of the two nearest arm cells of each track's column "
+             "kept known (a probe a track per 0.2 m of hidden ground), STOP at a failed probe or drop, else I",
     **{c: f"always {c}" for c in CONFIG_NAMES},
 }
 VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a failed probe or a known arm cell "
@@ -238,7 +242,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     """Run every method; returns (results for the JSON, artefacts: env, logs, loaded models) and writes the
     report if ``rc.report_dir``."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
-    from jaxtrav.baseline.scripted import scripted_policy
+    from jaxtrav.baseline.scripted import scripted_policy, shielded_prober
     if rc.dynamics != "nominal" and rc.report_dir:
         raise ValueError("a report (GIFs replay the nominal model) is written in nominal dynamics only; "
                          "the shifted comparison goes to the JSON and the markdown")
@@ -326,6 +330,12 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     logs["scripted"], methods["scripted"] = lg, log_summary(env, lg)
     timing["scripted_s"] = round(time.time() - t0, 1)
     log(f"scripted: {b} episodes in {time.time() - t0:.1f} s")
+    t0 = time.time()
+    lg = run_logged(rollouts, shielded_prober(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn,
+                    rc.n_steps)
+    logs["pairs"], methods["pairs"] = lg, log_summary(env, lg)
+    timing["pairs_s"] = round(time.time() - t0, 1)
+    log(f"pairs: {b} episodes in {time.time() - t0:.1f} s")
     for c, name in enumerate(CONFIG_NAMES):
         t0 = time.time()
         lg = run_logged(rollouts, drive_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,
