@@ -120,3 +120,26 @@ def test_blind_ahead_and_the_shield_turn_a_blind_drive_into_a_probe_of_the_neare
     import pytest
     with pytest.raises(ValueError, match="blind_ahead"):
         LAY.blind_ahead(obs, lines=S.arm_last_line - S.arm_first_line + 2)
+
+
+def test_hand_written_is_each_prober_in_one_compiled_function():
+    """eval.py and the probe-budget study run every prober through one ParamPolicyFn: each kind acts as the
+    prober on its own; bad params are refused by name."""
+    import pytest
+    from jaxtrav.baseline.scripted import (COLUMNS, PAIRS, SCRIPTED, column_prober, columns_mask, hand_written,
+                                           prober_params, shielded_prober)
+    drop = TerrainConfig().hazard_drop
+    rng = np.random.default_rng(1)
+    obs = jnp.asarray(np.stack([_obs(unknown=tuple(np.flatnonzero(rng.random(LAY.n_arm) < 0.3)))
+                                for _ in range(64)]))
+    pol = hand_written(S, drop)
+    want = {SCRIPTED: scripted_policy(S, drop)(obs, None, None), PAIRS: shielded_prober(S, drop)(obs, None, None),
+            COLUMNS: column_prober(S, drop)(columns_mask(S, (0, 4)), obs, None, None)}
+    for kind, w in want.items():
+        got = pol(prober_params(S, kind, (0, 4) if kind == COLUMNS else None), obs, None, None)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(w))
+    assert len({tuple(np.asarray(w).tolist()) for w in want.values()}) == 3          # three different rules
+    with pytest.raises(ValueError, match="prober kind"):
+        prober_params(S, 7)
+    with pytest.raises(ValueError, match="columns"):
+        prober_params(S, PAIRS, (1,))

@@ -99,3 +99,28 @@ def columns_mask(sensing: SensingConfig, columns) -> jax.Array:
         raise ValueError(f"columns {columns}: need 0-based DEM columns in 0..{sensing.dem_cols - 1}")
     return jnp.zeros(sensing.dem_cols, bool).at[jnp.asarray(columns)].set(True)
 
+
+SCRIPTED, PAIRS, COLUMNS = 0, 1, 2      # the kinds of :func:`hand_written`
+
+
+def hand_written(sensing: SensingConfig, drop: float):
+    """Every prober of this module as one ParamPolicyFn, so that one compiled rollout serves them all:
+    params = :func:`prober_params` (``kind``: SCRIPTED :func:`scripted_policy`, PAIRS :func:`shielded_prober`
+    over the track columns, COLUMNS :func:`column_prober` over ``columns``). Each acts exactly as on its own."""
+    pols = (scripted_policy(sensing, drop), shielded_prober(sensing, drop), column_prober(sensing, drop))
+
+    def policy(p: dict, obs: jax.Array, state, key) -> jax.Array:
+        acts = jnp.stack([pols[SCRIPTED](obs, state, key), pols[PAIRS](obs, state, key),
+                          pols[COLUMNS](p["columns"], obs, state, key)])
+        return acts[p["kind"]]
+    return policy
+
+
+def prober_params(sensing: SensingConfig, kind: int, columns=None) -> dict:
+    """:func:`hand_written`'s params for one prober (``columns``: the 0-based DEM columns, COLUMNS only)."""
+    if kind not in (SCRIPTED, PAIRS, COLUMNS):
+        raise ValueError(f"prober kind {kind}: one of SCRIPTED, PAIRS, COLUMNS")
+    if (kind == COLUMNS) != (columns is not None):
+        raise ValueError("columns: given for the COLUMNS prober, and only for it")
+    mask = columns_mask(sensing, columns) if kind == COLUMNS else jnp.zeros(sensing.dem_cols, bool)
+    return {"kind": jnp.int32(kind), "columns": mask}

@@ -242,7 +242,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     """Run every method; returns (results for the JSON, artefacts: env, logs, loaded models) and writes the
     report if ``rc.report_dir``."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim, tree_policy
-    from jaxtrav.baseline.scripted import scripted_policy, shielded_prober
+    from jaxtrav.baseline.scripted import PAIRS, SCRIPTED, hand_written, prober_params
     if rc.dynamics != "nominal" and rc.report_dir:
         raise ValueError("a report (GIFs replay the nominal model) is written in nominal dynamics only; "
                          "the shifted comparison goes to the JSON and the markdown")
@@ -326,16 +326,13 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             timing[f"{name}_s"] = round(time.time() - t0, 1)
             log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
     t0 = time.time()
-    lg = run_logged(rollouts, scripted_policy(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn, rc.n_steps)
-    logs["scripted"], methods["scripted"] = lg, log_summary(env, lg)
-    timing["scripted_s"] = round(time.time() - t0, 1)
-    log(f"scripted: {b} episodes in {time.time() - t0:.1f} s")
-    t0 = time.time()
-    lg = run_logged(rollouts, shielded_prober(env.cfg.sensing, env.cfg.terrain.hazard_drop), k_run, tids, drawn,
-                    rc.n_steps)
-    logs["pairs"], methods["pairs"] = lg, log_summary(env, lg)
-    timing["pairs_s"] = round(time.time() - t0, 1)
-    log(f"pairs: {b} episodes in {time.time() - t0:.1f} s")
+    probers = hand_written(env.cfg.sensing, env.cfg.terrain.hazard_drop)     # one compilation for both
+    for name, kind in (("scripted", SCRIPTED), ("pairs", PAIRS)):
+        t0 = time.time()
+        lg = run_logged(rollouts, probers, k_run, tids, drawn, rc.n_steps, params=prober_params(env.cfg.sensing, kind))
+        logs[name], methods[name] = lg, log_summary(env, lg)
+        timing[f"{name}_s"] = round(time.time() - t0, 1)
+        log(f"{name}: {b} episodes in {time.time() - t0:.1f} s")
     for c, name in enumerate(CONFIG_NAMES):
         t0 = time.time()
         lg = run_logged(rollouts, drive_policy, k_run, tids, np.full(b, c, np.int32), rc.n_steps,

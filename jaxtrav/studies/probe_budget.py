@@ -50,7 +50,7 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
     "needless_stops", "time_to_traverse_s"}}}}}: counts are over the suite's episodes; time_to_traverse_s is
     the mean time (s) to the goal of the family's crossed episodes (None if none crossed)."""
     from jaxtrav.baseline.closed_loop import closed_loop_sim
-    from jaxtrav.baseline.scripted import column_prober, columns_mask, scripted_policy, shielded_prober
+    from jaxtrav.baseline.scripted import COLUMNS, PAIRS, SCRIPTED, hand_written, prober_params
     from jaxtrav.compare.report import episode_draws, log_summary, run_logged
     from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import suite_env
@@ -63,17 +63,15 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
     env = suite_env(sim, suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     drop = float(sim.terrain.hazard_drop)
-    rollouts, prober, lay = Rollouts(env), column_prober(s, drop), ObsSpec.of(s)
+    rollouts, policy, lay = Rollouts(env), hand_written(s, drop), ObsSpec.of(s)    # one compilation for all
     out = {}
     for name in probers:
         cols = None if PROBERS[name] is None else PROBERS[name](lay)
         if name == "pairs":
-            cols = lay.track_columns
-            lg = run_logged(rollouts, shielded_prober(s, drop), k_run, tids, drawn, n_steps)
-        elif cols is None:
-            lg = run_logged(rollouts, scripted_policy(s, drop), k_run, tids, drawn, n_steps)
+            cols, params = lay.track_columns, prober_params(s, PAIRS)
         else:
-            lg = run_logged(rollouts, prober, k_run, tids, drawn, n_steps, params=columns_mask(s, cols))
+            params = prober_params(s, SCRIPTED) if cols is None else prober_params(s, COLUMNS, cols)
+        lg = run_logged(rollouts, policy, k_run, tids, drawn, n_steps, params=params)
         r = log_summary(env, lg)
         o = r["overall"]
         out[name] = {"columns": None if cols is None else list(cols),
