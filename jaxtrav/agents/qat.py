@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxtrav.config import EPS, SensingConfig
-from jaxtrav.sensing.observation import ObsSpec
+from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
 
 
@@ -114,14 +114,6 @@ def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
     drive = jnp.max(q_configs, axis=-1) > 0
     act = jnp.where(probe, FIRST_PROBE + masked_argmax(q_cells, mask), jnp.where(drive, best, STOP))
     return act.astype(jnp.int32)
-
-
-def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
-    """[...] bool: the arm's reach holds ground the robot knows it must not drive onto: a cell probed in vain
-    (deeper than the stick reaches) or a known cell more than ``drop`` m below the tracks. heights_arm
-    [..., n_arm] (m; any value where unknown), known_arm, failed_arm [..., n_arm] bool. It reads sensed
-    cells only, whatever their shape: a rule of the robot, not of the training terrains."""
-    return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
 
 
 def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
@@ -209,9 +201,7 @@ class Agent:
 
     def hazard(self, obs: jax.Array, drop: float) -> jax.Array:
         """[...] bool: :func:`known_hazard` of obs [..., n_obs]."""
-        lay = self.layout
-        heights = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]
-        return known_hazard(heights, lay.known_arm(obs), lay.failed_arm(obs), drop)
+        return self.layout.known_hazard(obs, drop)
 
     def filtered(self, action: jax.Array, obs: jax.Array) -> jax.Array:
         """action [...] through the hazard veto when ``veto_drop`` is set, then the track shield when

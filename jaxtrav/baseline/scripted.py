@@ -38,10 +38,9 @@ def scripted_policy(sensing: SensingConfig, drop: float):
     cols, centre = sensing.dem_cols, sensing.dem_cols // 2
 
     def policy(obs: jax.Array, state, key) -> jax.Array:
-        known, failed, can = lay.known_arm(obs), lay.failed_arm(obs), lay.probe_mask(obs)
-        height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]           # 0 where unknown
+        known, can = lay.known_arm(obs), lay.probe_mask(obs)
         probe = can[..., centre] & ~known[..., cols + centre]           # can: unknown, not failed
-        hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
+        hazard = lay.known_hazard(obs, drop)
         return jnp.where(probe, FIRST_PROBE + centre, jnp.where(hazard, STOP, DRIVE)).astype(jnp.int32)
     return policy
 
@@ -65,9 +64,7 @@ def column_prober(sensing: SensingConfig, drop: float):
     lines = sensing.arm_last_line - sensing.arm_first_line + 1
 
     def policy(columns: jax.Array, obs: jax.Array, state, key) -> jax.Array:
-        known, failed, can = lay.known_arm(obs), lay.failed_arm(obs), lay.probe_mask(obs)
-        height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]           # 0 where unknown
-        hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
+        hazard, can = lay.known_hazard(obs, drop), lay.probe_mask(obs)
         wanted = (can & jnp.tile(columns, lines))[..., order]                # [B, n_arm] in probe order
         probe = jnp.any(wanted, axis=-1)
         cell = order[jnp.argmax(wanted, axis=-1)]
@@ -83,9 +80,7 @@ def shielded_prober(sensing: SensingConfig, drop: float, columns=None, lines: in
     lay = ObsSpec.of(sensing)
 
     def policy(obs: jax.Array, state, key) -> jax.Array:
-        known, failed = lay.known_arm(obs), lay.failed_arm(obs)
-        height = obs[..., lay.arm_first:lay.arm_first + lay.n_arm]
-        hazard = jnp.any(failed | (known & (height < -drop)), axis=-1)
+        hazard = lay.known_hazard(obs, drop)
         blind, cell = lay.blind_ahead(obs, columns, lines)
         return jnp.where(hazard, STOP, jnp.where(blind, FIRST_PROBE + cell, DRIVE)).astype(jnp.int32)
     return policy

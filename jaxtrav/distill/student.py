@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, known_hazard, veto_drives
+from jaxtrav.agents.qat import decide, veto_drives
 from jaxtrav.config import EPS
-from jaxtrav.sensing.observation import ObsSpec
+from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import N_CONFIGS
 
 HEIGHT_CLIP = 1.0        # m, as the teacher's observation

@@ -50,6 +50,14 @@ _CUR = slice(4, 10)               # the currents inside PROPRIO
 _ANGLES = slice(14, 18)           # the flipper angles inside PROPRIO
 
 
+def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
+    """[...] bool: the arm's reach holds ground the robot knows it must not drive onto: a cell probed in vain
+    (deeper than the stick reaches) or a known cell more than ``drop`` m below the tracks. heights_arm
+    [..., n_arm] (m; any value where unknown), known_arm, failed_arm [..., n_arm] bool. It reads sensed
+    cells only, whatever their shape: a rule of the robot, not of the training terrains."""
+    return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class ObsSpec:
     """Where the pieces of the raw input and of the observation sit, and their names."""
@@ -138,6 +146,11 @@ class ObsSpec:
         """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells
         would reveal nothing; failed ones would fail again."""
         return ~self.known_arm(obs) & ~self.failed_arm(obs)
+
+    def known_hazard(self, obs: jax.Array, drop: float) -> jax.Array:
+        """[...] bool: :func:`known_hazard` of obs [..., n_obs] (its heights are 0 where unknown)."""
+        heights = obs[..., self.arm_first:self.arm_first + self.n_arm]
+        return known_hazard(heights, self.known_arm(obs), self.failed_arm(obs), drop)
 
     @property
     def track_columns(self) -> tuple:

@@ -37,9 +37,13 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 from jaxtrav.studies import run_study  # noqa: E402
 
-# name -> the 0-based DEM columns it probes, given the number of columns (None: a policy of its own below)
-PROBERS = {"every": lambda lay: tuple(range(lay.cols)), "tracks": lambda lay: lay.track_columns,
-           "centre": lambda lay: (lay.cols // 2,), "pairs": None, "scripted": None}
+# name -> (its kind in jaxtrav.baseline.scripted.hand_written, the 0-based DEM columns it probes given the
+# layout, or None: the centre cells of the first two arm lines)
+PROBERS = {"every": ("columns", lambda lay: tuple(range(lay.cols))),
+           "tracks": ("columns", lambda lay: lay.track_columns),
+           "centre": ("columns", lambda lay: (lay.cols // 2,)),
+           "pairs": ("pairs", lambda lay: lay.track_columns),
+           "scripted": ("scripted", None)}
 
 
 def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3, seed: int = 12345,
@@ -65,12 +69,11 @@ def measure(sim, suite: str = "val", per_family: int = 8, episodes_per_terrain: 
     drop = float(sim.terrain.hazard_drop)
     rollouts, policy, lay = Rollouts(env), hand_written(s, drop), ObsSpec.of(s)    # one compilation for all
     out = {}
+    kinds = {"columns": COLUMNS, "pairs": PAIRS, "scripted": SCRIPTED}
     for name in probers:
-        cols = None if PROBERS[name] is None else PROBERS[name](lay)
-        if name == "pairs":
-            cols, params = lay.track_columns, prober_params(s, PAIRS)
-        else:
-            params = prober_params(s, SCRIPTED) if cols is None else prober_params(s, COLUMNS, cols)
+        kind, columns = PROBERS[name]
+        cols = None if columns is None else columns(lay)
+        params = prober_params(s, kinds[kind], cols if kind == "columns" else None)
         lg = run_logged(rollouts, policy, k_run, tids, drawn, n_steps, params=params)
         r = log_summary(env, lg)
         o = r["overall"]
