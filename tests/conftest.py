@@ -9,6 +9,14 @@ import os
 
 import jaxtrav
 
+# The suite is compile-bound (small batches, short runs): XLA's CPU backend at optimisation level 0 compiles
+# its programs about 40 % faster and runs them somewhat slower, the same programs to float rounding. Set here,
+# before jax starts, so that the subprocesses the tests launch (train.py, eval.py) inherit it; no test compares
+# against bits computed outside the suite. A flag already in XLA_FLAGS is left as given.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
+_given = {t.split("=", 1)[0] for t in os.environ.get("XLA_FLAGS", "").split()}
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", "")]
+                                   + [f for f in TEST_XLA_FLAGS if f.split("=", 1)[0] not in _given]).strip()
 jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 jaxtrav.enable_compilation_cache(os.environ.get("JAXTRAV_XLA_CACHE"))
 
