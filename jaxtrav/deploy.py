@@ -17,7 +17,10 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
     out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP); then, if policy.json's
     rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
-    known more than veto_drop m below the tracks (a hand-written filter, not learned).
+    known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
+    ``shield``, the track shield: a drive becomes a probe of the nearer of a track column's nearest arm cells
+    while all of them are probeable (``rule.shield.cells``: per track column, nearest first; the first such
+    column's).
 """
 from __future__ import annotations
 
@@ -29,7 +32,8 @@ import numpy as np
 
 FORMAT_NO_VETO = "jaxtrav-policy/1"  # the rule alone
 FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop): a runtime that reads /1
-FORMATS = (FORMAT_NO_VETO, FORMAT)   # only refuses it instead of dropping the veto
+FORMAT_SHIELD = "jaxtrav-policy/3"   # and then the track shield (rule.shield); each older runtime refuses the
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD)   # newer format instead of dropping a filter
 
 
 class PolicyFormatError(ValueError):
@@ -50,6 +54,7 @@ class Decision(NamedTuple):
     q_cells: np.ndarray          # [n_arm]
     probe_mask: np.ndarray       # [n_arm] bool: probeable cells
     vetoed: bool = False         # the rule would have driven; the hazard veto made it STOP
+    shielded: bool = False       # the rule would have driven; the track shield made it this probe
 
 
 class Policy:
@@ -71,6 +76,10 @@ class Policy:
         self.eps = np.float32(meta["rule"]["eps"])
         veto = meta["rule"].get("veto_drop")         # absent or null: no veto
         self.veto_drop = None if veto is None else np.float32(veto)
+        shield = meta["rule"].get("shield")          # absent or null: no shield
+        self.shield_cells = None if shield is None else np.asarray(shield["cells"], np.int64)   # [C, lines]
+        if (meta["format"] == FORMAT_SHIELD) != (shield is not None):
+            raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         self.cell_names = [c["name"] for c in meta["cells"]]
@@ -94,6 +103,10 @@ class Policy:
                                         f"({sizes[i]}, {sizes[i + 1]})/({sizes[i + 1]},)")
         if sizes[-1] != self.n_conf + 1 + self.n_arm:
             raise PolicyFormatError(f"{source}: output size {sizes[-1]}, expected {self.n_conf + 1 + self.n_arm}")
+        if self.shield_cells is not None and (self.shield_cells.ndim != 2 or self.shield_cells.size == 0 or
+                                              self.shield_cells.min() < 0 or self.shield_cells.max() >= self.n_arm):
+            raise PolicyFormatError(f"{source}: rule.shield.cells must be [columns][lines] arm indices below "
+                                    f"{self.n_arm}, got {self.shield_cells.tolist()}")
         self._strict = np.ones(self.n_inputs, bool)
         self._strict[:self.n_dem] = False          # NaN allowed only in the DEM heights
         self._strict_names = np.array(self.input_names)[self._strict]
@@ -183,7 +196,16 @@ class Policy:
         if self.veto_drop is not None:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed]), nc, drive)
         action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
+        if self.shield_cells is not None:
+            blind, shield_cell = self._blind(mask)
+            action = np.where((action < nc) & blind, nc + 1 + shield_cell, action)
         return {"q_configs": q, "gate": gate, "q_cells": qc, "probe_mask": mask, "action": action}
+
+    def _blind(self, mask):
+        """The shield's test on the probe mask [..., n_arm] -> (blind [...]: all of some track column's cells
+        are probeable, cell [...]: the nearest cell of the first such column)."""
+        col_blind = np.all(mask[..., self.shield_cells], axis=-1)              # [..., C]
+        return col_blind.any(axis=-1), self.shield_cells[np.argmax(col_blind, axis=-1), 0]
 
     def _hazard(self, heights, failed):
         """The veto's test on arm heights [..., n_arm] (NaN unknown) and failed flags [..., n_arm]."""
@@ -211,6 +233,13 @@ class Policy:
         c = int(np.argmax(q))
         vetoed = bool(q[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
         if q[c] > 0 and not vetoed:
+            if self.shield_cells is not None:
+                blind, cell = self._blind(mask)
+                if blind:
+                    k = int(cell)
+                    a = nc + 1 + k
+                    return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask,
+                                    shielded=True)
             return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
         return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed)
 

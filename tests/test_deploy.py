@@ -24,11 +24,13 @@ from jaxtrav.env.traverse import FIRST_PROBE, STOP
 SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
+# the track shield's arm cells (5 columns an arm line): columns 2 and 4 (1-based), arm lines 11 and 12
+TRACK_CELLS = ((1, 6), (3, 8))
 
 
-def _student_params(veto_drop=None):
+def _student_params(veto_drop=None, shield=False):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
-    st = Student(LAY, (64, 32), veto_drop=veto_drop)
+    st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -51,13 +53,15 @@ def recorded(native_env):
     return np.concatenate(xs)
 
 
-@pytest.fixture(scope="module", params=[None, SIM.terrain.hazard_drop], ids=["rule", "rule+veto"])
+@pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False),
+                                        (SIM.terrain.hazard_drop, True)], ids=["rule", "rule+veto", "rule+veto+shield"])
 def exported(tmp_path_factory, recorded, request):
-    """An exported random student, with the rule alone and with the hazard veto after it."""
-    st, net, norm = _student_params(request.param)
+    """An exported random student: the rule alone, with the hazard veto after it, and with the track shield
+    after that."""
+    st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
-           "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop}}
+           "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop, "shield": st.shield}}
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -102,17 +106,26 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         assert _err(got, ref) <= TOL, name
         np.testing.assert_array_equal(got["action"], ref["action"], err_msg=name)
         np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
-        a = ref["action"]
+        a, rule, st = ref["action"], ref["rule_action"], exported["student"]
         kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
-        if exported["student"].veto_drop is not None:
-            vetoed = (ref["rule_action"] < STOP) & (a == STOP)
-            kinds |= {"vetoed"} if vetoed.any() else set()
-            np.testing.assert_array_equal(a[~vetoed], ref["rule_action"][~vetoed], err_msg=name)
-        else:
-            np.testing.assert_array_equal(a, ref["rule_action"], err_msg=name)
-    # every branch of the rule (and of the veto, when on) is exercised
-    assert kinds == {"drive", "stop", "probe"} | ({"vetoed"} if exported["student"].veto_drop is not None else set())
-    assert pol.veto_drop == exported["student"].veto_drop
+        vetoed = (rule < STOP) & (a == STOP)
+        shielded = (rule < STOP) & (a >= FIRST_PROBE)
+        kinds |= ({"vetoed"} if vetoed.any() else set()) | ({"shielded"} if shielded.any() else set())
+        assert st.veto_drop is not None or not vetoed.any()
+        np.testing.assert_array_equal(a[~(vetoed | shielded)], rule[~(vetoed | shielded)], err_msg=name)
+        # the shield, checked by hand: a drive is turned into a probe of a blind track column's nearest cell
+        # (the first such column: the left track's, column 2), and a drive that stays has no blind column
+        blind = np.stack([ref["probe_mask"][:, list(c)].all(1) for c in TRACK_CELLS], 1)     # [N, 2]
+        assert st.shield or not shielded.any()
+        if st.shield:
+            want = np.where(blind[:, 0], TRACK_CELLS[0][0], TRACK_CELLS[1][0]) + FIRST_PROBE
+            np.testing.assert_array_equal(a[shielded], want[shielded], err_msg=name)
+            assert not blind[a < STOP].any() and blind[shielded].any(1).all(), name
+    # every branch of the rule (and of the veto and the shield, when on) is exercised
+    st = exported["student"]
+    assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
+                     | ({"shielded"} if st.shield else set()))
+    assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
 
 
 def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
@@ -145,8 +158,14 @@ def test_export_files_and_metadata(exported):
     assert tuple(names[-18:]) == PROPRIO_NAMES        # the same proprioception, in the env's order
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
-    # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1
-    assert meta["format"] == ("jaxtrav-policy/1" if exported["student"].veto_drop is None else "jaxtrav-policy/2")
+    # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
+    # with the track shield, /3
+    st = exported["student"]
+    assert meta["format"] == ("jaxtrav-policy/3" if st.shield else "jaxtrav-policy/1" if st.veto_drop is None
+                              else "jaxtrav-policy/2")
+    assert meta["rule"]["shield"] == (None if not st.shield else
+                                      {"cells": [list(c) for c in TRACK_CELLS], "columns": [2, 4],
+                                       "what": meta["rule"]["shield"]["what"]})
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -180,6 +199,7 @@ def test_decide_one_sample(exported, recorded):
         d = pol.decide(x)
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
+        assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one
         if d.kind == "probe":
             assert d.probe_cell == d.action - FIRST_PROBE and d.probe_mask[d.probe_cell]
             assert d.name == f"probe_{d.probe_cell_name}"
@@ -191,18 +211,26 @@ def test_decide_one_sample(exported, recorded):
 
 
 def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
-    """policy.json of format /1 (before the veto) loads, with no veto; an unknown format is refused."""
+    """policy.json of format /1 (before the veto and the shield) loads, with neither; an unknown format is
+    refused, and so is a shield under a format without one."""
     import shutil
     d = tmp_path / "old"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())
     meta["rule"].pop("veto_drop")
+    meta["rule"].pop("shield")
     meta["format"] = "jaxtrav-policy/1"
     (d / "policy.json").write_text(json.dumps(meta))
-    assert Policy.load(d).veto_drop is None
+    old = Policy.load(d)
+    assert old.veto_drop is None and old.shield_cells is None
     meta["format"] = "jaxtrav-policy/9"
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="format"):
+        Policy.load(d)
+    meta["format"] = "jaxtrav-policy/2"                 # a shield under a format that has none: refused
+    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS]}
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
         Policy.load(d)
 
 
@@ -216,6 +244,23 @@ def test_the_student_and_the_agent_read_the_same_hazards():
     on_obs = np.asarray(Agent.make(SIM.sensing).hazard(to_observation(SIM, jnp.asarray(x)), 0.45))
     np.testing.assert_array_equal(on_x, on_obs)
     assert 0 < on_x.sum() < len(x)
+
+
+def test_the_student_and_the_agent_shield_the_same_drives():
+    """The track shield on the raw input x (student, runtime) and on the observation made from it (agent),
+    after the veto: the same actions, and some drives are shielded."""
+    from jaxtrav.agents.qat import Agent
+    from jaxtrav.sensing.observation import to_observation
+    x = synthetic_inputs(LAY, 256, seed=17)
+    x[128:, LAY.failed_slice] = 0.0                                        # half the rows without a hazard:
+    x[128:, LAY.arm_dem_slice] = np.clip(x[128:, LAY.arm_dem_slice], -0.1, 0.1)   # only shallow or unknown
+    drives = jnp.asarray(np.arange(len(x)) % 4, jnp.int32)                 # every row a drive
+    agent = Agent.make(SIM.sensing, veto_drop=0.45, shield=True)
+    student = Student(LAY, (8,), veto_drop=0.45, shield=True)
+    on_x = np.asarray(student.filtered(drives, jnp.asarray(x)))
+    on_obs = np.asarray(agent.filtered(drives, to_observation(SIM, jnp.asarray(x))))
+    np.testing.assert_array_equal(on_x, on_obs)
+    assert (on_x >= FIRST_PROBE).any() and (on_x < STOP).any() and (on_x == STOP).any()
 
 
 def test_wrong_inputs_give_clear_errors(exported):

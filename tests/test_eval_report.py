@@ -373,14 +373,13 @@ def test_an_oracle_run_cannot_be_distilled_or_deployed(runs, tmp_path):
     assert load_teacher(rl).seed == 0
     with pytest.raises(DistillError, match="oracle run"):
         load_teacher(_as_oracle_run(rl, tmp_path / "oracle"))
-    import shutil                                  # a run acting with the track shield: refused, not dropped
+    import shutil                                  # a run acting with the track shield: the teacher keeps it
     shielded = tmp_path / "shielded"
     shutil.copytree(rl, shielded)
     meta = json.loads((shielded / "config.json").read_text())
     meta["config"]["agent"]["track_shield"] = True
     (shielded / "config.json").write_text(json.dumps(meta))
-    with pytest.raises(DistillError, match="track shield"):
-        load_teacher(shielded)
+    assert load_teacher(shielded).agent.shield and not load_teacher(rl).agent.shield
 
 
 def test_dynamics_shift_rows_and_the_worst_seed():

@@ -155,10 +155,6 @@ def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
     if cfg.sim.sensing.oracle:
         # its inputs are privileged (the true DEM): an upper bound to compare with, never a robot's policy
         raise DistillError(f"teacher {run_dir}: an oracle run (sim.sensing.oracle) cannot be distilled or deployed")
-    if rl.agent.shield:
-        # the student, jaxtrav.deploy and the exported graph compute the rule and the veto only
-        raise DistillError(f"teacher {run_dir}: acts with the track shield (agent.track_shield), which the "
-                           "student and the exported policy do not compute; distil a run without it")
     return Teacher(str(run_dir), seeds[seed_index], cfg, rl.agent, rl.seed_params(seed_index), rl.versions)
 
 
@@ -413,7 +409,7 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     sens = from_dict(SensingConfig, rec["sensing"], "sensing")
     veto = rec["student"].get("veto_drop")           # absent in runs distilled before the veto
     st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
-                 None if veto is None else float(veto))
+                 None if veto is None else float(veto), bool(rec["student"].get("shield", False)))
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -446,7 +442,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
-    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop)
+    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
+                      teacher.agent.shield)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -519,7 +516,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "sensing": to_dict(sim.sensing),
               "dynamics": to_dict(sim.dynamics),     # the teacher's, which the DAgger data were collected under
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
-                          "eps": student.eps, "veto_drop": student.veto_drop, "inputs": lay.input_names()},
+                          "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
+                          "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):

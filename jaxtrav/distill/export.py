@@ -10,8 +10,9 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps, the action / configuration / cell names, the jaxtrav version and
-                              the source checkpoint
+                              the rule and eps (and the hazard veto's drop and the track shield's cells, if the
+                              teacher acted with them), the action / configuration / cell names, the jaxtrav
+                              version and the source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
                               the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
 
@@ -33,7 +34,7 @@ import numpy as np
 
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
-from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO   # numpy only: the runtime reads what this writes
+from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD   # numpy only: the runtime reads what this writes
 OPSET = 17
 
 
@@ -73,7 +74,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     return {
-        "format": FORMAT if student.veto_drop is not None else FORMAT_NO_VETO,
+        "format": (FORMAT_SHIELD if student.shield else FORMAT if student.veto_drop is not None
+                   else FORMAT_NO_VETO),
         "jaxtrav_version": jaxtrav.__version__,
         "source_checkpoint": str(source),
         "teacher": record.get("teacher", {}).get("run"),
@@ -118,8 +120,15 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                     "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)"
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
-                       "a known height below -veto_drop"),
+                       "a known height below -veto_drop")
+                    + ("" if not student.shield else
+                       "; then the track shield: a drive becomes a probe of shield.cells[j][0] for the first "
+                       "track column j whose cells shield.cells[j] are all probeable"),
             "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
+            "shield": None if not student.shield else {
+                "cells": [list(c) for c in lay.shield_cells()],
+                "columns": [int(c) + 1 for c in lay.track_columns],
+                "what": "arm cell indices per track column (DEM columns, 1-based), nearest line first"},
             "arm_cells_dem_index": [arm.start, arm.stop],
         },
         "configurations": list(CONFIG_NAMES),
@@ -193,6 +202,7 @@ def build_onnx(student, net: dict, norm: dict):
         N("Greater", ["q_max", "zero"], ["drive"]),
         N("Where", ["drive", "best", "stop"], ["drive_or_stop"]),
         N("Where", ["probe", "probe_action", "drive_or_stop"], ["rule_action" if student.veto_drop is not None
+                                                                else "vetoed_action" if student.shield
                                                                 else "action"]),
     ]
     if student.veto_drop is not None:
@@ -208,7 +218,24 @@ def build_onnx(student, net: dict, norm: dict):
             N("Greater", ["hazard_f", "zero"], ["hazard"]),
             N("Less", ["rule_action", "stop"], ["is_drive"]),
             N("And", ["is_drive", "hazard"], ["vetoed"]),
-            N("Where", ["vetoed", "stop", "rule_action"], ["action"]),
+            N("Where", ["vetoed", "stop", "rule_action"], ["vetoed_action" if student.shield else "action"]),
+        ]
+    if student.shield:
+        # the track shield: a drive becomes a probe of the first blind track column's nearest cell
+        cells = np.asarray(lay.shield_cells(), np.int64)                     # [C, lines]
+        inits["shield_cells"], inits["shield_first"] = i64(cells), i64(cells[:, 0])
+        nodes += [
+            N("Gather", ["probe_mask", "shield_cells"], ["col_mask"], axis=1),     # [batch, C, lines]
+            N("Cast", ["col_mask"], ["col_mask_f"], to=TensorProto.FLOAT),
+            N("ReduceMin", ["col_mask_f"], ["col_blind"], axes=[2], keepdims=0),  # [batch, C]: all probeable
+            N("ReduceMax", ["col_blind"], ["blind_f"], axes=[1], keepdims=0),
+            N("Greater", ["blind_f", "zero"], ["blind"]),
+            N("ArgMax", ["col_blind"], ["first_col"], axis=1, keepdims=0),        # ties: the first column
+            N("Gather", ["shield_first", "first_col"], ["shield_cell"], axis=0),
+            N("Add", ["shield_cell", "first_probe"], ["shield_action"]),
+            N("Less", ["vetoed_action", "stop"], ["drives"]),
+            N("And", ["drives", "blind"], ["shielded"]),
+            N("Where", ["shielded", "shield_action", "vetoed_action"], ["action"]),
         ]
     inp = helper.make_tensor_value_info("sense", TensorProto.FLOAT, ["batch", n])
     outs = [helper.make_tensor_value_info("q_configs", TensorProto.FLOAT, ["batch", n_conf]),

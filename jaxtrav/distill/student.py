@@ -14,8 +14,10 @@ the first DAgger round's data (known values only). The decision is the teacher's
 (:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
 (unknown and not failed arm cells); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
--veto_drop). ``jaxtrav.deploy`` (numpy) and the exported ONNX graph compute exactly
-this, in float32.
+-veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
+(:func:`jaxtrav.agents.qat.shield_drives`: a drive while both nearest arm cells of a track's column are
+probeable becomes a probe of the nearer, read from the input's probe mask). ``jaxtrav.deploy`` (numpy) and
+the exported ONNX graph compute exactly this, in float32.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, veto_drives
+from jaxtrav.agents.qat import decide, shield_drives, veto_drives
 from jaxtrav.config import EPS
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import N_CONFIGS
@@ -41,6 +43,7 @@ class Student:
     hidden: tuple = (64, 32)
     eps: float = EPS
     veto_drop: float | None = None   # m: the hazard veto after the rule (the teacher's), or None
+    shield: bool = False             # the track shield after the veto (the teacher's agent.track_shield)
 
     @property
     def n_out(self) -> int:
@@ -115,19 +118,22 @@ class Student:
         return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.input_probe_mask(x)
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
-        """x [..., n] -> the action [...] by the rule, then the veto (if ``veto_drop``)."""
+        """x [..., n] -> the action [...] by the rule, then the veto (if ``veto_drop``), then the shield (if
+        ``shield``)."""
         q, g, qc, m = self.heads(params, norm, x)
         return self.filtered(decide(q, g, qc, m, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
-        """action [...] through the hazard veto read from the raw input x [..., n] (unchanged without
-        ``veto_drop``)."""
-        if self.veto_drop is None:
-            return action
+        """action [...] through the hazard veto and then the track shield, each read from the raw input
+        x [..., n] (each only if set)."""
         lay = self.layout
-        h = x[..., lay.arm_dem_slice]
-        hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
-        return veto_drives(action, hazard)
+        if self.veto_drop is not None:
+            h = x[..., lay.arm_dem_slice]
+            hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
+            action = veto_drives(action, hazard)
+        if self.shield:
+            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x)))
+        return action
 
     def policy(self, env):
         """An eval ParamPolicyFn ``(params, obs, state, key) -> action``, ``params = {"net": ..., "norm": ...}``:

@@ -157,20 +157,30 @@ class ObsSpec:
         """The DEM columns (0-based) beside the centre line: under the tracks (0.15 m either side of it)."""
         return (self.cols // 2 - 1, self.cols // 2 + 1)
 
+    def shield_cells(self, columns=None, lines: int = SHIELD_LINES) -> tuple:
+        """The track shield's arm cells: for each DEM column in ``columns`` (0-based; default
+        :attr:`track_columns`), the arm indices of its nearest ``lines`` cells, nearest first: a tuple of
+        ``len(columns)`` tuples of ``lines`` ints."""
+        cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
+        if not cols or not all(0 <= c < self.cols for c in cols) or not 1 <= lines <= self.n_arm // self.cols:
+            raise ValueError(f"track shield: columns {cols} and lines {lines} outside the arm's "
+                             f"{self.n_arm // self.cols} lines x {self.cols} columns")
+        return tuple(tuple(li * self.cols + c for li in range(lines)) for c in cols)
+
+    def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
+        """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
+        observation: the form the student reads from its raw input."""
+        idx = jnp.asarray(self.shield_cells(columns, lines), jnp.int32)       # [C, lines]
+        col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
+        first = jnp.argmax(col_blind, axis=-1)
+        return jnp.any(col_blind, axis=-1), idx[first, 0]
+
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
         """Where the ground right ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
         default :attr:`track_columns`), are all of its nearest ``lines`` arm cells probeable (unknown, not
         failed)? obs [..., n_obs] -> (blind [...] bool: some column is, cell [...] int32: the arm index of the
         nearest such cell of the first such column; meaningless where not blind)."""
-        cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
-        if not cols or not all(0 <= c < self.cols for c in cols) or not 1 <= lines <= self.n_arm // self.cols:
-            raise ValueError(f"blind_ahead: columns {cols} and lines {lines} outside the arm's "
-                             f"{self.n_arm // self.cols} lines x {self.cols} columns")
-        can = self.probe_mask(obs)
-        idx = jnp.asarray([[li * self.cols + c for li in range(lines)] for c in cols], jnp.int32)   # [C, lines]
-        col_blind = jnp.all(can[..., idx], axis=-1)                                                 # [..., C]
-        first = jnp.argmax(col_blind, axis=-1)
-        return jnp.any(col_blind, axis=-1), idx[first, 0]
+        return self.blind_cells(self.probe_mask(obs), columns, lines)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""
