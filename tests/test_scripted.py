@@ -118,7 +118,7 @@ def test_blind_ahead_and_the_shield_turn_a_blind_drive_into_a_probe_of_the_neare
     np.testing.assert_array_equal(np.asarray(pol(obs, None, None)),
                                   [FIRST_PROBE + right, DRIVE, FIRST_PROBE + left, STOP, DRIVE])
     import pytest
-    with pytest.raises(ValueError, match="blind_ahead"):
+    with pytest.raises(ValueError, match="track shield: columns"):
         LAY.blind_ahead(obs, lines=S.arm_last_line - S.arm_first_line + 2)
 
 
