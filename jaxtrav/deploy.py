@@ -30,10 +30,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+# A runtime refuses a newer format instead of dropping the filter it adds.
 FORMAT_NO_VETO = "jaxtrav-policy/1"  # the rule alone
-FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop): a runtime that reads /1
-FORMAT_SHIELD = "jaxtrav-policy/3"   # and then the track shield (rule.shield); each older runtime refuses the
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD)   # newer format instead of dropping a filter
+FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop)
+FORMAT_SHIELD = "jaxtrav-policy/3"   # the rule, the veto if rule.veto_drop is set, then the track shield (rule.shield)
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD)
 
 
 class PolicyFormatError(ValueError):
@@ -77,9 +78,9 @@ class Policy:
         veto = meta["rule"].get("veto_drop")         # absent or null: no veto
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
-        self.shield_cells = None if shield is None else np.asarray(shield["cells"], np.int64)   # [C, lines]
         if (meta["format"] == FORMAT_SHIELD) != (shield is not None):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
+        self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         self.cell_names = [c["name"] for c in meta["cells"]]
@@ -103,13 +104,21 @@ class Policy:
                                         f"({sizes[i]}, {sizes[i + 1]})/({sizes[i + 1]},)")
         if sizes[-1] != self.n_conf + 1 + self.n_arm:
             raise PolicyFormatError(f"{source}: output size {sizes[-1]}, expected {self.n_conf + 1 + self.n_arm}")
-        if self.shield_cells is not None and (self.shield_cells.ndim != 2 or self.shield_cells.size == 0 or
-                                              self.shield_cells.min() < 0 or self.shield_cells.max() >= self.n_arm):
-            raise PolicyFormatError(f"{source}: rule.shield.cells must be [columns][lines] arm indices below "
-                                    f"{self.n_arm}, got {self.shield_cells.tolist()}")
         self._strict = np.ones(self.n_inputs, bool)
         self._strict[:self.n_dem] = False          # NaN allowed only in the DEM heights
         self._strict_names = np.array(self.input_names)[self._strict]
+
+    def _shield_cells(self, shield, source: str) -> np.ndarray:
+        """rule.shield's cells as int64 [C, lines], or a PolicyFormatError: a non-empty rectangle of integer
+        arm indices (not bools) below n_arm."""
+        cells = shield.get("cells") if isinstance(shield, dict) else None
+        rows = cells if isinstance(cells, list) and cells and all(isinstance(r, list) and r for r in cells) else None
+        ok = (rows is not None and len({len(r) for r in rows}) == 1
+              and all(type(k) is int and 0 <= k < self.n_arm for r in rows for k in r))
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.shield.cells must be [columns][lines] integer arm indices "
+                                    f"below {self.n_arm}, got {cells!r}")
+        return np.asarray(rows, np.int64)
 
     @classmethod
     def load(cls, path) -> Policy:

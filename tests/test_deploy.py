@@ -53,11 +53,12 @@ def recorded(native_env):
     return np.concatenate(xs)
 
 
-@pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False),
-                                        (SIM.terrain.hazard_drop, True)], ids=["rule", "rule+veto", "rule+veto+shield"])
+@pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False), (None, True),
+                                        (SIM.terrain.hazard_drop, True)],
+                ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield"])
 def exported(tmp_path_factory, recorded, request):
-    """An exported random student: the rule alone, with the hazard veto after it, and with the track shield
-    after that."""
+    """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
+    it, and with both (veto, then shield)."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -163,9 +164,9 @@ def test_export_files_and_metadata(exported):
     st = exported["student"]
     assert meta["format"] == ("jaxtrav-policy/3" if st.shield else "jaxtrav-policy/1" if st.veto_drop is None
                               else "jaxtrav-policy/2")
-    assert meta["rule"]["shield"] == (None if not st.shield else
-                                      {"cells": [list(c) for c in TRACK_CELLS], "columns": [2, 4],
-                                       "what": meta["rule"]["shield"]["what"]})
+    shield = meta["rule"]["shield"]
+    assert (shield is None) == (not st.shield)
+    assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS] and shield["columns"] == [2, 4])
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -193,10 +194,13 @@ def test_onnx_graph_is_valid_and_small(exported):
 
 
 def test_decide_one_sample(exported, recorded):
-    pol = Policy.load(exported["dir"])
-    rule = _jax(exported, recorded[:20])["rule_action"]
-    for x, a_rule in zip(recorded[:20], rule):
+    pol, st = Policy.load(exported["dir"]), exported["student"]
+    xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11)])
+    rule = _jax(exported, xs)["rule_action"]
+    seen = set()
+    for x, a_rule in zip(xs, rule):
         d = pol.decide(x)
+        seen |= {"vetoed"} if d.vetoed else {"shielded"} if d.shielded else set()
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one
@@ -207,6 +211,8 @@ def test_decide_one_sample(exported, recorded):
             assert d.configuration == "IVLU"[d.action] and d.q_configs.max() > 0
         else:
             assert d.action == STOP
+    # the single-sample path's veto and shield branches are exercised where they exist
+    assert seen == ({"vetoed"} if st.veto_drop is not None else set()) | ({"shielded"} if st.shield else set())
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
 
 
@@ -232,6 +238,19 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="disagree"):
         Policy.load(d)
+    meta["format"], meta["rule"]["shield"] = "jaxtrav-policy/3", None    # and format /3 without one
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
+        Policy.load(d)
+    for bad in (True, {}, {"cells": [[1, 6], [3]]}, {"cells": [[1, 99]]}, {"cells": [[1.7, 6]]},
+                {"cells": [[True, 6]]}, {"cells": []}):
+        meta["rule"]["shield"] = bad                     # malformed cells: a format error naming them
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.shield.cells"):
+            Policy.load(d)
+    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS]}
+    (d / "policy.json").write_text(json.dumps(meta))
+    assert Policy.load(d).shield_cells.tolist() == [list(c) for c in TRACK_CELLS]
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():
