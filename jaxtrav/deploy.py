@@ -235,22 +235,20 @@ class Policy:
         nc = self.n_conf
         q, gate, qc = h[:nc], float(h[nc]), h[nc + 1:]
         mask = nan[self.arm] & (x[self.failed] < 0.5)
-        if gate >= self.eps and mask.any():
-            k = int(np.argmax(np.where(mask, qc, -np.inf)))
+        def probe(k: int, shielded: bool = False) -> Decision:
             a = nc + 1 + k
-            return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask)
+            return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask,
+                            shielded=shielded)
+        if gate >= self.eps and mask.any():
+            return probe(int(np.argmax(np.where(mask, qc, -np.inf))))
         c = int(np.argmax(q))
         vetoed = bool(q[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
-        if q[c] > 0 and not vetoed:
-            if self.shield_cells is not None:
-                blind, cell = self._blind(mask)
-                if blind:
-                    k = int(cell)
-                    a = nc + 1 + k
-                    return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask,
-                                    shielded=True)
-            return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
-        return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed)
+        if q[c] <= 0 or vetoed:
+            return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed)
+        blind, cell = self._blind(mask) if self.shield_cells is not None else (False, 0)
+        if blind:
+            return probe(int(cell), shielded=True)
+        return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
 
     __call__ = decide
 

@@ -202,7 +202,7 @@ def build_onnx(student, net: dict, norm: dict):
         N("Greater", ["q_max", "zero"], ["drive"]),
         N("Where", ["drive", "best", "stop"], ["drive_or_stop"]),
         N("Where", ["probe", "probe_action", "drive_or_stop"], ["rule_action" if student.veto_drop is not None
-                                                                else "vetoed_action" if student.shield
+                                                                else "unshielded_action" if student.shield
                                                                 else "action"]),
     ]
     if student.veto_drop is not None:
@@ -218,7 +218,7 @@ def build_onnx(student, net: dict, norm: dict):
             N("Greater", ["hazard_f", "zero"], ["hazard"]),
             N("Less", ["rule_action", "stop"], ["is_drive"]),
             N("And", ["is_drive", "hazard"], ["vetoed"]),
-            N("Where", ["vetoed", "stop", "rule_action"], ["vetoed_action" if student.shield else "action"]),
+            N("Where", ["vetoed", "stop", "rule_action"], ["unshielded_action" if student.shield else "action"]),
         ]
     if student.shield:
         # the track shield: a drive becomes a probe of the first blind track column's nearest cell
@@ -233,9 +233,9 @@ def build_onnx(student, net: dict, norm: dict):
             N("ArgMax", ["col_blind"], ["first_col"], axis=1, keepdims=0),        # ties: the first column
             N("Gather", ["shield_first", "first_col"], ["shield_cell"], axis=0),
             N("Add", ["shield_cell", "first_probe"], ["shield_action"]),
-            N("Less", ["vetoed_action", "stop"], ["drives"]),
+            N("Less", ["unshielded_action", "stop"], ["drives"]),
             N("And", ["drives", "blind"], ["shielded"]),
-            N("Where", ["shielded", "shield_action", "vetoed_action"], ["action"]),
+            N("Where", ["shielded", "shield_action", "unshielded_action"], ["action"]),
         ]
     inp = helper.make_tensor_value_info("sense", TensorProto.FLOAT, ["batch", n])
     outs = [helper.make_tensor_value_info("q_configs", TensorProto.FLOAT, ["batch", n_conf]),
