@@ -676,3 +676,32 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
                                          shield=jnp.bool_(True)), obs, None, None)
     np.testing.assert_array_equal(np.asarray(study), act)
     assert (a[1::2] < N_CONFIGS).sum() > 50           # the same exploration drives where the ground is known
+
+
+def test_the_shield_window_moves_out_with_agent_shield_line():
+    """agent.shield_line L: the shield reads its track column's cells on DEM lines L and L + 1 instead of the
+    arm's first two, and probes the nearer (line L); it is checked against the arm's reach and needs the shield,
+    each error naming the key; the study's shield at the same line is the agent's."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import ConfigError, load
+    agent = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=13"]))
+    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true"]))
+    assert agent.shield_line == 13 and near.shield_line is None
+    left = LAY.track_columns[0]
+    far_blind = _obs(known_arm=[k for k in range(25) if k not in (10 + left, 15 + left)])  # lines 13, 14 unknown
+    near_blind = _obs(known_arm=[k for k in range(25) if k not in (left, 5 + left)])        # lines 11, 12 unknown
+    obs = jnp.stack([far_blind, near_blind])
+    drives = jnp.zeros(2, jnp.int32)
+    np.testing.assert_array_equal(np.asarray(agent.shielded(drives, obs)), [FIRST_PROBE + 10 + left, 0])
+    np.testing.assert_array_equal(np.asarray(near.shielded(drives, obs)), [0, FIRST_PROBE + left])
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    from jaxtrav.studies.gate_eps import eps_policy
+    plain = dataclasses.replace(agent, shield=False)
+    p = dict(net=params, eps=jnp.float32(agent.eps), veto=jnp.bool_(False), shield=jnp.bool_(True))
+    np.testing.assert_array_equal(np.asarray(eps_policy(plain, 0.45, 13)(p, obs, None, None)),
+                                  np.asarray(agent.policy()(params, obs, None, None)))
+    for bad in ("agent.shield_line=10", "agent.shield_line=15"):
+        with pytest.raises(ConfigError, match="agent.shield_line"):
+            load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", bad])
+    with pytest.raises(ConfigError, match="agent.shield_line.*track_shield"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.shield_line=13"])

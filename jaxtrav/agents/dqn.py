@@ -117,6 +117,9 @@ class AgentConfig:
                                        # a track's column are unknown becomes a probe of the nearer), and so is
                                        # the behaviour policy: the networks learn under the filter they act
                                        # with, and the replay holds the shield's probes
+    shield_line: int | None = None     # with track_shield: the shield window's first DEM line (1-based, from
+                                       # sensing.arm_first_line to arm_last_line - 1); None: the arm's first
+                                       # line. Further out, the robot halts further from ground it has not seen
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

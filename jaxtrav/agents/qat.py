@@ -142,14 +142,15 @@ class Agent:
     stop_bound: tuple | None = None
     veto_drop: float | None = None   # m: the hazard veto's drop (module docstring), or None: no veto
     shield: bool = False             # the track shield after the veto (:func:`shield_drives`)
+    shield_line: int | None = None   # the shield window's first DEM line (1-based; None: the arm's first)
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
-             veto_drop: float | None = None, shield: bool = False) -> Agent:
+             veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound, veto_drop, shield)
+                     eps, gate, stop_bound, veto_drop, shield, shield_line)
 
     @property
     def stop(self) -> str:
@@ -212,7 +213,14 @@ class Agent:
 
     def shielded(self, action: jax.Array, obs: jax.Array) -> jax.Array:
         """action [...] through the track shield when ``shield`` (:func:`shield_drives`), else unchanged."""
-        return shield_drives(action, *self.layout.blind_ahead(obs)) if self.shield else action
+        return self.shield_filter(action, self.layout.probe_mask(obs))
+
+    def shield_filter(self, action: jax.Array, can: jax.Array) -> jax.Array:
+        """action [...] through the track shield when ``shield``, read from a probe mask ``can`` [..., n_arm];
+        else unchanged."""
+        if not self.shield:
+            return action
+        return shield_drives(action, *self.layout.blind_cells(can, first_line=self.shield_line))
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
         """Greedy action [...] by the rule (and the veto and the shield, if set). ``use_gate=False`` is the no-gate ablation

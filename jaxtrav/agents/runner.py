@@ -38,7 +38,7 @@ from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
-from jaxtrav.sensing.observation import HEIGHT_CLIP
+from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES
 from jaxtrav.terrain import make_bank
 
 
@@ -106,6 +106,14 @@ class RLConfig:
         check_key(self.agent.eps > -1e9, "agent.eps", "must be a number")
         check_key(not self.agent.hazard_veto or self.sim.terrain.hazard_drop < HEIGHT_CLIP, "sim.terrain.hazard_drop",
                   f"must be below the observation's height clip ({HEIGHT_CLIP} m) for agent.hazard_veto to see it")
+        sl = self.agent.shield_line
+        if sl is not None:
+            s = self.sim.sensing
+            check_key(self.agent.track_shield, "agent.shield_line", "is the track shield's; set agent.track_shield: true")
+            check_key(isinstance(sl, int) and s.arm_first_line <= sl <= s.arm_last_line - SHIELD_LINES + 1,
+                      "agent.shield_line", f"must be a DEM line from sensing.arm_first_line ({s.arm_first_line}) to "
+                      f"{s.arm_last_line - SHIELD_LINES + 1} (the window's {SHIELD_LINES} lines inside the arm's "
+                      f"reach), got {sl!r}")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -122,7 +130,7 @@ def make_agent(cfg: RLConfig) -> Agent:
     bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
     veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
     return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
-                      a.track_shield)
+                      a.track_shield, a.shield_line)
 
 
 def build(cfg: RLConfig):

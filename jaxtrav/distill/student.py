@@ -15,8 +15,9 @@ the first DAgger round's data (known values only). The decision is the teacher's
 (unknown and not failed arm cells); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
 -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
-(:func:`jaxtrav.agents.qat.shield_drives`: a drive while both nearest arm cells of a track's column are
-probeable becomes a probe of the nearer, read from the input's probe mask). ``jaxtrav.deploy`` (numpy) and
+(:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
+window, from line ``shield_line`` on, are probeable becomes a probe of the nearer, read from the input's probe
+mask). ``jaxtrav.deploy`` (numpy) and
 the exported ONNX graph compute exactly this, in float32.
 """
 from __future__ import annotations
@@ -44,6 +45,7 @@ class Student:
     eps: float = EPS
     veto_drop: float | None = None   # m: the hazard veto after the rule (the teacher's), or None
     shield: bool = False             # the track shield after the veto (the teacher's agent.track_shield)
+    shield_line: int | None = None   # its window's first DEM line (the teacher's agent.shield_line)
 
     @property
     def n_out(self) -> int:
@@ -132,7 +134,7 @@ class Student:
             hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
             action = veto_drives(action, hazard)
         if self.shield:
-            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x)))
+            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x), first_line=self.shield_line))
         return action
 
     def policy(self, env):

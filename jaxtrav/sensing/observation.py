@@ -37,8 +37,8 @@ from jaxtrav.robot.mjcf import FLIPPERS
 HEIGHT_CLIP = 1.0                 # m
 ANGLE_SCALE = 3.0                 # rad per unit of the observation's flipper angles
 CURRENT_PER_TRACK_TORQUE = 4      # the observation's currents are in units of this many track torques
-# The track shield's reach: one of each track column's nearest this many arm lines known (0.2 m at 0.1 m
-# cells, about one drive and a half at the operator's speed).
+# The track shield's window: one of each track column's this many arm lines known (0.2 m at 0.1 m cells,
+# about one drive and a half at the operator's speed); where the window starts is the shield's first line.
 SHIELD_LINES = 2
 
 PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"),
@@ -157,30 +157,36 @@ class ObsSpec:
         """The DEM columns (0-based) beside the centre line: under the tracks (0.15 m either side of it)."""
         return (self.cols // 2 - 1, self.cols // 2 + 1)
 
-    def shield_cells(self, columns=None, lines: int = SHIELD_LINES) -> tuple:
+    def shield_cells(self, columns=None, lines: int = SHIELD_LINES, first_line: int | None = None) -> tuple:
         """The track shield's arm cells: for each DEM column in ``columns`` (0-based; default
-        :attr:`track_columns`), the arm indices of its nearest ``lines`` cells, nearest first: a tuple of
-        ``len(columns)`` tuples of ``lines`` ints."""
+        :attr:`track_columns`), the arm indices of its ``lines`` cells from DEM line ``first_line`` (1-based;
+        default the arm's first line) on, nearest first: a tuple of ``len(columns)`` tuples of ``lines`` ints."""
         cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
-        if not cols or not all(0 <= c < self.cols for c in cols) or not 1 <= lines <= self.n_arm // self.cols:
-            raise ValueError(f"track shield: columns {cols} and lines {lines} outside the arm's "
-                             f"{self.n_arm // self.cols} lines x {self.cols} columns")
-        return tuple(tuple(li * self.cols + c for li in range(lines)) for c in cols)
+        first = self.arm_first_line if first_line is None else int(first_line)
+        skip = first - self.arm_first_line
+        if (not cols or not all(0 <= c < self.cols for c in cols) or lines < 1 or skip < 0
+                or first + lines - 1 > self.arm_last_line):
+            raise ValueError(f"track shield: columns {cols}, {lines} lines from line {first}: outside the arm's "
+                             f"lines {self.arm_first_line}..{self.arm_last_line} x {self.cols} columns")
+        return tuple(tuple((skip + li) * self.cols + c for li in range(lines)) for c in cols)
 
-    def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
+    def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES,
+                    first_line: int | None = None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
         observation: the form the student reads from its raw input."""
-        idx = jnp.asarray(self.shield_cells(columns, lines), jnp.int32)       # [C, lines]
+        idx = jnp.asarray(self.shield_cells(columns, lines, first_line), jnp.int32)   # [C, lines]
         col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
         first = jnp.argmax(col_blind, axis=-1)
         return jnp.any(col_blind, axis=-1), idx[first, 0]
 
-    def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES) -> tuple[jax.Array, jax.Array]:
-        """Where the ground right ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
-        default :attr:`track_columns`), are all of its nearest ``lines`` arm cells probeable (unknown, not
-        failed)? obs [..., n_obs] -> (blind [...] bool: some column is, cell [...] int32: the arm index of the
-        nearest such cell of the first such column; meaningless where not blind)."""
-        return self.blind_cells(self.probe_mask(obs), columns, lines)
+    def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES,
+                    first_line: int | None = None) -> tuple[jax.Array, jax.Array]:
+        """Where the ground ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
+        default :attr:`track_columns`), are all of its ``lines`` arm cells from DEM line ``first_line`` on
+        (default the arm's first line) probeable (unknown, not failed)? obs [..., n_obs] -> (blind [...] bool:
+        some column is, cell [...] int32: the arm index of the nearest such cell of the first such column;
+        meaningless where not blind)."""
+        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""

@@ -2,7 +2,7 @@
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
-        [--shield run|on|off] [--max-decisions N] [--json OUT]
+        [--shield run|on|off] [--shield-line L] [--max-decisions N] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -14,7 +14,8 @@ its ``rl`` column; eps is an input of the one compiled rollout. ``--veto`` is th
 run is configured (``agent.hazard_veto``), ``on``, ``off``, or ``both``, every eps with and without it (also an
 input of the same compiled rollout). ``--shield on`` acts with the track shield after the veto
 (:func:`jaxtrav.agents.qat.shield_drives`: no drive while the nearest two arm cells of a track's column are
-unknown; it probes the nearer instead); ``run`` (the default) as the run is configured, ``off`` without it.
+unknown; it probes the nearer instead); ``run`` (the default) as the run is configured, ``off`` without it;
+``--shield-line`` moves its window to start at that DEM line (the run's ``agent.shield_line`` by default).
 ``--max-decisions`` evaluates under another time limit than the run's
 ``env.max_decisions`` (a diagnostic: the networks trained under their own). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
@@ -35,11 +36,12 @@ import jax.numpy as jnp  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
-def eps_policy(agent, drop: float):
+def eps_policy(agent, drop: float, shield_line: int | None = None):
     """A ParamPolicyFn: the greedy rule of ``agent`` with its eps an input, params = {"net": one seed's
     params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
-    []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`)}; with ``eps == agent.eps``, no veto
-    and no shield it acts as the rule of ``agent.policy()``."""
+    []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
+    ``shield_line`` (None: the arm's first line)}; with ``eps == agent.eps``, no veto and no shield it acts
+    as the rule of ``agent.policy()``."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
 
@@ -47,7 +49,7 @@ def eps_policy(agent, drop: float):
         q, g, qc, m = agent.heads(p["net"], obs)
         act = decide(q, g, qc, m, p["eps"])
         act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
-        blind, cell = lay.blind_ahead(obs)
+        blind, cell = lay.blind_ahead(obs, first_line=shield_line)
         return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
     return pol
 
@@ -57,12 +59,12 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
-          max_decisions: int | None = None, shield: bool | None = None) -> dict:
+          max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
     seeds; every row acts with the track shield after the veto if ``shield`` (None: as the run does,
-    ``agent.track_shield``)."""
+    ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
@@ -77,6 +79,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
     shield = rl.agent.shield if shield is None else bool(shield)
+    shield_line = rl.agent.shield_line if shield_line is None else int(shield_line)
+    rl.agent.layout.shield_cells(first_line=shield_line)      # a window outside the arm fails here, not in the jit
     sim = closed_loop_sim(rl.sim)
     if max_decisions is not None:
         if max_decisions < 1:
@@ -85,7 +89,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     env = suite_env(sim, suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     drop = float(rl.sim.terrain.hazard_drop)
-    rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop)
+    rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop, shield_line)
     out = []
     vetoes = VETO_CHOICES[veto] or (rl.agent.veto_drop is not None,)
     for eps, v in [(e, v) for e in eps_values for v in vetoes]:
@@ -106,7 +110,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
                     "per_family": {f: v["success_rate"] for f, v in r["per_family"].items()}})
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
-            "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield)}
+            "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
+            "shield_cells": [list(c) for c in rl.agent.layout.shield_cells(first_line=shield_line)] if shield else None}
 
 
 def format_sweep(res: dict) -> str:
@@ -149,6 +154,9 @@ def main(argv=None) -> int:
                    help="the track shield after the veto (no drive while the ground right ahead of a track, the "
                         "nearest two arm cells of its column, is unknown; probe it instead): run (as the run is "
                         "configured, agent.track_shield), on or off")
+    p.add_argument("--shield-line", type=int, default=None,
+                   help="the shield window's first DEM line (1-based, inside the arm's reach; default: the run's "
+                        "agent.shield_line, else the arm's first line)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     try:
@@ -159,7 +167,8 @@ def main(argv=None) -> int:
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: sweep(args.checkpoint, eps, args.suite, args.per_family, args.episodes_per_terrain,
                                    args.seed, args.dynamics, veto=args.veto, max_decisions=args.max_decisions,
-                                   shield={"run": None, "on": True, "off": False}[args.shield]),
+                                   shield={"run": None, "on": True, "off": False}[args.shield],
+                                   shield_line=args.shield_line),
                      args.json, format_sweep)
 
 
