@@ -113,8 +113,8 @@ class AgentConfig:
                                        # policy (greedy evaluation, selection, export), not of the behaviour
                                        # policy nor of the targets
     track_shield: bool = False         # the acting policy's rule (after the veto) is followed by the track
-                                       # shield (qat.shield_drives: a drive while the nearest two arm cells of
-                                       # a track's column are unknown becomes a probe of the nearer), and so is
+                                       # shield (qat.shield_drives: a drive while the two arm cells of a track's
+                                       # column in its window are unknown becomes a probe of the nearer), and so is
                                        # the behaviour policy: the networks learn under the filter they act
                                        # with, and the replay holds the shield's probes
     shield_line: int | None = None     # with track_shield: the shield window's first DEM line (1-based, from

@@ -213,14 +213,9 @@ class Agent:
 
     def shielded(self, action: jax.Array, obs: jax.Array) -> jax.Array:
         """action [...] through the track shield when ``shield`` (:func:`shield_drives`), else unchanged."""
-        return self.shield_filter(action, self.layout.probe_mask(obs))
-
-    def shield_filter(self, action: jax.Array, can: jax.Array) -> jax.Array:
-        """action [...] through the track shield when ``shield``, read from a probe mask ``can`` [..., n_arm];
-        else unchanged."""
         if not self.shield:
             return action
-        return shield_drives(action, *self.layout.blind_cells(can, first_line=self.shield_line))
+        return shield_drives(action, *self.layout.blind_ahead(obs, first_line=self.shield_line))
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
         """Greedy action [...] by the rule (and the veto and the shield, if set). ``use_gate=False`` is the no-gate ablation

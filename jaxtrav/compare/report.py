@@ -61,8 +61,8 @@ DESCRIPTIONS = {
 }
 VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a failed probe or a known arm cell "
                     "over {:g} m below becomes STOP)")
-SHIELD_DESCRIPTION = ("; then the track shield, a hand-written filter (a drive while the two nearest arm cells of "
-                      "a track's column are unknown becomes a probe of the nearer)")
+SHIELD_DESCRIPTION = ("; then the track shield, a hand-written filter (a drive while the two arm cells of a track's "
+                      "column from DEM line {} on are unknown becomes a probe of the nearer)")
 GOAL_INCORRECT_PCT = 2.0
 # offline quality key -> its name in a method's overall / per-family statistics
 OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
@@ -371,7 +371,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:
-            results["methods"][m]["description"] += SHIELD_DESCRIPTION
+            results["methods"][m]["description"] += SHIELD_DESCRIPTION.format(
+                run.agent.shield_line or run.agent.layout.arm_first_line)
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing
