@@ -19,7 +19,7 @@ agent:
   eps: 0.25
   gate: derived               # as quick.yaml (selected on val; docs/results.md)
   bootstrap: max
-  unsafe_lagrangian: true    # as quick.yaml (selected on val; docs/results.md)
+  unsafe_lagrangian: false   # as quick.yaml (the shield instead of a price; docs/results.md, run (hh))
   stop: learned              # as quick.yaml: the learned, bounded no-probe STOP and the probe share
   stop_target: no_probe
   cap_waiting: true
@@ -29,11 +29,14 @@ agent:
   lr_final_frac: 0.1          # as quick.yaml (run (p), docs/results.md)
   burst_follows: true
   hazard_veto: true           # as quick.yaml (candidate (s), docs/results.md)
+  track_shield: true          # as quick.yaml: the track shield, its window on DEM lines 13-14 (run (hh))
+  shield_line: 13
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training
   # only (never in val or test; docs/evaluation.md).
   terrain: {train_only: [pothole, foil_pothole, foil_dip, foil_drop]}
-  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only, docs/training.md).
-  env: {reward: {unsafe: 3.0, stand: 0.5}}   # and the stand cost, as quick.yaml
+  # No safety cost per drive onto unknown hazardous ground, and the stand cost, as quick.yaml.
+  env: {reward: {unsafe: 0.0, stand: 0.5}}
   physics: {backend: native}
+  dynamics: {draw: train, reflect_none: 0.75}   # randomised, as quick.yaml

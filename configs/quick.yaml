@@ -24,9 +24,10 @@ agent:
   # Selected on val over 5 seeds against the head gate with rule bootstrapping (docs/results.md)
   gate: derived
   bootstrap: max
-  # The unsafe cost's weight as a Lagrange multiplier (a constrained MDP), selected on val over 5 seeds
-  # against the fixed weight (docs/results.md); it starts at lagrange_init = 3, the fixed weight.
-  unsafe_lagrangian: true
+  # No price on driving onto unknown ground (the env's unsafe cost is 0, below): the track shield keeps the
+  # ground ahead known instead; the multiplier and the fixed weight made the heads wait at harmless hidden
+  # ground (docs/results.md, runs (cc)-(gg)).
+  unsafe_lagrangian: false
   # STOP learned as the value of deciding without probing, its wait capped and read through its own fixed
   # point, a quarter of each minibatch drawn among probes, and a stand cost (below); selected on val over
   # 5 seeds (docs/results.md, run (f); why each: docs/training.md).
@@ -45,12 +46,21 @@ agent:
   # probe or a known cell deeper than terrain.hazard_drop in the arm's reach becomes STOP. A hand-written
   # filter, not learned; selected on val over 5 seeds (docs/results.md, candidate (s)).
   hazard_veto: true
+  # Then the track shield, for the behaviour policy as well: a drive while both cells of a track's column on
+  # DEM lines 13-14 (0.45-0.65 m ahead) are unknown becomes a probe of the nearer. Hand-written, not learned;
+  # the window at 13 keeps the robot a line back from ground it has not seen, which ended the flips at pits
+  # under shifted dynamics; selected on val over 5 seeds (docs/results.md, run (hh)).
+  track_shield: true
+  shield_line: 13
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training
   # only (never in val or test; docs/evaluation.md).
   terrain: {train_only: [pothole, foil_pothole, foil_dip, foil_drop]}
-  # Safety cost per drive onto unknown ground that is truly hazardous (privileged: reward only), and the
+  # No safety cost per drive onto unknown hazardous ground (the shield above does that job), and the
   # operator's time per decision standing still, which the learned STOP value prices (docs/training.md).
-  env: {reward: {unsafe: 3.0, stand: 0.5}}
+  env: {reward: {unsafe: 0.0, stand: 0.5}}
   physics: {backend: native}   # ~10x faster than MJX on CPU (docs/physics.md, Speed)
+  # Per-episode domain randomisation of the robot, ground, sensing and operator in the training ranges, with
+  # reflective ground fully invisible in three draws of four (docs/training.md, Domain randomisation).
+  dynamics: {draw: train, reflect_none: 0.75}

@@ -1,7 +1,8 @@
 # A tiny run for tests and smoke checks (one to two minutes on 2 cores): flat ground and pits only, 32 envs,
 # 300 iterations. Enough to learn to drive on the flat and to stop before a pit. The learner is the quick
-# config's (every agent key but the budget, and its rewards), so that the tests that train exercise what
-# train.py trains by default (tests/test_config.py holds the two configs to that).
+# config's (every agent key but the budget and the unsafe multiplier, and its rewards and dynamics), so that
+# the tests that train exercise what train.py trains by default (tests/test_config.py holds the two configs
+# to that).
 job: rl
 run: rl_tiny
 seed: 0
@@ -22,6 +23,9 @@ agent:
   eps: 0.25
   gate: derived
   bootstrap: max
+  # Not as quick.yaml: the default prices no drive onto unknown ground (the track shield keeps the ground
+  # ahead known), and in 300 iterations the crash penalty alone teaches nothing measurable at the pits; the
+  # unsafe cost as a multiplier (from 3) makes the learning visible at this budget (test_training_learns).
   unsafe_lagrangian: true
   stop: learned
   stop_target: no_probe
@@ -32,8 +36,11 @@ agent:
   lr_final_frac: 0.1
   burst_follows: true
   hazard_veto: true
+  track_shield: true
+  shield_line: 13
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
-  env: {reward: {unsafe: 3.0, stand: 0.5}}
+  env: {reward: {unsafe: 0.0, stand: 0.5}}
   physics: {backend: native}
+  dynamics: {draw: train, reflect_none: 0.75}
   terrain: {families: [flat, pit], val_families: []}   # val: the same two families (no val-only shapes)

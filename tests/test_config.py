@@ -63,15 +63,16 @@ def test_every_config_file_in_the_repo_loads_for_its_job():
 
 
 # What sets a run's size, not what it learns: the configs may differ in these; full.yaml's longer run also
-# explores over a shorter share of its iterations.
+# explores over a shorter share of its iterations, and tiny.yaml's 300 iterations learn something measurable
+# at its pits only with a safety cost (configs/tiny.yaml).
 BUDGET = ("num_envs", "iterations", "updates_per_iter", "batch_size", "buffer_size", "learning_starts")
-SCHEDULE = {"configs/full.yaml": ("explore_fraction",)}
+SCHEDULE = {"configs/full.yaml": ("explore_fraction",), "configs/tiny.yaml": ("unsafe_lagrangian",)}
 
 
 def test_tiny_and_full_train_the_quick_configs_learner():
     """The tests that train read configs/tiny.yaml, and full.yaml is quick's long run: both train the
     default learner, every agent key but the budget equal to quick.yaml's, with its env (rewards, time
-    limit), sensing and hazard depth (the veto's)."""
+    limit), sensing, dynamics draws and hazard depth (the veto's); tiny prices unsafe drives as a multiplier."""
     import dataclasses
 
     from jaxtrav.agents.dqn import AgentConfig
@@ -84,7 +85,8 @@ def test_tiny_and_full_train_the_quick_configs_learner():
         differ = [f.name for f in dataclasses.fields(AgentConfig)
                   if f.name not in free and getattr(cfg.agent, f.name) != getattr(quick.agent, f.name)]
         assert not differ, f"{path}: agent keys not as in quick.yaml: {differ}"
-        assert cfg.sim.env == quick.sim.env and cfg.sim.sensing == quick.sim.sensing, path
+        assert cfg.sim.env == quick.sim.env, path
+        assert cfg.sim.sensing == quick.sim.sensing and cfg.sim.dynamics == quick.sim.dynamics, path
         assert cfg.sim.terrain.hazard_drop == quick.sim.terrain.hazard_drop, path
 
 

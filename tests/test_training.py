@@ -122,12 +122,13 @@ def test_keep_best_keeps_each_seeds_best_iterate_and_the_later_of_equals():
 
 def test_divergence_in_one_env_does_not_poison_training():
     """One env of the batch is pushed into physics divergence: that episode ends and is counted, the
-    parameters stay finite and the other envs carry on. The tiny config's learner (the default: the unsafe
-    cost as a Lagrange multiplier, which stays within its bounds, a share of probe rows in each minibatch, a
-    bounded learned STOP), with n-step drive targets as well."""
+    parameters stay finite and the other envs carry on. The tiny config's learner (the default's track
+    shield, randomised dynamics, share of probe rows in each minibatch and bounded learned STOP; tiny's unsafe
+    cost as a Lagrange multiplier, which stays within its bounds), with n-step drive targets as well."""
     from jaxtrav.agents.runner import RLConfig, build
     from jaxtrav.config import load
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.num_envs=8", "agent.learning_starts=8", "agent.drive_steps=3"])
+    assert cfg.agent.track_shield and cfg.sim.dynamics.draw == "train"
     assert cfg.agent.unsafe_lagrangian and cfg.agent.probe_share > 0 and cfg.agent.stop_bound
     _, _, init, run = build(cfg)
     ts = jax.jit(init)(jax.random.PRNGKey(0))
