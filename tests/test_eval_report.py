@@ -315,7 +315,13 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
         for k in ("unsafe_moves", "probes_per_episode", "needless_stops"):
             assert got[k] == want["overall"][k], (column, k)
         assert got["per_family"] == {f: v["success_rate"] for f, v in want["per_family"].items()}, column
-    assert res["per_eps"][2]["probes_per_episode"] == res["per_eps"][3]["probes_per_episode"] == 0.0
+    # above every gate only the track shield probes (the tiny run acts with it, as the default does); without
+    # it, nothing does
+    assert res["shield"]
+    unshielded = gate_eps.sweep(rc.checkpoint, [1e9], suite=rc.suite, per_family=rc.per_family,
+                                episodes_per_terrain=rc.episodes_per_terrain, seed=rc.seed, n_steps=rc.n_steps,
+                                veto="off", shield=False)
+    assert not unshielded["shield"] and unshielded["per_eps"][0]["probes_per_episode"] == 0.0
     run = load_rl(rc.checkpoint)                             # eval.py --hazard-veto on|off: the same networks
     assert results["setup"]["rl_hazard_veto_drop"] == run.agent.veto_drop
     on, off = run.with_hazard_veto(True), run.with_hazard_veto(False)
@@ -399,13 +405,14 @@ def test_an_oracle_run_cannot_be_distilled_or_deployed(runs, tmp_path):
     assert load_teacher(rl).seed == 0
     with pytest.raises(DistillError, match="oracle run"):
         load_teacher(_as_oracle_run(rl, tmp_path / "oracle"))
-    import shutil                                  # a run acting with the track shield: the teacher keeps it
-    shielded = tmp_path / "shielded"
-    shutil.copytree(rl, shielded)
-    meta = json.loads((shielded / "config.json").read_text())
-    meta["config"]["agent"]["track_shield"] = True
-    (shielded / "config.json").write_text(json.dumps(meta))
-    assert load_teacher(shielded).agent.shield and not load_teacher(rl).agent.shield
+    import shutil                                  # the run acts with the track shield: the teacher keeps it,
+    unshielded = tmp_path / "unshielded"           # its window too; a run without it gives a teacher without
+    shutil.copytree(rl, unshielded)
+    meta = json.loads((unshielded / "config.json").read_text())
+    meta["config"]["agent"].update(track_shield=False, shield_line=None)
+    (unshielded / "config.json").write_text(json.dumps(meta))
+    teacher = load_teacher(rl).agent
+    assert teacher.shield and teacher.shield_line == 13 and not load_teacher(unshielded).agent.shield
 
 
 def test_dynamics_shift_rows_and_the_worst_seed():
