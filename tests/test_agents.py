@@ -652,9 +652,10 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
     policies without it."""
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true"])
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null"])
     agent = make_agent(cfg)
-    assert agent.shield and not make_agent(load(RLConfig, "configs/tiny.yaml")).shield
+    off = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null"])
+    assert agent.shield and not make_agent(off).shield
     left = LAY.track_columns[0]
     blind = _obs(known_arm=[k for k in range(25) if k not in (left, 5 + left)])   # the left track's ground unknown
     seen = _obs(known_arm=range(25))
@@ -685,7 +686,7 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import ConfigError, load
     agent = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=13"]))
-    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true"]))
+    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null"]))
     assert agent.shield_line == 13 and near.shield_line is None
     left = LAY.track_columns[0]
     far_blind = _obs(known_arm=[k for k in range(25) if k not in (10 + left, 15 + left)])  # lines 13, 14 unknown
@@ -704,4 +705,4 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
         with pytest.raises(ConfigError, match="agent.shield_line"):
             load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", bad])
     with pytest.raises(ConfigError, match="agent.shield_line.*track_shield"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.shield_line=13"])
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=13"])

@@ -354,7 +354,7 @@ def test_policy_json_records_the_ranges_the_policy_was_trained_under():
     got = _trained_under(rec)
     assert got["draw"] == "train" and got["ranges"]["friction"] == [0.6, 1.4] and got["reflect_none"] == 0.5
     assert got["nominal"]["friction"] == cfg.sim.robot.friction and got["nominal"]["flipper_torque_nm"]["U"] == [80.0, 80.0]
-    nominal = load(RLConfig, "configs/quick.yaml")
+    nominal = load(RLConfig, "configs/quick.yaml", ["sim.dynamics.draw=nominal"])
     got = _trained_under({"teacher": {"config": to_dict(nominal)}})
     assert got["draw"] == "nominal" and "ranges" not in got
     with pytest.raises(ConfigError, match=r"sim\.dynamics\.draw"):      # shifted is for evaluation only

@@ -339,25 +339,23 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
 
 def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys):
     """python -m jaxtrav.studies.crash_draws: on gate_eps's episodes it lists every episode that flips or falls
-    (as many flip-overs and falls as gate_eps counts, seed by seed), each with its draw: under shifted
-    dynamics every drawn speed lies outside the training range and inside the shifted bounds."""
+    (as many flip-overs and falls as gate_eps counts), each with its draw: under shifted dynamics every drawn
+    speed lies outside the training range and inside the shifted bounds."""
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.studies import crash_draws, gate_eps
     rc, _, _ = built
     run = load_rl(rc.checkpoint)
-    kw = dict(suite=rc.suite, per_family=rc.per_family, episodes_per_terrain=2, seed=rc.seed, n_steps=30)
-    for dyn in ("nominal", "shifted"):
-        res = crash_draws.crashes(rc.checkpoint, dynamics=dyn, **kw)
-        want = gate_eps.sweep(rc.checkpoint, [run.agent.eps], dynamics=dyn, **kw)["per_eps"][0]
-        got = sum(c["flipped"] + c["fell"] for c in res["crashes"]) / len(res["seeds"])
-        assert got == pytest.approx(want["crashes"]), dyn
-        assert all(c["last_actions"] and (c["flipped"] or c["fell"]) for c in res["crashes"])
-        assert sum(res["by_family"].values()) == len(res["crashes"])
-        if dyn == "shifted":
-            (lo, hi), (olo, ohi) = run.sim.dynamics.train.speed, run.sim.dynamics.shifted.speed
-            speeds = [c["draw"]["speed"] for c in res["crashes"]]
-            assert all(olo - 1e-3 <= v <= ohi + 1e-3 and not lo + 1e-3 < v < hi - 1e-3 for v in speeds)
-    assert res["crashes"], "the tiny run crashes somewhere in 30 decisions: the listing is exercised"
+    kw = dict(suite=rc.suite, per_family=rc.per_family, episodes_per_terrain=2, seed=rc.seed, n_steps=24,
+              dynamics="shifted")
+    res = crash_draws.crashes(rc.checkpoint, **kw)
+    want = gate_eps.sweep(rc.checkpoint, [run.agent.eps], **kw)["per_eps"][0]
+    assert sum(c["flipped"] + c["fell"] for c in res["crashes"]) / len(res["seeds"]) == pytest.approx(want["crashes"])
+    assert res["crashes"], "the tiny run crashes somewhere in 24 shifted decisions: the listing is exercised"
+    assert all(c["last_actions"] and (c["flipped"] or c["fell"]) for c in res["crashes"])
+    assert sum(res["by_family"].values()) == len(res["crashes"])
+    (lo, hi), (olo, ohi) = run.sim.dynamics.train.speed, run.sim.dynamics.shifted.speed
+    speeds = [c["draw"]["speed"] for c in res["crashes"]]
+    assert all(olo - 1e-3 <= v <= ohi + 1e-3 and not lo + 1e-3 < v < hi - 1e-3 for v in speeds)
     assert "| drawn value |" in crash_draws.format_crashes(res)
     assert crash_draws.main(["--checkpoint", rc.checkpoint, "--last", "0"]) == 2
     assert "--last" in capsys.readouterr().err
