@@ -109,7 +109,9 @@ class RLConfig:
         sl = self.agent.shield_line
         if sl is not None:
             s = self.sim.sensing
-            check_key(self.agent.track_shield, "agent.shield_line", "is the track shield's; set agent.track_shield: true")
+            check_key(self.agent.track_shield, "agent.shield_line",
+                      "is the track shield's window: set agent.track_shield: true, or agent.shield_line: null "
+                      "to run without the shield")
             check_key(isinstance(sl, int) and s.arm_first_line <= sl <= s.arm_last_line - SHIELD_LINES + 1,
                       "agent.shield_line", f"must be a DEM line from sensing.arm_first_line ({s.arm_first_line}) to "
                       f"{s.arm_last_line - SHIELD_LINES + 1} (the window's {SHIELD_LINES} lines inside the arm's "
