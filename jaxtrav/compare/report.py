@@ -372,7 +372,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:
             results["methods"][m]["description"] += SHIELD_DESCRIPTION.format(
-                run.agent.shield_line or run.agent.layout.arm_first_line)
+                run.agent.layout.shield_first_line(run.agent.shield_line))
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

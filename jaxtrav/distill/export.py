@@ -128,7 +128,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "shield": None if not student.shield else {
                 "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line)],
                 "columns": [int(c) + 1 for c in lay.track_columns],
-                "first_line": lay.arm_first_line if student.shield_line is None else int(student.shield_line),
+                "first_line": lay.shield_first_line(student.shield_line),
                 "what": "arm cell indices per track column (DEM columns, 1-based), nearest line first, from DEM "
                         "line first_line on"},
             "arm_cells_dem_index": [arm.start, arm.stop],

@@ -157,12 +157,16 @@ class ObsSpec:
         """The DEM columns (0-based) beside the centre line: under the tracks (0.15 m either side of it)."""
         return (self.cols // 2 - 1, self.cols // 2 + 1)
 
+    def shield_first_line(self, first_line: int | None = None) -> int:
+        """The shield window's first DEM line (1-based): ``first_line``, or the arm's first line if None."""
+        return self.arm_first_line if first_line is None else int(first_line)
+
     def shield_cells(self, columns=None, lines: int = SHIELD_LINES, first_line: int | None = None) -> tuple:
         """The track shield's arm cells: for each DEM column in ``columns`` (0-based; default
         :attr:`track_columns`), the arm indices of its ``lines`` cells from DEM line ``first_line`` (1-based;
         default the arm's first line) on, nearest first: a tuple of ``len(columns)`` tuples of ``lines`` ints."""
         cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
-        first = self.arm_first_line if first_line is None else int(first_line)
+        first = self.shield_first_line(first_line)
         skip = first - self.arm_first_line
         if (not cols or not all(0 <= c < self.cols for c in cols) or lines < 1 or skip < 0
                 or first + lines - 1 > self.arm_last_line):

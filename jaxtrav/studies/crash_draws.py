@@ -57,15 +57,13 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     from jaxtrav.env.traverse import FIRST_PROBE, STOP
     from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import suite_env
-    from jaxtrav.studies.gate_eps import eps_policy
+    from jaxtrav.studies.gate_eps import acting_shield, eps_policy
     from jaxtrav.config import CONFIG_NAMES
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
     rl = load_rl(run_dir)
-    shield = rl.agent.shield if shield is None else bool(shield)
-    shield_line = rl.agent.shield_line if shield_line is None else int(shield_line)
+    shield, shield_line, shield_cells = acting_shield(rl.agent, shield, shield_line)
     lay = rl.agent.layout
-    lay.shield_cells(first_line=shield_line)
     env = suite_env(closed_loop_sim(rl.sim), suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     fams = np.asarray(env.bank.families)[np.asarray(env.bank.family_id)[tids]]
@@ -95,7 +93,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
         by_family[c["family"]] = by_family.get(c["family"], 0) + 1
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "shield": shield,
-            "shield_cells": [list(c) for c in lay.shield_cells(first_line=shield_line)] if shield else None,
+            "shield_cells": shield_cells,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 

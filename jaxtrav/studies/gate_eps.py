@@ -54,6 +54,16 @@ def eps_policy(agent, drop: float, shield_line: int | None = None):
     return pol
 
 
+def acting_shield(agent, shield: bool | None, shield_line: int | None) -> tuple[bool, int | None, list | None]:
+    """(shield on, its window's first line, its cells as lists or None when off) a study acts with: ``shield``
+    and ``shield_line`` where given, else the run's (``agent.shield``, ``agent.shield_line``). A window
+    outside the arm fails here (ValueError), not inside the compiled rollout."""
+    on = agent.shield if shield is None else bool(shield)
+    line = agent.shield_line if shield_line is None else int(shield_line)
+    cells = [list(c) for c in agent.layout.shield_cells(first_line=line)]
+    return on, line, cells if on else None
+
+
 VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, True)}   # None: the run's own
 
 
@@ -78,9 +88,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
-    shield = rl.agent.shield if shield is None else bool(shield)
-    shield_line = rl.agent.shield_line if shield_line is None else int(shield_line)
-    rl.agent.layout.shield_cells(first_line=shield_line)      # a window outside the arm fails here, not in the jit
+    shield, shield_line, shield_cells = acting_shield(rl.agent, shield, shield_line)
     sim = closed_loop_sim(rl.sim)
     if max_decisions is not None:
         if max_decisions < 1:
@@ -111,7 +119,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
-            "shield_cells": [list(c) for c in rl.agent.layout.shield_cells(first_line=shield_line)] if shield else None}
+            "shield_cells": shield_cells}
 
 
 def format_sweep(res: dict) -> str:
