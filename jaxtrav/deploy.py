@@ -18,9 +18,9 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP); then, if policy.json's
     rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
     known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
-    ``shield``, the track shield: a drive becomes a probe of the nearer of a track column's nearest arm cells
-    while all of them are probeable (``rule.shield.cells``: per track column, nearest first; the first such
-    column's).
+    ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all
+    of its cells are probeable (``rule.shield.cells``: per track column, in the order the shield probes them,
+    ``rule.shield.probe``; the first such column's).
 """
 from __future__ import annotations
 

@@ -706,3 +706,41 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
             load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", bad])
     with pytest.raises(ConfigError, match="agent.shield_line.*track_shield"):
         load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=13"])
+
+
+def test_the_shield_can_probe_its_windows_furthest_cell():
+    """agent.shield_probe furthest: a blind track's window (lines 13 and 14) is probed at line 14, so that the
+    probe keeps the window known for its whole length of driving; where one cell of the window is known the
+    track is not blind either way; the study's shield with the same probe is the agent's; a bad value or the
+    probe without the shield fails naming the key."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import ConfigError, load
+    far = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"]))
+    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=nearest"]))
+    assert far.shield and far.shield_line == near.shield_line == 13 and far.shield_probe == "furthest"
+    left, right = LAY.track_columns
+    blind = _obs(known_arm=[k for k in range(25) if k not in (10 + left, 15 + left)])      # left: 13, 14 unknown
+    right_blind = _obs(known_arm=[k for k in range(25) if k not in (10 + right, 15 + right)])
+    one_known = _obs(known_arm=[k for k in range(25) if k not in (10 + left,)])            # line 14 known
+    obs = jnp.stack([blind, right_blind, one_known])
+    drives = jnp.zeros(3, jnp.int32)
+    np.testing.assert_array_equal(np.asarray(far.shielded(drives, obs)),
+                                  [FIRST_PROBE + 15 + left, FIRST_PROBE + 15 + right, 0])
+    np.testing.assert_array_equal(np.asarray(near.shielded(drives, obs)),
+                                  [FIRST_PROBE + 10 + left, FIRST_PROBE + 10 + right, 0])
+    assert LAY.shield_cells(first_line=13, probe="furthest") == tuple(
+        tuple(reversed(c)) for c in LAY.shield_cells(first_line=13))
+    from jaxtrav.studies.gate_eps import acting_shield, eps_policy
+    params = far.init(jax.random.PRNGKey(0), N_OBS)
+    p = dict(net=params, eps=jnp.float32(far.eps), veto=jnp.bool_(far.veto_drop is not None), shield=jnp.bool_(True))
+    np.testing.assert_array_equal(
+        np.asarray(eps_policy(dataclasses.replace(far, shield=False), far.veto_drop, 13, "furthest")(p, obs, None, None)),
+        np.asarray(far.policy()(params, obs, None, None)))
+    assert acting_shield(near, None, None, "furthest")[2:] == ("furthest", [[16, 11], [18, 13]])
+    with pytest.raises(ConfigError, match="agent.shield_probe"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=middle"])
+    with pytest.raises(ConfigError, match="agent.shield_probe.*track_shield"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+                                             "agent.shield_probe=furthest"])
+    with pytest.raises(ValueError, match="probe"):
+        LAY.shield_cells(probe="middle")

@@ -25,13 +25,15 @@ SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
 # the track shield's arm cells (5 columns an arm line), by its window's first line: columns 2 and 4 (1-based),
-# arm lines 11 and 12 (the default), or 13 and 14
-TRACK_CELLS = {None: ((1, 6), (3, 8)), 13: ((11, 16), (13, 18))}
+# arm lines 11 and 12 (the default), or 13 and 14; in probe order (nearest first, or furthest first)
+TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), (13, 18)),
+               (13, "furthest"): ((16, 11), (18, 13))}
 
 
-def _student_params(veto_drop=None, shield=False, shield_line=None):
+def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest"):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
-    st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line)
+    st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
+                 shield_probe=shield_probe)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -55,16 +57,19 @@ def recorded(native_env):
 
 
 @pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False), (None, True),
-                                        (SIM.terrain.hazard_drop, True), (SIM.terrain.hazard_drop, True, 13)],
-                ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13"])
+                                        (SIM.terrain.hazard_drop, True), (SIM.terrain.hazard_drop, True, 13),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest")],
+                ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
+                     "rule+veto+shield@13far"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
-    it, with both (veto, then shield), and with both and the shield's window from line 13."""
+    it, with both (veto, then shield), with both and the shield's window from line 13, and with that window
+    probing its furthest cell."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
            "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop, "shield": st.shield,
-                       "shield_line": st.shield_line}}
+                       "shield_line": st.shield_line, "shield_probe": st.shield_probe}}
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -116,9 +121,10 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         kinds |= ({"vetoed"} if vetoed.any() else set()) | ({"shielded"} if shielded.any() else set())
         assert st.veto_drop is not None or not vetoed.any()
         np.testing.assert_array_equal(a[~(vetoed | shielded)], rule[~(vetoed | shielded)], err_msg=name)
-        # the shield, checked by hand: a drive is turned into a probe of a blind track column's nearest cell
-        # (the first such column: the left track's, column 2), and a drive that stays has no blind column
-        cells = TRACK_CELLS[st.shield_line]
+        # the shield, checked by hand: a drive is turned into a probe of a blind track column's nearest cell,
+        # or its furthest (the first such column: the left track's, column 2), and a drive that stays has no
+        # blind column
+        cells = TRACK_CELLS[st.shield_line, st.shield_probe]
         blind = np.stack([ref["probe_mask"][:, list(c)].all(1) for c in cells], 1)     # [N, 2]
         assert st.shield or not shielded.any()
         if st.shield:
@@ -169,8 +175,9 @@ def test_export_files_and_metadata(exported):
                               else "jaxtrav-policy/2")
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
-    assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line]]
-                              and shield["columns"] == [2, 4] and shield["first_line"] == (st.shield_line or 11))
+    assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
+                              and shield["columns"] == [2, 4] and shield["first_line"] == (st.shield_line or 11)
+                              and shield["probe"] == st.shield_probe)
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -238,7 +245,7 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     with pytest.raises(PolicyFormatError, match="format"):
         Policy.load(d)
     meta["format"] = "jaxtrav-policy/2"                 # a shield under a format that has none: refused
-    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS[None]]}
+    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS[None, "nearest"]]}
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="disagree"):
         Policy.load(d)
@@ -252,9 +259,9 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
         (d / "policy.json").write_text(json.dumps(meta))
         with pytest.raises(PolicyFormatError, match="rule.shield.cells"):
             Policy.load(d)
-    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS[None]]}
+    meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS[None, "nearest"]]}
     (d / "policy.json").write_text(json.dumps(meta))
-    assert Policy.load(d).shield_cells.tolist() == [list(c) for c in TRACK_CELLS[None]]
+    assert Policy.load(d).shield_cells.tolist() == [list(c) for c in TRACK_CELLS[None, "nearest"]]
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():
@@ -269,8 +276,8 @@ def test_the_student_and_the_agent_read_the_same_hazards():
     assert 0 < on_x.sum() < len(x)
 
 
-@pytest.mark.parametrize("line", [None, 12, 14])
-def test_the_student_and_the_agent_shield_the_same_drives(line):
+@pytest.mark.parametrize("line,probe", [(None, "nearest"), (12, "nearest"), (14, "nearest"), (13, "furthest")])
+def test_the_student_and_the_agent_shield_the_same_drives(line, probe):
     """The track shield on the raw input x (student, runtime) and on the observation made from it (agent),
     after the veto, its window from the arm's first line or further out: the same actions, and some drives
     are shielded."""
@@ -280,8 +287,8 @@ def test_the_student_and_the_agent_shield_the_same_drives(line):
     x[128:, LAY.failed_slice] = 0.0                                        # half the rows without a hazard:
     x[128:, LAY.arm_dem_slice] = np.clip(x[128:, LAY.arm_dem_slice], -0.1, 0.1)   # only shallow or unknown
     drives = jnp.asarray(np.arange(len(x)) % 4, jnp.int32)                 # every row a drive
-    agent = Agent.make(SIM.sensing, veto_drop=0.45, shield=True, shield_line=line)
-    student = Student(LAY, (8,), veto_drop=0.45, shield=True, shield_line=line)
+    agent = Agent.make(SIM.sensing, veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe)
+    student = Student(LAY, (8,), veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe)
     on_x = np.asarray(student.filtered(drives, jnp.asarray(x)))
     on_obs = np.asarray(agent.filtered(drives, to_observation(SIM, jnp.asarray(x))))
     np.testing.assert_array_equal(on_x, on_obs)

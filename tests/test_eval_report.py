@@ -335,6 +335,16 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
         gate_eps.main(["--checkpoint", rc.checkpoint, "--veto", "maybe"])
     assert gate_eps.main(["--checkpoint", rc.checkpoint, "--eps", "a,b"]) == 2
     assert "comma-separated numbers" in capsys.readouterr().err
+    # --val-families: val read with other val-only families than the run's (every one of this version with
+    # 'all'); a family this version does not know fails before any rollout, naming the key
+    from jaxtrav.config import VAL_ONLY_FAMILIES
+    from jaxtrav.terrain import split_families
+    assert gate_eps.val_families_arg(None) is None and gate_eps.val_families_arg("all") == VAL_ONLY_FAMILIES
+    sim = gate_eps.with_val_families(run.sim, gate_eps.val_families_arg("foil_long_flat, foil_long_pit"))
+    assert split_families(sim.terrain, "val") == tuple(run.sim.terrain.families) + ("foil_long_flat", "foil_long_pit")
+    assert gate_eps.with_val_families(run.sim, None) is run.sim
+    assert gate_eps.main(["--checkpoint", rc.checkpoint, "--val-families", "hole"]) == 2
+    assert "terrain.val_families" in capsys.readouterr().err
 
 
 def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys):

@@ -123,7 +123,8 @@ def test_val_only_families_are_in_val_only_and_their_twins_look_alike():
     unlike any other split's: the ground under one track falls away to the map's edge (open to the side, no
     far lip), under a patch over that side only. The laser sees flat ground around either twin; the notch is
     deeper than the fall depth under the track at 0.15 m for longer than the robot, the shelf harmless."""
-    for fam, ranges in VAL_ONLY.items():
+    for fam in ("foil_notch", "foil_shelf"):
+        ranges = VAL_ONLY[fam]
         for split in ("train", "test"):
             with pytest.raises(ValueError, match="val-only"):
                 generate(CFG, fam, split, 0)
@@ -150,6 +151,39 @@ def test_val_only_families_are_in_val_only_and_their_twins_look_alike():
     with pytest.raises(ValueError, match="terrain.val_families"):
         TerrainConfig(val_families=("hole",)).validate("terrain")
     assert split_families(TerrainConfig(val_families=()), "val") == CFG.families
+
+
+def test_long_val_only_families_lie_beyond_train_and_test():
+    """foil_long_*: a training family's hidden ground in val only, every parameter drawn from a range disjoint
+    from that family's train and test ranges and beyond the train range on test's side; the patch ends before
+    the goal, the pit lies wholly under it, and nothing the laser sees gives the ground away."""
+    from jaxtrav.terrain import VAL_BEYOND
+    assert set(VAL_BEYOND) <= set(VAL_ONLY) and set(VAL_BEYOND.values()) <= set(RANGES)
+    for fam, base in VAL_BEYOND.items():
+        assert set(VAL_ONLY[fam]) == set(RANGES[base]["train"]), fam
+        for key, (lo, hi) in VAL_ONLY[fam].items():
+            (tlo, thi), (slo, shi) = RANGES[base]["train"][key], RANGES[base]["test"][key]
+            assert lo < hi and lo >= max(thi, shi), (fam, key)       # beyond both, on test's side of train
+            assert slo >= thi, (base, key)                           # (test lies above train for these)
+        for split in ("train", "test"):
+            with pytest.raises(ValueError, match="val-only"):
+                generate(CFG, fam, split, 0)
+        for seed in range(10):
+            t = generate(CFG, fam, "val", seed)
+            assert t.passable == (fam != "foil_long_pit") == (base != "foil_pit"), (fam, seed)
+            if fam == "foil_long_flat":
+                assert np.allclose(t.heights, 0.0) and t.reflective.any()
+            assert X_GRID[t.reflective.any(1)].max() < t.goal_x - 0.3, (fam, seed)
+            if fam == "foil_long_pit":
+                assert t.reflective[t.hazard].all() and t.heights.min() <= -1.3
+            else:
+                assert not t.hazard.any()
+            if fam == "foil_long_step_down":
+                row = t.heights[:, CFG.shape[1] // 2]
+                seen = ~t.reflective[:, CFG.shape[1] // 2]
+                np.testing.assert_allclose(np.unique(row[seen]), [-t.params["height"], 0.0], atol=1e-5)
+                edge = np.flatnonzero(np.diff(row) < -0.2)
+                assert len(edge) == 1 and t.reflective[edge[0] + 1, CFG.shape[1] // 2]   # the edge is hidden
 
 
 def test_layouts_vary_within_bounds():

@@ -114,12 +114,14 @@ class AgentConfig:
                                        # policy nor of the targets
     track_shield: bool = False         # the acting policy's rule (after the veto) is followed by the track
                                        # shield (qat.shield_drives: a drive while the two arm cells of a track's
-                                       # column in its window are unknown becomes a probe of the nearer), and so is
+                                       # column in its window are unknown becomes a probe of one: shield_probe), and so is
                                        # the behaviour policy: the networks learn under the filter they act
                                        # with, and the replay holds the shield's probes
     shield_line: int | None = None     # with track_shield: the shield window's first DEM line (1-based, from
                                        # sensing.arm_first_line to arm_last_line - 1); None: the arm's first
                                        # line. Further out, the robot halts further from ground it has not seen
+    shield_probe: str = "nearest"      # with track_shield: which of a blind track's window cells it probes,
+                                       # "nearest" or "furthest" (one probe a track per window length driven)
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

@@ -143,14 +143,16 @@ class Agent:
     veto_drop: float | None = None   # m: the hazard veto's drop (module docstring), or None: no veto
     shield: bool = False             # the track shield after the veto (:func:`shield_drives`)
     shield_line: int | None = None   # the shield window's first DEM line (1-based; None: the arm's first)
+    shield_probe: str = "nearest"    # which window cell of a blind track the shield probes (SHIELD_PROBES)
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
-             veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None) -> Agent:
+             veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
+             shield_probe: str = "nearest") -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound, veto_drop, shield, shield_line)
+                     eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe)
 
     @property
     def stop(self) -> str:
@@ -215,7 +217,8 @@ class Agent:
         """action [...] through the track shield when ``shield`` (:func:`shield_drives`), else unchanged."""
         if not self.shield:
             return action
-        return shield_drives(action, *self.layout.blind_ahead(obs, first_line=self.shield_line))
+        return shield_drives(action, *self.layout.blind_ahead(obs, first_line=self.shield_line,
+                                                             probe=self.shield_probe))
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
         """Greedy action [...] by the rule (and the veto and the shield, if set). ``use_gate=False`` is the no-gate ablation

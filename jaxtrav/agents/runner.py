@@ -38,7 +38,7 @@ from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
-from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES
+from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES
 from jaxtrav.terrain import make_bank
 
 
@@ -116,6 +116,10 @@ class RLConfig:
                       "agent.shield_line", f"must be a DEM line from sensing.arm_first_line ({s.arm_first_line}) to "
                       f"{s.arm_last_line - SHIELD_LINES + 1} (the window's {SHIELD_LINES} lines inside the arm's "
                       f"reach), got {sl!r}")
+        check_key(self.agent.shield_probe in SHIELD_PROBES, "agent.shield_probe",
+                  f"must be one of {SHIELD_PROBES}, got {self.agent.shield_probe!r}")
+        check_key(self.agent.shield_probe == "nearest" or self.agent.track_shield, "agent.shield_probe",
+                  "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -132,7 +136,7 @@ def make_agent(cfg: RLConfig) -> Agent:
     bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
     veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
     return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
-                      a.track_shield, a.shield_line)
+                      a.track_shield, a.shield_line, a.shield_probe)
 
 
 def build(cfg: RLConfig):

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 HIDDEN_GROUND = ("foil_flat", "foil_step_down", "foil_pit", "foil_ramp", "foil_step_up", "foil_hole", "foil_notch",
-                 "foil_shelf")
+                 "foil_shelf", "foil_long_flat", "foil_long_step_down", "foil_long_pit")
 
 
 def summary(results: dict, val: dict | None, train_s_per_seed: float | None) -> dict:

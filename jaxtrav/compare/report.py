@@ -62,7 +62,7 @@ DESCRIPTIONS = {
 VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a failed probe or a known arm cell "
                     "over {:g} m below becomes STOP)")
 SHIELD_DESCRIPTION = ("; then the track shield, a hand-written filter (a drive while the two arm cells of a track's "
-                      "column from DEM line {} on are unknown becomes a probe of the nearer)")
+                      "column from DEM line {} on are unknown becomes a probe of the {})")
 GOAL_INCORRECT_PCT = 2.0
 # offline quality key -> its name in a method's overall / per-family statistics
 OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
@@ -372,7 +372,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:
             results["methods"][m]["description"] += SHIELD_DESCRIPTION.format(
-                run.agent.layout.shield_first_line(run.agent.shield_line))
+                run.agent.layout.shield_first_line(run.agent.shield_line),
+                "nearer" if run.agent.shield_probe == "nearest" else "further")
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

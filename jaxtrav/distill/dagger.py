@@ -410,7 +410,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     veto = rec["student"].get("veto_drop")           # absent in runs distilled before the veto
     st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
                  None if veto is None else float(veto), bool(rec["student"].get("shield", False)),
-                 rec["student"].get("shield_line"))            # absent or None: the arm's first line
+                 rec["student"].get("shield_line"),            # absent or None: the arm's first line
+                 rec["student"].get("shield_probe", "nearest"))   # absent: distilled before the choice
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -444,7 +445,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
-                      teacher.agent.shield, teacher.agent.shield_line)
+                      teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -518,7 +519,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "dynamics": to_dict(sim.dynamics),     # the teacher's, which the DAgger data were collected under
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
-                          "shield_line": student.shield_line,
+                          "shield_line": student.shield_line, "shield_probe": student.shield_probe,
                           "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:

@@ -126,11 +126,13 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                        "track column j whose cells shield.cells[j] are all probeable"),
             "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
             "shield": None if not student.shield else {
-                "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line)],
+                "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line,
+                                                            probe=student.shield_probe)],
                 "columns": [int(c) + 1 for c in lay.track_columns],
                 "first_line": lay.shield_first_line(student.shield_line),
-                "what": "arm cell indices per track column (DEM columns, 1-based), nearest line first, from DEM "
-                        "line first_line on"},
+                "probe": student.shield_probe,
+                "what": "arm cell indices per track column (DEM columns, 1-based) of the DEM lines from first_line "
+                        "on, the one probed first (the nearest line, or the furthest: probe)"},
             "arm_cells_dem_index": [arm.start, arm.stop],
         },
         "configurations": list(CONFIG_NAMES),
@@ -223,8 +225,9 @@ def build_onnx(student, net: dict, norm: dict):
             N("Where", ["vetoed", "stop", "rule_action"], ["unshielded_action" if student.shield else "action"]),
         ]
     if student.shield:
-        # the track shield: a drive becomes a probe of the first blind track column's nearest cell
-        cells = np.asarray(lay.shield_cells(first_line=student.shield_line), np.int64)       # [C, lines]
+        # the track shield: a drive becomes a probe of the first blind track column's first cell (probe order)
+        cells = np.asarray(lay.shield_cells(first_line=student.shield_line, probe=student.shield_probe),
+                           np.int64)                                                         # [C, lines]
         inits["shield_cells"], inits["shield_first"] = i64(cells), i64(cells[:, 0])
         nodes += [
             N("Gather", ["probe_mask", "shield_cells"], ["col_mask"], axis=1),     # [batch, C, lines]

@@ -16,8 +16,8 @@ the first DAgger round's data (known values only). The decision is the teacher's
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
 -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
 (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
-window, from line ``shield_line`` on, are probeable becomes a probe of the nearer, read from the input's probe
-mask). ``jaxtrav.deploy`` (numpy) and
+window, from line ``shield_line`` on, are probeable becomes a probe of one of them, the nearest or the furthest
+by ``shield_probe``, read from the input's probe mask). ``jaxtrav.deploy`` (numpy) and
 the exported ONNX graph compute exactly this, in float32.
 """
 from __future__ import annotations
@@ -46,6 +46,7 @@ class Student:
     veto_drop: float | None = None   # m: the hazard veto after the rule (the teacher's), or None
     shield: bool = False             # the track shield after the veto (the teacher's agent.track_shield)
     shield_line: int | None = None   # its window's first DEM line (the teacher's agent.shield_line)
+    shield_probe: str = "nearest"    # which window cell it probes (the teacher's agent.shield_probe)
 
     @property
     def n_out(self) -> int:
@@ -134,7 +135,8 @@ class Student:
             hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
             action = veto_drives(action, hazard)
         if self.shield:
-            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x), first_line=self.shield_line))
+            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x), first_line=self.shield_line,
+                                                            probe=self.shield_probe))
         return action
 
     def policy(self, env):

@@ -40,6 +40,10 @@ CURRENT_PER_TRACK_TORQUE = 4      # the observation's currents are in units of t
 # The track shield's window: one of each track column's this many arm lines known (0.2 m at 0.1 m cells,
 # about one drive and a half at the operator's speed); where the window starts is the shield's first line.
 SHIELD_LINES = 2
+# Which of a blind track column's window cells the shield probes: the nearest, or the furthest, which stays in
+# the window longest, so that one probe a track serves the window's whole length of driving (0.2 m) instead of
+# one line of it (0.1 m at speeds under 0.2 m a decision).
+SHIELD_PROBES = ("nearest", "furthest")
 
 PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"),
            ("cur_main_l", "N m"), ("cur_main_r", "N m"), ("cur_fl", "N m"), ("cur_fr", "N m"),
@@ -161,10 +165,15 @@ class ObsSpec:
         """The shield window's first DEM line (1-based): ``first_line``, or the arm's first line if None."""
         return self.arm_first_line if first_line is None else int(first_line)
 
-    def shield_cells(self, columns=None, lines: int = SHIELD_LINES, first_line: int | None = None) -> tuple:
+    def shield_cells(self, columns=None, lines: int = SHIELD_LINES, first_line: int | None = None,
+                     probe: str = "nearest") -> tuple:
         """The track shield's arm cells: for each DEM column in ``columns`` (0-based; default
         :attr:`track_columns`), the arm indices of its ``lines`` cells from DEM line ``first_line`` (1-based;
-        default the arm's first line) on, nearest first: a tuple of ``len(columns)`` tuples of ``lines`` ints."""
+        default the arm's first line) on, in the order the shield probes them (``probe``, one of
+        :data:`SHIELD_PROBES`: nearest first, or furthest first): a tuple of ``len(columns)`` tuples of
+        ``lines`` ints. The first cell of a column is the one its probe takes."""
+        if probe not in SHIELD_PROBES:
+            raise ValueError(f"track shield: probe {probe!r} is not one of {SHIELD_PROBES}")
         cols = tuple(int(c) for c in (self.track_columns if columns is None else columns))
         first = self.shield_first_line(first_line)
         skip = first - self.arm_first_line
@@ -172,25 +181,26 @@ class ObsSpec:
                 or first + lines - 1 > self.arm_last_line):
             raise ValueError(f"track shield: columns {cols}, {lines} lines from line {first}: outside the arm's "
                              f"lines {self.arm_first_line}..{self.arm_last_line} x {self.cols} columns")
-        return tuple(tuple((skip + li) * self.cols + c for li in range(lines)) for c in cols)
+        order = range(lines) if probe == "nearest" else range(lines - 1, -1, -1)
+        return tuple(tuple((skip + li) * self.cols + c for li in order) for c in cols)
 
     def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES,
-                    first_line: int | None = None) -> tuple[jax.Array, jax.Array]:
+                    first_line: int | None = None, probe: str = "nearest") -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
         observation: the form the student reads from its raw input."""
-        idx = jnp.asarray(self.shield_cells(columns, lines, first_line), jnp.int32)   # [C, lines]
+        idx = jnp.asarray(self.shield_cells(columns, lines, first_line, probe), jnp.int32)   # [C, lines]
         col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
         first = jnp.argmax(col_blind, axis=-1)
         return jnp.any(col_blind, axis=-1), idx[first, 0]
 
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES,
-                    first_line: int | None = None) -> tuple[jax.Array, jax.Array]:
+                    first_line: int | None = None, probe: str = "nearest") -> tuple[jax.Array, jax.Array]:
         """Where the ground ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
         default :attr:`track_columns`), are all of its ``lines`` arm cells from DEM line ``first_line`` on
         (default the arm's first line) probeable (unknown, not failed)? obs [..., n_obs] -> (blind [...] bool:
-        some column is, cell [...] int32: the arm index of the nearest such cell of the first such column;
-        meaningless where not blind)."""
-        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line)
+        some column is, cell [...] int32: the arm index of the first such column's cell the shield probes,
+        its nearest or its furthest by ``probe``; meaningless where not blind)."""
+        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""

@@ -2,7 +2,7 @@
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
-        [--shield run|on|off] [--shield-line L] [--max-decisions N] [--json OUT]
+        [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N] [--val-families all|F,G] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -15,9 +15,14 @@ run is configured (``agent.hazard_veto``), ``on``, ``off``, or ``both``, every e
 input of the same compiled rollout). ``--shield on`` acts with the track shield after the veto
 (:func:`jaxtrav.agents.qat.shield_drives`: no drive while the nearest two arm cells of a track's column are
 unknown; it probes the nearer instead); ``run`` (the default) as the run is configured, ``off`` without it;
-``--shield-line`` moves its window to start at that DEM line (the run's ``agent.shield_line`` by default).
+``--shield-line`` moves its window to start at that DEM line (the run's ``agent.shield_line`` by default);
+``--shield-probe`` has it probe a blind track's nearest or furthest window cell (the run's ``agent.shield_probe``
+by default).
 ``--max-decisions`` evaluates under another time limit than the run's
-``env.max_decisions`` (a diagnostic: the networks trained under their own). Choose on val, and read test once
+``env.max_decisions`` (a diagnostic: the networks trained under their own). ``--val-families`` reads val with
+these val-only families (``all``: every one of this version, :data:`jaxtrav.config.VAL_ONLY_FAMILIES`) instead
+of the run's ``terrain.val_families``, so a run trained before a val-only family existed is read on it; the
+default keeps a run's val the one its rule was written for. Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -36,11 +41,11 @@ import jax.numpy as jnp  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
-def eps_policy(agent, drop: float, shield_line: int | None = None):
+def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe: str = "nearest"):
     """A ParamPolicyFn: the greedy rule of ``agent`` with its eps an input, params = {"net": one seed's
     params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
-    ``shield_line`` (None: the arm's first line)}; with ``eps == agent.eps``, no veto and no shield it acts
+    ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with ``eps == agent.eps``, no veto and no shield it acts
     as the rule of ``agent.policy()``."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
@@ -49,19 +54,41 @@ def eps_policy(agent, drop: float, shield_line: int | None = None):
         q, g, qc, m = agent.heads(p["net"], obs)
         act = decide(q, g, qc, m, p["eps"])
         act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
-        blind, cell = lay.blind_ahead(obs, first_line=shield_line)
+        blind, cell = lay.blind_ahead(obs, first_line=shield_line, probe=shield_probe)
         return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
     return pol
 
 
-def acting_shield(agent, shield: bool | None, shield_line: int | None) -> tuple[bool, int | None, list | None]:
-    """(shield on, its window's first line, its cells as lists or None when off) a study acts with: ``shield``
-    and ``shield_line`` where given, else the run's (``agent.shield``, ``agent.shield_line``). A window
-    outside the arm fails here (ValueError), not inside the compiled rollout."""
+def acting_shield(agent, shield: bool | None, shield_line: int | None,
+                  shield_probe: str | None = None) -> tuple[bool, int | None, str, list | None]:
+    """(shield on, its window's first line, the window cell it probes, its cells in probe order as lists or
+    None when off) a study acts with: ``shield``, ``shield_line`` and ``shield_probe`` where given, else the
+    run's (``agent.shield``, ``agent.shield_line``, ``agent.shield_probe``). A window outside the arm or an
+    unknown probe fails here (ValueError), not inside the compiled rollout."""
     on = agent.shield if shield is None else bool(shield)
     line = agent.shield_line if shield_line is None else int(shield_line)
-    cells = [list(c) for c in agent.layout.shield_cells(first_line=line)]
-    return on, line, cells if on else None
+    probe = agent.shield_probe if shield_probe is None else shield_probe
+    cells = [list(c) for c in agent.layout.shield_cells(first_line=line, probe=probe)]
+    return on, line, probe, cells if on else None
+
+
+def with_val_families(sim, val_families: tuple | None):
+    """``sim`` with its val split's val-only families ``val_families`` (None: unchanged); a family this version
+    does not know fails here, naming ``terrain.val_families``."""
+    import dataclasses
+    if val_families is None:
+        return sim
+    terrain = dataclasses.replace(sim.terrain, val_families=tuple(val_families))
+    terrain.validate("terrain")
+    return dataclasses.replace(sim, terrain=terrain)
+
+
+def val_families_arg(text: str | None) -> tuple | None:
+    """``--val-families``: None (the run's), ``all`` (every val-only family of this version) or a comma list."""
+    from jaxtrav.config import VAL_ONLY_FAMILIES
+    if text is None:
+        return None
+    return VAL_ONLY_FAMILIES if text == "all" else tuple(f.strip() for f in text.split(",") if f.strip())
 
 
 VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, True)}   # None: the run's own
@@ -69,12 +96,15 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
-          max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None) -> dict:
+          max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
+          shield_probe: str | None = None, val_families: tuple | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
     seeds; every row acts with the track shield after the veto if ``shield`` (None: as the run does,
-    ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``)."""
+    ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``),
+    probing the window cell ``shield_probe`` says (None: the run's ``agent.shield_probe``); val
+    with the val-only families ``val_families`` (None: the run's ``terrain.val_families``)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
@@ -88,8 +118,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = load_rl(run_dir)
-    shield, shield_line, shield_cells = acting_shield(rl.agent, shield, shield_line)
-    sim = closed_loop_sim(rl.sim)
+    shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
+    sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
         if max_decisions < 1:
             raise ValueError(f"--max-decisions: {max_decisions}; need at least 1")
@@ -97,7 +127,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     env = suite_env(sim, suite, per_family, seed, dynamics=dynamics)
     tids, drawn, k_run = episode_draws(env, episodes_per_terrain, seed)
     drop = float(rl.sim.terrain.hazard_drop)
-    rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop, shield_line)
+    rollouts, pol = Rollouts(env), eps_policy(rl.agent, drop, shield_line, shield_probe)
     out = []
     vetoes = VETO_CHOICES[veto] or (rl.agent.veto_drop is not None,)
     for eps, v in [(e, v) for e in eps_values for v in vetoes]:
@@ -119,7 +149,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
-            "shield_cells": shield_cells}
+            "shield_cells": shield_cells, "shield_probe": shield_probe}
 
 
 def format_sweep(res: dict) -> str:
@@ -165,8 +195,15 @@ def main(argv=None) -> int:
     p.add_argument("--shield-line", type=int, default=None,
                    help="the shield window's first DEM line (1-based, inside the arm's reach; default: the run's "
                         "agent.shield_line, else the arm's first line)")
+    p.add_argument("--shield-probe", default="run", choices=["run", "nearest", "furthest"],
+                   help="which window cell of a blind track the shield probes: run (the run's agent.shield_probe), "
+                        "nearest or furthest")
+    p.add_argument("--val-families", default=None,
+                   help="the val-only families of --suite val, comma-separated, or 'all' (every one of this "
+                        "version); default: the run's terrain.val_families")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
+    val_families = val_families_arg(args.val_families)
     try:
         eps = [float(e) for e in args.eps.split(",") if e.strip()]
     except ValueError:
@@ -176,7 +213,9 @@ def main(argv=None) -> int:
     return run_study(lambda: sweep(args.checkpoint, eps, args.suite, args.per_family, args.episodes_per_terrain,
                                    args.seed, args.dynamics, veto=args.veto, max_decisions=args.max_decisions,
                                    shield={"run": None, "on": True, "off": False}[args.shield],
-                                   shield_line=args.shield_line),
+                                   shield_line=args.shield_line,
+                                   shield_probe=None if args.shield_probe == "run" else args.shield_probe,
+                                   val_families=val_families),
                      args.json, format_sweep)
 
 

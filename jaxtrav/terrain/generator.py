@@ -170,14 +170,27 @@ TRAIN_ONLY: dict[str, dict[str, tuple]] = {
 #                robot (no configuration bridges it: python -m jaxtrav.bench hazards --family notch), under a
 #                patch reaching ``margin`` beyond it towards the centre line and along
 #   foil_shelf   its twin: the same patch over a shelf 2-8 cm lower (harmless; roll under 15 degrees)
+# and the hidden-ground families of training under ranges of val's own, beyond the training ranges in the same
+# direction as test's and apart from test's (longer patches than either; a deeper step and pit than either), so
+# that selection sees how the learner extrapolates where test will ask it to, without reading test:
+#   foil_long_flat       foil_flat's flat ground under a patch of 1.35-1.55 m (train 0.75-1.05, test 1.05-1.35)
+#   foil_long_step_down  foil_step_down's step, 0.30-0.34 m (train 0.10-0.25, test 0.25-0.30), under such a patch
+#   foil_long_pit        foil_pit's pit, 1.3-1.5 m deep (train 0.6-1.0, test 1.0-1.3), under such a patch
 VAL_ONLY: dict[str, dict[str, tuple]] = {
     # ``inner``: where the notch begins across (m from the centre line towards its side); the track at
     # 0.15 m and its flippers are over it throughout.
     "foil_notch": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.6, 1.0), "margin": (0.1, 0.2)},
     "foil_shelf": {"inner": (0.0, 0.05), "length": (1.0, 1.3), "depth": (0.02, 0.08), "margin": (0.1, 0.2)},
+    "foil_long_flat": {"patch": (1.35, 1.55)},
+    "foil_long_step_down": {"patch": (1.35, 1.55), "height": (0.30, 0.34)},
+    # The pit is cut to end inside its patch, as foil_pit's is (test's pits are 0.85-1.15 m long).
+    "foil_long_pit": {"patch": (1.35, 1.55), "depth": (1.3, 1.5), "length": (1.15, 1.3)},
 }
+# The training family each long val-only family draws beyond (tests/test_terrain.py: every parameter's range
+# is disjoint from that family's train and test ranges).
+VAL_BEYOND = {"foil_long_flat": "foil_flat", "foil_long_step_down": "foil_step_down", "foil_long_pit": "foil_pit"}
 IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop", "foil_notch",
-              "foil_skew_pit")
+              "foil_skew_pit", "foil_long_pit")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
 TWO_SECOND = ("step_up", "step_down")                    # ... and the second (never two drops: see below)
 EXTENT = {"step_up": 0.0, "step_down": 0.0, "ramp": 1.0, "pallet": PALLET[0]}   # m along x of each first
@@ -352,6 +365,7 @@ FAMILIES: dict[str, Callable] = {
     "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _harmless_twin(_foil_pothole),
     "foil_drop": _foil_drop, "foil_skew_pit": _foil_skew_pit, "foil_skew_dip": _harmless_twin(_foil_skew_pit),
     "foil_notch": _foil_notch, "foil_shelf": _harmless_twin(_foil_notch),
+    "foil_long_flat": _foil_flat, "foil_long_step_down": _foil_step_down, "foil_long_pit": _foil_pit,
 }
 if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES + VAL_ONLY_FAMILIES)
         or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)
