@@ -290,7 +290,8 @@ class EnvConfig:
     speed_range: tuple = (0.25, 0.35)  # operator's commanded forward speed (m/s), drawn per episode
     heading_gain: float = 0.6      # operator's heading hold: track-speed difference per rad of yaw (m/s)
     flip_angle: float = 1.4        # rad of |pitch| or |roll| that counts as flipped over
-    fall_depth: float = 0.45       # m the body may sink below its start height before it counts as a fall
+    fall_depth: float = 0.45       # m the body may sink below its start height on its tracks alone (not
+                                   # raised on its flippers, as in U) before it counts as a fall
     stuck_patience: int = 8        # decisions without progress that end the episode
     stuck_progress: float = 0.01   # m per decision below which the robot counts as not moving
     divergence_speed: float = 50.0  # m/s or rad/s of any velocity that counts as physics divergence

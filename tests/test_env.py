@@ -121,3 +121,17 @@ def test_works_inside_brax_wrappers(native_env):
     st = jax.jit(env.step)(st, jnp.array([I, L]))
     assert st.obs.shape == (2, native_env.env.observation_size)
     assert np.all(np.asarray(st.info["steps"]) == 1)
+
+
+def test_the_fall_is_measured_from_the_tracks_in_every_start_configuration(native_env):
+    """A fall is the body sinking fall_depth below where it would start on its main tracks: started in U (the
+    body raised on its flippers) the reference is the one started in I has, so a robot that starts in U and
+    lowers its flippers has the same margin before a step counts as a fall (else a 0.32 m step down, which
+    I, L and U descend from an I start, was a fall from a U start)."""
+    env = native_env.env
+    flat = jnp.int32(family_id(env, "flat"))
+    st_i, st_u = native_env.reset(KEY, flat, jnp.int32(I)), native_env.reset(KEY, flat, jnp.int32(U))
+    z_i, z_u = float(st_i.pipeline_state.qpos[2]), float(st_u.pipeline_state.qpos[2])
+    assert z_u > z_i + 0.1                                      # U holds the body higher
+    assert float(st_u.pipeline_state.z_tracks) == float(st_i.pipeline_state.z_tracks)
+    assert abs(float(st_i.pipeline_state.z_tracks) - z_i) < 0.01   # in I the body rests on its tracks

@@ -22,7 +22,8 @@ Reward (per decision; scales in ``env.reward``; each term also in ``metrics["rew
   - unsafe (per drive while a truly hazardous arm-zone cell is unknown: a safety cost computed from the
     simulator's privileged hazard map; 0 by default, the RL configs set it; the policy never sees the map)
 
-Termination: flip-over (|pitch| or |roll| > flip_angle), fall (body sinks fall_depth below its start),
+Termination: flip-over (|pitch| or |roll| > flip_angle), fall (body sinks fall_depth below its start height on its
+tracks alone, in any start configuration),
 leaving the map, goal, stuck for stuck_patience decisions, timeout (max_decisions * decision_dt seconds),
 and physics divergence (NaN or huge velocity: the episode ends, the state is frozen at the last good one,
 ``metrics["diverged"]`` counts it, nothing crashes and nothing NaN leaves the env).
@@ -63,7 +64,7 @@ class SimState:
     memory: dem_lib.Memory   # world-frame terrain memory [mx, my]
     config: jax.Array        # [] int32 configuration being driven (0..3)
     time: jax.Array          # [] episode clock (s)
-    z_start: jax.Array       # [] body height at the start (m)
+    z_tracks: jax.Array      # [] body height at the start were it resting on its main tracks (m)
     stuck: jax.Array         # [] int32 decisions in a row without progress while driving
     force: jax.Array         # [nu] mean actuator forces of the last decision
     v_real: jax.Array        # [] forward speed over the last decision (m/s)
@@ -147,6 +148,9 @@ class TraverseEnv(Env):
         angles = self.config_angles[conf]
         # Flippers pushed down (U) hold the body higher than the tracks alone do.
         z = ground - self.layout.lowest_point(cfg.robot, angles[0], angles[2]) + 0.005
+        # The fall's reference: the body on its tracks alone, whatever the start configuration, so that a
+        # robot started in U (body 0.14 m higher on its flippers) may sink as far as one started in I.
+        z_tracks = ground - (cfg.robot.track_z - cfg.robot.main_roller_radius) + 0.005
         qpos = self.qpos0.at[0:3].set(jnp.stack([x, y, z]))
         qpos = qpos.at[3:7].set(jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
         qpos = qpos.at[jnp.array(self.layout.flipper_qpos)].set(angles)
@@ -157,7 +161,7 @@ class TraverseEnv(Env):
         mem = dem_lib.scan(cfg.terrain, cfg.sensing, mem, h, self.reflective[tid], qpos, k_scan, laser=laser)
         ctrl = jnp.concatenate([angles, jnp.zeros(self.layout.nu - 4, jnp.float32)])
         ps = SimState(qpos=qpos, qvel=jnp.zeros(self.layout.nv, jnp.float32), terrain_id=tid, memory=mem,
-                       config=conf, time=jnp.zeros(()), z_start=z,
+                       config=conf, time=jnp.zeros(()), z_tracks=z_tracks,
                        stuck=jnp.zeros((), jnp.int32), force=jnp.zeros(self.layout.nu, jnp.float32),
                        v_real=jnp.zeros(()), ctrl=ctrl, dyn=dyn, key=k_next)
         zero = jnp.zeros(())
@@ -216,7 +220,7 @@ class TraverseEnv(Env):
         stuck = jnp.where(no_progress, ps.stuck + 1, 0)
 
         flipped = (jnp.abs(pitch) > ecfg.flip_angle) | (jnp.abs(roll) > ecfg.flip_angle)
-        fell = qpos[2] < ps.z_start - ecfg.fall_depth
+        fell = qpos[2] < ps.z_tracks - ecfg.fall_depth
         tc = cfg.terrain
         left_map = (qpos[0] < 0.3) | (qpos[0] > tc.length - 0.3) | (jnp.abs(qpos[1]) > tc.width / 2 - 0.3)
         goal = (qpos[0] >= self.goal_x[ps.terrain_id]) & ~flipped & ~fell
@@ -242,7 +246,7 @@ class TraverseEnv(Env):
         }
         reward = sum(terms.values())
         new = SimState(qpos=qpos, qvel=qvel, terrain_id=ps.terrain_id, memory=memory, config=config,
-                       time=time, z_start=ps.z_start, stuck=stuck, force=force,
+                       time=time, z_tracks=ps.z_tracks, stuck=stuck, force=force,
                        v_real=dx / ecfg.decision_dt, ctrl=ctrl[-1], dyn=dyn, key=k_next)
         f = lambda b: jnp.asarray(b, jnp.float32)
         metrics = {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
