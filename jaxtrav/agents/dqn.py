@@ -114,9 +114,9 @@ class AgentConfig:
                                        # policy nor of the targets
     track_shield: bool = False         # the acting policy's rule (after the veto) is followed by the track
                                        # shield (qat.shield_drives: a drive while the two arm cells of a track's
-                                       # column in its window are unknown becomes a probe of one: shield_probe), and so is
-                                       # the behaviour policy: the networks learn under the filter they act
-                                       # with, and the replay holds the shield's probes
+                                       # column in its window are unknown becomes a probe of one,
+                                       # shield_probe), and so is the behaviour policy: the networks learn
+                                       # under the filter they act with, and the replay holds its probes
     shield_line: int | None = None     # with track_shield: the shield window's first DEM line (1-based, from
                                        # sensing.arm_first_line to arm_last_line - 1); None: the arm's first
                                        # line. Further out, the robot halts further from ground it has not seen

@@ -8,7 +8,8 @@ dynamics draw and the decisions that led to it.
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
 ``--suite``, ``--per-family``, ``--episodes-per-terrain``, ``--seed`` and ``--dynamics``), the policy is the run's
 greedy rule at its own eps with the veto as the run is configured and the track shield as ``--shield``,
-``--shield-line`` and ``--shield-probe`` say, on val with ``--val-families`` (``gate_eps``'s meanings). A crash is an episode that flips over or falls (one that does both
+``--shield-line`` and ``--shield-probe`` say, on val with ``--val-families`` (``gate_eps``'s meanings). A crash is
+an episode that flips over or falls (one that does both
 counts once here; ``gate_eps``'s ``crashes`` adds flip-overs and falls). For each: the seed, family, terrain,
 decisions, whether the robot stood (STOP or a probe's halt) at the crash, its last ``--last`` actions by name and
 its draw (the operator's speed, the servo delay, friction, servo torque and gain, track strength, masses, laser

@@ -2,7 +2,8 @@
 
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
-        [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N] [--val-families all|F,G] [--json OUT]
+        [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
+        [--val-families all|F,G] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -45,8 +46,8 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
     """A ParamPolicyFn: the greedy rule of ``agent`` with its eps an input, params = {"net": one seed's
     params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
-    ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with ``eps == agent.eps``, no veto and no shield it acts
-    as the rule of ``agent.policy()``."""
+    ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with
+    ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
 
