@@ -52,6 +52,7 @@ from jaxtrav.terrain import TerrainBank
 N_CONFIGS = len(CONFIG_NAMES)
 STOP = N_CONFIGS
 FIRST_PROBE = N_CONFIGS + 1
+DROP_CLEARANCE = 0.005   # m: the robot is dropped from this far above the highest ground under it at reset
 
 
 @jax.tree_util.register_dataclass
@@ -147,10 +148,10 @@ class TraverseEnv(Env):
         ground = jnp.max(dem_lib.terrain_height(h, cfg.terrain.cell_size, cfg.terrain.width, wx, wy))
         angles = self.config_angles[conf]
         # Flippers pushed down (U) hold the body higher than the tracks alone do.
-        z = ground - self.layout.lowest_point(cfg.robot, angles[0], angles[2]) + 0.005
+        z = ground - self.layout.lowest_point(cfg.robot, angles[0], angles[2]) + DROP_CLEARANCE
         # The fall's reference: the body on its tracks alone, whatever the start configuration, so that a
         # robot started in U (body 0.14 m higher on its flippers) may sink as far as one started in I.
-        z_tracks = ground - (cfg.robot.track_z - cfg.robot.main_roller_radius) + 0.005
+        z_tracks = ground - self.layout.track_bottom(cfg.robot) + DROP_CLEARANCE
         qpos = self.qpos0.at[0:3].set(jnp.stack([x, y, z]))
         qpos = qpos.at[3:7].set(jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
         qpos = qpos.at[jnp.array(self.layout.flipper_qpos)].set(angles)

@@ -46,11 +46,16 @@ class RobotLayout:
     flipper_roller_s: np.ndarray  # [flipper_rollers] distance of each flipper roller from its hinge (m)
     flipper_roller_r: np.ndarray  # [flipper_rollers] their radii (m)
 
+    @staticmethod
+    def track_bottom(robot: RobotConfig) -> float:
+        """Height of the main tracks' roller surface below the body centre (m, negative)."""
+        return robot.track_z - robot.main_roller_radius
+
     def lowest_point(self, robot: RobotConfig, front_angle, rear_angle):
         """Height of the robot's lowest roller surface below the body centre (m, negative) for level
         flipper angles; works on numpy or jax scalars."""
         import jax.numpy as jnp
-        main = robot.track_z - robot.main_roller_radius
+        main = self.track_bottom(robot)
         s, r = self.flipper_roller_s, self.flipper_roller_r
         front = jnp.min(robot.track_z - s * jnp.sin(front_angle) - r)
         rear = jnp.min(robot.track_z + s * jnp.sin(rear_angle) - r)

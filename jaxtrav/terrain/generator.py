@@ -365,8 +365,8 @@ FAMILIES: dict[str, Callable] = {
     "foil_hole": _foil_hole, "pothole": _hole, "foil_pothole": _foil_pothole, "foil_dip": _harmless_twin(_foil_pothole),
     "foil_drop": _foil_drop, "foil_skew_pit": _foil_skew_pit, "foil_skew_dip": _harmless_twin(_foil_skew_pit),
     "foil_notch": _foil_notch, "foil_shelf": _harmless_twin(_foil_notch),
-    "foil_long_flat": _foil_flat, "foil_long_step_down": _foil_step_down, "foil_long_pit": _foil_pit,
 }
+FAMILIES.update({f: FAMILIES[base] for f, base in VAL_BEYOND.items()})   # a training family's ground, val's ranges
 if (set(FAMILIES) != set(TRAINABLE_FAMILIES + TEST_ONLY_FAMILIES + TRAIN_ONLY_FAMILIES + VAL_ONLY_FAMILIES)
         or set(TEST_ONLY) != set(TEST_ONLY_FAMILIES) or set(TRAIN_ONLY) != set(TRAIN_ONLY_FAMILIES)
         or set(VAL_ONLY) != set(VAL_ONLY_FAMILIES)):
