@@ -82,6 +82,51 @@ def test_the_hazard_veto_stops_drives_only_at_sensed_hazards():
     np.testing.assert_array_equal(np.asarray(held), np.asarray(veto_drives(free, hazard)))
 
 
+def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
+    """A known cell from under the body centre (DEM line 8) to the arm's last line (15) deeper than the drop
+    takes V out of the rule's choice: the best other configuration drives, or STOP when none is worth it; a
+    shallow known cell, a deep one behind the body centre or beyond the arm, and unknown ground (height 0
+    in the obs, a stale height behind the mask) leave V; without v_veto_drop nothing changes."""
+    from jaxtrav.agents.qat import without_v
+    assert LAY.body_line == 8
+    cell = lambda line, col=2: (line - 1) * LAY.cols + col      # DEM flat index, 1-based line
+    base = np.zeros(N_OBS, np.float32)
+    base[LAY.n_dem:2 * LAY.n_dem] = 1.0                        # every DEM cell known, flat
+
+    def with_cell(line, h, known=True):
+        o = base.copy()
+        o[cell(line)] = h
+        o[LAY.n_dem + cell(line)] = float(known)
+        return o
+    obs = jnp.asarray(np.stack([with_cell(9, -0.3), with_cell(15, -0.3), with_cell(12, -0.2), with_cell(7, -0.3),
+                                with_cell(16, -0.3), with_cell(12, -0.9, known=False)]))
+    deep = np.asarray(LAY.known_drop_ahead(obs, 0.25))
+    np.testing.assert_array_equal(deep, [True, True, False, False, False, False])
+    q = jnp.tile(jnp.array([[0.1, 0.5, 0.3, -1.0]]), (6, 1))   # V best, L second
+    agent = dataclasses.replace(Agent.make(SENS), v_veto_drop=0.25)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 2, 1, 1, 1, 1])
+    only_v = jnp.tile(jnp.array([[-0.1, 0.5, -0.3, -1.0]]), (6, 1))   # nothing but V is worth driving
+    g, qc, m = jnp.full(6, -1.0), jnp.zeros((6, 25)), jnp.zeros((6, 25), bool)
+    np.testing.assert_array_equal(np.asarray(agent.acting(only_v, g, qc, m, obs)), [STOP, STOP, 1, 1, 1, 1])
+    np.testing.assert_array_equal(np.asarray(Agent.make(SENS).choosable(q, obs)), np.asarray(q))
+    np.testing.assert_array_equal(np.asarray(without_v(q, jnp.asarray(deep))[:, 1]),
+                                  [-np.inf, -np.inf, 0.5, 0.5, 0.5, 0.5])
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)           # the policy reads the same choice
+    qa, ga, qca, ma = agent.heads(params, obs)
+    np.testing.assert_array_equal(np.asarray(agent.policy()(params, obs, None, None)),
+                                  np.asarray(decide(agent.choosable(qa, obs), ga, qca, ma, agent.eps)))
+
+
+def test_v_veto_config_names_its_key():
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import load
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=0.25"])).v_veto_drop == 0.25
+    assert make_agent(load(RLConfig, "configs/tiny.yaml")).v_veto_drop is None
+    for bad in ("1.5", "-0.1", "true"):
+        with pytest.raises(ConfigError, match="agent.v_veto_drop"):
+            load(RLConfig, "configs/tiny.yaml", [f"agent.v_veto_drop={bad}"])
+
+
 def test_probe_mask_excludes_known_and_failed_cells():
     m = np.asarray(LAY.probe_mask(_obs(known_arm=(0, 1, 7), failed_arm=(3, 7))))
     expect = np.ones(25, bool)

@@ -122,6 +122,10 @@ class AgentConfig:
                                        # line. Further out, the robot halts further from ground it has not seen
     shield_probe: str = "nearest"      # with track_shield: which of a blind track's window cells it probes,
                                        # "nearest" or "furthest" (one probe a track per window length driven)
+    v_veto_drop: float | None = None   # m, or None: the V veto (qat.without_v): the acting policy does not
+                                       # choose V while a known cell from under the body centre to the arm's
+                                       # reach is this far below the tracks (V flips first on steps down;
+                                       # python -m jaxtrav.bench descents); acting-only, like hazard_veto
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

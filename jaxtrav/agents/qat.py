@@ -37,6 +37,13 @@ With ``Agent.veto_drop`` set (m), the policy's rule is followed by the hazard ve
 drive while the arm's reach holds a failed probe or a known cell more than ``veto_drop`` below the tracks
 becomes STOP. It is a hand-written safety filter on the learned rule, not learned (the TD targets use the
 rule without it); it can only stop, and only at hazards already sensed.
+
+With ``Agent.v_veto_drop`` set (m), the V veto takes configuration V out of the rule's choice while a known
+cell from under the body centre to the arm's reach lies more than ``v_veto_drop`` below the tracks
+(:meth:`ObsSpec.known_drop_ahead`): the rule drives in the best of I, L and U there, or stops if none is worth
+it. V is the configuration that fails first on a step down (it flips from 0.30 m, ``python -m jaxtrav.bench
+descents``; I, L and U descend 0.34 m), and the training steps end at 0.25 m, so beyond them the heads' choice
+of V is an extrapolation. Hand-written and acting-only like the hazard veto; it never adds a drive.
 """
 from __future__ import annotations
 
@@ -46,7 +53,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jaxtrav.config import EPS, SensingConfig
+from jaxtrav.config import CONFIG_NAMES, EPS, SensingConfig
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
 
@@ -116,6 +123,15 @@ def decide(q_configs, gate, q_cells, mask, eps: float = EPS) -> jax.Array:
     return act.astype(jnp.int32)
 
 
+V_CONFIG = CONFIG_NAMES.index("V")
+
+
+def without_v(q_configs: jax.Array, deep: jax.Array) -> jax.Array:
+    """The V veto on the rule's input: q_configs [..., 4] with V's value at -inf where ``deep`` [...], so
+    that the rule drives in the best other configuration or stops."""
+    return q_configs.at[..., V_CONFIG].set(jnp.where(deep, -jnp.inf, q_configs[..., V_CONFIG]))
+
+
 def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
     """The hazard veto, a filter on any rule's action [...]: a drive (0..3) becomes STOP where ``hazard``
     [...]; probes and STOP pass. Safe by construction against hazards already sensed, blind to unknown ones."""
@@ -144,15 +160,16 @@ class Agent:
     shield: bool = False             # the track shield after the veto (:func:`shield_drives`)
     shield_line: int | None = None   # the shield window's first DEM line (1-based; None: the arm's first)
     shield_probe: str = "nearest"    # which window cell of a blind track the shield probes (SHIELD_PROBES)
+    v_veto_drop: float | None = None  # m: the V veto's drop (module docstring), or None: no V veto
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
              veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
-             shield_probe: str = "nearest") -> Agent:
+             shield_probe: str = "nearest", v_veto_drop: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe)
+                     eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop)
 
     @property
     def stop(self) -> str:
@@ -206,6 +223,18 @@ class Agent:
         """[...] bool: :func:`known_hazard` of obs [..., n_obs]."""
         return self.layout.known_hazard(obs, drop)
 
+    def choosable(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
+        """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` is set
+        (:func:`without_v`), else unchanged."""
+        if self.v_veto_drop is None:
+            return q_configs
+        return without_v(q_configs, self.layout.known_drop_ahead(obs, self.v_veto_drop))
+
+    def acting(self, q_configs, gate, q_cells, mask, obs: jax.Array) -> jax.Array:
+        """The acting policy's action [...] from :meth:`heads`' outputs and obs [..., n_obs]: the rule over the
+        choosable configurations, then the hazard veto and the shield (:meth:`filtered`)."""
+        return self.filtered(decide(self.choosable(q_configs, obs), gate, q_cells, mask, self.eps), obs)
+
     def filtered(self, action: jax.Array, obs: jax.Array) -> jax.Array:
         """action [...] through the hazard veto when ``veto_drop`` is set, then the track shield when
         ``shield``; else unchanged."""
@@ -221,11 +250,11 @@ class Agent:
                                                              probe=self.shield_probe))
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
-        """Greedy action [...] by the rule (and the veto and the shield, if set). ``use_gate=False`` is the no-gate ablation
+        """Greedy action [...] by the rule (and the V veto, the hazard veto and the shield, if set). ``use_gate=False`` is the no-gate ablation
         (never probes)."""
         q, g, qc, m = self.heads(params, obs)
         g = g if use_gate else jnp.full_like(g, -jnp.inf)
-        return self.filtered(decide(q, g, qc, m, self.eps), obs)
+        return self.acting(q, g, qc, m, obs)
 
     def policy(self, use_gate: bool = True, random_probe: bool = False):
         """An eval policy ``(params, obs [B, n], state, key) -> action [B]`` (jaxtrav.eval.rollout.ParamPolicyFn).
@@ -237,5 +266,5 @@ class Agent:
                 qc = jax.random.uniform(key, qc.shape)
             if not use_gate:
                 g = jnp.full_like(g, -jnp.inf)
-            return self.filtered(decide(q, g, qc, m, self.eps), obs)
+            return self.acting(q, g, qc, m, obs)
         return pol

@@ -120,6 +120,10 @@ class RLConfig:
                   f"must be one of {SHIELD_PROBES}, got {self.agent.shield_probe!r}")
         check_key(self.agent.shield_probe == "nearest" or self.agent.track_shield, "agent.shield_probe",
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
+        vd = self.agent.v_veto_drop
+        check_key(vd is None or (isinstance(vd, (int, float)) and not isinstance(vd, bool) and 0 < vd < HEIGHT_CLIP),
+                  "agent.v_veto_drop", f"must be null or a drop in m between 0 and the observation's height clip "
+                  f"({HEIGHT_CLIP} m), got {vd!r}")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -136,7 +140,8 @@ def make_agent(cfg: RLConfig) -> Agent:
     bound = (cfg.sim.env.reward.stand, a.gamma) if a.stop_bound else None
     veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
     return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
-                      a.track_shield, a.shield_line, a.shield_probe)
+                      a.track_shield, a.shield_line, a.shield_probe,
+                      None if a.v_veto_drop is None else float(a.v_veto_drop))
 
 
 def build(cfg: RLConfig):

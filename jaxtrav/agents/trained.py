@@ -43,6 +43,15 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, hazard_veto=bool(on)))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
+    def with_v_veto(self, drop: float | None) -> RLRun:
+        """The same run acting with the V veto at ``drop`` m (None: without it), whatever its
+        ``agent.v_veto_drop``: the networks are unchanged, only the acting rule differs. A drop out of
+        range fails naming ``agent.v_veto_drop``."""
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(
+            self.cfg.agent, v_veto_drop=None if drop is None else float(drop)))
+        cfg.validate()
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""
         return seed_slice(self.params, i)

@@ -270,7 +270,7 @@ def rl_offline(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, use_
     q, g, qc, m = heads(params, obs)
     if not use_gate:
         g = jnp.full_like(g, -jnp.inf)
-    action = np.asarray(agent.filtered(agent.decide(q, g, qc, m), obs))
+    action = np.asarray(agent.acting(q, g, qc, m, obs))
     cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"], may_stop)
     return {"cat": cat, "probing": rl_probing(agent, params, data, sensing, cfg, heads, use_gate, random_probe, seed)}
 
@@ -337,7 +337,7 @@ def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sens
             g = np.full_like(g, -np.inf)
         if random_probe:
             qc = rng.random(qc.shape)
-        act = np.asarray(agent.filtered(agent.decide(q, g, qc, mask), jnp.asarray(obs)))   # the acting policy
+        act = np.asarray(agent.acting(q, g, qc, mask, jnp.asarray(obs)))   # the acting policy
         probe = act >= FIRST_PROBE
         action = np.where(~done & ~probe, act, action)
         done |= ~probe

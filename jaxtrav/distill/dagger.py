@@ -177,7 +177,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
         key, k_mix = jax.random.split(key)
         x = jax.vmap(env.sense)(st.pipeline_state)
         q_t, g_t, qc_t, m_t = agent.heads(tparams, st.obs)
-        a_t = agent.filtered(decide(q_t, g_t, qc_t, m_t, agent.eps), st.obs)    # the teacher's policy
+        a_t = agent.acting(q_t, g_t, qc_t, m_t, st.obs)    # the teacher's policy
         a_s = student.act(net, norm, x)
         use_student = jax.random.uniform(k_mix, (num_envs,)) >= beta
         a = jnp.where(use_student, a_s, a_t)
@@ -201,7 +201,7 @@ def build_collect(env: TraverseEnv, agent: Agent, student: Student, num_envs: in
             obs_a = to_observation(env.cfg, xa)
             q, g, qc, mk = agent.heads(tparams, obs_a)
             aug = {"x": xa, "q": q, "gate": g, "q_cells": qc,
-                   "a_teacher": agent.filtered(decide(q, g, qc, mk, agent.eps), obs_a),
+                   "a_teacher": agent.acting(q, g, qc, mk, obs_a),
                    "a_student": student.act(net, norm, xa), "student_acted": flat["student_acted"][idx]}
         return st, flat, aug, jax.tree.map(jnp.sum, stats)
 

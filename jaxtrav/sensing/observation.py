@@ -33,6 +33,7 @@ import jax.numpy as jnp
 
 from jaxtrav.config import CONFIG_NAMES, SensingConfig, SimConfig
 from jaxtrav.robot.mjcf import FLIPPERS
+from jaxtrav.sensing.dem import DEM_X0
 
 HEIGHT_CLIP = 1.0                 # m
 ANGLE_SCALE = 3.0                 # rad per unit of the observation's flipper angles
@@ -69,10 +70,12 @@ class ObsSpec:
     cols: int
     arm_first_line: int      # 1-based
     arm_last_line: int       # 1-based
+    body_line: int = 8       # 1-based: the DEM line under the body centre (DEM_X0 and the cell size)
 
     @staticmethod
     def of(s: SensingConfig) -> ObsSpec:
-        return ObsSpec(s.dem_lines, s.dem_cols, s.arm_first_line, s.arm_last_line)
+        return ObsSpec(s.dem_lines, s.dem_cols, s.arm_first_line, s.arm_last_line,
+                       int(round(-DEM_X0 / s.dem_cell + 0.5)))
 
     # ------------------------------------------------------------------------------------------ sizes
     @property
@@ -155,6 +158,14 @@ class ObsSpec:
         """[...] bool: :func:`known_hazard` of obs [..., n_obs] (its heights are 0 where unknown)."""
         heights = obs[..., self.arm_first:self.arm_first + self.n_arm]
         return known_hazard(heights, self.known_arm(obs), self.failed_arm(obs), drop)
+
+    def known_drop_ahead(self, obs: jax.Array, drop: float) -> jax.Array:
+        """[...] bool: a known DEM cell of the lines from the body centre's to the arm's last (the ground the
+        robot drives down in the next decisions, under its front half and in the arm's reach) lies more than
+        ``drop`` m below the tracks. obs [..., n_obs]."""
+        lines = slice((self.body_line - 1) * self.cols, self.arm_last_line * self.cols)
+        heights, known = obs[..., :self.n_dem][..., lines], obs[..., self.n_dem:2 * self.n_dem][..., lines] > 0.5
+        return jnp.any(known & (heights < -drop), axis=-1)
 
     @property
     def track_columns(self) -> tuple:

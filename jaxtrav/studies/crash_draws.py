@@ -3,12 +3,14 @@ dynamics draw and the decisions that led to it.
 
     python -m jaxtrav.studies.crash_draws --checkpoint checkpoints/RUN [--suite val] [--dynamics shifted]
         [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--shield run|on|off] [--shield-line L]
-        [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--last 8] [--json OUT]
+        [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M] [--last 8]
+        [--json OUT]
 
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
 ``--suite``, ``--per-family``, ``--episodes-per-terrain``, ``--seed`` and ``--dynamics``), the policy is the run's
 greedy rule at its own eps with the veto as the run is configured and the track shield as ``--shield``,
-``--shield-line`` and ``--shield-probe`` say, on val with ``--val-families`` (``gate_eps``'s meanings). A crash is
+``--shield-line`` and ``--shield-probe`` say and the V veto as ``--v-veto-drop`` says, on val with
+``--val-families`` (``gate_eps``'s meanings). A crash is
 an episode that flips over or falls (one that does both
 counts once here; ``gate_eps``'s ``crashes`` adds flip-overs and falls). For each: the seed, family, terrain,
 decisions, whether the robot stood (STOP or a probe's halt) at the crash, its last ``--last`` actions by name and
@@ -50,7 +52,7 @@ def _record(state, action, next_state) -> dict:
 def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_family: int = 8,
             episodes_per_terrain: int = 3, seed: int = 12345, shield: bool | None = None,
             shield_line: int | None = None, last: int = 8, n_steps: int | None = None,
-            shield_probe: str | None = None, val_families: tuple | None = None) -> dict:
+            shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
@@ -59,11 +61,11 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     from jaxtrav.env.traverse import FIRST_PROBE, STOP
     from jaxtrav.eval.rollout import Rollouts
     from jaxtrav.eval.suite import suite_env
-    from jaxtrav.studies.gate_eps import acting_shield, eps_policy, with_val_families
+    from jaxtrav.studies.gate_eps import acting_shield, eps_policy, with_v_veto, with_val_families
     from jaxtrav.config import CONFIG_NAMES
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
-    rl = load_rl(run_dir)
+    rl = with_v_veto(load_rl(run_dir), v_veto)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -96,7 +98,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
         by_family[c["family"]] = by_family.get(c["family"], 0) + 1
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "shield": shield,
-            "shield_cells": shield_cells, "shield_probe": shield_probe,
+            "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 
@@ -135,6 +137,8 @@ def main(argv=None) -> int:
                    help="which window cell of a blind track the shield probes (default: the run's)")
     p.add_argument("--val-families", default=None,
                    help="val's val-only families, comma-separated, or 'all' (default: the run's)")
+    p.add_argument("--v-veto-drop", default="run",
+                   help="the V veto's drop: run (the run's agent.v_veto_drop), off, or a drop in m")
     p.add_argument("--last", type=int, default=8, help="how many of the last decisions to list")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -144,7 +148,8 @@ def main(argv=None) -> int:
                                      args.episodes_per_terrain, args.seed,
                                      {"run": None, "on": True, "off": False}[args.shield], args.shield_line,
                                      args.last, shield_probe=None if args.shield_probe == "run" else args.shield_probe,
-                                     val_families=val_families_arg(args.val_families)),
+                                     val_families=val_families_arg(args.val_families),
+                                     v_veto=args.v_veto_drop),
                      args.json, format_crashes)
 
 

@@ -3,7 +3,7 @@
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
         [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
-        [--val-families all|F,G] [--json OUT]
+        [--val-families all|F,G] [--v-veto-drop run|off|M] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -23,7 +23,9 @@ by default).
 ``env.max_decisions`` (a diagnostic: the networks trained under their own). ``--val-families`` reads val with
 these val-only families (``all``: every one of this version, :data:`jaxtrav.config.VAL_ONLY_FAMILIES`) instead
 of the run's ``terrain.val_families``, so a run trained before a val-only family existed is read on it; the
-default keeps a run's val the one its rule was written for. Choose on val, and read test once
+default keeps a run's val the one its rule was written for. ``--v-veto-drop`` acts with the V veto at that drop
+(m; :meth:`jaxtrav.agents.qat.Agent.choosable`), ``off`` without it, ``run`` (the default) as the run is
+configured (``agent.v_veto_drop``). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -47,13 +49,14 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
     params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
     ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with
-    ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``."""
+    ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``. The V veto is
+    the agent's own (``agent.v_veto_drop``: :func:`with_v_veto` sets it)."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
 
     def pol(p, obs, state, key):
         q, g, qc, m = agent.heads(p["net"], obs)
-        act = decide(q, g, qc, m, p["eps"])
+        act = decide(agent.choosable(q, obs), g, qc, m, p["eps"])
         act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
         blind, cell = lay.blind_ahead(obs, first_line=shield_line, probe=shield_probe)
         return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
@@ -71,6 +74,21 @@ def acting_shield(agent, shield: bool | None, shield_line: int | None,
     probe = agent.shield_probe if shield_probe is None else shield_probe
     cells = [list(c) for c in agent.layout.shield_cells(first_line=line, probe=probe)]
     return on, line, probe, cells if on else None
+
+
+def with_v_veto(rl, drop: str | None):
+    """``--v-veto-drop``: the run ``rl`` acting with the V veto at ``drop`` m (a number as text), without it
+    (``off``), or as it was trained (None or ``run``: its ``agent.v_veto_drop``). A value out of range fails
+    naming ``agent.v_veto_drop``."""
+    if drop is None or drop == "run":
+        return rl
+    if drop == "off":
+        return rl.with_v_veto(None)
+    try:
+        value = float(drop)
+    except ValueError:
+        raise ValueError(f"--v-veto-drop: {drop!r}; expected run, off or a drop in m") from None
+    return rl.with_v_veto(value)
 
 
 def with_val_families(sim, val_families: tuple | None):
@@ -98,14 +116,15 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
-          shield_probe: str | None = None, val_families: tuple | None = None) -> dict:
+          shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
     seeds; every row acts with the track shield after the veto if ``shield`` (None: as the run does,
     ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``),
     probing the window cell ``shield_probe`` says (None: the run's ``agent.shield_probe``); val
-    with the val-only families ``val_families`` (None: the run's ``terrain.val_families``)."""
+    with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
+    ``v_veto`` says (:func:`with_v_veto`; None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl
@@ -118,7 +137,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         raise ValueError("--eps: give at least one value")
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
-    rl = load_rl(run_dir)
+    rl = with_v_veto(load_rl(run_dir), v_veto)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -150,14 +169,16 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
-            "shield_cells": shield_cells, "shield_probe": shield_probe}
+            "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop}
 
 
 def format_sweep(res: dict) -> str:
     lines = [f"{res['checkpoint']}: {res['suite']} suite, {res['dynamics']} dynamics, {res['episodes']} episodes "
              f"a seed, seeds {res['seeds']}; trained with eps = {res['trained_eps']:g}; counts are a seed's; "
              f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below; "
-             f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else ""),
+             f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else "")
+             + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
+                f"{res['v_veto_drop']:g} m"),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
 
@@ -202,6 +223,9 @@ def main(argv=None) -> int:
     p.add_argument("--val-families", default=None,
                    help="the val-only families of --suite val, comma-separated, or 'all' (every one of this "
                         "version); default: the run's terrain.val_families")
+    p.add_argument("--v-veto-drop", default="run",
+                   help="the V veto (no drive in V while a known cell ahead lies this many m below the tracks): "
+                        "run (the run's agent.v_veto_drop), off, or a drop in m")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     val_families = val_families_arg(args.val_families)
@@ -216,7 +240,7 @@ def main(argv=None) -> int:
                                    shield={"run": None, "on": True, "off": False}[args.shield],
                                    shield_line=args.shield_line,
                                    shield_probe=None if args.shield_probe == "run" else args.shield_probe,
-                                   val_families=val_families),
+                                   val_families=val_families, v_veto=args.v_veto_drop),
                      args.json, format_sweep)
 
 

@@ -71,7 +71,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         rule = agent.decide(q, g, qc, mask)
-        return q[0], g[0], q_stop[0], values[1][0], agent.filtered(rule, obs[None])[0], rule[0]
+        return q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0]
 
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
