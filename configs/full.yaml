@@ -31,6 +31,8 @@ agent:
   hazard_veto: true           # as quick.yaml (candidate (s), docs/results.md)
   track_shield: true          # as quick.yaml: the track shield, its window on DEM lines 13-14 (run (hh))
   shield_line: 13
+  shield_probe: furthest      # as quick.yaml (run (ii))
+  v_veto_drop: 0.25           # as quick.yaml (candidate (jj))
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -47,11 +47,17 @@ agent:
   # filter, not learned; selected on val over 5 seeds (docs/results.md, candidate (s)).
   hazard_veto: true
   # Then the track shield, for the behaviour policy as well: a drive while both cells of a track's column on
-  # DEM lines 13-14 (0.45-0.65 m ahead) are unknown becomes a probe of the nearer. Hand-written, not learned;
-  # the window at 13 keeps the robot a line back from ground it has not seen, which ended the flips at pits
-  # under shifted dynamics; selected on val over 5 seeds (docs/results.md, run (hh)).
+  # DEM lines 13-14 (0.45-0.65 m ahead) are unknown becomes a probe of one. Hand-written, not learned; the
+  # window at 13 keeps the robot a line back from ground it has not seen, which ended the flips at pits under
+  # shifted dynamics (run (hh)); probing the window's furthest cell, one probe a track per 0.2 m, crosses long
+  # hidden patches in time (run (ii)).
   track_shield: true
   shield_line: 13
+  shield_probe: furthest
+  # And the acting policy does not choose V over a known drop deeper than the training steps (0.25 m): V
+  # flips from 0.30 m, I, L and U descend 0.34 m (python -m jaxtrav.bench descents). Hand-written, acting-only;
+  # with the furthest probe, selected on val over 5 seeds (docs/results.md, candidate (jj)).
+  v_veto_drop: 0.25
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training
