@@ -15,7 +15,9 @@ another dtype (TypeError), another shape (ValueError), NaN outside the DEM heigh
 
 The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step, in float32:
     v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
-    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP); then, if policy.json's
+    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP), choosing among the
+    configurations that, if policy.json's rule has a ``v_veto``, leaves out ``v_veto.configuration`` (V) while
+    a known height of the cells ``v_veto.dem_index`` lies more than ``v_veto.drop`` m below the tracks; then, if policy.json's
     rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
     known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
     ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all
@@ -34,7 +36,8 @@ import numpy as np
 FORMAT_NO_VETO = "jaxtrav-policy/1"  # the rule alone
 FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop)
 FORMAT_SHIELD = "jaxtrav-policy/3"   # the rule, the veto if rule.veto_drop is set, then the track shield (rule.shield)
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD)
+FORMAT_V_VETO = "jaxtrav-policy/4"   # as /3 (the shield optional), the rule's choice through the V veto (rule.v_veto)
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO)
 
 
 class PolicyFormatError(ValueError):
@@ -56,6 +59,7 @@ class Decision(NamedTuple):
     probe_mask: np.ndarray       # [n_arm] bool: probeable cells
     vetoed: bool = False         # the rule would have driven; the hazard veto made it STOP
     shielded: bool = False       # the rule would have driven; the track shield made it this probe
+    v_vetoed: bool = False       # the rule would have driven in V; the V veto left it out of the choice
 
 
 class Policy:
@@ -78,11 +82,16 @@ class Policy:
         veto = meta["rule"].get("veto_drop")         # absent or null: no veto
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
-        if (meta["format"] == FORMAT_SHIELD) != (shield is not None):
+        if (meta["format"] == FORMAT_SHIELD and shield is None) or (
+                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
+        v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
+        if (meta["format"] == FORMAT_V_VETO) != (v_veto is not None):
+            raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
+        self.v_veto = None if v_veto is None else self._v_veto(v_veto, source)   # (config, dem slice, drop)
         self.cell_names = [c["name"] for c in meta["cells"]]
         self.n_conf = len(self.configurations)
         try:
@@ -119,6 +128,19 @@ class Policy:
             raise PolicyFormatError(f"{source}: rule.shield.cells must be [columns][lines] integer arm indices "
                                     f"below {self.n_arm}, got {cells!r}")
         return np.asarray(rows, np.int64)
+
+    def _v_veto(self, v_veto, source: str) -> tuple:
+        """rule.v_veto as (configuration index, DEM slice, float32 drop), or a PolicyFormatError."""
+        ok = isinstance(v_veto, dict)
+        conf, cells, drop = (v_veto.get(k) for k in ("configuration", "dem_index", "drop")) if ok else (None,) * 3
+        ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
+              and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem
+              and isinstance(drop, (int, float)) and not isinstance(drop, bool) and drop > 0)
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
+                                    f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, drop: m > 0}}, "
+                                    f"got {v_veto!r}")
+        return self.configurations.index(conf), slice(*cells), np.float32(drop)
 
     @classmethod
     def load(cls, path) -> Policy:
@@ -201,7 +223,8 @@ class Policy:
         mask = nan[:, self.arm] & (x[:, self.failed] < 0.5)
         probe = (gate >= self.eps) & mask.any(axis=1)
         cell = np.argmax(np.where(mask, qc, -np.inf), axis=1)
-        drive = np.where(q.max(axis=1) > 0, np.argmax(q, axis=1), nc)
+        qd = q if self.v_veto is None else self._without_v(q, x)
+        drive = np.where(qd.max(axis=1) > 0, np.argmax(qd, axis=1), nc)
         if self.veto_drop is not None:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed]), nc, drive)
         action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
@@ -215,6 +238,16 @@ class Policy:
         are probeable, cell [...]: the nearest cell of the first such column)."""
         col_blind = np.all(mask[..., self.shield_cells], axis=-1)              # [..., C]
         return col_blind.any(axis=-1), self.shield_cells[np.argmax(col_blind, axis=-1), 0]
+
+    def _without_v(self, q, x):
+        """q_configs [..., n_conf] with the V veto's configuration at -inf where a known height of its cells
+        in x [..., n] lies below -drop (NaN, unknown, compares False)."""
+        conf, cells, drop = self.v_veto
+        with np.errstate(invalid="ignore"):
+            deep = np.any(x[..., cells] < -drop, axis=-1)
+        q = q.copy()
+        q[..., conf] = np.where(deep, np.float32(-np.inf), q[..., conf])
+        return q
 
     def _hazard(self, heights, failed):
         """The veto's test on arm heights [..., n_arm] (NaN unknown) and failed flags [..., n_arm]."""
@@ -241,14 +274,19 @@ class Policy:
                             shielded=shielded)
         if gate >= self.eps and mask.any():
             return probe(int(np.argmax(np.where(mask, qc, -np.inf))))
-        c = int(np.argmax(q))
-        vetoed = bool(q[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
-        if q[c] <= 0 or vetoed:
-            return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed)
+        qd = q if self.v_veto is None else self._without_v(q, x)
+        c = int(np.argmax(qd))
+        free = int(np.argmax(q))                           # the rule's drive without the V veto
+        v_vetoed = bool(q[free] > 0 and qd[free] != q[free])
+        vetoed = bool(qd[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
+        if qd[c] <= 0 or vetoed:
+            return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed,
+                            v_vetoed=v_vetoed)
         blind, cell = self._blind(mask) if self.shield_cells is not None else (False, 0)
         if blind:
             return probe(int(cell), shielded=True)
-        return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask)
+        return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask,
+                        v_vetoed=v_vetoed)
 
     __call__ = decide
 

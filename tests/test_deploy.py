@@ -30,10 +30,14 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
                (13, "furthest"): ((16, 11), (18, 13))}
 
 
-def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest"):
+# the V veto's DEM cells: lines 8 (under the body centre) to 15 (the arm's last), 5 columns a line
+AHEAD_CELLS = (35, 75)
+
+
+def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
-                 shield_probe=shield_probe)
+                 shield_probe=shield_probe, v_veto_drop=v_veto_drop)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -58,18 +62,22 @@ def recorded(native_env):
 
 @pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False), (None, True),
                                         (SIM.terrain.hazard_drop, True), (SIM.terrain.hazard_drop, True, 13),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest")],
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest"),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25),
+                                        (None, False, None, "nearest", 0.25)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
-                     "rule+veto+shield@13far"])
+                     "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
-    it, with both (veto, then shield), with both and the shield's window from line 13, and with that window
-    probing its furthest cell."""
+    it, with both (veto, then shield), with both and the shield's window from line 13, with that window
+    probing its furthest cell, and the V veto on the rule's choice before all of them, or before the rule
+    alone."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
            "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop, "shield": st.shield,
-                       "shield_line": st.shield_line, "shield_probe": st.shield_probe}}
+                       "shield_line": st.shield_line, "shield_probe": st.shield_probe,
+                       "v_veto_drop": st.v_veto_drop}}
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -88,9 +96,16 @@ def _inputs(recorded):
 def _jax(exported, x):
     st = exported["student"]
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
+    free = np.asarray(decide(q, g, qc, m, st.eps))
+    rule = free
+    if st.v_veto_drop is not None:       # the V veto by hand: V out of the choice over a known deep cell ahead
+        with np.errstate(invalid="ignore"):
+            deep = np.any(x[:, slice(*AHEAD_CELLS)] < -st.v_veto_drop, axis=1)
+        rule = np.asarray(decide(jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q),
+                                 g, qc, m, st.eps))
     return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
             "action": np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x))),
-            "rule_action": np.asarray(decide(q, g, qc, m, st.eps))}
+            "rule_action": rule, "free_action": free}
 
 
 def _err(a, b):
@@ -116,6 +131,9 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
         a, rule, st = ref["action"], ref["rule_action"], exported["student"]
         kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
+        v_out = rule != ref["free_action"]                 # the V veto changed the rule's choice: only off V
+        assert (ref["free_action"][v_out] == 1).all() and (rule[v_out] != 1).all(), name
+        kinds |= {"v_vetoed"} if v_out.any() else set()
         vetoed = (rule < STOP) & (a == STOP)
         shielded = (rule < STOP) & (a >= FIRST_PROBE)
         kinds |= ({"vetoed"} if vetoed.any() else set()) | ({"shielded"} if shielded.any() else set())
@@ -134,8 +152,9 @@ def test_numpy_runtime_matches_jax(exported, recorded):
     # every branch of the rule (and of the veto and the shield, when on) is exercised
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
-                     | ({"shielded"} if st.shield else set()))
+                     | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto_drop is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
+    assert (pol.v_veto is not None) == (st.v_veto_drop is not None)
 
 
 def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
@@ -169,10 +188,14 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
-    # with the track shield, /3
+    # with the track shield, /3; with the V veto, /4
     st = exported["student"]
-    assert meta["format"] == ("jaxtrav-policy/3" if st.shield else "jaxtrav-policy/1" if st.veto_drop is None
-                              else "jaxtrav-policy/2")
+    assert meta["format"] == ("jaxtrav-policy/4" if st.v_veto_drop is not None else "jaxtrav-policy/3" if st.shield
+                              else "jaxtrav-policy/1" if st.veto_drop is None else "jaxtrav-policy/2")
+    v_veto = meta["rule"]["v_veto"]
+    assert (v_veto is None) == (st.v_veto_drop is None)
+    assert v_veto is None or (v_veto["configuration"] == "V" and v_veto["drop"] == st.v_veto_drop
+                              and v_veto["dem_index"] == list(AHEAD_CELLS) and v_veto["lines"] == [8, 15])
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
     assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
@@ -201,17 +224,20 @@ def test_onnx_graph_is_valid_and_small(exported):
     import onnx
     m = build_onnx(exported["student"], exported["net"], exported["norm"])
     onnx.checker.check_model(m, full_check=True)
-    assert len(m.graph.node) < 60
+    assert len(m.graph.node) < 70
 
 
 def test_decide_one_sample(exported, recorded):
     pol, st = Policy.load(exported["dir"]), exported["student"]
     xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11)])
-    rule = _jax(exported, xs)["rule_action"]
+    ref = _jax(exported, xs)
     seen = set()
-    for x, a_rule in zip(xs, rule):
+    for x, a_rule, a_free in zip(xs, ref["rule_action"], ref["free_action"]):
         d = pol.decide(x)
         seen |= {"vetoed"} if d.vetoed else {"shielded"} if d.shielded else set()
+        seen |= {"v_vetoed"} if d.v_vetoed else set()
+        if d.kind != "probe" or not d.shielded:                # a V-vetoed choice says so
+            assert d.v_vetoed == (a_free == 1 and a_rule != 1) or d.kind == "probe"
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one
@@ -223,7 +249,8 @@ def test_decide_one_sample(exported, recorded):
         else:
             assert d.action == STOP
     # the single-sample path's veto and shield branches are exercised where they exist
-    assert seen == ({"vetoed"} if st.veto_drop is not None else set()) | ({"shielded"} if st.shield else set())
+    assert seen == (({"vetoed"} if st.veto_drop is not None else set()) | ({"shielded"} if st.shield else set())
+                    | ({"v_vetoed"} if st.v_veto_drop is not None else set()))
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
 
 
@@ -236,10 +263,11 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     meta = json.loads((d / "policy.json").read_text())
     meta["rule"].pop("veto_drop")
     meta["rule"].pop("shield")
+    meta["rule"].pop("v_veto")
     meta["format"] = "jaxtrav-policy/1"
     (d / "policy.json").write_text(json.dumps(meta))
     old = Policy.load(d)
-    assert old.veto_drop is None and old.shield_cells is None
+    assert old.veto_drop is None and old.shield_cells is None and old.v_veto is None
     meta["format"] = "jaxtrav-policy/9"
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="format"):
@@ -262,6 +290,25 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     meta["rule"]["shield"] = {"cells": [list(c) for c in TRACK_CELLS[None, "nearest"]]}
     (d / "policy.json").write_text(json.dumps(meta))
     assert Policy.load(d).shield_cells.tolist() == [list(c) for c in TRACK_CELLS[None, "nearest"]]
+    good = {"configuration": "V", "drop": 0.25, "dem_index": list(AHEAD_CELLS)}
+    meta["rule"]["v_veto"] = good                        # a V veto under format /3: refused
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
+        Policy.load(d)
+    meta["format"] = "jaxtrav-policy/4"                  # under /4 it loads, the shield with it
+    (d / "policy.json").write_text(json.dumps(meta))
+    v = Policy.load(d)
+    assert v.v_veto[0] == 1 and v.v_veto[1] == slice(*AHEAD_CELLS) and v.shield_cells is not None
+    for bad in ({**good, "configuration": "X"}, {**good, "dem_index": [35, 999]}, {**good, "drop": -1},
+                {**good, "drop": True}, {**good, "dem_index": [35.0, 75]}, "V"):
+        meta["rule"]["v_veto"] = bad                     # malformed: a format error naming it
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.v_veto"):
+            Policy.load(d)
+    meta["rule"]["v_veto"] = None                        # and format /4 without one
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
+        Policy.load(d)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():
@@ -274,6 +321,22 @@ def test_the_student_and_the_agent_read_the_same_hazards():
     on_obs = np.asarray(Agent.make(SIM.sensing).hazard(to_observation(SIM, jnp.asarray(x)), 0.45))
     np.testing.assert_array_equal(on_x, on_obs)
     assert 0 < on_x.sum() < len(x)
+
+
+def test_the_student_and_the_agent_leave_v_out_over_the_same_drops():
+    """The V veto's test on the raw input x (student, runtime) and on the observation made from it (agent):
+    the same choice, and V left out of it in some rows."""
+    from jaxtrav.agents.qat import Agent
+    from jaxtrav.sensing.observation import to_observation
+    x = synthetic_inputs(LAY, 256, seed=19)
+    q = jnp.asarray(np.random.default_rng(0).normal(size=(len(x), 4)), jnp.float32)
+    agent = Agent.make(SIM.sensing, v_veto_drop=0.25)
+    on_obs = np.asarray(agent.choosable(q, to_observation(SIM, jnp.asarray(x))))
+    from jaxtrav.agents.qat import without_v
+    on_x = np.asarray(without_v(q, LAY.input_drop_ahead(jnp.asarray(x), 0.25)))
+    np.testing.assert_array_equal(on_x, on_obs)
+    out = np.isinf(on_x[:, 1])
+    assert 0 < out.sum() < len(x) and not np.isinf(np.delete(on_x, 1, axis=1)).any()
 
 
 @pytest.mark.parametrize("line,probe", [(None, "nearest"), (12, "nearest"), (14, "nearest"), (13, "furthest")])

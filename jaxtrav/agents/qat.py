@@ -129,6 +129,7 @@ V_CONFIG = CONFIG_NAMES.index("V")
 def without_v(q_configs: jax.Array, deep: jax.Array) -> jax.Array:
     """The V veto on the rule's input: q_configs [..., 4] with V's value at -inf where ``deep`` [...], so
     that the rule drives in the best other configuration or stops."""
+    q_configs = jnp.asarray(q_configs)
     return q_configs.at[..., V_CONFIG].set(jnp.where(deep, -jnp.inf, q_configs[..., V_CONFIG]))
 
 

@@ -63,6 +63,8 @@ VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a
                     "over {:g} m below becomes STOP)")
 SHIELD_DESCRIPTION = ("; then the track shield, a hand-written filter (a drive while the two arm cells of a track's "
                       "column from DEM line {} on are unknown becomes a probe of the {})")
+V_VETO_DESCRIPTION = ("; V left out of the rule's choice, a hand-written filter, while a known cell from under the "
+                      "body centre to the arm's reach lies over {:g} m below")
 GOAL_INCORRECT_PCT = 2.0
 # offline quality key -> its name in a method's overall / per-family statistics
 OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
@@ -368,6 +370,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     }
     run_of = {m: rl for m in RL_MODES} | ({"oracle": orc} if "oracle" in methods else {})
     for m, run in run_of.items():
+        if m in methods and run.agent.v_veto_drop is not None:
+            results["methods"][m]["description"] += V_VETO_DESCRIPTION.format(run.agent.v_veto_drop)
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:

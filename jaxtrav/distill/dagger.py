@@ -40,7 +40,7 @@ import optax
 
 import jaxtrav
 from jaxtrav import runs
-from jaxtrav.agents.qat import Agent, decide, masked_argmax
+from jaxtrav.agents.qat import Agent, masked_argmax
 from jaxtrav.agents.runner import EvalConfig
 from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
@@ -411,7 +411,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
                  None if veto is None else float(veto), bool(rec["student"].get("shield", False)),
                  rec["student"].get("shield_line"),            # absent or None: the arm's first line
-                 rec["student"].get("shield_probe", "nearest"))   # absent: distilled before the choice
+                 rec["student"].get("shield_probe", "nearest"),   # absent: distilled before the choice
+                 rec["student"].get("v_veto_drop"))               # absent: distilled before the V veto
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -445,7 +446,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
-                      teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe)
+                      teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
+                      teacher.agent.v_veto_drop)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -520,7 +522,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
-                          "inputs": lay.input_names()},
+                          "v_veto_drop": student.v_veto_drop, "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):
@@ -530,7 +532,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     rec_x = recorded_sample(data.x[:data.size], cfg.recorded, np.random.default_rng(cfg.seed))
     q, g, qc, m = jax.device_get(student.heads(net, norm, jnp.asarray(rec_x)))
     np.savez(out / "recorded_inputs.npz", x=rec_x, q_configs=q, gate=g, q_cells=qc, probe_mask=m,
-             action=np.asarray(student.filtered(decide(q, g, qc, m, student.eps), jnp.asarray(rec_x))))
+             action=np.asarray(student.acting(q, g, qc, m, jnp.asarray(rec_x))))
     if cfg.save_dataset:
         data.save(out / "dataset.npz")
     log(f"student agrees with the teacher on {100 * final_agree:.1f} % of the {data.size} dataset states "

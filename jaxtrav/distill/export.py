@@ -10,7 +10,7 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps (and the hazard veto's drop and the track shield's cells, if the
+                              the rule and eps (and the V veto, the hazard veto's drop and the track shield's cells, if the
                               teacher acted with them), the action / configuration / cell names, the jaxtrav
                               version and the source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
@@ -34,7 +34,7 @@ import numpy as np
 
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
-from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD   # numpy only: the runtime reads what this writes
+from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD, FORMAT_V_VETO   # numpy only: the runtime reads what this writes
 OPSET = 17
 
 
@@ -74,8 +74,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     return {
-        "format": (FORMAT_SHIELD if student.shield else FORMAT if student.veto_drop is not None
-                   else FORMAT_NO_VETO),
+        "format": (FORMAT_V_VETO if student.v_veto_drop is not None else FORMAT_SHIELD if student.shield
+                   else FORMAT if student.veto_drop is not None else FORMAT_NO_VETO),
         "jaxtrav_version": jaxtrav.__version__,
         "source_checkpoint": str(source),
         "teacher": record.get("teacher", {}).get("run"),
@@ -118,12 +118,20 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "probe_mask": "isnan(x[arm cells' heights]) and x[arm_failed] < 0.5",
             "text": "probe argmax over probeable cells of q_cells if gate >= eps and some cell is probeable; "
                     "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)"
+                    + ("" if student.v_veto_drop is None else
+                       "; where a known height of v_veto.dem_index lies below -v_veto.drop, the configuration "
+                       "v_veto.configuration is left out of that argmax and max")
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
                        "a known height below -veto_drop")
                     + ("" if not student.shield else
                        "; then the track shield: a drive becomes a probe of shield.cells[j][0] for the first "
                        "track column j whose cells shield.cells[j] are all probeable"),
+            "v_veto": None if student.v_veto_drop is None else {
+                "configuration": "V", "drop": float(student.v_veto_drop),
+                "dem_index": [lay.ahead_slice.start, lay.ahead_slice.stop],
+                "lines": [lay.body_line, lay.arm_last_line],
+                "what": "DEM heights (flat, line-major) of the lines from the body centre's to the arm's last"},
             "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
             "shield": None if not student.shield else {
                 "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line,
@@ -189,6 +197,24 @@ def build_onnx(student, net: dict, norm: dict):
     nodes += [
         N("Split", ["out", "split"], ["q_configs", "gate2", "q_cells"], axis=1),
         N("Squeeze", ["gate2", "ax1"], ["gate"]),
+    ]
+    choice = "q_configs" if student.v_veto_drop is None else "q_choice"   # what the rule's argmax reads
+    if student.v_veto_drop is not None:
+        # the V veto: V's value at -inf (out of the rule's choice) where a known cell ahead lies below -drop
+        ahead = lay.ahead_slice
+        inits["ahead_start"], inits["ahead_end"] = i64([ahead.start]), i64([ahead.stop])
+        inits["neg_v_drop"] = f32(-student.v_veto_drop)
+        inits["v_column"] = np.asarray([c == "V" for c in CONFIG_NAMES], bool)
+        nodes += [
+            N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_h"]),
+            N("Less", ["ahead_h", "neg_v_drop"], ["ahead_deep"]),             # False where NaN (unknown)
+            N("Cast", ["ahead_deep"], ["ahead_deep_f"], to=TensorProto.FLOAT),
+            N("ReduceMax", ["ahead_deep_f"], ["deep_f"], axes=[1], keepdims=1),   # [batch, 1]
+            N("Greater", ["deep_f", "zero"], ["deep"]),
+            N("And", ["deep", "v_column"], ["v_out"]),                          # [batch, n_conf]
+            N("Where", ["v_out", "neg_inf", "q_configs"], ["q_choice"]),
+        ]
+    nodes += [
         # the rule
         N("Slice", ["nan", "arm_start", "arm_end", "ax1"], ["arm_unknown"]),
         N("Slice", ["sense", "failed_start", "failed_end", "ax1"], ["failed"]),
@@ -201,8 +227,8 @@ def build_onnx(student, net: dict, norm: dict):
         N("And", ["gate_fires", "can_probe"], ["probe"]),
         N("ArgMax", ["q_cells_masked"], ["cell"], axis=1, keepdims=0),
         N("Add", ["cell", "first_probe"], ["probe_action"]),
-        N("ArgMax", ["q_configs"], ["best"], axis=1, keepdims=0),
-        N("ReduceMax", ["q_configs"], ["q_max"], axes=[1], keepdims=0),
+        N("ArgMax", [choice], ["best"], axis=1, keepdims=0),
+        N("ReduceMax", [choice], ["q_max"], axes=[1], keepdims=0),
         N("Greater", ["q_max", "zero"], ["drive"]),
         N("Where", ["drive", "best", "stop"], ["drive_or_stop"]),
         N("Where", ["probe", "probe_action", "drive_or_stop"], ["rule_action" if student.veto_drop is not None

@@ -12,7 +12,9 @@
 clipped to +-1 m like the teacher's observation; shift and scale are the mean and standard deviation of
 the first DAgger round's data (known values only). The decision is the teacher's rule
 (:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
-(unknown and not failed arm cells); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
+(unknown and not failed arm cells); with ``v_veto_drop`` (the teacher's, m) the rule does not choose V while a
+known height from under the body centre to the arm's reach lies below -v_veto_drop
+(:func:`jaxtrav.agents.qat.without_v`); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
 -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
 (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
@@ -29,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, shield_drives, veto_drives
+from jaxtrav.agents.qat import decide, shield_drives, veto_drives, without_v
 from jaxtrav.config import EPS
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import N_CONFIGS
@@ -47,6 +49,7 @@ class Student:
     shield: bool = False             # the track shield after the veto (the teacher's agent.track_shield)
     shield_line: int | None = None   # its window's first DEM line (the teacher's agent.shield_line)
     shield_probe: str = "nearest"    # which window cell it probes (the teacher's agent.shield_probe)
+    v_veto_drop: float | None = None  # m: the V veto on the rule's choice (the teacher's), or None
 
     @property
     def n_out(self) -> int:
@@ -121,10 +124,15 @@ class Student:
         return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.input_probe_mask(x)
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
-        """x [..., n] -> the action [...] by the rule, then the veto (if ``veto_drop``), then the shield (if
-        ``shield``)."""
-        q, g, qc, m = self.heads(params, norm, x)
-        return self.filtered(decide(q, g, qc, m, self.eps), x)
+        """x [..., n] -> the action [...] by the rule over the choosable configurations (the V veto, if
+        ``v_veto_drop``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
+        return self.acting(*self.heads(params, norm, x), x)
+
+    def acting(self, q_configs, gate, q_cells, mask, x: jax.Array) -> jax.Array:
+        """:meth:`act` from :meth:`heads`' outputs and the raw input x [..., n]."""
+        if self.v_veto_drop is not None:
+            q_configs = without_v(q_configs, self.layout.input_drop_ahead(x, self.v_veto_drop))
+        return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
         """action [...] through the hazard veto and then the track shield, each read from the raw input

@@ -63,6 +63,12 @@ def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
     return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
 
 
+def known_drop(heights, known, drop: float) -> jax.Array:
+    """[...] bool: some known cell lies more than ``drop`` m below the tracks. heights [..., k] (m; any value
+    where unknown), known [..., k] bool. The V veto's test (:func:`jaxtrav.agents.qat.without_v`)."""
+    return jnp.any(known & (heights < -drop), axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class ObsSpec:
     """Where the pieces of the raw input and of the observation sit, and their names."""
@@ -159,13 +165,23 @@ class ObsSpec:
         heights = obs[..., self.arm_first:self.arm_first + self.n_arm]
         return known_hazard(heights, self.known_arm(obs), self.failed_arm(obs), drop)
 
+    @property
+    def ahead_slice(self) -> slice:
+        """The DEM cells (flat, line-major) of the lines from the body centre's to the arm's last: the ground
+        the robot drives onto in the next decisions, under its front half and in the arm's reach. The V veto
+        reads them."""
+        return slice((self.body_line - 1) * self.cols, self.arm_last_line * self.cols)
+
     def known_drop_ahead(self, obs: jax.Array, drop: float) -> jax.Array:
-        """[...] bool: a known DEM cell of the lines from the body centre's to the arm's last (the ground the
-        robot drives down in the next decisions, under its front half and in the arm's reach) lies more than
-        ``drop`` m below the tracks. obs [..., n_obs]."""
-        lines = slice((self.body_line - 1) * self.cols, self.arm_last_line * self.cols)
-        heights, known = obs[..., :self.n_dem][..., lines], obs[..., self.n_dem:2 * self.n_dem][..., lines] > 0.5
-        return jnp.any(known & (heights < -drop), axis=-1)
+        """[...] bool: :func:`known_drop` of obs [..., n_obs] over :attr:`ahead_slice`."""
+        cells = self.ahead_slice
+        return known_drop(obs[..., cells], obs[..., self.n_dem:][..., cells] > 0.5, drop)
+
+    def input_drop_ahead(self, x, drop: float):
+        """[...] bool: :func:`known_drop` of the raw input x [..., n_inputs] (NaN unknown) over
+        :attr:`ahead_slice`."""
+        h = x[..., self.ahead_slice]
+        return known_drop(h, ~jnp.isnan(h), drop)
 
     @property
     def track_columns(self) -> tuple:
