@@ -268,10 +268,10 @@ class Policy:
         nc = self.n_conf
         q, gate, qc = h[:nc], float(h[nc]), h[nc + 1:]
         mask = nan[self.arm] & (x[self.failed] < 0.5)
-        def probe(k: int, shielded: bool = False) -> Decision:
+        def probe(k: int, shielded: bool = False, v_vetoed: bool = False) -> Decision:
             a = nc + 1 + k
             return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask,
-                            shielded=shielded)
+                            shielded=shielded, v_vetoed=v_vetoed)
         if gate >= self.eps and mask.any():
             return probe(int(np.argmax(np.where(mask, qc, -np.inf))))
         qd = q if self.v_veto is None else self._without_v(q, x)
@@ -284,7 +284,7 @@ class Policy:
                             v_vetoed=v_vetoed)
         blind, cell = self._blind(mask) if self.shield_cells is not None else (False, 0)
         if blind:
-            return probe(int(cell), shielded=True)
+            return probe(int(cell), shielded=True, v_vetoed=v_vetoed)
         return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask,
                         v_vetoed=v_vetoed)
 

@@ -111,10 +111,13 @@ def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
     np.testing.assert_array_equal(np.asarray(Agent.make(SENS).choosable(q, obs)), np.asarray(q))
     np.testing.assert_array_equal(np.asarray(without_v(q, jnp.asarray(deep))[:, 1]),
                                   [-np.inf, -np.inf, 0.5, 0.5, 0.5, 0.5])
-    params = agent.init(jax.random.PRNGKey(0), N_OBS)           # the policy reads the same choice
-    qa, ga, qca, ma = agent.heads(params, obs)
-    np.testing.assert_array_equal(np.asarray(agent.policy()(params, obs, None, None)),
-                                  np.asarray(decide(agent.choosable(qa, obs), ga, qca, ma, agent.eps)))
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)           # the policy reads the same choice: V made
+    last = sorted(k for k in params["qat"]["params"]["MLP_0"] if k.startswith("Dense"))[-1]   # the best drive
+    bias = params["qat"]["params"]["MLP_0"][last]["bias"]
+    params["qat"]["params"]["MLP_0"][last]["bias"] = bias.at[1].add(50.0).at[4].set(-50.0)    # gate far below eps
+    np.testing.assert_array_equal(np.asarray(Agent.make(SENS).policy()(params, obs, None, None)), [1] * 6)
+    acted = np.asarray(agent.policy()(params, obs, None, None))
+    assert (acted[:2] != 1).all() and (acted[:2] < STOP).all() and (acted[2:] == 1).all()
 
 
 def test_v_veto_config_names_its_key():

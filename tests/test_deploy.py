@@ -236,8 +236,7 @@ def test_decide_one_sample(exported, recorded):
         d = pol.decide(x)
         seen |= {"vetoed"} if d.vetoed else {"shielded"} if d.shielded else set()
         seen |= {"v_vetoed"} if d.v_vetoed else set()
-        if d.kind != "probe" or not d.shielded:                # a V-vetoed choice says so
-            assert d.v_vetoed == (a_free == 1 and a_rule != 1) or d.kind == "probe"
+        assert d.v_vetoed == (a_free == 1 and a_rule != 1)     # a V-vetoed choice says so, shielded too
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one

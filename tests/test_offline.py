@@ -86,6 +86,12 @@ class CautiousAgent:
     def filtered(self, action, obs):           # no hazard veto (qat.Agent.filtered without veto_drop)
         return action
 
+    def choosable(self, q, obs):               # no V veto (qat.Agent.choosable without v_veto_drop)
+        return q
+
+    def acting(self, q, g, qc, m, obs):        # qat.Agent.acting
+        return self.filtered(self.decide(self.choosable(q, obs), g, qc, m), obs)
+
 
 class HandTree:
     """A tree baseline by hand, as eq. 6.4 and the probe MDP see it: Q_NaN 1.0 while an arm cell is unknown

@@ -120,12 +120,17 @@ class RLConfig:
                   f"must be one of {SHIELD_PROBES}, got {self.agent.shield_probe!r}")
         check_key(self.agent.shield_probe == "nearest" or self.agent.track_shield, "agent.shield_probe",
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
-        vd = self.agent.v_veto_drop
-        check_key(vd is None or (isinstance(vd, (int, float)) and not isinstance(vd, bool) and 0 < vd < HEIGHT_CLIP),
-                  "agent.v_veto_drop", f"must be null or a drop in m between 0 and the observation's height clip "
-                  f"({HEIGHT_CLIP} m), got {vd!r}")
+        check_v_veto_drop(self.agent.v_veto_drop)
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
+
+
+def check_v_veto_drop(drop) -> None:
+    """``agent.v_veto_drop``: null or a drop in m the observation can show (ConfigError naming the key)."""
+    check_key(drop is None or (isinstance(drop, (int, float)) and not isinstance(drop, bool)
+                               and 0 < drop < HEIGHT_CLIP),
+              "agent.v_veto_drop", f"must be null or a drop in m between 0 and the observation's height clip "
+              f"({HEIGHT_CLIP} m), got {drop!r}")
 
 
 # ------------------------------------------------------------------------------------------ building

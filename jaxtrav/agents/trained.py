@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import RLConfig, make_agent, seed_keys, seed_slice
+from jaxtrav.agents.runner import RLConfig, check_v_veto_drop, make_agent, seed_keys, seed_slice
 from jaxtrav.config import ConfigError, SimConfig, from_dict
 from jaxtrav.sensing.observation import ObsSpec
 
@@ -47,9 +47,9 @@ class RLRun:
         """The same run acting with the V veto at ``drop`` m (None: without it), whatever its
         ``agent.v_veto_drop``: the networks are unchanged, only the acting rule differs. A drop out of
         range fails naming ``agent.v_veto_drop``."""
-        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(
-            self.cfg.agent, v_veto_drop=None if drop is None else float(drop)))
-        cfg.validate()
+        drop = None if drop is None else float(drop)
+        check_v_veto_drop(drop)          # this key only: an older run's config is not checked again
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, v_veto_drop=drop))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def seed_params(self, i: int) -> dict:

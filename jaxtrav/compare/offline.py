@@ -271,7 +271,8 @@ def rl_offline(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, use_
     if not use_gate:
         g = jnp.full_like(g, -jnp.inf)
     action = np.asarray(agent.acting(q, g, qc, m, obs))
-    cat = M.categorise(np.asarray(jnp.argmax(q, -1)), action < N_CONFIGS, data["labels"], may_stop)
+    chosen = np.asarray(jnp.argmax(agent.choosable(q, obs), -1))   # the configuration the rule drives in
+    cat = M.categorise(chosen, action < N_CONFIGS, data["labels"], may_stop)
     return {"cat": cat, "probing": rl_probing(agent, params, data, sensing, cfg, heads, use_gate, random_probe, seed)}
 
 
