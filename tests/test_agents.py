@@ -124,7 +124,8 @@ def test_v_veto_config_names_its_key():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import load
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=0.25"])).v_veto_drop == 0.25
-    assert make_agent(load(RLConfig, "configs/tiny.yaml")).v_veto_drop is None
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=null"])).v_veto_drop is None
+    assert make_agent(load(RLConfig, "configs/tiny.yaml")).v_veto_drop == 0.25     # tiny trains the default's
     for bad in ("1.5", "-0.1", "true"):
         with pytest.raises(ConfigError, match="agent.v_veto_drop"):
             load(RLConfig, "configs/tiny.yaml", [f"agent.v_veto_drop={bad}"])
@@ -700,9 +701,11 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
     policies without it."""
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import load
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null"])
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null",
+                                               "agent.shield_probe=nearest"])
     agent = make_agent(cfg)
-    off = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null"])
+    off = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+                                               "agent.shield_probe=nearest"])
     assert agent.shield and not make_agent(off).shield
     left = LAY.track_columns[0]
     blind = _obs(known_arm=[k for k in range(25) if k not in (left, 5 + left)])   # the left track's ground unknown
@@ -733,8 +736,10 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
     each error naming the key; the study's shield at the same line is the agent's."""
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import ConfigError, load
-    agent = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=13"]))
-    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null"]))
+    nearest = "agent.shield_probe=nearest"
+    agent = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=13", nearest]))
+    near = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null",
+                                                           nearest]))
     assert agent.shield_line == 13 and near.shield_line is None
     left = LAY.track_columns[0]
     far_blind = _obs(known_arm=[k for k in range(25) if k not in (10 + left, 15 + left)])  # lines 13, 14 unknown
