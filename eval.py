@@ -3,7 +3,8 @@
     python eval.py --checkpoint checkpoints/RUN [--baseline tree] [--tree-checkpoint checkpoints/tree_baseline]
                    [--suite test|val|train] [--per-family N] [--episodes-per-terrain K] [--terrain FILE.npz ...]
                    [--random-probe] [--no-video] [--episode-seed S] [--decisions N] [--dynamics nominal|shifted]
-                   [--hazard-veto on|off] [--json OUT.json] [--report DIR]
+                   [--hazard-veto on|off] [--v-veto-drop M|off|run] [--v-veto-rise M|off|run]
+                   [--json OUT.json] [--report DIR]
         the RL run against the tree baseline, its ablations and the fixed configurations, closed loop and
         offline; --report writes report.md with figures and GIFs (jaxtrav/compare/report.py)
     python eval.py --baseline tree [--checkpoint checkpoints/tree_baseline] [--suite test|val|train] [--per-family N]
@@ -136,7 +137,8 @@ def comparison(args) -> int:
                              episodes_per_terrain=args.episodes_per_terrain, tree_random_probe=args.random_probe,
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
                              n_steps=args.decisions, episode_seed=args.episode_seed,
-                             hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on")
+                             hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on",
+                             v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise)
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)
@@ -223,6 +225,13 @@ def main(argv=None) -> int:
                    help="comparison: the RL columns act with or without the hazard veto (a hand-written filter: "
                         "a drive at a failed probe or a known cell deeper than terrain.hazard_drop becomes STOP); "
                         "default: as the run was configured (agent.hazard_veto)")
+    p.add_argument("--v-veto-drop", default="run",
+                   help="comparison: the RL columns' V veto (a hand-written filter: V left out of the choice while a "
+                        "known cell ahead lies this many m below the tracks): a drop in m, off, or run (as the run "
+                        "was configured, agent.v_veto_drop)")
+    p.add_argument("--v-veto-rise", default="run",
+                   help="comparison: the V veto's rise (V left out while a known cell ahead lies this many m above "
+                        "the tracks): a rise in m, off, or run (agent.v_veto_rise)")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None, metavar="OUT.md",

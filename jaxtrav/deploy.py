@@ -17,7 +17,8 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
     out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP), choosing among the
     configurations that, if policy.json's rule has a ``v_veto``, leaves out ``v_veto.configuration`` (V) while
-    a known height of the cells ``v_veto.dem_index`` lies more than ``v_veto.drop`` m below the tracks; then, if policy.json's
+    a known height of the cells ``v_veto.dem_index`` lies more than ``v_veto.drop`` m below the tracks or more
+    than ``v_veto.rise`` m above them (each null: no bound that way); then, if policy.json's
     rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
     known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
     ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all
@@ -37,7 +38,8 @@ FORMAT_NO_VETO = "jaxtrav-policy/1"  # the rule alone
 FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto_drop)
 FORMAT_SHIELD = "jaxtrav-policy/3"   # the rule, the veto if rule.veto_drop is set, then the track shield (rule.shield)
 FORMAT_V_VETO = "jaxtrav-policy/4"   # as /3 (the shield optional), the rule's choice through the V veto (rule.v_veto)
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO)
+FORMAT_V_RISE = "jaxtrav-policy/5"   # as /4, the V veto with a rise (rule.v_veto.rise; its drop may be null)
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE)
 
 
 class PolicyFormatError(ValueError):
@@ -83,15 +85,16 @@ class Policy:
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
         if (meta["format"] == FORMAT_SHIELD and shield is None) or (
-                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO)):
+                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
-        if (meta["format"] == FORMAT_V_VETO) != (v_veto is not None):
+        if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE)) != (v_veto is not None):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
-        self.v_veto = None if v_veto is None else self._v_veto(v_veto, source)   # (config, dem slice, drop)
+        # (config, dem slice, drop or None, rise or None)
+        self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"] == FORMAT_V_RISE, source)
         self.cell_names = [c["name"] for c in meta["cells"]]
         self.n_conf = len(self.configurations)
         try:
@@ -129,18 +132,23 @@ class Policy:
                                     f"below {self.n_arm}, got {cells!r}")
         return np.asarray(rows, np.int64)
 
-    def _v_veto(self, v_veto, source: str) -> tuple:
-        """rule.v_veto as (configuration index, DEM slice, float32 drop), or a PolicyFormatError."""
+    def _v_veto(self, v_veto, with_rise: bool, source: str) -> tuple:
+        """rule.v_veto as (configuration index, DEM slice, float32 drop or None, float32 rise or None), or a
+        PolicyFormatError. Format /4 has a drop and no rise; /5 a rise and a drop or null."""
         ok = isinstance(v_veto, dict)
-        conf, cells, drop = (v_veto.get(k) for k in ("configuration", "dem_index", "drop")) if ok else (None,) * 3
+        keys = ("configuration", "dem_index", "drop", "rise")
+        conf, cells, drop, rise = (v_veto.get(k) for k in keys) if ok else (None,) * 4
+        height = lambda h: isinstance(h, (int, float)) and not isinstance(h, bool) and h > 0
         ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
               and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem
-              and isinstance(drop, (int, float)) and not isinstance(drop, bool) and drop > 0)
+              and (height(rise) and (drop is None or height(drop)) if with_rise else height(drop) and rise is None))
         if not ok:
+            bounds = "rise: m > 0, drop: m > 0 or null" if with_rise else "drop: m > 0, no rise"
             raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
-                                    f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, drop: m > 0}}, "
+                                    f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, {bounds}}}, "
                                     f"got {v_veto!r}")
-        return self.configurations.index(conf), slice(*cells), np.float32(drop)
+        return (self.configurations.index(conf), slice(*cells), None if drop is None else np.float32(drop),
+                None if rise is None else np.float32(rise))
 
     @classmethod
     def load(cls, path) -> Policy:
@@ -241,10 +249,16 @@ class Policy:
 
     def _without_v(self, q, x):
         """q_configs [..., n_conf] with the V veto's configuration at -inf where a known height of its cells
-        in x [..., n] lies below -drop (NaN, unknown, compares False)."""
-        conf, cells, drop = self.v_veto
+        in x [..., n] lies below -drop or above rise (NaN, unknown, compares False)."""
+        conf, cells, drop, rise = self.v_veto
+        h = x[..., cells]
         with np.errstate(invalid="ignore"):
-            deep = np.any(x[..., cells] < -drop, axis=-1)
+            off = np.zeros(h.shape, bool)
+            if drop is not None:
+                off |= h < -drop
+            if rise is not None:
+                off |= h > rise
+            deep = np.any(off, axis=-1)
         q = q.copy()
         q[..., conf] = np.where(deep, np.float32(-np.inf), q[..., conf])
         return q

@@ -100,8 +100,9 @@ def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
         return o
     obs = jnp.asarray(np.stack([with_cell(9, -0.3), with_cell(15, -0.3), with_cell(12, -0.2), with_cell(7, -0.3),
                                 with_cell(16, -0.3), with_cell(12, -0.9, known=False)]))
-    deep = np.asarray(LAY.known_drop_ahead(obs, 0.25))
+    deep = np.asarray(LAY.known_step_ahead(obs, 0.25))
     np.testing.assert_array_equal(deep, [True, True, False, False, False, False])
+    np.testing.assert_array_equal(np.asarray(LAY.known_step_ahead(obs, None)), [False] * 6)
     q = jnp.tile(jnp.array([[0.1, 0.5, 0.3, -1.0]]), (6, 1))   # V best, L second
     agent = dataclasses.replace(Agent.make(SENS), v_veto_drop=0.25)
     np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 2, 1, 1, 1, 1])
@@ -120,15 +121,43 @@ def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
     assert (acted[:2] != 1).all() and (acted[:2] < STOP).all() and (acted[2:] == 1).all()
 
 
+def test_the_v_veto_rise_takes_v_out_before_a_known_high_cell_ahead():
+    """With v_veto_rise, a known cell of lines 8-15 higher than the rise above the tracks takes V out as a deep
+    one does; a lower cell, one beyond the arm, an unknown one and a deep one with only the rise set leave V;
+    with both set either bound does."""
+    cell = lambda line, col=2: (line - 1) * LAY.cols + col
+    base = np.zeros(N_OBS, np.float32)
+    base[LAY.n_dem:2 * LAY.n_dem] = 1.0
+
+    def with_cell(line, h, known=True):
+        o = base.copy()
+        o[cell(line)] = h
+        o[LAY.n_dem + cell(line)] = float(known)
+        return o
+    obs = jnp.asarray(np.stack([with_cell(10, 0.15), with_cell(15, 0.12), with_cell(12, 0.05), with_cell(16, 0.3),
+                                with_cell(12, 0.3, known=False), with_cell(12, -0.4)]))
+    np.testing.assert_array_equal(np.asarray(LAY.known_step_ahead(obs, None, 0.1)),
+                                  [True, True, False, False, False, False])
+    np.testing.assert_array_equal(np.asarray(LAY.known_step_ahead(obs, 0.25, 0.1)),
+                                  [True, True, False, False, False, True])
+    q = jnp.tile(jnp.array([[0.1, 0.5, 0.3, -1.0]]), (6, 1))   # V best, L second
+    agent = dataclasses.replace(Agent.make(SENS), v_veto_rise=0.1)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 2, 1, 1, 1, 1])
+    both = dataclasses.replace(agent, v_veto_drop=0.25)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(both.choosable(q, obs), -1)), [2, 2, 1, 1, 1, 2])
+
+
 def test_v_veto_config_names_its_key():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import load
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=0.25"])).v_veto_drop == 0.25
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=null"])).v_veto_drop is None
     assert make_agent(load(RLConfig, "configs/tiny.yaml")).v_veto_drop == 0.25     # tiny trains the default's
-    for bad in ("1.5", "-0.1", "true"):
-        with pytest.raises(ConfigError, match="agent.v_veto_drop"):
-            load(RLConfig, "configs/tiny.yaml", [f"agent.v_veto_drop={bad}"])
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_rise=0.1"])).v_veto_rise == 0.1
+    for key in ("agent.v_veto_drop", "agent.v_veto_rise"):
+        for bad in ("1.5", "-0.1", "true"):
+            with pytest.raises(ConfigError, match=key):
+                load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
 
 
 def test_probe_mask_excludes_known_and_failed_cells():

@@ -34,10 +34,11 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
 AHEAD_CELLS = (35, 75)
 
 
-def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None):
+def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
+                    v_veto_rise=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
-                 shield_probe=shield_probe, v_veto_drop=v_veto_drop)
+                 shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -64,20 +65,23 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True), (SIM.terrain.hazard_drop, True, 13),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest"),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25),
-                                        (None, False, None, "nearest", 0.25)],
+                                        (None, False, None, "nearest", 0.25),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1),
+                                        (None, False, None, "nearest", None, 0.1)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
-                     "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule"])
+                     "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
+                     "vveto-rise+rule+veto+shield@13far", "vrise+rule"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
     probing its furthest cell, and the V veto on the rule's choice before all of them, or before the rule
-    alone."""
+    alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
            "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop, "shield": st.shield,
                        "shield_line": st.shield_line, "shield_probe": st.shield_probe,
-                       "v_veto_drop": st.v_veto_drop}}
+                       "v_veto_drop": st.v_veto_drop, "v_veto_rise": st.v_veto_rise}}
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -98,9 +102,14 @@ def _jax(exported, x):
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
     free = np.asarray(decide(q, g, qc, m, st.eps))
     rule = free
-    if st.v_veto_drop is not None:       # the V veto by hand: V out of the choice over a known deep cell ahead
+    if st.v_veto:       # the V veto by hand: V out of the choice over a known deep or high cell ahead
+        h = x[:, slice(*AHEAD_CELLS)]
         with np.errstate(invalid="ignore"):
-            deep = np.any(x[:, slice(*AHEAD_CELLS)] < -st.v_veto_drop, axis=1)
+            deep = np.zeros(len(x), bool)
+            if st.v_veto_drop is not None:
+                deep |= np.any(h < -st.v_veto_drop, axis=1)
+            if st.v_veto_rise is not None:
+                deep |= np.any(h > st.v_veto_rise, axis=1)
         rule = np.asarray(decide(jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q),
                                  g, qc, m, st.eps))
     return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
@@ -152,9 +161,11 @@ def test_numpy_runtime_matches_jax(exported, recorded):
     # every branch of the rule (and of the veto and the shield, when on) is exercised
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
-                     | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto_drop is not None else set()))
+                     | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
-    assert (pol.v_veto is not None) == (st.v_veto_drop is not None)
+    assert (pol.v_veto is not None) == st.v_veto
+    assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
+                                                    else np.float32(st.v_veto_rise))
 
 
 def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
@@ -188,13 +199,15 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
-    # with the track shield, /3; with the V veto, /4
+    # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5
     st = exported["student"]
-    assert meta["format"] == ("jaxtrav-policy/4" if st.v_veto_drop is not None else "jaxtrav-policy/3" if st.shield
+    assert meta["format"] == ("jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
+                              else "jaxtrav-policy/3" if st.shield
                               else "jaxtrav-policy/1" if st.veto_drop is None else "jaxtrav-policy/2")
     v_veto = meta["rule"]["v_veto"]
-    assert (v_veto is None) == (st.v_veto_drop is None)
+    assert (v_veto is None) == (not st.v_veto)
     assert v_veto is None or (v_veto["configuration"] == "V" and v_veto["drop"] == st.v_veto_drop
+                              and v_veto.get("rise") == st.v_veto_rise
                               and v_veto["dem_index"] == list(AHEAD_CELLS) and v_veto["lines"] == [8, 15])
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
@@ -249,7 +262,7 @@ def test_decide_one_sample(exported, recorded):
             assert d.action == STOP
     # the single-sample path's veto and shield branches are exercised where they exist
     assert seen == (({"vetoed"} if st.veto_drop is not None else set()) | ({"shielded"} if st.shield else set())
-                    | ({"v_vetoed"} if st.v_veto_drop is not None else set()))
+                    | ({"v_vetoed"} if st.v_veto else set()))
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
 
 
@@ -304,10 +317,27 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
         (d / "policy.json").write_text(json.dumps(meta))
         with pytest.raises(PolicyFormatError, match="rule.v_veto"):
             Policy.load(d)
-    meta["rule"]["v_veto"] = None                        # and format /4 without one
-    (d / "policy.json").write_text(json.dumps(meta))
-    with pytest.raises(PolicyFormatError, match="disagree"):
+    meta["rule"]["v_veto"] = {**good, "rise": 0.1}       # a rise under /4, which a /4 runtime would not
+    (d / "policy.json").write_text(json.dumps(meta))     # read: refused
+    with pytest.raises(PolicyFormatError, match="rule.v_veto"):
         Policy.load(d)
+    meta["format"] = "jaxtrav-policy/5"                  # under /5 it loads, with the drop or without it
+    for v_veto, want in (({**good, "rise": 0.1}, (np.float32(0.25), np.float32(0.1))),
+                         ({**good, "drop": None, "rise": 0.1}, (None, np.float32(0.1)))):
+        meta["rule"]["v_veto"] = v_veto
+        (d / "policy.json").write_text(json.dumps(meta))
+        assert Policy.load(d).v_veto[2:] == want
+    for bad in (good, {**good, "rise": None}, {**good, "rise": -0.1}, {**good, "rise": True}):
+        meta["rule"]["v_veto"] = bad                     # /5 without a rise, or a malformed one: refused
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.v_veto"):
+            Policy.load(d)
+    meta["rule"]["v_veto"] = None                        # and formats /4 and /5 without one
+    for fmt in ("jaxtrav-policy/4", "jaxtrav-policy/5"):
+        meta["format"] = fmt
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="disagree"):
+            Policy.load(d)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():
@@ -322,17 +352,18 @@ def test_the_student_and_the_agent_read_the_same_hazards():
     assert 0 < on_x.sum() < len(x)
 
 
-def test_the_student_and_the_agent_leave_v_out_over_the_same_drops():
+@pytest.mark.parametrize("drop,rise", [(0.25, None), (0.25, 0.1), (None, 0.1)])
+def test_the_student_and_the_agent_leave_v_out_over_the_same_steps(drop, rise):
     """The V veto's test on the raw input x (student, runtime) and on the observation made from it (agent):
     the same choice, and V left out of it in some rows."""
     from jaxtrav.agents.qat import Agent
     from jaxtrav.sensing.observation import to_observation
     x = synthetic_inputs(LAY, 256, seed=19)
     q = jnp.asarray(np.random.default_rng(0).normal(size=(len(x), 4)), jnp.float32)
-    agent = Agent.make(SIM.sensing, v_veto_drop=0.25)
+    agent = Agent.make(SIM.sensing, v_veto_drop=drop, v_veto_rise=rise)
     on_obs = np.asarray(agent.choosable(q, to_observation(SIM, jnp.asarray(x))))
     from jaxtrav.agents.qat import without_v
-    on_x = np.asarray(without_v(q, LAY.input_drop_ahead(jnp.asarray(x), 0.25)))
+    on_x = np.asarray(without_v(q, LAY.input_step_ahead(jnp.asarray(x), drop, rise)))
     np.testing.assert_array_equal(on_x, on_obs)
     out = np.isinf(on_x[:, 1])
     assert 0 < out.sum() < len(x) and not np.isinf(np.delete(on_x, 1, axis=1)).any()

@@ -35,11 +35,11 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
 
 def _teacher():
     """A random teacher (small networks): the mechanics do not depend on its quality. It acts with the track
-    shield, its window from line 12 probed at its furthest cell, and the V veto, which the student then computes
-    too."""
+    shield, its window from line 12 probed at its furthest cell, and the V veto with a drop and a rise, which the
+    student then computes too."""
     from jaxtrav.agents.runner import RLConfig
     agent = Agent.make(SIM.sensing, (32,), (16,), shield=True, shield_line=12, shield_probe="furthest",
-                       v_veto_drop=0.25)
+                       v_veto_drop=0.25, v_veto_rise=0.08)
     params = agent.init(jax.random.PRNGKey(1), 2 * LAY.n_dem + LAY.n_arm + 18)
     return Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), agent, params, {})
 
@@ -183,6 +183,7 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["student"]["shield_line"] == st.shield_line == 12
     assert rec["student"]["shield_probe"] == st.shield_probe == "furthest"
     assert rec["student"]["v_veto_drop"] == st.v_veto_drop == 0.25            # the teacher's V veto, recorded
+    assert rec["student"]["v_veto_rise"] == st.v_veto_rise == 0.08
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield

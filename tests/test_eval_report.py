@@ -345,6 +345,23 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     assert gate_eps.with_val_families(run.sim, None) is run.sim
     assert gate_eps.main(["--checkpoint", rc.checkpoint, "--val-families", "hole"]) == 2
     assert "terrain.val_families" in capsys.readouterr().err
+    # --v-veto-drop / --v-veto-rise: the same networks acting with the V veto's bounds set, off, or as trained;
+    # a value out of range fails naming its key, a word that is no height naming the flag
+    from jaxtrav.agents.trained import with_v_veto_flags
+    from jaxtrav.compare.report import v_veto_description
+    from jaxtrav.config import ConfigError
+    both = with_v_veto_flags(run, "0.2", "0.08")
+    assert (both.agent.v_veto_drop, both.agent.v_veto_rise) == (0.2, 0.08) and both.params is run.params
+    off = with_v_veto_flags(run, "off", "off")
+    assert off.agent.v_veto_drop is None and off.agent.v_veto_rise is None
+    assert with_v_veto_flags(run, "run", None) is run
+    with pytest.raises(ConfigError, match="agent.v_veto_rise"):
+        with_v_veto_flags(run, "run", "2.0")
+    with pytest.raises(ValueError, match="--v-veto-rise"):
+        with_v_veto_flags(run, "run", "high")
+    assert "V not chosen before a known rise of 0.08 m" in gate_eps.format_sweep({**res, "v_veto_rise": 0.08})
+    assert v_veto_description(0.25, 0.08).endswith("lies over 0.25 m below or over 0.08 m above")
+    assert v_veto_description(None, 0.08).endswith("lies over 0.08 m above")
 
 
 def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys):

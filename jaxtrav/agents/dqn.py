@@ -125,7 +125,9 @@ class AgentConfig:
     v_veto_drop: float | None = None   # m, or None: the V veto (qat.without_v): the acting policy does not
                                        # choose V while a known cell from under the body centre to the arm's
                                        # reach is this far below the tracks (V flips first on steps down;
-                                       # python -m jaxtrav.bench descents); acting-only, like hazard_veto
+                                       # python -m jaxtrav.bench steps); acting-only, like hazard_veto
+    v_veto_rise: float | None = None   # m, or None: the V veto also while a known cell there is this far
+                                       # above the tracks (V flips first climbing a step, from 0.14 m)
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

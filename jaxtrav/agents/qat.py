@@ -38,12 +38,13 @@ drive while the arm's reach holds a failed probe or a known cell more than ``vet
 becomes STOP. It is a hand-written safety filter on the learned rule, not learned (the TD targets use the
 rule without it); it can only stop, and only at hazards already sensed.
 
-With ``Agent.v_veto_drop`` set (m), the V veto takes configuration V out of the rule's choice while a known
-cell from under the body centre to the arm's reach lies more than ``v_veto_drop`` below the tracks
-(:meth:`ObsSpec.known_drop_ahead`): the rule drives in the best of I, L and U there, or stops if none is worth
-it. V is the configuration that fails first on a step down (it flips from 0.30 m, ``python -m jaxtrav.bench
-descents``; I, L and U descend 0.34 m), and the training steps end at 0.25 m, so beyond them the heads' choice
-of V is an extrapolation. Hand-written and acting-only like the hazard veto; it never adds a drive.
+With ``Agent.v_veto_drop`` or ``Agent.v_veto_rise`` set (m), the V veto takes configuration V out of the
+rule's choice while a known cell from under the body centre to the arm's reach lies more than
+``v_veto_drop`` below the tracks or more than ``v_veto_rise`` above them (:meth:`ObsSpec.known_step_ahead`):
+the rule drives in the best of I, L and U there, or stops if none is worth it. V (flippers folded up, for flat
+ground) is the configuration that fails first on a step: down it flips from 0.30 m, up from 0.14 m (``python
+-m jaxtrav.bench steps``; I, L and U descend 0.34 m and climb 0.23 m). Hand-written and acting-only like the
+hazard veto; it never adds a drive.
 """
 from __future__ import annotations
 
@@ -161,16 +162,19 @@ class Agent:
     shield: bool = False             # the track shield after the veto (:func:`shield_drives`)
     shield_line: int | None = None   # the shield window's first DEM line (1-based; None: the arm's first)
     shield_probe: str = "nearest"    # which window cell of a blind track the shield probes (SHIELD_PROBES)
-    v_veto_drop: float | None = None  # m: the V veto's drop (module docstring), or None: no V veto
+    v_veto_drop: float | None = None  # m: the V veto's drop (module docstring), or None: none that way
+    v_veto_rise: float | None = None  # m: the V veto's rise, or None: none that way
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
              veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
-             shield_probe: str = "nearest", v_veto_drop: float | None = None) -> Agent:
+             shield_probe: str = "nearest", v_veto_drop: float | None = None,
+             v_veto_rise: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
-                     eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop)
+                     eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
+                     v_veto_rise)
 
     @property
     def stop(self) -> str:
@@ -225,11 +229,11 @@ class Agent:
         return self.layout.known_hazard(obs, drop)
 
     def choosable(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
-        """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` is set
-        (:func:`without_v`), else unchanged."""
-        if self.v_veto_drop is None:
+        """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` or
+        ``v_veto_rise`` is set (:func:`without_v`), else unchanged."""
+        if self.v_veto_drop is None and self.v_veto_rise is None:
             return q_configs
-        return without_v(q_configs, self.layout.known_drop_ahead(obs, self.v_veto_drop))
+        return without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
 
     def acting(self, q_configs, gate, q_cells, mask, obs: jax.Array) -> jax.Array:
         """The acting policy's action [...] from :meth:`heads`' outputs and obs [..., n_obs]: the rule over the

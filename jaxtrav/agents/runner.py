@@ -120,17 +120,19 @@ class RLConfig:
                   f"must be one of {SHIELD_PROBES}, got {self.agent.shield_probe!r}")
         check_key(self.agent.shield_probe == "nearest" or self.agent.track_shield, "agent.shield_probe",
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
-        check_v_veto_drop(self.agent.v_veto_drop)
+        check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
+        check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
 
-def check_v_veto_drop(drop) -> None:
-    """``agent.v_veto_drop``: null or a drop in m the observation can show (ConfigError naming the key)."""
-    check_key(drop is None or (isinstance(drop, (int, float)) and not isinstance(drop, bool)
-                               and 0 < drop < HEIGHT_CLIP),
-              "agent.v_veto_drop", f"must be null or a drop in m between 0 and the observation's height clip "
-              f"({HEIGHT_CLIP} m), got {drop!r}")
+def check_v_veto(height, key: str) -> None:
+    """``agent.v_veto_drop`` or ``agent.v_veto_rise`` (``key``): null or a height in m the observation can
+    show (ConfigError naming the key)."""
+    check_key(height is None or (isinstance(height, (int, float)) and not isinstance(height, bool)
+                                 and 0 < height < HEIGHT_CLIP),
+              key, f"must be null or a height in m between 0 and the observation's height clip "
+              f"({HEIGHT_CLIP} m), got {height!r}")
 
 
 # ------------------------------------------------------------------------------------------ building
@@ -146,7 +148,8 @@ def make_agent(cfg: RLConfig) -> Agent:
     veto = cfg.sim.terrain.hazard_drop if a.hazard_veto else None
     return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
                       a.track_shield, a.shield_line, a.shield_probe,
-                      None if a.v_veto_drop is None else float(a.v_veto_drop))
+                      None if a.v_veto_drop is None else float(a.v_veto_drop),
+                      None if a.v_veto_rise is None else float(a.v_veto_rise))
 
 
 def build(cfg: RLConfig):

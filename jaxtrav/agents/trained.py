@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import RLConfig, check_v_veto_drop, make_agent, seed_keys, seed_slice
+from jaxtrav.agents.runner import RLConfig, check_v_veto, make_agent, seed_keys, seed_slice
 from jaxtrav.config import ConfigError, SimConfig, from_dict
 from jaxtrav.sensing.observation import ObsSpec
 
@@ -43,18 +43,41 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, hazard_veto=bool(on)))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
-    def with_v_veto(self, drop: float | None) -> RLRun:
-        """The same run acting with the V veto at ``drop`` m (None: without it), whatever its
-        ``agent.v_veto_drop``: the networks are unchanged, only the acting rule differs. A drop out of
-        range fails naming ``agent.v_veto_drop``."""
+    def with_v_veto(self, drop: float | None, rise: float | None = None) -> RLRun:
+        """The same run acting with the V veto at ``drop`` m below and ``rise`` m above the tracks (None:
+        none that way), whatever its ``agent.v_veto_drop`` and ``agent.v_veto_rise``: the networks are
+        unchanged, only the acting rule differs. A height out of range fails naming its key."""
         drop = None if drop is None else float(drop)
-        check_v_veto_drop(drop)          # this key only: an older run's config is not checked again
-        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, v_veto_drop=drop))
+        rise = None if rise is None else float(rise)
+        check_v_veto(drop, "agent.v_veto_drop")   # these keys only: an older run's config is not checked again
+        check_v_veto(rise, "agent.v_veto_rise")
+        agent = dataclasses.replace(self.cfg.agent, v_veto_drop=drop, v_veto_rise=rise)
+        cfg = dataclasses.replace(self.cfg, agent=agent)
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""
         return seed_slice(self.params, i)
+
+
+def with_v_veto_flags(rl: RLRun, drop: str | None, rise: str | None = None) -> RLRun:
+    """The flags ``--v-veto-drop`` and ``--v-veto-rise`` (eval.py, the studies): the run ``rl`` acting with the V veto's drop and rise each at
+    a height in m (a number as text), off, or as it was trained (None or ``run``: its ``agent.v_veto_drop``,
+    ``agent.v_veto_rise``). A value out of range fails naming its key."""
+    def value(text, flag, trained):
+        if text is None or text == "run":
+            return trained
+        if text == "off":
+            return None
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueError(f"{flag}: {text!r}; expected run, off or a height in m") from None
+    a = rl.cfg.agent
+    drop, rise = value(drop, "--v-veto-drop", a.v_veto_drop), value(rise, "--v-veto-rise", a.v_veto_rise)
+    if (drop, rise) == (a.v_veto_drop, a.v_veto_rise):
+        return rl
+    return rl.with_v_veto(drop, rise)
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

@@ -1,5 +1,5 @@
 """Benchmarks, measured side by side in one run, and studies.
-``python -m jaxtrav.bench {sim,frontier,deploy,hazards,descents,seeds,dynamics,train,rollout}``.
+``python -m jaxtrav.bench {sim,frontier,deploy,hazards,steps,seeds,dynamics,train,rollout}``.
 
 sim       env decisions/s at batch 64, 256, 1024 for the MJX and native backends, and raw
           ``mujoco.rollout`` (2 threads) on the same MJCF, states and controls; the last line is one JSON
@@ -11,8 +11,9 @@ deploy    single-sample latency of an exported student, onnxruntime and numpy on
           (``jaxtrav/bench/deploy.py``; one JSON line with onnx_us, numpy_us).
 hazards   from what length a full-width pit (or a hole) defeats every fixed configuration: the check behind
           the terrain ranges (``jaxtrav/bench/hazards.py``; one JSON line).
-descents  from what height a visible step down defeats each fixed configuration, from each start: the
-          physics behind the V veto (``jaxtrav/bench/descents.py``; one JSON line).
+steps     from what height a visible step down (or up) defeats each fixed configuration, from each start,
+          under nominal or drawn dynamics: the physics behind the V veto (``jaxtrav/bench/steps.py``; one
+          JSON line).
 dynamics  training s/iteration of a config nominal and under domain randomisation, alternated in one run
           (``jaxtrav/bench/dynamics.py``; one JSON line with the ratio).
 train     a config's training s/iteration and the share of it in MuJoCo's calls (``jaxtrav/bench/train.py``;
@@ -207,9 +208,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["rollout"]:
         from jaxtrav.bench.rollout import main as rollout_main
         return rollout_main(argv[1:])
-    if argv[:1] == ["descents"]:
-        from jaxtrav.bench.descents import main as descents_main
-        return descents_main(argv[1:])
+    if argv[:1] == ["steps"]:
+        from jaxtrav.bench.steps import main as steps_main
+        return steps_main(argv[1:])
     if argv[:1] == ["hazards"]:
         from jaxtrav.bench.hazards import main as hazards_main
         return hazards_main(argv[1:])

@@ -64,7 +64,13 @@ VETO_DESCRIPTION = ("; then the hazard veto, a hand-written filter (a drive at a
 SHIELD_DESCRIPTION = ("; then the track shield, a hand-written filter (a drive while the two arm cells of a track's "
                       "column from DEM line {} on are unknown becomes a probe of the {})")
 V_VETO_DESCRIPTION = ("; V left out of the rule's choice, a hand-written filter, while a known cell from under the "
-                      "body centre to the arm's reach lies over {:g} m below")
+                      "body centre to the arm's reach lies {}")
+
+
+def v_veto_description(drop: float | None, rise: float | None) -> str:
+    """:data:`V_VETO_DESCRIPTION` for the V veto's drop and rise (m; None: no bound that way)."""
+    bounds = ([] if drop is None else [f"over {drop:g} m below"]) + ([] if rise is None else [f"over {rise:g} m above"])
+    return V_VETO_DESCRIPTION.format(" or ".join(bounds))
 GOAL_INCORRECT_PCT = 2.0
 # offline quality key -> its name in a method's overall / per-family statistics
 OFFLINE_QUALITY_KEYS = {"optimal_pct": "optimal_pct", "suboptimal_pct": "suboptimal_pct",
@@ -99,6 +105,8 @@ class ReportConfig:
     dynamics: str = "nominal"                  # "nominal" or "shifted" (jaxtrav.config.DynamicsConfig)
     hazard_veto: bool | None = None            # the RL columns act with (True) or without (False) the hazard
                                                # veto (jaxtrav.agents.qat.veto_drives); None: as the run's config
+    v_veto_drop: str = "run"                   # the RL columns' V veto drop and rise (m as text, "off" or "run":
+    v_veto_rise: str = "run"                   # as the run's config; jaxtrav.agents.trained.with_v_veto_flags)
 
 
 class Missing(Exception):
@@ -248,6 +256,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     if rc.dynamics != "nominal" and rc.report_dir:
         raise ValueError("a report (GIFs replay the nominal model) is written in nominal dynamics only; "
                          "the shifted comparison goes to the JSON and the markdown")
+    from jaxtrav.agents import trained
     t_start = time.time()
     timing = {}
     missing: dict[str, str] = {}
@@ -256,6 +265,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         rl = load_rl_or_missing(rc.checkpoint)
         if rc.hazard_veto is not None:
             rl = rl.with_hazard_veto(rc.hazard_veto)
+        rl = trained.with_v_veto_flags(rl, rc.v_veto_drop, rc.v_veto_rise)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -305,6 +315,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             orc = load_rl_or_missing(rc.oracle_checkpoint)
             if rc.hazard_veto is not None:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
+            orc = trained.with_v_veto_flags(orc, rc.v_veto_drop, rc.v_veto_rise)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -370,8 +381,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     }
     run_of = {m: rl for m in RL_MODES} | ({"oracle": orc} if "oracle" in methods else {})
     for m, run in run_of.items():
-        if m in methods and run.agent.v_veto_drop is not None:
-            results["methods"][m]["description"] += V_VETO_DESCRIPTION.format(run.agent.v_veto_drop)
+        if m in methods and (run.agent.v_veto_drop is not None or run.agent.v_veto_rise is not None):
+            results["methods"][m]["description"] += v_veto_description(run.agent.v_veto_drop, run.agent.v_veto_rise)
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:

@@ -412,7 +412,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                  None if veto is None else float(veto), bool(rec["student"].get("shield", False)),
                  rec["student"].get("shield_line"),            # absent or None: the arm's first line
                  rec["student"].get("shield_probe", "nearest"),   # absent: distilled before the choice
-                 rec["student"].get("v_veto_drop"))               # absent: distilled before the V veto
+                 rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
+                 rec["student"].get("v_veto_rise"))               # absent: distilled before its rise
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -447,7 +448,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
                       teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
-                      teacher.agent.v_veto_drop)
+                      teacher.agent.v_veto_drop, teacher.agent.v_veto_rise)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -522,7 +523,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
-                          "v_veto_drop": student.v_veto_drop, "inputs": lay.input_names()},
+                          "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
+                          "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):

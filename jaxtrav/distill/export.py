@@ -34,7 +34,7 @@ import numpy as np
 
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
-from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD, FORMAT_V_VETO   # numpy only: the runtime reads what this writes
+from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD, FORMAT_V_RISE, FORMAT_V_VETO   # numpy only: the runtime reads what this writes
 OPSET = 17
 
 
@@ -74,7 +74,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     return {
-        "format": (FORMAT_V_VETO if student.v_veto_drop is not None else FORMAT_SHIELD if student.shield
+        "format": (FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
+                   else FORMAT_SHIELD if student.shield
                    else FORMAT if student.veto_drop is not None else FORMAT_NO_VETO),
         "jaxtrav_version": jaxtrav.__version__,
         "source_checkpoint": str(source),
@@ -118,17 +119,19 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "probe_mask": "isnan(x[arm cells' heights]) and x[arm_failed] < 0.5",
             "text": "probe argmax over probeable cells of q_cells if gate >= eps and some cell is probeable; "
                     "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)"
-                    + ("" if student.v_veto_drop is None else
-                       "; where a known height of v_veto.dem_index lies below -v_veto.drop, the configuration "
-                       "v_veto.configuration is left out of that argmax and max")
+                    + ("" if not student.v_veto else
+                       "; where a known height of v_veto.dem_index lies below -v_veto.drop or above v_veto.rise "
+                       "(null: no bound that way), the configuration v_veto.configuration is left out of that "
+                       "argmax and max")
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
                        "a known height below -veto_drop")
                     + ("" if not student.shield else
                        "; then the track shield: a drive becomes a probe of shield.cells[j][0] for the first "
                        "track column j whose cells shield.cells[j] are all probeable"),
-            "v_veto": None if student.v_veto_drop is None else {
-                "configuration": "V", "drop": float(student.v_veto_drop),
+            "v_veto": None if not student.v_veto else {
+                "configuration": "V", "drop": None if student.v_veto_drop is None else float(student.v_veto_drop),
+                **({} if student.v_veto_rise is None else {"rise": float(student.v_veto_rise)}),
                 "dem_index": [lay.ahead_slice.start, lay.ahead_slice.stop],
                 "lines": [lay.body_line, lay.arm_last_line],
                 "what": "DEM heights (flat, line-major) of the lines from the body centre's to the arm's last"},
@@ -198,16 +201,24 @@ def build_onnx(student, net: dict, norm: dict):
         N("Split", ["out", "split"], ["q_configs", "gate2", "q_cells"], axis=1),
         N("Squeeze", ["gate2", "ax1"], ["gate"]),
     ]
-    choice = "q_configs" if student.v_veto_drop is None else "q_choice"   # what the rule's argmax reads
-    if student.v_veto_drop is not None:
+    choice = "q_choice" if student.v_veto else "q_configs"   # what the rule's argmax reads
+    if student.v_veto:
         # the V veto: V's value at -inf (out of the rule's choice) where a known cell ahead lies below -drop
+        # or above rise; comparisons are False where NaN (unknown)
         ahead = lay.ahead_slice
         inits["ahead_start"], inits["ahead_end"] = i64([ahead.start]), i64([ahead.stop])
-        inits["neg_v_drop"] = f32(-student.v_veto_drop)
         inits["v_column"] = np.asarray([c == "V" for c in CONFIG_NAMES], bool)
+        nodes.append(N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_h"]))
+        both = student.v_veto_drop is not None and student.v_veto_rise is not None
+        if student.v_veto_drop is not None:
+            inits["neg_v_drop"] = f32(-student.v_veto_drop)
+            nodes.append(N("Less", ["ahead_h", "neg_v_drop"], ["ahead_low" if both else "ahead_deep"]))
+        if student.v_veto_rise is not None:
+            inits["v_rise"] = f32(student.v_veto_rise)
+            nodes.append(N("Greater", ["ahead_h", "v_rise"], ["ahead_high" if both else "ahead_deep"]))
+        if both:
+            nodes.append(N("Or", ["ahead_low", "ahead_high"], ["ahead_deep"]))
         nodes += [
-            N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_h"]),
-            N("Less", ["ahead_h", "neg_v_drop"], ["ahead_deep"]),             # False where NaN (unknown)
             N("Cast", ["ahead_deep"], ["ahead_deep_f"], to=TensorProto.FLOAT),
             N("ReduceMax", ["ahead_deep_f"], ["deep_f"], axes=[1], keepdims=1),   # [batch, 1]
             N("Greater", ["deep_f", "zero"], ["deep"]),

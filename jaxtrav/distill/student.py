@@ -12,9 +12,9 @@
 clipped to +-1 m like the teacher's observation; shift and scale are the mean and standard deviation of
 the first DAgger round's data (known values only). The decision is the teacher's rule
 (:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
-(unknown and not failed arm cells); with ``v_veto_drop`` (the teacher's, m) the rule does not choose V while a
-known height from under the body centre to the arm's reach lies below -v_veto_drop
-(:func:`jaxtrav.agents.qat.without_v`); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
+(unknown and not failed arm cells); with ``v_veto_drop`` or ``v_veto_rise`` (the teacher's, m) the rule does not
+choose V while a known height from under the body centre to the arm's reach lies below -v_veto_drop or above
+v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
 -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
 (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
@@ -50,6 +50,12 @@ class Student:
     shield_line: int | None = None   # its window's first DEM line (the teacher's agent.shield_line)
     shield_probe: str = "nearest"    # which window cell it probes (the teacher's agent.shield_probe)
     v_veto_drop: float | None = None  # m: the V veto on the rule's choice (the teacher's), or None
+    v_veto_rise: float | None = None  # m: its rise (the teacher's), or None
+
+    @property
+    def v_veto(self) -> bool:
+        """Whether the rule's choice goes through the V veto (a drop or a rise is set)."""
+        return self.v_veto_drop is not None or self.v_veto_rise is not None
 
     @property
     def n_out(self) -> int:
@@ -125,13 +131,13 @@ class Student:
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
         """x [..., n] -> the action [...] by the rule over the choosable configurations (the V veto, if
-        ``v_veto_drop``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
+        ``v_veto_drop`` or ``v_veto_rise``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
         return self.acting(*self.heads(params, norm, x), x)
 
     def acting(self, q_configs, gate, q_cells, mask, x: jax.Array) -> jax.Array:
         """:meth:`act` from :meth:`heads`' outputs and the raw input x [..., n]."""
-        if self.v_veto_drop is not None:
-            q_configs = without_v(q_configs, self.layout.input_drop_ahead(x, self.v_veto_drop))
+        if self.v_veto:
+            q_configs = without_v(q_configs, self.layout.input_step_ahead(x, self.v_veto_drop, self.v_veto_rise))
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:

@@ -63,10 +63,16 @@ def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
     return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
 
 
-def known_drop(heights, known, drop: float) -> jax.Array:
-    """[...] bool: some known cell lies more than ``drop`` m below the tracks. heights [..., k] (m; any value
-    where unknown), known [..., k] bool. The V veto's test (:func:`jaxtrav.agents.qat.without_v`)."""
-    return jnp.any(known & (heights < -drop), axis=-1)
+def known_step(heights, known, drop: float | None, rise: float | None = None) -> jax.Array:
+    """[...] bool: some known cell lies more than ``drop`` m below the tracks or more than ``rise`` m above
+    them (None: no bound that way). heights [..., k] (m; any value where unknown), known [..., k] bool. The
+    V veto's test (:func:`jaxtrav.agents.qat.without_v`)."""
+    off = jnp.zeros(jnp.shape(heights), bool)
+    if drop is not None:
+        off = off | (heights < -drop)
+    if rise is not None:
+        off = off | (heights > rise)
+    return jnp.any(known & off, axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,16 +178,16 @@ class ObsSpec:
         reads them."""
         return slice((self.body_line - 1) * self.cols, self.arm_last_line * self.cols)
 
-    def known_drop_ahead(self, obs: jax.Array, drop: float) -> jax.Array:
-        """[...] bool: :func:`known_drop` of obs [..., n_obs] over :attr:`ahead_slice`."""
+    def known_step_ahead(self, obs: jax.Array, drop: float | None, rise: float | None = None) -> jax.Array:
+        """[...] bool: :func:`known_step` of obs [..., n_obs] over :attr:`ahead_slice`."""
         cells = self.ahead_slice
-        return known_drop(obs[..., cells], obs[..., self.n_dem:][..., cells] > 0.5, drop)
+        return known_step(obs[..., cells], obs[..., self.n_dem:][..., cells] > 0.5, drop, rise)
 
-    def input_drop_ahead(self, x, drop: float):
-        """[...] bool: :func:`known_drop` of the raw input x [..., n_inputs] (NaN unknown) over
+    def input_step_ahead(self, x, drop: float | None, rise: float | None = None):
+        """[...] bool: :func:`known_step` of the raw input x [..., n_inputs] (NaN unknown) over
         :attr:`ahead_slice`."""
         h = x[..., self.ahead_slice]
-        return known_drop(h, ~jnp.isnan(h), drop)
+        return known_step(h, ~jnp.isnan(h), drop, rise)
 
     @property
     def track_columns(self) -> tuple:

@@ -23,9 +23,9 @@ by default).
 ``env.max_decisions`` (a diagnostic: the networks trained under their own). ``--val-families`` reads val with
 these val-only families (``all``: every one of this version, :data:`jaxtrav.config.VAL_ONLY_FAMILIES`) instead
 of the run's ``terrain.val_families``, so a run trained before a val-only family existed is read on it; the
-default keeps a run's val the one its rule was written for. ``--v-veto-drop`` acts with the V veto at that drop
-(m; :meth:`jaxtrav.agents.qat.Agent.choosable`), ``off`` without it, ``run`` (the default) as the run is
-configured (``agent.v_veto_drop``). Choose on val, and read test once
+default keeps a run's val the one its rule was written for. ``--v-veto-drop`` and ``--v-veto-rise`` act with
+the V veto at that drop and rise (m; :meth:`jaxtrav.agents.qat.Agent.choosable`), ``off`` without it that way,
+``run`` (the default) as the run is configured (``agent.v_veto_drop``, ``agent.v_veto_rise``). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -50,7 +50,7 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
     ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with
     ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``. The V veto is
-    the agent's own (``agent.v_veto_drop``: :func:`with_v_veto` sets it)."""
+    the agent's own (``agent.v_veto_drop``, ``agent.v_veto_rise``: :func:`jaxtrav.agents.trained.with_v_veto_flags` sets them)."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
 
@@ -74,21 +74,6 @@ def acting_shield(agent, shield: bool | None, shield_line: int | None,
     probe = agent.shield_probe if shield_probe is None else shield_probe
     cells = [list(c) for c in agent.layout.shield_cells(first_line=line, probe=probe)]
     return on, line, probe, cells if on else None
-
-
-def with_v_veto(rl, drop: str | None):
-    """``--v-veto-drop``: the run ``rl`` acting with the V veto at ``drop`` m (a number as text), without it
-    (``off``), or as it was trained (None or ``run``: its ``agent.v_veto_drop``). A value out of range fails
-    naming ``agent.v_veto_drop``."""
-    if drop is None or drop == "run":
-        return rl
-    if drop == "off":
-        return rl.with_v_veto(None)
-    try:
-        value = float(drop)
-    except ValueError:
-        raise ValueError(f"--v-veto-drop: {drop!r}; expected run, off or a drop in m") from None
-    return rl.with_v_veto(value)
 
 
 def with_val_families(sim, val_families: tuple | None):
@@ -116,7 +101,8 @@ VETO_CHOICES = {"run": None, "off": (False,), "on": (True,), "both": (False, Tru
 def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, episodes_per_terrain: int = 3,
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
-          shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None) -> dict:
+          shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
+            v_veto_rise: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -124,10 +110,10 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``),
     probing the window cell ``shield_probe`` says (None: the run's ``agent.shield_probe``); val
     with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
-    ``v_veto`` says (:func:`with_v_veto`; None: the run's)."""
+    ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
-    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.agents.trained import load_rl, with_v_veto_flags
     from jaxtrav.baseline.closed_loop import closed_loop_sim
     from jaxtrav.compare.report import across_seeds, episode_draws, log_summary, run_logged
     from jaxtrav.eval.rollout import Rollouts
@@ -137,7 +123,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         raise ValueError("--eps: give at least one value")
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
-    rl = with_v_veto(load_rl(run_dir), v_veto)
+    rl = with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -169,7 +155,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
-            "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop}
+            "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
+            "v_veto_rise": rl.agent.v_veto_rise}
 
 
 def format_sweep(res: dict) -> str:
@@ -178,7 +165,9 @@ def format_sweep(res: dict) -> str:
              f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below; "
              f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else "")
              + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
-                f"{res['v_veto_drop']:g} m"),
+                f"{res['v_veto_drop']:g} m")
+             + ("" if res.get("v_veto_rise") is None else f"; V not chosen before a known rise of "
+                f"{res['v_veto_rise']:g} m"),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
 
@@ -226,6 +215,9 @@ def main(argv=None) -> int:
     p.add_argument("--v-veto-drop", default="run",
                    help="the V veto (no drive in V while a known cell ahead lies this many m below the tracks): "
                         "run (the run's agent.v_veto_drop), off, or a drop in m")
+    p.add_argument("--v-veto-rise", default="run",
+                   help="the V veto's rise (no drive in V while a known cell ahead lies this many m above the "
+                        "tracks): run (the run's agent.v_veto_rise), off, or a rise in m")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     val_families = val_families_arg(args.val_families)
@@ -240,7 +232,8 @@ def main(argv=None) -> int:
                                    shield={"run": None, "on": True, "off": False}[args.shield],
                                    shield_line=args.shield_line,
                                    shield_probe=None if args.shield_probe == "run" else args.shield_probe,
-                                   val_families=val_families, v_veto=args.v_veto_drop),
+                                   val_families=val_families, v_veto=args.v_veto_drop,
+                                   v_veto_rise=args.v_veto_rise),
                      args.json, format_sweep)
 
 
