@@ -55,7 +55,7 @@ agent:
   shield_line: 13
   shield_probe: furthest
   # And the acting policy does not choose V over a known drop deeper than the training steps (0.25 m): V
-  # flips from 0.30 m, I, L and U descend 0.34 m (python -m jaxtrav.bench descents). Hand-written, acting-only;
+  # flips from 0.30 m, I, L and U descend 0.34 m (python -m jaxtrav.bench steps). Hand-written, acting-only;
   # with the furthest probe, selected on val over 5 seeds (docs/results.md, candidate (jj)).
   v_veto_drop: 0.25
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
