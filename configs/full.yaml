@@ -32,7 +32,8 @@ agent:
   track_shield: true          # as quick.yaml: the track shield, its window on DEM lines 13-14 (run (hh))
   shield_line: 13
   shield_probe: furthest      # as quick.yaml (run (ii))
-  v_veto_drop: 0.25           # as quick.yaml (candidate (jj))
+  v_veto_drop: 0.08           # as quick.yaml (candidate (ll))
+  v_veto_rise: 0.08
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

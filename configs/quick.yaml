@@ -54,10 +54,12 @@ agent:
   track_shield: true
   shield_line: 13
   shield_probe: furthest
-  # And the acting policy does not choose V over a known drop deeper than the training steps (0.25 m): V
-  # flips from 0.30 m, I, L and U descend 0.34 m (python -m jaxtrav.bench steps). Hand-written, acting-only;
-  # with the furthest probe, selected on val over 5 seeds (docs/results.md, candidate (jj)).
-  v_veto_drop: 0.25
+  # And the acting policy chooses V (flippers folded up, for flat ground) only where the known ground ahead
+  # is level within 0.08 m either way: V is the configuration that flips on steps, down from 0.25-0.30 m and
+  # up from 0.11-0.14 m, where I, L and U take every one (python -m jaxtrav.bench steps). Hand-written,
+  # acting-only; selected on val over 5 seeds (docs/results.md, candidates (jj) and (ll)).
+  v_veto_drop: 0.08
+  v_veto_rise: 0.08
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -39,7 +39,8 @@ agent:
   track_shield: true
   shield_line: 13
   shield_probe: furthest
-  v_veto_drop: 0.25
+  v_veto_drop: 0.08
+  v_veto_rise: 0.08
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 0.0, stand: 0.5}}

@@ -152,7 +152,8 @@ def test_v_veto_config_names_its_key():
     from jaxtrav.config import load
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=0.25"])).v_veto_drop == 0.25
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_drop=null"])).v_veto_drop is None
-    assert make_agent(load(RLConfig, "configs/tiny.yaml")).v_veto_drop == 0.25     # tiny trains the default's
+    tiny = make_agent(load(RLConfig, "configs/tiny.yaml"))                           # tiny acts as the default
+    assert (tiny.v_veto_drop, tiny.v_veto_rise) == (0.08, 0.08)
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.v_veto_rise=0.1"])).v_veto_rise == 0.1
     for key in ("agent.v_veto_drop", "agent.v_veto_rise"):
         for bad in ("1.5", "-0.1", "true"):

@@ -30,16 +30,17 @@ LAY = ObsSpec.of(SIM.sensing)
 TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
         "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1},
-        "hazard_veto": True}     # the teacher has none: the override reaches the student and its record
+        "hazard_veto": True,     # the teacher has none: the override reaches the student and its record
+        "v_veto_rise": 0.08}     # nor a rise: likewise, its drop kept
 
 
 def _teacher():
     """A random teacher (small networks): the mechanics do not depend on its quality. It acts with the track
-    shield, its window from line 12 probed at its furthest cell, and the V veto with a drop and a rise, which the
-    student then computes too."""
+    shield, its window from line 12 probed at its furthest cell, and the V veto's drop, which the student then
+    computes too (with the rise the distillation config adds)."""
     from jaxtrav.agents.runner import RLConfig
     agent = Agent.make(SIM.sensing, (32,), (16,), shield=True, shield_line=12, shield_probe="furthest",
-                       v_veto_drop=0.25, v_veto_rise=0.08)
+                       v_veto_drop=0.25)
     params = agent.init(jax.random.PRNGKey(1), 2 * LAY.n_dem + LAY.n_arm + 18)
     return Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), agent, params, {})
 
@@ -56,6 +57,9 @@ def test_config_file_loads_and_errors_name_the_key():
         load(DistillConfig, None, ["beta_decay=2"])
     with pytest.raises(ConfigError, match="'eval.suite'"):
         load(DistillConfig, None, ["eval.suite=nope"])
+    for key in ("v_veto_drop", "v_veto_rise"):
+        with pytest.raises(ConfigError, match=f"'{key}'"):
+            load(DistillConfig, None, [f"{key}=-0.1"])
     assert load(DistillConfig, None, ["teacher=checkpoints/x"]).out_dir().as_posix() == "checkpoints/x_student"
 
 

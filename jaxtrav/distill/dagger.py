@@ -88,6 +88,9 @@ class DistillConfig:
     hazard_veto: bool | None = None    # teacher and student act with (true) or without (false) the hazard veto
                                        # (qat.veto_drives, at the teacher's terrain.hazard_drop), whatever the
                                        # teacher run was configured with; null: as it was (agent.hazard_veto)
+    v_veto_drop: float | None = None   # m: teacher and student act with the V veto's drop (and rise) at this,
+    v_veto_rise: float | None = None   # whatever the teacher run was configured with; null: as it was
+                                       # (agent.v_veto_drop, agent.v_veto_rise)
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -106,6 +109,9 @@ class DistillConfig:
             check_key(getattr(self, k) >= 0, k, "must be >= 0")
         check_key(self.eval_steps >= 0, "eval_steps", "must be >= 0 (0: the env's episode limit)")
         check_key(self.recorded >= 0, "recorded", "must be >= 0")
+        from jaxtrav.agents.runner import check_v_veto
+        check_v_veto(self.v_veto_drop, "v_veto_drop")
+        check_v_veto(self.v_veto_rise, "v_veto_rise")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
@@ -141,6 +147,10 @@ class Teacher:
         """The same teacher acting with or without the hazard veto (at its ``terrain.hazard_drop``)."""
         drop = float(self.cfg.sim.terrain.hazard_drop) if on else None
         return dataclasses.replace(self, agent=dataclasses.replace(self.agent, veto_drop=drop))
+
+    def with_v_veto(self, drop: float | None, rise: float | None) -> Teacher:
+        """The same teacher acting with the V veto at ``drop`` and ``rise`` m (None: no bound that way)."""
+        return dataclasses.replace(self, agent=dataclasses.replace(self.agent, v_veto_drop=drop, v_veto_rise=rise))
 
 
 def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
@@ -443,6 +453,10 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     teacher = teacher or load_teacher(cfg.teacher, cfg.teacher_seed)
     if cfg.hazard_veto is not None:
         teacher = teacher.with_hazard_veto(cfg.hazard_veto)
+    if cfg.v_veto_drop is not None or cfg.v_veto_rise is not None:
+        a = teacher.agent
+        teacher = teacher.with_v_veto(a.v_veto_drop if cfg.v_veto_drop is None else float(cfg.v_veto_drop),
+                                      a.v_veto_rise if cfg.v_veto_rise is None else float(cfg.v_veto_rise))
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")

@@ -58,6 +58,8 @@ def main(argv=None) -> int:
     if args.per_family < 1 or args.episodes_per_terrain < 1:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
+    # the teacher acts with the V veto its student was distilled with (the student's record)
+    teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
     if args.hazard_veto is not None:
         teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
         student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
