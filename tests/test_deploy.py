@@ -102,19 +102,20 @@ def _jax(exported, x):
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
     free = np.asarray(decide(q, g, qc, m, st.eps))
     rule = free
+    low = high = np.zeros(len(x), bool)
     if st.v_veto:       # the V veto by hand: V out of the choice over a known deep or high cell ahead
         h = x[:, slice(*AHEAD_CELLS)]
         with np.errstate(invalid="ignore"):
-            deep = np.zeros(len(x), bool)
             if st.v_veto_drop is not None:
-                deep |= np.any(h < -st.v_veto_drop, axis=1)
+                low = np.any(h < -st.v_veto_drop, axis=1)
             if st.v_veto_rise is not None:
-                deep |= np.any(h > st.v_veto_rise, axis=1)
+                high = np.any(h > st.v_veto_rise, axis=1)
+        deep = low | high
         rule = np.asarray(decide(jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q),
                                  g, qc, m, st.eps))
     return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
             "action": np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x))),
-            "rule_action": rule, "free_action": free}
+            "rule_action": rule, "free_action": free, "rise_only": high & ~low}
 
 
 def _err(a, b):
@@ -143,6 +144,7 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         v_out = rule != ref["free_action"]                 # the V veto changed the rule's choice: only off V
         assert (ref["free_action"][v_out] == 1).all() and (rule[v_out] != 1).all(), name
         kinds |= {"v_vetoed"} if v_out.any() else set()
+        kinds |= {"v_vetoed_by_rise"} if (v_out & ref["rise_only"]).any() else set()   # no deep cell: the rise's
         vetoed = (rule < STOP) & (a == STOP)
         shielded = (rule < STOP) & (a >= FIRST_PROBE)
         kinds |= ({"vetoed"} if vetoed.any() else set()) | ({"shielded"} if shielded.any() else set())
@@ -161,7 +163,8 @@ def test_numpy_runtime_matches_jax(exported, recorded):
     # every branch of the rule (and of the veto and the shield, when on) is exercised
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
-                     | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set()))
+                     | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set())
+                     | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
     assert (pol.v_veto is not None) == st.v_veto
     assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
@@ -315,11 +318,11 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
                 {**good, "drop": True}, {**good, "dem_index": [35.0, 75]}, "V"):
         meta["rule"]["v_veto"] = bad                     # malformed: a format error naming it
         (d / "policy.json").write_text(json.dumps(meta))
-        with pytest.raises(PolicyFormatError, match="rule.v_veto"):
+        with pytest.raises(PolicyFormatError, match="rule.v_veto must be"):
             Policy.load(d)
     meta["rule"]["v_veto"] = {**good, "rise": 0.1}       # a rise under /4, which a /4 runtime would not
     (d / "policy.json").write_text(json.dumps(meta))     # read: refused
-    with pytest.raises(PolicyFormatError, match="rule.v_veto"):
+    with pytest.raises(PolicyFormatError, match="rule.v_veto must be.*no rise"):
         Policy.load(d)
     meta["format"] = "jaxtrav-policy/5"                  # under /5 it loads, with the drop or without it
     for v_veto, want in (({**good, "rise": 0.1}, (np.float32(0.25), np.float32(0.1))),
@@ -327,10 +330,11 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
         meta["rule"]["v_veto"] = v_veto
         (d / "policy.json").write_text(json.dumps(meta))
         assert Policy.load(d).v_veto[2:] == want
-    for bad in (good, {**good, "rise": None}, {**good, "rise": -0.1}, {**good, "rise": True}):
+    for bad in (good, {**good, "rise": None}, {**good, "rise": -0.1}, {**good, "rise": True},
+                {**good, "drop": -1, "rise": 0.1}, {**good, "drop": True, "rise": 0.1}):
         meta["rule"]["v_veto"] = bad                     # /5 without a rise, or a malformed one: refused
         (d / "policy.json").write_text(json.dumps(meta))
-        with pytest.raises(PolicyFormatError, match="rule.v_veto"):
+        with pytest.raises(PolicyFormatError, match="rule.v_veto must be.*rise: m > 0"):
             Policy.load(d)
     meta["rule"]["v_veto"] = None                        # and formats /4 and /5 without one
     for fmt in ("jaxtrav-policy/4", "jaxtrav-policy/5"):

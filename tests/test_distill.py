@@ -188,6 +188,9 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["student"]["shield_probe"] == st.shield_probe == "furthest"
     assert rec["student"]["v_veto_drop"] == st.v_veto_drop == 0.25            # the teacher's V veto, recorded
     assert rec["student"]["v_veto_rise"] == st.v_veto_rise == 0.08
+    from jaxtrav.distill.evaluate import as_distilled           # evaluate's teacher acts as its student was
+    t = as_distilled(tiny_run["teacher"], st)                   # distilled: with the config's added rise
+    assert (t.agent.v_veto_drop, t.agent.v_veto_rise) == (0.25, 0.08) and tiny_run["teacher"].agent.v_veto_rise is None
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield

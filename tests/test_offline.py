@@ -86,7 +86,7 @@ class CautiousAgent:
     def filtered(self, action, obs):           # no hazard veto (qat.Agent.filtered without veto_drop)
         return action
 
-    def choosable(self, q, obs):               # no V veto (qat.Agent.choosable without v_veto_drop)
+    def choosable(self, q, obs):               # no V veto (qat.Agent.choosable without v_veto_drop or v_veto_rise)
         return q
 
     def acting(self, q, g, qc, m, obs):        # qat.Agent.acting

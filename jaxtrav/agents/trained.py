@@ -43,7 +43,7 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, hazard_veto=bool(on)))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
-    def with_v_veto(self, drop: float | None, rise: float | None = None) -> RLRun:
+    def with_v_veto(self, drop: float | None, rise: float | None) -> RLRun:
         """The same run acting with the V veto at ``drop`` m below and ``rise`` m above the tracks (None:
         none that way), whatever its ``agent.v_veto_drop`` and ``agent.v_veto_rise``: the networks are
         unchanged, only the acting rule differs. A height out of range fails naming its key."""

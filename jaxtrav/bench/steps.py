@@ -9,8 +9,9 @@ The physics behind the V veto (``agent.v_veto_drop``, ``agent.v_veto_rise``,
 (the step at obstacle_x shifted by 0.3 m from one to the next, heading straight), drives each fixed
 configuration for the full episode from each start configuration (the flippers move from the start's to the
 driven one's while it drives, as after a decision) and counts goals, flip-overs and falls. Under ``train`` or
-``shifted`` dynamics every episode draws its robot, ground and operator from the episode key (the same draws
-for every configuration and start). Prints a table and, last, one JSON line: ``{"family", "dynamics", "rows":
+``shifted`` dynamics every episode draws its robot, ground and operator from the episode key: the same draws
+for every configuration and start, another draw for every terrain of every height (so a height's count
+mixes its step with its draws; compare configurations within a height). Prints a table and, last, one JSON line: ``{"family", "dynamics", "rows":
 [{"height", "config", "start", "goal", "flipped", "fell", "episodes"}], "fails_from": {config: the lowest
 height at which some start crashes, or null}}``.
 """

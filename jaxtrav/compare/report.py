@@ -369,6 +369,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
                   "rl_seeds": list(rl.seeds) if rl is not None else None,
                   "rl_hazard_veto_drop": rl.agent.veto_drop if rl is not None else None,
+                  "rl_v_veto_drop": rl.agent.v_veto_drop if rl is not None else None,
+                  "rl_v_veto_rise": rl.agent.v_veto_rise if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],

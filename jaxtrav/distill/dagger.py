@@ -41,7 +41,7 @@ import optax
 import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, masked_argmax
-from jaxtrav.agents.runner import EvalConfig
+from jaxtrav.agents.runner import EvalConfig, check_v_veto
 from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
@@ -109,7 +109,6 @@ class DistillConfig:
             check_key(getattr(self, k) >= 0, k, "must be >= 0")
         check_key(self.eval_steps >= 0, "eval_steps", "must be >= 0 (0: the env's episode limit)")
         check_key(self.recorded >= 0, "recorded", "must be >= 0")
-        from jaxtrav.agents.runner import check_v_veto
         check_v_veto(self.v_veto_drop, "v_veto_drop")
         check_v_veto(self.v_veto_rise, "v_veto_rise")
         self.eval.validate("eval")

@@ -11,7 +11,8 @@ sensing noise); the student decides on its raw input built from the simulator st
 the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
 table of ``jaxtrav.eval.suite.format_table``. ``--hazard-veto`` makes both act with or without the hazard
 veto (:func:`jaxtrav.agents.qat.veto_drives`, at the teacher's ``terrain.hazard_drop``) whatever they were
-configured with; the networks are unchanged.
+configured with; the networks are unchanged. The teacher acts with the V veto its student was distilled with
+(the student's record: ``DistillConfig.v_veto_drop`` and ``v_veto_rise`` may have set it).
 """
 from __future__ import annotations
 
@@ -22,6 +23,11 @@ import time
 
 import jaxtrav
 from jaxtrav.runs import write_json
+
+
+def as_distilled(teacher, student):
+    """The teacher acting with the V veto (drop and rise) of ``student``, as the DAgger labels were made."""
+    return teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
 
 
 def main(argv=None) -> int:
@@ -58,8 +64,7 @@ def main(argv=None) -> int:
     if args.per_family < 1 or args.episodes_per_terrain < 1:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
-    # the teacher acts with the V veto its student was distilled with (the student's record)
-    teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
+    teacher = as_distilled(teacher, student)
     if args.hazard_veto is not None:
         teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
         student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
@@ -69,7 +74,8 @@ def main(argv=None) -> int:
     res = retention(teacher.cfg.sim, ev, teacher, student, net, norm, args.max_decisions,
                     episodes_per_terrain=args.episodes_per_terrain, dynamics=args.dynamics)
     res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "dynamics": args.dynamics,
-                    "veto_drop": student.veto_drop,
+                    "veto_drop": student.veto_drop, "v_veto_drop": student.v_veto_drop,
+                    "v_veto_rise": student.v_veto_rise,
                     "wall_s": round(time.time() - t0, 1)}
     print(format_retention(res))
     if args.json:

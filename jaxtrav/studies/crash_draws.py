@@ -3,13 +3,14 @@ dynamics draw and the decisions that led to it.
 
     python -m jaxtrav.studies.crash_draws --checkpoint checkpoints/RUN [--suite val] [--dynamics shifted]
         [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--shield run|on|off] [--shield-line L]
-        [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M] [--last 8]
+        [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M]
+        [--v-veto-rise run|off|M] [--last 8]
         [--json OUT]
 
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
 ``--suite``, ``--per-family``, ``--episodes-per-terrain``, ``--seed`` and ``--dynamics``), the policy is the run's
 greedy rule at its own eps with the veto as the run is configured and the track shield as ``--shield``,
-``--shield-line`` and ``--shield-probe`` say and the V veto as ``--v-veto-drop`` says, on val with
+``--shield-line`` and ``--shield-probe`` say and the V veto as ``--v-veto-drop`` and ``--v-veto-rise`` say, on val with
 ``--val-families`` (``gate_eps``'s meanings). A crash is
 an episode that flips over or falls (one that does both
 counts once here; ``gate_eps``'s ``crashes`` adds flip-overs and falls). For each: the seed, family, terrain,

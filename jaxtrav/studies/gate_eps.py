@@ -3,7 +3,8 @@
     python -m jaxtrav.studies.gate_eps --checkpoint checkpoints/RUN [--eps 0.25,0,-0.5,-1] [--suite val]
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
         [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
-        [--val-families all|F,G] [--v-veto-drop run|off|M] [--json OUT]
+        [--val-families all|F,G] [--v-veto-drop run|off|M]
+        [--v-veto-rise run|off|M] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps

@@ -39,9 +39,10 @@ def action_name(a: int) -> str:
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
           episode_seed: int = 0, per_family: int = 4, episodes: int = 1) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
-    "steps": [{x, action, vetoed, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
-    outcome}]}]} (action: what the policy did; vetoed: the hazard veto turned the rule's drive into that
-    STOP; q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
+    "steps": [{x, action, vetoed, v_vetoed, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
+    outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
+    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice;
+    q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
     ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
     episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
@@ -70,8 +71,10 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         values = agent.values(params, obs[None], raw_stop=True)
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
-        rule = agent.decide(q, g, qc, mask)
-        return q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0]
+        free = agent.decide(q, g, qc, mask)
+        rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)          # through the V veto
+        return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
+                free[0])
 
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
@@ -81,7 +84,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
             st = reset(key, jnp.int32(tid), jnp.int32(3))
             steps = []
             for _ in range(rl.sim.env.max_decisions):
-                q, g, q_stop, head, a, rule = look(st.obs)
+                q, g, q_stop, head, a, rule, free = look(st.obs)
                 x = float(st.pipeline_state.qpos[0])
                 unknown = int(jnp.sum(~spec.known_arm(st.obs)))
                 before = st.pipeline_state.qpos
@@ -99,6 +102,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                     probe = {"cell": f"{line + 1}.{col + 1}",
                              "height": None if m["probe_failed"] > 0 else round(float(heights[line, col]), 3)}
                 steps.append({"x": round(x, 3), "action": action_name(int(a)), "vetoed": int(a) != int(rule),
+                              "v_vetoed": int(rule) != int(free),
                               "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
                               "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
                               "reward": round(float(st.reward), 3), "probe": probe, "unknown_arm": unknown,
