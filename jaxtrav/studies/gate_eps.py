@@ -103,7 +103,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
-            v_veto_rise: str | None = None) -> dict:
+          v_veto_rise: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
