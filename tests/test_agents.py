@@ -82,6 +82,17 @@ def test_the_hazard_veto_stops_drives_only_at_sensed_hazards():
     np.testing.assert_array_equal(np.asarray(held), np.asarray(veto_drives(free, hazard)))
 
 
+def with_cell(line: int, h: float, known: bool = True) -> np.ndarray:
+    """An obs [N_OBS] of flat ground, every DEM cell known, but the cell of DEM line ``line`` (1-based), column 3
+    at height ``h`` (m), known or not."""
+    cell = (line - 1) * LAY.cols + 2
+    o = np.zeros(N_OBS, np.float32)
+    o[LAY.n_dem:2 * LAY.n_dem] = 1.0
+    o[cell] = h
+    o[LAY.n_dem + cell] = float(known)
+    return o
+
+
 def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
     """A known cell from under the body centre (DEM line 8) to the arm's last line (15) deeper than the drop
     takes V out of the rule's choice: the best other configuration drives, or STOP when none is worth it; a
@@ -89,15 +100,6 @@ def test_the_v_veto_takes_v_out_of_the_choice_only_over_a_known_deep_drop():
     in the obs, a stale height behind the mask) leave V; without v_veto_drop nothing changes."""
     from jaxtrav.agents.qat import without_v
     assert LAY.body_line == 8
-    cell = lambda line, col=2: (line - 1) * LAY.cols + col      # DEM flat index, 1-based line
-    base = np.zeros(N_OBS, np.float32)
-    base[LAY.n_dem:2 * LAY.n_dem] = 1.0                        # every DEM cell known, flat
-
-    def with_cell(line, h, known=True):
-        o = base.copy()
-        o[cell(line)] = h
-        o[LAY.n_dem + cell(line)] = float(known)
-        return o
     obs = jnp.asarray(np.stack([with_cell(9, -0.3), with_cell(15, -0.3), with_cell(12, -0.2), with_cell(7, -0.3),
                                 with_cell(16, -0.3), with_cell(12, -0.9, known=False)]))
     deep = np.asarray(LAY.known_step_ahead(obs, 0.25))
@@ -125,15 +127,6 @@ def test_the_v_veto_rise_takes_v_out_before_a_known_high_cell_ahead():
     """With v_veto_rise, a known cell of lines 8-15 higher than the rise above the tracks takes V out as a deep
     one does; a lower cell, one beyond the arm, an unknown one and a deep one with only the rise set leave V;
     with both set either bound does."""
-    cell = lambda line, col=2: (line - 1) * LAY.cols + col
-    base = np.zeros(N_OBS, np.float32)
-    base[LAY.n_dem:2 * LAY.n_dem] = 1.0
-
-    def with_cell(line, h, known=True):
-        o = base.copy()
-        o[cell(line)] = h
-        o[LAY.n_dem + cell(line)] = float(known)
-        return o
     obs = jnp.asarray(np.stack([with_cell(10, 0.15), with_cell(15, 0.12), with_cell(12, 0.05), with_cell(16, 0.3),
                                 with_cell(12, 0.3, known=False), with_cell(12, -0.4)]))
     np.testing.assert_array_equal(np.asarray(LAY.known_step_ahead(obs, None, 0.1)),
