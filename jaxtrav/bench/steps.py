@@ -33,7 +33,7 @@ def run(family: str, heights, terrains: int, dynamics: str = "nominal") -> dict:
 
     from jaxtrav.config import CONFIG_NAMES, SimConfig
     from jaxtrav.env.traverse import TraverseEnv
-    from jaxtrav.eval.rollout import drive_policy, run_episodes
+    from jaxtrav.eval.rollout import Rollouts, drive_policy, run_episodes
     from jaxtrav.terrain import TerrainBank, make_terrain
 
     if family not in FAMILIES:
@@ -47,11 +47,12 @@ def run(family: str, heights, terrains: int, dynamics: str = "nominal") -> dict:
             height_of.append(h)
     env = TraverseEnv(sim, TerrainBank.stack(built, sim.terrain.cell_size))
     n, height_of = len(built), np.asarray(height_of)
+    rollouts = Rollouts(env)            # one compilation for every configuration and start
     rows = []
     for c, name in enumerate(CONFIG_NAMES):
         for s, start in enumerate(CONFIG_NAMES):
             m, alive = run_episodes(env, drive_policy, jax.random.PRNGKey(0), np.arange(n), np.full(n, s, np.int32),
-                                    params=jnp.full(n, c, jnp.int32))
+                                    params=jnp.full(n, c, jnp.int32), rollouts=rollouts)
             ever = {k: (m[k] * alive).sum(0) > 0 for k in ("goal_reached", "flipped", "fell")}
             for h in heights:
                 sel = height_of == h
