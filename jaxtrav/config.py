@@ -230,7 +230,7 @@ class SensingConfig:
     height_noise: float = 0.005    # m, std of one laser return
     arm_first_line: int = 11       # arm reach: lines 11..15 (ch. 7.1.1)
     arm_last_line: int = 15
-    arm_depth: float = 0.35        # m below the tracks' contact plane the stick can reach
+    arm_depth: float = 0.35        # m below the robot's lowest contact (tracks, or flippers pushed down) the stick reaches
     probe_noise: float = 0.01      # m, std of a probed height
     probe_time: float = 1.0        # s the robot halts for one probe
     # The oracle upper bound: the laser returns every DEM cell (no reflective, occluded or out-of-range

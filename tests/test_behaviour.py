@@ -1,4 +1,5 @@
 """The behaviour matrix: configurations matter as the thesis says (native backend; MJX in test_backends)."""
+from jaxtrav.config import CONFIG_NAMES
 
 
 def test_flat_ground_every_configuration_progresses(matrix_native):
@@ -35,3 +36,25 @@ def test_impassable_families_are_never_successes_when_driving_blind(matrix_nativ
 def test_no_physics_divergence_in_the_matrix(matrix_native):
     bad = [(name, c) for name, row in matrix_native["table"].items() for c, cell in row.items() if cell["diverged"]]
     assert not bad
+
+
+def test_the_stick_is_measured_from_where_the_robot_stands(matrix_native):
+    """The env's clearance (body centre above the lowest contact, from the flipper angles: where the stick's
+    reach starts) is the body's height over flat ground as the physics settles it, in every configuration,
+    U's flippers holding it about 0.13 m higher than the tracks do."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    env, names = matrix_native["env"], matrix_native["names"]
+    n = len(CONFIG_NAMES)
+    configs = jnp.arange(n, dtype=jnp.int32)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n),
+                                         jnp.full(n, names.index("flat"), jnp.int32), configs)
+    step = jax.jit(jax.vmap(env.step))
+    for _ in range(2):
+        state = step(state, configs)
+    ps = state.pipeline_state
+    clearance = np.asarray(jax.vmap(env.clearance)(ps))
+    body = np.asarray(ps.qpos[:, 2])      # flat ground at height 0
+    np.testing.assert_allclose(body, clearance, atol=0.01)
+    assert clearance[CONFIG_NAMES.index("U")] - clearance[CONFIG_NAMES.index("I")] > 0.1

@@ -198,7 +198,7 @@ def test_tree_policy_probes_the_env_cells_the_nan_forest_asks_for(native_env):
     # The env's PROBE(13) touches exactly the cell the policy found unknown (same numbering).
     sim1 = _slot(sims, 1)
     mem, reached = dem_lib.probe(env.cfg.terrain, env.cfg.sensing, sim1.memory, env.heights[flat], sim1.qpos,
-                                 13, jax.random.PRNGKey(2))
+                                 13, jax.random.PRNGKey(2), clearance=env.clearance(sim1))
     h1 = np.asarray(env.dem(dataclasses.replace(sim1, memory=mem))[0])
     assert bool(reached) and not np.isnan(h1[10:15]).any()
 

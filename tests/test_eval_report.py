@@ -144,7 +144,7 @@ def test_offline_probe_reveals_heights_and_flags_failures():
     true = np.zeros((2, n))
     true[0, a0 + 3] = 0.12
     true[1, a0 + 3] = -0.9                                                # a pit: deeper than the stick
-    reveal_cell(h, true, np.array([3, 3]), s)
+    reveal_cell(h, true, np.array([3, 3]), s, np.full(2, s.arm_depth))
     assert h[0, a0 + 3] == pytest.approx(0.12) and h[0, n + a0 + 3] == 1 and h[0, 2 * n + 3] == 0
     assert h[1, n + a0 + 3] == 0 and h[1, 2 * n + 3] == 1
 

@@ -242,5 +242,32 @@ def test_rl_probe_episode_ends_in_the_rules_decision():
     full, hidden = off.probe_dems(data, S)
     assert np.isnan(hidden[:, A0:A1]).all() and not np.isnan(hidden[:, A1:]).any()
     assert (obs[:, K + A0 * C:K + A1 * C] == 0).all() and (obs[:, K + A1 * C:2 * K] == 1).all()
-    probes, action = off.rl_probe_episodes(CautiousAgent(), None, obs[[0]], full.reshape(5, -1)[[0]], S)
+    probes, action = off.rl_probe_episodes(CautiousAgent(), None, obs[[0]], full.reshape(5, -1)[[0]], S,
+                                          np.full(1, S.arm_depth))
     assert probes[0] == 6 and action[0] == STOP
+
+
+def test_the_offline_stick_reaches_from_the_flippers_in_U_as_the_env_does():
+    """The offline probe's reach below the DEM's reference grows by what U's flippers raise the body, as the
+    env's stick does (tests/test_sensing.py): a hidden 0.3 m step down is found from U and from I."""
+    from jaxtrav.config import CONFIG_NAMES, SimConfig
+    from jaxtrav.sensing.observation import ANGLE_SCALE, ObsSpec
+    sim = SimConfig()
+    lay = ObsSpec.of(sim.sensing)
+    obs = np.zeros((len(CONFIG_NAMES), lay.n_obs), np.float32)
+    for i, c in enumerate(CONFIG_NAMES):
+        k = sim.robot.configs[c]
+        obs[i, -4:] = np.array([k.front_angle, k.front_angle, k.rear_angle, k.rear_angle]) / ANGLE_SCALE
+    np.testing.assert_allclose(lay.flipper_angles(obs)[CONFIG_NAMES.index("U")],
+                               obs[CONFIG_NAMES.index("U"), -4:] * ANGLE_SCALE)
+    reach = off.stick_reach(obs, sim)
+    i, u = CONFIG_NAMES.index("I"), CONFIG_NAMES.index("U")
+    assert reach[i] == pytest.approx(sim.sensing.arm_depth, abs=0.01)
+    assert reach[u] - reach[i] > 0.1
+    # In U the DEM reads a 0.3 m step's floor 0.44 m below the body's reference; the stick still finds it.
+    n = lay.n_dem
+    true = np.zeros((len(obs), n))
+    a0 = (sim.sensing.arm_first_line - 1) * sim.sensing.dem_cols
+    true[:, a0] = -0.3 - (reach - sim.sensing.arm_depth)
+    out = off.reveal_cell(off.hide_arm(obs.copy(), sim.sensing), true, np.zeros(len(obs), int), sim.sensing, reach)
+    assert (out[:, 2 * n] == 0).all() and (out[:, n + a0] == 1).all()

@@ -107,7 +107,7 @@ def test_probe_returns_true_height_within_noise_and_persists():
     k = 4 * S.dem_cols + 2                            # line 15, middle column: past the edge, 0.2 m down
     line, col = D.probe_cell_index(S, k)
     assert np.isnan(np.asarray(h)[line, col])
-    mem, ok = D.probe(T, S, mem, jnp.asarray(t.heights), q, k, KEY)
+    mem, ok = D.probe(T, S, mem, jnp.asarray(t.heights), q, k, KEY, clearance=D.NOMINAL_CLEARANCE)
     assert bool(ok)
     h, n, failed = D.read_dem(T, S, mem, q)
     assert abs(float(h[line, col]) - (-0.2)) < 4 * S.probe_noise and int(n[line, col]) == 1
@@ -119,10 +119,37 @@ def test_probe_fails_over_a_pit_deeper_than_the_arm():
     q = pose(T.obstacle_x - 0.55)
     mem, _ = scan_at(t, q)
     k = 4 * S.dem_cols + 2
-    mem, ok = D.probe(T, S, mem, jnp.asarray(t.heights), q, k, KEY)
+    mem, ok = D.probe(T, S, mem, jnp.asarray(t.heights), q, k, KEY, clearance=D.NOMINAL_CLEARANCE)
     line, col = D.probe_cell_index(S, k)
     h, n, failed = D.read_dem(T, S, mem, q)
     assert not bool(ok) and np.isnan(float(h[line, col])) and bool(failed[line, col])
+
+
+def test_the_stick_reaches_as_deep_from_flippers_pushed_down_as_from_the_tracks():
+    """The reach is measured from the robot's lowest contact: in U the flippers hold the body 0.14 m higher,
+    and a hidden 0.3 m step down (which U descends) is still found; a pit deeper than the reach is not."""
+    k = 4 * S.dem_cols + 2
+    line, col = D.probe_cell_index(S, k)
+    raised = 0.14
+    for family, params, found in (("foil_step_down", {"patch": 0.8, "height": 0.3}, True),
+                                  ("foil_pit", {"patch": 0.8, "depth": 0.8, "length": 0.8}, False)):
+        t = make_terrain(T, family, params, 0)
+        low = pose(T.obstacle_x - 0.55)
+        high = low.at[2].add(raised)
+        for q, clearance in ((low, D.NOMINAL_CLEARANCE), (high, D.NOMINAL_CLEARANCE + raised)):
+            mem, _ = scan_at(t, q)
+            mem, ok = D.probe(T, S, mem, jnp.asarray(t.heights), q, k, KEY, clearance=clearance)
+            h, _, failed = D.read_dem(T, S, mem, q)
+            assert bool(ok) == found and bool(failed[line, col]) != found, (family, clearance)
+            if found:   # the DEM's heights stay relative to the body: 0.14 m lower seen from the raised body
+                want = -0.3 - (clearance - D.NOMINAL_CLEARANCE)
+                assert abs(float(h[line, col]) - want) < 4 * S.probe_noise
+    # Measured from the raised body as if it stood on its tracks, the stick would miss the step's floor.
+    t = make_terrain(T, "foil_step_down", {"patch": 0.8, "height": 0.3}, 0)
+    high = pose(T.obstacle_x - 0.55).at[2].add(raised)
+    mem, _ = scan_at(t, high)
+    _, ok = D.probe(T, S, mem, jnp.asarray(t.heights), high, k, KEY, clearance=D.NOMINAL_CLEARANCE)
+    assert not bool(ok)
 
 
 def test_dem_follows_heading():

@@ -37,7 +37,8 @@ networks; a fixed configuration: always drive in itself):
   probe is answered (the method's choice: Q_EX, the probe network, or uniform) and it decides again; the
   decision that is not a probe is final (a method without a gate decides at once, with 0 probes). A tree
   probe reveals the cell's height in the full DEM; an RL probe the same, except that a cell deeper than the
-  stick reaches (``sensing.arm_depth``) comes back *failed*, as in the env. The final decision is *safe*
+  stick reaches (``sensing.arm_depth`` below the robot's lowest contact: :func:`stick_reach`) comes back
+  *failed*, as in the env. The final decision is *safe*
   when it drives in an acceptable configuration, or does not drive where nothing is acceptable; otherwise
   it *drove unsafely* (an unacceptable configuration) or *stopped needlessly* (something was acceptable).
   Reported: ``probes_to_safe_mean`` (probes, mean over the DEMs whose final decision is safe),
@@ -68,6 +69,9 @@ from jaxtrav.baseline.pipeline import (
 from jaxtrav.config import from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
 from jaxtrav.eval import metrics as M
+from jaxtrav.robot.mjcf import build_mjcf
+from jaxtrav.sensing.dem import NOMINAL_CLEARANCE
+from jaxtrav.sensing.observation import ObsSpec
 
 SPLIT_SEED_OFFSET = 7919      # pipeline.train: the test bank's seed is cfg.seed + 7919
 
@@ -302,26 +306,37 @@ def rl_probe_obs(data: dict, sensing) -> np.ndarray:
     return hide_arm(obs, sensing)
 
 
-def reveal_cell(obs: np.ndarray, true_dem: np.ndarray, cell: np.ndarray, sensing, rows=None) -> np.ndarray:
+def stick_reach(obs: np.ndarray, sim) -> np.ndarray:
+    """[n] m: how far below the DEM's reference (the body centre less NOMINAL_CLEARANCE) the stick reaches in
+    each state of obs [n, n_obs]: ``sensing.arm_depth`` below the robot's lowest contact, from the flipper
+    angles in obs, as in the env (:func:`jaxtrav.sensing.dem.probe`)."""
+    _, layout = build_mjcf(sim.robot, sim.physics, sim.terrain)
+    angles = ObsSpec.of(sim.sensing).flipper_angles(np.asarray(obs, np.float32))
+    return sim.sensing.arm_depth + np.asarray(layout.clearance(sim.robot, angles)) - NOMINAL_CLEARANCE
+
+
+def reveal_cell(obs: np.ndarray, true_dem: np.ndarray, cell: np.ndarray, sensing, reach: np.ndarray,
+                rows=None) -> np.ndarray:
     """Probe arm cell ``cell`` [n] in obs [n, n_obs] in place: its true relative height (true_dem [n, cells],
     clipped to +-1 m as the observation is) becomes known, or its failed flag is set where the ground lies
-    deeper than the stick reaches."""
+    deeper than the stick reaches (``reach`` [len(obs)] m below the DEM's reference: :func:`stick_reach`)."""
     n_cells = sensing.dem_lines * sensing.dem_cols
     a0 = (sensing.arm_first_line - 1) * sensing.dem_cols
     rows = np.arange(len(obs)) if rows is None else rows
     idx = a0 + cell
     z = true_dem[rows, idx]
-    reached = z >= -sensing.arm_depth
+    reached = z >= -np.asarray(reach)[rows]
     obs[rows, idx] = np.where(reached, np.clip(z, -1.0, 1.0), 0.0)
     obs[rows, n_cells + idx] = reached.astype(np.float32)
     obs[rows, 2 * n_cells + cell] = (~reached).astype(np.float32)
     return obs
 
 
-def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sensing, heads=None,
-                      use_gate: bool = True, random_probe: bool = False,
+def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sensing, reach: np.ndarray,
+                      heads=None, use_gate: bool = True, random_probe: bool = False,
                       rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Fig. 7.4 for the RL policy from observations obs [m, n_obs] with true DEMs true_dem [m, cells] (m):
+    """Fig. 7.4 for the RL policy from observations obs [m, n_obs] with true DEMs true_dem [m, cells] (m) and
+    the stick's reach [m] (m, :func:`stick_reach`):
     its rule decides; while that is a probe (gate >= eps and a cell probeable; the probe network's, or a
     uniform, choice), :func:`reveal_cell` answers it. After all arm cells are probed none is probeable, so
     the loop ends within arm_cells + 1 decisions. Returns probes [m] and the final env action [m]."""
@@ -345,7 +360,7 @@ def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sens
         if done.all():
             break
         rows = np.nonzero(~done)[0]
-        reveal_cell(obs, true_dem, act[rows] - FIRST_PROBE, sensing, rows)
+        reveal_cell(obs, true_dem, act[rows] - FIRST_PROBE, sensing, reach, rows)
         probes[rows] += 1
     return probes, action
 
@@ -353,15 +368,16 @@ def rl_probe_episodes(agent, params, obs: np.ndarray, true_dem: np.ndarray, sens
 def rl_probing(agent, params, data: dict, sensing, cfg: TreeBaselineConfig, heads=None, use_gate: bool = True,
                random_probe: bool = False, seed: int = 0) -> dict:
     """:func:`grade_probing` of the RL policy on :func:`rl_probe_obs` (a probe reveals ``full``'s height,
-    or fails deeper than ``sensing.arm_depth``, as in the env)."""
+    or fails deeper than the stick reaches, :func:`stick_reach`, as in the env)."""
     heads = heads or jax.jit(agent.heads)
     _, need = criterion(data, cfg)
     obs = rl_probe_obs(data, sensing)
     full, _ = probe_dems(data, sensing)
     q, g, qc, mask = heads(params, jnp.asarray(obs))
     fires = (np.asarray(agent.decide(q, g, qc, mask)) >= FIRST_PROBE) & use_gate
-    probes, action = rl_probe_episodes(agent, params, obs[need], full.reshape(len(full), -1)[need], sensing, heads,
-                                       use_gate, random_probe, np.random.default_rng(seed))
+    reach = stick_reach(data["obs"], cfg.sim)[need]
+    probes, action = rl_probe_episodes(agent, params, obs[need], full.reshape(len(full), -1)[need], sensing, reach,
+                                       heads, use_gate, random_probe, np.random.default_rng(seed))
     return grade_probing(data, cfg, probes, action, fires, hist=use_gate)
 
 

@@ -148,7 +148,7 @@ class TraverseEnv(Env):
         ground = jnp.max(dem_lib.terrain_height(h, cfg.terrain.cell_size, cfg.terrain.width, wx, wy))
         angles = self.config_angles[conf]
         # Flippers pushed down (U) hold the body higher than the tracks alone do.
-        z = ground - self.layout.lowest_point(cfg.robot, angles[0], angles[2]) + DROP_CLEARANCE
+        z = ground + self.layout.clearance(cfg.robot, angles) + DROP_CLEARANCE
         # The fall's reference: the body on its tracks alone, whatever the start configuration, so that a
         # robot started in U (body 0.14 m higher on its flippers) may sink as far as one started in I.
         z_tracks = ground - self.layout.track_bottom(cfg.robot) + DROP_CLEARANCE
@@ -197,6 +197,7 @@ class TraverseEnv(Env):
         probe_k = jnp.clip(a - FIRST_PROBE, 0, self.n_probe - 1)
         dyn = ps.dyn
         mem_p, reached = dem_lib.probe(cfg.terrain, cfg.sensing, ps.memory, h, ps.qpos, probe_k, k_probe,
+                                       clearance=self.clearance(ps),
                                        noise=dyn.probe_noise if self.randomised else None)
         memory = jax.tree.map(lambda p, m: jnp.where(is_probe, p, m), mem_p, ps.memory)
 
@@ -299,6 +300,11 @@ class TraverseEnv(Env):
         lines = jnp.arange(cfg.sensing.dem_lines)[:, None]
         zone = (lines >= cfg.sensing.arm_first_line - 1) & (lines <= cfg.sensing.arm_last_line - 1)
         return hz & zone
+
+    def clearance(self, ps: SimState) -> jax.Array:
+        """[] m: the body centre's height above the robot's lowest contact, from its flipper angles
+        (:meth:`RobotLayout.clearance`): where the stick's reach is measured from."""
+        return self.layout.clearance(self.cfg.robot, ps.qpos[jnp.array(self.layout.flipper_qpos)])
 
     def currents(self, ps: SimState) -> jax.Array:
         """Six 'track currents' [6] (N m): |torque| summed over each main track's rollers, then each

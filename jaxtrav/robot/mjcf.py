@@ -52,14 +52,23 @@ class RobotLayout:
         return robot.track_z - robot.main_roller_radius
 
     def lowest_point(self, robot: RobotConfig, front_angle, rear_angle):
-        """Height of the robot's lowest roller surface below the body centre (m, negative) for level
-        flipper angles; works on numpy or jax scalars."""
+        """Height of the robot's lowest roller surface below the body centre (m, negative) for a level body
+        and flipper angles front_angle, rear_angle [...] (rad); numpy or jax arrays or scalars -> [...]."""
         import jax.numpy as jnp
         main = self.track_bottom(robot)
         s, r = self.flipper_roller_s, self.flipper_roller_r
-        front = jnp.min(robot.track_z - s * jnp.sin(front_angle) - r)
-        rear = jnp.min(robot.track_z + s * jnp.sin(rear_angle) - r)
+        front = jnp.min(robot.track_z - s * jnp.sin(jnp.asarray(front_angle)[..., None]) - r, axis=-1)
+        rear = jnp.min(robot.track_z + s * jnp.sin(jnp.asarray(rear_angle)[..., None]) - r, axis=-1)
         return jnp.minimum(main, jnp.minimum(front, rear))
+
+    def clearance(self, robot: RobotConfig, angles):
+        """[...] m (positive): how high the body centre stands above the robot's lowest contact, its main
+        tracks or its flippers where they reach lower, for a level body and flipper angles [..., 4] (rad,
+        FLIPPERS order). What the robot knows from its joint encoders: 0.11 m on the tracks, 0.24 m in U."""
+        import jax.numpy as jnp
+        a = jnp.asarray(angles)
+        return -jnp.minimum(self.lowest_point(robot, a[..., 0], a[..., 2]),
+                            self.lowest_point(robot, a[..., 1], a[..., 3]))
 
 
 def _roller_xml(name: str, pos, radius: float, cfg: RobotConfig) -> str:

@@ -216,19 +216,21 @@ def probe_cell_index(s: SensingConfig, k):
     return s.arm_first_line - 1 + k // s.dem_cols, k % s.dem_cols
 
 
-def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key,
+def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key, *, clearance,
           noise=None) -> tuple[Memory, jax.Array]:
     """Touch arm cell k with the stick. Returns (memory, success). The stick returns the true height plus
-    noise (std ``noise`` m, or ``s.probe_noise``); where the floor is deeper than ``arm_depth`` below the robot's ground plane it finds nothing,
-    and the cell stays unknown, flagged ``failed``."""
+    noise (std ``noise`` m, or ``s.probe_noise``); where the floor lies more than ``arm_depth`` below the
+    ground the robot stands on it finds nothing, and the cell stays unknown, flagged ``failed``.
+    ``clearance`` [] (m): the body centre's height above the robot's lowest contact
+    (:meth:`jaxtrav.robot.mjcf.RobotLayout.clearance`), so that the reach is the same on the tracks as on
+    flippers pushed down (U), which raise the body 0.13 m."""
     line, col = probe_cell_index(s, k)
     _, _, yaw = quat_to_rpy(qpos[3:7])
     xr, yr = dem_cell_centres(s)
     x, y = to_world(qpos[:2], yaw, xr[line, col], yr[line, col])
     z = terrain_height(heights, t.cell_size, t.width, x, y)
     ix, iy, inside = memory_index(t, s, x, y)
-    ground = qpos[2] - NOMINAL_CLEARANCE
-    reached = inside & (z >= ground - s.arm_depth)
+    reached = inside & (z >= qpos[2] - clearance - s.arm_depth)
     zn = z + (s.probe_noise if noise is None else noise) * jax.random.normal(key)
     mem = Memory(height=mem.height.at[ix, iy].set(jnp.where(reached, zn, mem.height[ix, iy])),
                  count=mem.count.at[ix, iy].set(jnp.where(reached, 1, mem.count[ix, iy])),
