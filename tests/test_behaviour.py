@@ -41,7 +41,10 @@ def test_no_physics_divergence_in_the_matrix(matrix_native):
 def test_the_stick_is_measured_from_where_the_robot_stands(matrix_native):
     """The env's clearance (body centre above the lowest contact, from the flipper angles: where the stick's
     reach starts) is the body's height over flat ground as the physics settles it, in every configuration,
-    U's flippers holding it about 0.13 m higher than the tracks do."""
+    U's flippers holding it about 0.135 m higher than the tracks do; and
+    the env's probe reaches from there."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -58,3 +61,21 @@ def test_the_stick_is_measured_from_where_the_robot_stands(matrix_native):
     body = np.asarray(ps.qpos[:, 2])      # flat ground at height 0
     np.testing.assert_allclose(body, clearance, atol=0.01)
     assert clearance[CONFIG_NAMES.index("U")] - clearance[CONFIG_NAMES.index("I")] > 0.1
+
+    # Through env.step: set down level 0.55 m before a foil patch (which the laser never sees) and lifted off
+    # the ground, the robot probes a hidden cell 0.15 m into it. Lifted 0.25 m, the ground lies 0.25 m below
+    # its lowest contact, inside the stick's reach (0.35 m) in every configuration (measured from the tracks'
+    # plane, U's probe would fail); lifted 0.45 m it is out of reach in every one.
+    from jaxtrav.env.traverse import FIRST_PROBE
+    start = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n),
+                                         jnp.full(n, names.index("foil_flat"), jnp.int32), configs)
+    k = 4 * env.cfg.sensing.dem_cols + 2            # DEM line 15, the middle column
+    probe = jnp.full(n, FIRST_PROBE + k, jnp.int32)
+    for lift, fails in ((0.25, False), (0.45, True)):
+        ps0 = start.pipeline_state
+        qpos = ps0.qpos.at[:, 0].set(env.cfg.terrain.obstacle_x - 0.55).at[:, 2].add(lift)
+        lifted = start.replace(pipeline_state=dataclasses.replace(ps0, qpos=qpos))
+        h = np.asarray(jax.vmap(env.dem)(lifted.pipeline_state)[0]).reshape(n, -1)
+        assert np.isnan(h[:, (env.cfg.sensing.arm_first_line - 1) * env.cfg.sensing.dem_cols + k]).all()
+        failed = np.asarray(step(lifted, probe).pipeline_state.memory.failed.reshape(n, -1).any(axis=1))
+        assert (failed == fails).all(), (lift, dict(zip(CONFIG_NAMES, failed)))

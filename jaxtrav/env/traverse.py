@@ -150,7 +150,7 @@ class TraverseEnv(Env):
         # Flippers pushed down (U) hold the body higher than the tracks alone do.
         z = ground + self.layout.clearance(cfg.robot, angles) + DROP_CLEARANCE
         # The fall's reference: the body on its tracks alone, whatever the start configuration, so that a
-        # robot started in U (body 0.14 m higher on its flippers) may sink as far as one started in I.
+        # robot started in U (body 0.135 m higher on its flippers) may sink as far as one started in I.
         z_tracks = ground - self.layout.track_bottom(cfg.robot) + DROP_CLEARANCE
         qpos = self.qpos0.at[0:3].set(jnp.stack([x, y, z]))
         qpos = qpos.at[3:7].set(jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))

@@ -64,7 +64,7 @@ class RobotLayout:
     def clearance(self, robot: RobotConfig, angles):
         """[...] m (positive): how high the body centre stands above the robot's lowest contact, its main
         tracks or its flippers where they reach lower, for a level body and flipper angles [..., 4] (rad,
-        FLIPPERS order). What the robot knows from its joint encoders: 0.11 m on the tracks, 0.24 m in U."""
+        FLIPPERS order). What the robot knows from its joint encoders: 0.114 m in I and L, 0.249 m in U."""
         import jax.numpy as jnp
         a = jnp.asarray(angles)
         return -jnp.minimum(self.lowest_point(robot, a[..., 0], a[..., 2]),

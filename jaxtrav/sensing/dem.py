@@ -223,7 +223,7 @@ def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key
     ground the robot stands on it finds nothing, and the cell stays unknown, flagged ``failed``.
     ``clearance`` [] (m): the body centre's height above the robot's lowest contact
     (:meth:`jaxtrav.robot.mjcf.RobotLayout.clearance`), so that the reach is the same on the tracks as on
-    flippers pushed down (U), which raise the body 0.13 m."""
+    flippers pushed down (U), which raise the body about 0.135 m."""
     line, col = probe_cell_index(s, k)
     _, _, yaw = quat_to_rpy(qpos[3:7])
     xr, yr = dem_cell_centres(s)
