@@ -176,7 +176,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
                 assert s["action"] == (stop if s["vetoed"] else rule) and (rule != stop or not s["vetoed"]), s
                 checked.append(s["action"])
             # q_stop is the head, or the bound below it: stand once, then drive or stand for good
-            # (q are relative to q_stop; values rounded to 3 decimals)
+            # (q are relative to q_stop)
             bound = -stand + cfg.agent.gamma * max(max(s["q"]) + s["q_stop"], -stand / (1 - cfg.agent.gamma))
             assert s["q_stop"] <= s["q_stop_head"] and (s["q_stop"] == s["q_stop_head"] or abs(s["q_stop"] - bound) < 0.01), s
             assert 0 <= s["unknown_arm"] <= n_arm and isinstance(s["unsafe"], bool)

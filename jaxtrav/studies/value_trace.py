@@ -103,8 +103,10 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                              "height": None if m["probe_failed"] > 0 else round(float(heights[line, col]), 3)}
                 steps.append({"x": round(x, 3), "action": action_name(int(a)), "vetoed": int(a) != int(rule),
                               "v_vetoed": int(rule) != int(free),
-                              "q": [round(float(v), 3) for v in q], "gate": round(float(g), 3),
-                              "q_stop": round(float(q_stop), 3), "q_stop_head": round(float(head), 3),
+                              # the values the rule read, unrounded: a q within rounding of 0 or of
+                              # another decides the action
+                              "q": [float(v) for v in q], "gate": float(g),
+                              "q_stop": float(q_stop), "q_stop_head": float(head),
                               "reward": round(float(st.reward), 3), "probe": probe, "unknown_arm": unknown,
                               "unsafe": m["unsafe"] > 0, "outcome": outcome})
                 if float(st.done) > 0:
