@@ -41,8 +41,7 @@ def test_no_physics_divergence_in_the_matrix(matrix_native):
 def test_the_stick_is_measured_from_where_the_robot_stands(matrix_native):
     """The env's clearance (body centre above the lowest contact, from the flipper angles: where the stick's
     reach starts) is the body's height over flat ground as the physics settles it, in every configuration,
-    U's flippers holding it about 0.135 m higher than the tracks do; and
-    the env's probe reaches from there."""
+    U's flippers holding it about 0.135 m higher than the tracks do; and the env's probe reaches from there."""
     import dataclasses
 
     import jax
