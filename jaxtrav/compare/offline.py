@@ -70,7 +70,7 @@ from jaxtrav.config import from_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.robot.mjcf import build_mjcf
-from jaxtrav.sensing.dem import NOMINAL_CLEARANCE
+from jaxtrav.sensing.dem import NOMINAL_CLEARANCE, stick_floor
 from jaxtrav.sensing.observation import ObsSpec
 
 SPLIT_SEED_OFFSET = 7919      # pipeline.train: the test bank's seed is cfg.seed + 7919
@@ -312,7 +312,8 @@ def stick_reach(obs: np.ndarray, sim) -> np.ndarray:
     angles in obs, as in the env (:func:`jaxtrav.sensing.dem.probe`)."""
     _, layout = build_mjcf(sim.robot, sim.physics, sim.terrain)
     angles = ObsSpec.of(sim.sensing).flipper_angles(np.asarray(obs, np.float32))
-    return sim.sensing.arm_depth + np.asarray(layout.clearance(sim.robot, angles)) - NOMINAL_CLEARANCE
+    # The DEM's reference is the body centre less NOMINAL_CLEARANCE: seen from it, the body stands at that.
+    return -np.asarray(stick_floor(sim.sensing, NOMINAL_CLEARANCE, layout.clearance(sim.robot, angles)))
 
 
 def reveal_cell(obs: np.ndarray, true_dem: np.ndarray, cell: np.ndarray, sensing, reach: np.ndarray,

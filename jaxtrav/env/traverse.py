@@ -304,7 +304,11 @@ class TraverseEnv(Env):
     def clearance(self, ps: SimState) -> jax.Array:
         """[] m: the body centre's height above the robot's lowest contact, from its flipper angles
         (:meth:`RobotLayout.clearance`): where the stick's reach is measured from."""
-        return self.layout.clearance(self.cfg.robot, ps.qpos[jnp.array(self.layout.flipper_qpos)])
+        return self.layout.clearance(self.cfg.robot, self.flipper_angles(ps))
+
+    def flipper_angles(self, ps: SimState) -> jax.Array:
+        """[4] rad: the flipper hinges' angles, FLIPPERS order."""
+        return ps.qpos[jnp.array(self.layout.flipper_qpos)]
 
     def currents(self, ps: SimState) -> jax.Array:
         """Six 'track currents' [6] (N m): |torque| summed over each main track's rollers, then each
@@ -330,8 +334,8 @@ class TraverseEnv(Env):
         h, _, failed = self.dem(ps)
         roll, pitch, _ = dem_lib.quat_to_rpy(ps.qpos[3:7])
         arm = failed[s.arm_first_line - 1:s.arm_last_line].reshape(-1)
-        angles = ps.qpos[jnp.array(self.layout.flipper_qpos)]
-        return observation.raw_input(h, arm, pitch, roll, ps.v_real, ps.speed, self.currents(ps), ps.config, angles)
+        return observation.raw_input(h, arm, pitch, roll, ps.v_real, ps.speed, self.currents(ps), ps.config,
+                                     self.flipper_angles(ps))
 
     def observe(self, ps: SimState) -> jax.Array:
         """The NaN-free observation [observation_size] of what the robot senses

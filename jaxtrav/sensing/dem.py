@@ -216,6 +216,12 @@ def probe_cell_index(s: SensingConfig, k):
     return s.arm_first_line - 1 + k // s.dem_cols, k % s.dem_cols
 
 
+def stick_floor(s: SensingConfig, body_z, clearance):
+    """[...] m: the deepest floor the stick finds from a body centre at height body_z [...] (m) standing
+    ``clearance`` [...] m above the robot's lowest contact: ``arm_depth`` below that contact."""
+    return body_z - clearance - s.arm_depth
+
+
 def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key, *, clearance,
           noise=None) -> tuple[Memory, jax.Array]:
     """Touch arm cell k with the stick. Returns (memory, success). The stick returns the true height plus
@@ -230,7 +236,7 @@ def probe(t: TerrainConfig, s: SensingConfig, mem: Memory, heights, qpos, k, key
     x, y = to_world(qpos[:2], yaw, xr[line, col], yr[line, col])
     z = terrain_height(heights, t.cell_size, t.width, x, y)
     ix, iy, inside = memory_index(t, s, x, y)
-    reached = inside & (z >= qpos[2] - clearance - s.arm_depth)
+    reached = inside & (z >= stick_floor(s, qpos[2], clearance))
     zn = z + (s.probe_noise if noise is None else noise) * jax.random.normal(key)
     mem = Memory(height=mem.height.at[ix, iy].set(jnp.where(reached, zn, mem.height[ix, iy])),
                  count=mem.count.at[ix, iy].set(jnp.where(reached, 1, mem.count[ix, iy])),
