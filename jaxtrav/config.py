@@ -23,6 +23,11 @@ class ConfigError(ValueError):
 
 # eq. 6.4's eps: the NaN gate's threshold (return units), the thesis's value. The one default of every rule.
 EPS = 0.25
+# The stall rule's default reading (agent.stall_speed, agent.stall_current; jaxtrav.agents.qat.without_stalled):
+# stalled while the last decision's speed is under this fraction of the commanded one and a main track's
+# current is above this many N m (0.08 of one track's torque limit; a stand on level ground reads about 0).
+STALL_SPEED = 0.1
+STALL_CURRENT = 1.2
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

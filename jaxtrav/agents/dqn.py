@@ -44,7 +44,7 @@ import optax
 from flax import struct
 
 from jaxtrav.agents.qat import Agent, masked_argmax
-from jaxtrav.config import EPS, check_key
+from jaxtrav.config import EPS, STALL_CURRENT, check_key
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
 
@@ -128,6 +128,12 @@ class AgentConfig:
                                        # python -m jaxtrav.bench steps); acting-only, like hazard_veto
     v_veto_rise: float | None = None   # m, or None: the V veto also while a known cell there is this far
                                        # above the tracks (V flips first climbing a step, from 0.14 m)
+    stall_speed: float | None = None   # a fraction in (0, 1], or None: the stall rule (qat.without_stalled): the
+                                       # acting policy does not choose the configuration it is stalled in (the
+                                       # last decision's speed under this fraction of the commanded one, a main
+                                       # track's current above stall_current, every arm cell known);
+                                       # acting-only, like the V veto (config.STALL_SPEED is the tested value)
+    stall_current: float = STALL_CURRENT  # N m: the stall rule's main-track current
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

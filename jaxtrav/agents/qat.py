@@ -45,6 +45,14 @@ the rule drives in the best of I, L and U there, or stops if none is worth it. V
 ground) is the configuration that fails first on a step: down it flips from 0.30 m, up from 0.14 m (``python
 -m jaxtrav.bench steps``; I, L and U descend 0.34 m and climb 0.23 m). Hand-written and acting-only like the
 hazard veto; it never adds a drive.
+
+With ``Agent.stall_speed`` set, the stall rule takes the configuration being driven out of the rule's choice
+while the robot is stalled on sensed ground (:meth:`ObsSpec.stalled`: the last decision's speed under
+``stall_speed`` times the commanded one, a main track's current above ``stall_current``, in the observation's
+units, and every arm cell known): the rule drives in the best other configuration, or stops. The networks were
+never taught to: training's terrain and dynamics rarely stall a configuration that another one gets past (a step
+up under weak servos, a pallet, stairs, rubble rougher than training's). Hand-written and acting-only like the
+V veto, applied with it; it never adds a drive, and off hidden ground only.
 """
 from __future__ import annotations
 
@@ -134,6 +142,13 @@ def without_v(q_configs: jax.Array, deep: jax.Array) -> jax.Array:
     return q_configs.at[..., V_CONFIG].set(jnp.where(deep, -jnp.inf, q_configs[..., V_CONFIG]))
 
 
+def without_stalled(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax.Array) -> jax.Array:
+    """The stall rule on the rule's input: q_configs [..., 4] with the value of the configuration being
+    driven (config_onehot [..., 4]) at -inf where ``stalled`` [...], so that the rule drives in the best other
+    configuration or stops."""
+    return jnp.where(jnp.asarray(stalled)[..., None] & (config_onehot > 0.5), -jnp.inf, q_configs)
+
+
 def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
     """The hazard veto, a filter on any rule's action [...]: a drive (0..3) becomes STOP where ``hazard``
     [...]; probes and STOP pass. Safe by construction against hazards already sensed, blind to unknown ones."""
@@ -164,17 +179,20 @@ class Agent:
     shield_probe: str = "nearest"    # which window cell of a blind track the shield probes (SHIELD_PROBES)
     v_veto_drop: float | None = None  # m: the V veto's drop (module docstring), or None: none that way
     v_veto_rise: float | None = None  # m: the V veto's rise, or None: none that way
+    stall_speed: float | None = None  # the stall rule's speed fraction (module docstring), or None: no stall rule
+    stall_current: float = 0.0       # the stall rule's main-track current, in the observation's units
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
              gate: str = "head", stop: str = "zero", stop_bound: tuple | None = None,
              veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
              shield_probe: str = "nearest", v_veto_drop: float | None = None,
-             v_veto_rise: float | None = None) -> Agent:
+             v_veto_rise: float | None = None, stall_speed: float | None = None,
+             stall_current: float = 0.0) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
-                     v_veto_rise)
+                     v_veto_rise, stall_speed, stall_current)
 
     @property
     def stop(self) -> str:
@@ -230,10 +248,14 @@ class Agent:
 
     def choosable(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
         """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` or
-        ``v_veto_rise`` is set (:func:`without_v`), else unchanged."""
-        if self.v_veto_drop is None and self.v_veto_rise is None:
-            return q_configs
-        return without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
+        ``v_veto_rise`` is set (:func:`without_v`) and the stall rule when ``stall_speed`` is
+        (:func:`without_stalled`), else unchanged."""
+        if self.v_veto_drop is not None or self.v_veto_rise is not None:
+            q_configs = without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
+        if self.stall_speed is not None:
+            q_configs = without_stalled(q_configs, self.layout.stalled(obs, self.stall_speed, self.stall_current),
+                                        self.layout.config_onehot(obs))
+        return q_configs
 
     def acting(self, q_configs, gate, q_cells, mask, obs: jax.Array) -> jax.Array:
         """The acting policy's action [...] from :meth:`heads`' outputs and obs [..., n_obs]: the rule over the

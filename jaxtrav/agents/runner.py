@@ -38,7 +38,7 @@ from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
-from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES
+from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, current_unit
 from jaxtrav.terrain import make_bank
 
 
@@ -122,6 +122,7 @@ class RLConfig:
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
         check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
+        check_stall(self.agent.stall_speed, self.agent.stall_current)
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -133,6 +134,16 @@ def check_v_veto(height, key: str) -> None:
                                  and 0 < height < HEIGHT_CLIP),
               key, f"must be null or a height in m between 0 and the observation's height clip "
               f"({HEIGHT_CLIP} m), got {height!r}")
+
+
+def check_stall(speed, current) -> None:
+    """``agent.stall_speed`` (null or a fraction in (0, 1]) and ``agent.stall_current`` (N m, > 0): ConfigError
+    naming the key."""
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    check_key(speed is None or (number(speed) and 0 < speed <= 1), "agent.stall_speed",
+              f"must be null or a fraction of the commanded speed in (0, 1], got {speed!r}")
+    check_key(number(current) and current > 0, "agent.stall_current",
+              f"must be a current in N m above 0, got {current!r}")
 
 
 # ------------------------------------------------------------------------------------------ building
@@ -149,7 +160,9 @@ def make_agent(cfg: RLConfig) -> Agent:
     return Agent.make(cfg.sim.sensing, a.qat_hidden, a.probe_hidden, a.eps, a.gate, a.stop, bound, veto,
                       a.track_shield, a.shield_line, a.shield_probe,
                       None if a.v_veto_drop is None else float(a.v_veto_drop),
-                      None if a.v_veto_rise is None else float(a.v_veto_rise))
+                      None if a.v_veto_rise is None else float(a.v_veto_rise),
+                      None if a.stall_speed is None else float(a.stall_speed),
+                      float(a.stall_current) / current_unit(cfg.sim))
 
 
 def build(cfg: RLConfig):

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import RLConfig, check_v_veto, make_agent, seed_keys, seed_slice
-from jaxtrav.config import ConfigError, SimConfig, from_dict
+from jaxtrav.agents.runner import RLConfig, check_stall, check_v_veto, make_agent, seed_keys, seed_slice
+from jaxtrav.config import STALL_SPEED, ConfigError, SimConfig, from_dict
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -55,6 +55,15 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=agent)
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
+    def with_stall(self, speed: float | None) -> RLRun:
+        """The same run acting with the stall rule at the speed fraction ``speed`` (None: without it) and its
+        ``agent.stall_current``, whatever its ``agent.stall_speed``: the networks are unchanged, only the acting
+        rule differs. A fraction out of range fails naming its key."""
+        speed = None if speed is None else float(speed)
+        check_stall(speed, self.cfg.agent.stall_current)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed))
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""
         return seed_slice(self.params, i)
@@ -78,6 +87,22 @@ def with_v_veto_flags(rl: RLRun, drop: str | None, rise: str | None = None) -> R
     if (drop, rise) == (a.v_veto_drop, a.v_veto_rise):
         return rl
     return rl.with_v_veto(drop, rise)
+
+
+STALL_CHOICES = ("run", "on", "off")
+
+
+def with_stall_flag(rl: RLRun, flag: str | None) -> RLRun:
+    """The flag ``--stall`` (eval.py, the studies): the run ``rl`` acting with the stall rule (``on``: at its
+    ``agent.stall_speed``, or :data:`jaxtrav.config.STALL_SPEED` if it has none), without it (``off``), or as it
+    was trained (None or ``run``)."""
+    if flag is None or flag == "run":
+        return rl
+    if flag not in STALL_CHOICES:
+        raise ValueError(f"--stall: {flag!r}; expected one of {STALL_CHOICES}")
+    trained = rl.cfg.agent.stall_speed
+    speed = None if flag == "off" else (STALL_SPEED if trained is None else trained)
+    return rl if speed == trained else rl.with_stall(speed)
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

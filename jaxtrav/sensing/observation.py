@@ -51,7 +51,10 @@ PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"
            ("cur_rl", "N m"), ("cur_rr", "N m")) + tuple((f"config_{c}", "one-hot") for c in CONFIG_NAMES) \
     + tuple((f"angle_{f}", "rad") for f in FLIPPERS)
 PROPRIO_NAMES = tuple(name for name, _ in PROPRIO)
+_V_REAL, _V_CMD = 2, 3            # the speeds inside PROPRIO
 _CUR = slice(4, 10)               # the currents inside PROPRIO
+_MAIN = slice(4, 6)               # the two main tracks' currents inside PROPRIO
+_CONFIG = slice(10, 14)           # the configuration's one-hot inside PROPRIO
 _ANGLES = slice(14, 18)           # the flipper angles inside PROPRIO
 
 
@@ -73,6 +76,21 @@ def known_step(heights, known, drop: float | None, rise: float | None = None) ->
     if rise is not None:
         off = off | (heights > rise)
     return jnp.any(known & off, axis=-1)
+
+
+def stalled(v_real, v_cmd, current_main, known_arm, speed: float, current: float) -> jax.Array:
+    """[...] bool: the robot is stalled on sensed ground: over the last decision it moved slower than ``speed``
+    times the commanded speed (v_real, v_cmd [...] m/s), a main track's current (current_main [..., 2], in the
+    caller's units) is above ``current`` (the tracks pushed: standing still on level ground reads about 0),
+    and every arm cell is known (known_arm [..., n_arm] bool: on hidden ground a probe halts the robot and the
+    gate decides). The stall rule's test (:func:`jaxtrav.agents.qat.without_stalled`). It reads what the robot
+    senses only, whatever stalled it."""
+    return (v_real < speed * v_cmd) & (jnp.max(current_main, axis=-1) > current) & jnp.all(known_arm, axis=-1)
+
+
+def current_unit(cfg: SimConfig) -> float:
+    """N m per unit of the observation's currents (:func:`to_observation`)."""
+    return float(cfg.robot.track_torque * CURRENT_PER_TRACK_TORQUE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +193,30 @@ class ObsSpec:
         """[...] bool: :func:`known_hazard` of obs [..., n_obs] (its heights are 0 where unknown)."""
         heights = obs[..., self.arm_first:self.arm_first + self.n_arm]
         return known_hazard(heights, self.known_arm(obs), self.failed_arm(obs), drop)
+
+    def proprio(self, obs):
+        """[..., n_proprio] the observation's proprioception (module docstring, ``proprio``)."""
+        return obs[..., 2 * self.n_dem + self.n_arm:]
+
+    def config_onehot(self, obs):
+        """[..., 4] the one-hot of the configuration being driven, in obs [..., n_obs]."""
+        return self.proprio(obs)[..., _CONFIG]
+
+    def stalled(self, obs: jax.Array, speed: float, current: float) -> jax.Array:
+        """[...] bool: :func:`stalled` of obs [..., n_obs], ``current`` in the observation's units
+        (:func:`current_unit`)."""
+        p = self.proprio(obs)
+        return stalled(p[..., _V_REAL], p[..., _V_CMD], p[..., _MAIN], self.known_arm(obs), speed, current)
+
+    def input_config_onehot(self, x):
+        """[..., 4] the one-hot of the configuration being driven, in the raw input x [..., n_inputs]."""
+        return x[..., self.proprio_slice][..., _CONFIG]
+
+    def input_stalled(self, x, speed: float, current: float):
+        """[...] bool: :func:`stalled` of the raw input x [..., n_inputs] (NaN unknown), ``current`` in N m."""
+        p = x[..., self.proprio_slice]
+        h = x[..., self.arm_dem_slice]
+        return stalled(p[..., _V_REAL], p[..., _V_CMD], p[..., _MAIN], ~jnp.isnan(h), speed, current)
 
     @property
     def ahead_slice(self) -> slice:

@@ -4,7 +4,7 @@
         [--dynamics nominal] [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--veto run|off|on|both]
         [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
         [--val-families all|F,G] [--v-veto-drop run|off|M]
-        [--v-veto-rise run|off|M] [--json OUT]
+        [--v-veto-rise run|off|M] [--stall run|on|off] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -26,7 +26,9 @@ these val-only families (``all``: every one of this version, :data:`jaxtrav.conf
 of the run's ``terrain.val_families``, so a run trained before a val-only family existed is read on it; the
 default keeps a run's val the one its rule was written for. ``--v-veto-drop`` and ``--v-veto-rise`` act with
 the V veto at that drop and rise (m; :meth:`jaxtrav.agents.qat.Agent.choosable`), ``off`` without it that way,
-``run`` (the default) as the run is configured (``agent.v_veto_drop``, ``agent.v_veto_rise``). Choose on val, and read test once
+``run`` (the default) as the run is configured (``agent.v_veto_drop``, ``agent.v_veto_rise``). ``--stall`` acts with the
+stall rule (:func:`jaxtrav.agents.qat.without_stalled`) ``on``, ``off`` or as the run is configured (``run``,
+``agent.stall_speed``). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -103,7 +105,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           seed: int = 12345, dynamics: str = "nominal", n_steps: int | None = None, veto: str = "run",
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
-          v_veto_rise: str | None = None) -> dict:
+          v_veto_rise: str | None = None, stall: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -111,10 +113,11 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     ``agent.track_shield``), its window from DEM line ``shield_line`` (None: the run's ``agent.shield_line``),
     probing the window cell ``shield_probe`` says (None: the run's ``agent.shield_probe``); val
     with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
-    ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's)."""
+    ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's); the
+    stall rule as ``stall`` says (:func:`jaxtrav.agents.trained.with_stall_flag`; None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
-    from jaxtrav.agents.trained import load_rl, with_v_veto_flags
+    from jaxtrav.agents.trained import load_rl, with_stall_flag, with_v_veto_flags
     from jaxtrav.baseline.closed_loop import closed_loop_sim
     from jaxtrav.compare.report import across_seeds, episode_draws, log_summary, run_logged
     from jaxtrav.eval.rollout import Rollouts
@@ -124,7 +127,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         raise ValueError("--eps: give at least one value")
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
-    rl = with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise)
+    rl = with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -157,7 +160,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
             "seeds": list(rl.seeds), "trained_eps": float(rl.agent.eps), "veto_drop": drop, "per_eps": out,
             "time_limit_s": sim.env.max_decisions * sim.env.decision_dt, "shield": bool(shield),
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
-            "v_veto_rise": rl.agent.v_veto_rise}
+            "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
+            "stall_current_nm": None if rl.agent.stall_speed is None else rl.cfg.agent.stall_current}
 
 
 def format_sweep(res: dict) -> str:
@@ -168,7 +172,10 @@ def format_sweep(res: dict) -> str:
              + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
                 f"{res['v_veto_drop']:g} m")
              + ("" if res.get("v_veto_rise") is None else f"; V not chosen before a known rise of "
-                f"{res['v_veto_rise']:g} m"),
+                f"{res['v_veto_rise']:g} m")
+             + ("" if res.get("stall_speed") is None else f"; the configuration it is stalled in not chosen "
+                f"(speed under {res['stall_speed']:g} of the commanded, a main track over "
+                f"{res['stall_current_nm']:g} N m, the arm's cells known)"),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
 
@@ -219,6 +226,9 @@ def main(argv=None) -> int:
     p.add_argument("--v-veto-rise", default="run",
                    help="the V veto's rise (no drive in V while a known cell ahead lies this many m above the "
                         "tracks): run (the run's agent.v_veto_rise), off, or a rise in m")
+    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+                   help="the stall rule (the configuration the robot is stalled in is not chosen, on sensed "
+                        "ground): run (the run's agent.stall_speed), on or off")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     val_families = val_families_arg(args.val_families)
@@ -234,7 +244,7 @@ def main(argv=None) -> int:
                                    shield_line=args.shield_line,
                                    shield_probe=None if args.shield_probe == "run" else args.shield_probe,
                                    val_families=val_families, v_veto=args.v_veto_drop,
-                                   v_veto_rise=args.v_veto_rise),
+                                   v_veto_rise=args.v_veto_rise, stall=args.stall),
                      args.json, format_sweep)
 
 
