@@ -138,7 +138,7 @@ def comparison(args) -> int:
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
                              n_steps=args.decisions, episode_seed=args.episode_seed,
                              hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on",
-                             v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise)
+                             v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall)
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)
@@ -232,6 +232,10 @@ def main(argv=None) -> int:
     p.add_argument("--v-veto-rise", default="run",
                    help="comparison: the V veto's rise (V left out while a known cell ahead lies this many m above "
                         "the tracks): a rise in m, off, or run (agent.v_veto_rise)")
+    p.add_argument("--stall", choices=["run", "on", "off"], default="run",
+                   help="comparison: the RL columns' stall rule (a hand-written filter: the configuration the robot "
+                        "is stalled in on sensed ground is left out of the choice): on, off, or run (as the run was "
+                        "configured, agent.stall_speed)")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None, metavar="OUT.md",

@@ -154,6 +154,52 @@ def test_v_veto_config_names_its_key():
                 load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
 
 
+def stalled_obs(v_real: float, current: float, config: int, known: bool = True) -> np.ndarray:
+    """An obs [N_OBS] of flat ground with every DEM cell known (or one arm cell unknown), driving ``config``
+    at the commanded 0.3 m/s, having moved at ``v_real`` m/s over the last decision with the left main track's
+    current at ``current`` (observation units)."""
+    o = with_cell(12, 0.0, known=known)
+    p = 2 * LAY.n_dem + LAY.n_arm
+    o[p + 2], o[p + 3], o[p + 4] = v_real, 0.3, current
+    o[p + 10 + config] = 1.0
+    return o
+
+
+def test_the_stall_rule_leaves_out_only_the_configuration_stalled_on_sensed_ground():
+    """Driving U (the best) at under a tenth of the commanded speed with a main track's current up and every
+    arm cell known takes U out of the choice, so the second best (L) drives, and STOP where nothing else is
+    worth it; moving, a low current, an unknown arm cell, or stalled in another configuration leave the choice
+    as it was; without stall_speed nothing changes. The filter never adds a drive."""
+    from jaxtrav.agents.qat import without_stalled
+    obs = jnp.asarray(np.stack([stalled_obs(0.0, 0.05, 3), stalled_obs(0.2, 0.05, 3), stalled_obs(0.0, 0.01, 3),
+                                stalled_obs(0.0, 0.05, 3, known=False), stalled_obs(0.0, 0.05, 2)]))
+    np.testing.assert_array_equal(np.asarray(LAY.stalled(obs, 0.1, 0.02)), [True, False, False, False, True])
+    q = jnp.tile(jnp.array([[0.1, -0.5, 0.3, 0.6]]), (5, 1))     # U best, L second
+    agent = dataclasses.replace(Agent.make(SENS), stall_speed=0.1, stall_current=0.02)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 3, 3, 3, 3])
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(Agent.make(SENS).choosable(q, obs), -1)), [3] * 5)
+    only_u = jnp.array([[-0.1, -0.5, -0.3, 0.6]])
+    a = decide(agent.choosable(only_u, obs[:1]), jnp.array([-9.0]), jnp.zeros((1, 25)), jnp.zeros((1, 25), bool))
+    assert int(a[0]) == STOP
+    np.testing.assert_array_equal(np.asarray(without_stalled(q, jnp.zeros(5, bool), obs[:, -8:-4])), np.asarray(q))
+
+
+def test_stall_config_names_its_key():
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import STALL_CURRENT, load
+    from jaxtrav.sensing.observation import current_unit
+    off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null"]))
+    assert off.stall_speed is None
+    on = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=0.2", "agent.stall_current=3.0"]))
+    cfg = load(RLConfig, "configs/tiny.yaml")
+    assert on.stall_speed == 0.2 and on.stall_current == pytest.approx(3.0 / current_unit(cfg.sim))
+    assert cfg.agent.stall_current == STALL_CURRENT
+    for key, bad in (("agent.stall_speed", "0"), ("agent.stall_speed", "1.5"), ("agent.stall_speed", "true"),
+                     ("agent.stall_current", "0"), ("agent.stall_current", "-1"), ("agent.stall_current", "null")):
+        with pytest.raises(ConfigError, match=key):
+            load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
+
+
 def test_probe_mask_excludes_known_and_failed_cells():
     m = np.asarray(LAY.probe_mask(_obs(known_arm=(0, 1, 7), failed_arm=(3, 7))))
     expect = np.ones(25, bool)

@@ -78,3 +78,42 @@ def test_the_stick_is_measured_from_where_the_robot_stands(matrix_native):
         assert np.isnan(h[:, (env.cfg.sensing.arm_first_line - 1) * env.cfg.sensing.dem_cols + k]).all()
         failed = np.asarray(step(lifted, probe).pipeline_state.memory.failed.reshape(n, -1).any(axis=1))
         assert (failed == fails).all(), (lift, dict(zip(CONFIG_NAMES, failed)))
+
+
+def test_the_stall_test_reads_a_stall_and_not_driving_or_standing():
+    """Through env.step (native physics): driving I into a 0.40 m step (higher than any configuration climbs)
+    the robot stalls, and :meth:`ObsSpec.stalled` (the stall rule's test, at its default reading) then reads
+    true; it reads true only after a decision with no progress, never while driving on flat ground in any
+    configuration, nor after standing there for two decisions."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxtrav.config import STALL_CURRENT, STALL_SPEED, SimConfig
+    from jaxtrav.env.traverse import STOP, TraverseEnv
+    from jaxtrav.sensing.observation import ObsSpec, current_unit
+    from jaxtrav.terrain import TerrainBank
+    from jaxtrav.terrain.generator import make_terrain
+    sim = SimConfig()
+    bank = TerrainBank.stack([make_terrain(sim.terrain, "flat", {"roughness": 0.0}, seed=1),
+                              make_terrain(sim.terrain, "step_up", {"height": 0.40}, seed=1)], sim.terrain.cell_size)
+    env, spec = TraverseEnv(sim, bank), ObsSpec.of(sim.sensing)
+    n = len(CONFIG_NAMES)
+    tids = jnp.array([0] * n + [1], jnp.int32)
+    configs = jnp.array(list(range(n)) + [CONFIG_NAMES.index("I")], jnp.int32)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n + 1), tids, configs)
+    step = jax.jit(jax.vmap(env.step))
+    current = STALL_CURRENT / current_unit(sim)
+    stalled, progress, alive = [], [], []
+    for t in range(18):
+        x0, was_alive = state.pipeline_state.qpos[:, 0], state.done < 0.5
+        state = step(state, configs if t < 16 else jnp.full(n + 1, STOP, jnp.int32))
+        stalled.append(np.asarray(spec.stalled(state.obs, STALL_SPEED, current)))
+        progress.append(np.asarray(state.pipeline_state.qpos[:, 0] - x0))
+        alive.append(np.asarray(was_alive))
+    stalled, progress, alive = np.array(stalled), np.array(progress), np.array(alive)
+    assert not stalled[1:16, :n].any(), "read a stall while driving on flat ground"
+    assert not stalled[17, :n].any(), "read a stall after standing for two decisions"
+    at_step = stalled[:, n] & alive[:, n]
+    assert at_step.any(), "no stall read at the 0.40 m step"
+    assert (progress[at_step, n] < 0.01).all(), "read a stall after a decision that made progress"

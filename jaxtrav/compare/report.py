@@ -67,6 +67,11 @@ V_VETO_DESCRIPTION = ("; V left out of the rule's choice, a hand-written filter,
                       "body centre to the arm's reach lies {}")
 
 
+STALL_DESCRIPTION = ("; the configuration it is stalled in left out of the rule's choice, a hand-written filter, "
+                     "while the last decision's speed is under {:g} of the commanded, a main track's current over "
+                     "{:g} N m and every arm cell known")
+
+
 def v_veto_description(drop: float | None, rise: float | None) -> str:
     """:data:`V_VETO_DESCRIPTION` for the V veto's drop and rise (m; None: no bound that way)."""
     bounds = ([] if drop is None else [f"over {drop:g} m below"]) + ([] if rise is None else [f"over {rise:g} m above"])
@@ -107,6 +112,8 @@ class ReportConfig:
                                                # veto (jaxtrav.agents.qat.veto_drives); None: as the run's config
     v_veto_drop: str = "run"                   # the RL columns' V veto drop and rise (m as text, "off" or "run":
     v_veto_rise: str = "run"                   # as the run's config; jaxtrav.agents.trained.with_v_veto_flags)
+    stall: str = "run"                         # the RL columns' stall rule: "on", "off" or "run" (as the run's
+                                               # config; jaxtrav.agents.trained.with_stall_flag)
 
 
 class Missing(Exception):
@@ -265,7 +272,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         rl = load_rl_or_missing(rc.checkpoint)
         if rc.hazard_veto is not None:
             rl = rl.with_hazard_veto(rc.hazard_veto)
-        rl = trained.with_v_veto_flags(rl, rc.v_veto_drop, rc.v_veto_rise)
+        rl = trained.with_stall_flag(trained.with_v_veto_flags(rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -315,7 +322,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             orc = load_rl_or_missing(rc.oracle_checkpoint)
             if rc.hazard_veto is not None:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
-            orc = trained.with_v_veto_flags(orc, rc.v_veto_drop, rc.v_veto_rise)
+            orc = trained.with_stall_flag(trained.with_v_veto_flags(orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -371,6 +378,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_hazard_veto_drop": rl.agent.veto_drop if rl is not None else None,
                   "rl_v_veto_drop": rl.agent.v_veto_drop if rl is not None else None,
                   "rl_v_veto_rise": rl.agent.v_veto_rise if rl is not None else None,
+                  "rl_stall_speed": rl.agent.stall_speed if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],
@@ -385,6 +393,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     for m, run in run_of.items():
         if m in methods and (run.agent.v_veto_drop is not None or run.agent.v_veto_rise is not None):
             results["methods"][m]["description"] += v_veto_description(run.agent.v_veto_drop, run.agent.v_veto_rise)
+        if m in methods and run.agent.stall_speed is not None:
+            results["methods"][m]["description"] += STALL_DESCRIPTION.format(run.agent.stall_speed,
+                                                                              run.cfg.agent.stall_current)
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:
