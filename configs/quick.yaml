@@ -60,6 +60,11 @@ agent:
   # acting-only; selected on val over 5 seeds (docs/results.md, candidates (jj) and (ll)).
   v_veto_drop: 0.08
   v_veto_rise: 0.08
+  # And it does not choose the configuration it is stalled in on sensed ground (the last decision's speed under
+  # a tenth of the commanded one, a main track's current over agent.stall_current, every arm cell known): it
+  # drives in the best other one, or stops. Hand-written, acting-only; selected on val over 5 seeds under
+  # shifted dynamics, where the networks keep driving into the stall (docs/results.md, candidate (oo)).
+  stall_speed: 0.1
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -41,6 +41,7 @@ agent:
   shield_probe: furthest
   v_veto_drop: 0.08
   v_veto_rise: 0.08
+  stall_speed: 0.1
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 0.0, stand: 0.5}}

@@ -186,8 +186,10 @@ def test_the_stall_rule_leaves_out_only_the_configuration_stalled_on_sensed_grou
 
 def test_stall_config_names_its_key():
     from jaxtrav.agents.runner import RLConfig, make_agent
-    from jaxtrav.config import STALL_CURRENT, load
+    from jaxtrav.config import STALL_CURRENT, STALL_SPEED, load
     from jaxtrav.sensing.observation import current_unit
+    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
+        assert make_agent(load(RLConfig, default)).stall_speed == STALL_SPEED, default
     off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null"]))
     assert off.stall_speed is None
     on = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=0.2", "agent.stall_current=3.0"]))
