@@ -18,8 +18,12 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP), choosing among the
     configurations that, if policy.json's rule has a ``v_veto``, leaves out ``v_veto.configuration`` (V) while
     a known height of the cells ``v_veto.dem_index`` lies more than ``v_veto.drop`` m below the tracks or more
-    than ``v_veto.rise`` m above them (each null: no bound that way); then, if policy.json's
-    rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or
+    than ``v_veto.rise`` m above them (each null: no bound that way), and, if it has a ``stall``, then leaves out
+    the configuration being driven (``x[stall.config_indices] > 0.5``) while the robot is stalled on sensed
+    ground: ``x[stall.v_real_index] < stall.speed_fraction * x[stall.v_cmd_index]``, the larger of
+    ``x[stall.current_indices]`` (the main tracks, N m) above ``stall.current`` and every height of
+    ``stall.dem_index`` (the arm cells) known; then, if policy.json's rule has a ``veto_drop``, the hazard
+    veto: a drive becomes STOP while an arm cell is flagged failed or
     known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
     ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all
     of its cells are probeable (``rule.shield.cells``: per track column, in the order the shield probes them,
@@ -39,7 +43,9 @@ FORMAT = "jaxtrav-policy/2"          # the rule, then the hazard veto (rule.veto
 FORMAT_SHIELD = "jaxtrav-policy/3"   # the rule, the veto if rule.veto_drop is set, then the track shield (rule.shield)
 FORMAT_V_VETO = "jaxtrav-policy/4"   # as /3 (the shield optional), the rule's choice through the V veto (rule.v_veto)
 FORMAT_V_RISE = "jaxtrav-policy/5"   # as /4, the V veto with a rise (rule.v_veto.rise; its drop may be null)
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE)
+FORMAT_STALL = "jaxtrav-policy/6"    # as /5 (the V veto optional, its drop or its rise null), then the stall rule
+                                     # on the rule's choice (rule.stall)
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL)
 
 
 class PolicyFormatError(ValueError):
@@ -62,6 +68,8 @@ class Decision(NamedTuple):
     vetoed: bool = False         # the rule would have driven; the hazard veto made it STOP
     shielded: bool = False       # the rule would have driven; the track shield made it this probe
     v_vetoed: bool = False       # the rule would have driven in V; the V veto left it out of the choice
+    stalled: bool = False        # the rule would have driven in the configuration it is stalled in; the stall
+                                 # rule left that one out of the choice
 
 
 class Policy:
@@ -85,16 +93,24 @@ class Policy:
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
         if (meta["format"] == FORMAT_SHIELD and shield is None) or (
-                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE)):
+                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE,
+                                                              FORMAT_STALL)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
-        if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE)) != (v_veto is not None):
+        if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE) and v_veto is None) or (
+                v_veto is not None and meta["format"] not in (FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
         # (config, dem slice, drop or None, rise or None)
-        self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"] == FORMAT_V_RISE, source)
+        self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"], source)
+        stall = meta["rule"].get("stall")            # absent or null: no stall rule
+        if (meta["format"] == FORMAT_STALL) != (stall is not None):
+            raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.stall {stall!r} disagree")
+        # (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices, config indices,
+        # dem slice)
+        self.stall = None if stall is None else self._stall(stall, source)
         self.cell_names = [c["name"] for c in meta["cells"]]
         self.n_conf = len(self.configurations)
         try:
@@ -132,23 +148,51 @@ class Policy:
                                     f"below {self.n_arm}, got {cells!r}")
         return np.asarray(rows, np.int64)
 
-    def _v_veto(self, v_veto, with_rise: bool, source: str) -> tuple:
+    def _v_veto(self, v_veto, fmt: str, source: str) -> tuple:
         """rule.v_veto as (configuration index, DEM slice, float32 drop or None, float32 rise or None), or a
-        PolicyFormatError. Format /4 has a drop and no rise; /5 a rise and a drop or null."""
+        PolicyFormatError. Format /4 has a drop and no rise; /5 a rise and a drop or null; /6 a drop or a rise,
+        the other may be null."""
         ok = isinstance(v_veto, dict)
         keys = ("configuration", "dem_index", "drop", "rise")
         conf, cells, drop, rise = (v_veto.get(k) for k in keys) if ok else (None,) * 4
         height = lambda h: isinstance(h, (int, float)) and not isinstance(h, bool) and h > 0
+        bounded = {FORMAT_V_VETO: height(drop) and rise is None,
+                   FORMAT_V_RISE: height(rise) and (drop is None or height(drop)),
+                   FORMAT_STALL: (drop is not None or rise is not None) and all(h is None or height(h)
+                                                                                for h in (drop, rise))}[fmt]
         ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
-              and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem
-              and (height(rise) and (drop is None or height(drop)) if with_rise else height(drop) and rise is None))
+              and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem and bounded)
         if not ok:
-            bounds = "rise: m > 0, drop: m > 0 or null" if with_rise else "drop: m > 0, no rise"
+            bounds = {FORMAT_V_VETO: "drop: m > 0, no rise", FORMAT_V_RISE: "rise: m > 0, drop: m > 0 or null",
+                      FORMAT_STALL: "drop and rise: m > 0 or null, not both null"}[fmt]
             raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
                                     f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, {bounds}}}, "
                                     f"got {v_veto!r}")
         return (self.configurations.index(conf), slice(*cells), None if drop is None else np.float32(drop),
                 None if rise is None else np.float32(rise))
+
+    def _stall(self, stall, source: str) -> tuple:
+        """rule.stall as (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices
+        [2], config indices [one a configuration], DEM slice), or a PolicyFormatError: a fraction in (0, 1], a
+        current > 0, integer indices into the proprioception and a DEM slice."""
+        ok = isinstance(stall, dict)
+        keys = ("speed_fraction", "current", "v_real_index", "v_cmd_index", "current_indices", "config_indices",
+                "dem_index")
+        speed, current, v_real, v_cmd, cur, conf, cells = (stall.get(k) for k in keys) if ok else (None,) * 7
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        index = lambda k: type(k) is int and self.n_dem + self.n_arm <= k < self.n_inputs
+        indices = lambda v, n: isinstance(v, list) and len(v) == n and all(index(k) for k in v)
+        n_conf = len(self.configurations)
+        ok = (number(speed) and 0 < speed <= 1 and number(current) and current > 0 and index(v_real)
+              and index(v_cmd) and indices(cur, 2) and indices(conf, n_conf) and isinstance(cells, list)
+              and len(cells) == 2 and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem)
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.stall must be {{speed_fraction: in (0, 1], current: N m > 0, "
+                                    f"v_real_index, v_cmd_index: input indices of the proprioception, "
+                                    f"current_indices: 2 of them, config_indices: {n_conf} of them, dem_index: "
+                                    f"[start, stop] inside the {self.n_dem} DEM heights}}, got {stall!r}")
+        return (np.float32(speed), np.float32(current), v_real, v_cmd, np.asarray(cur, np.int64),
+                np.asarray(conf, np.int64), slice(*cells))
 
     @classmethod
     def load(cls, path) -> Policy:
@@ -232,6 +276,7 @@ class Policy:
         probe = (gate >= self.eps) & mask.any(axis=1)
         cell = np.argmax(np.where(mask, qc, -np.inf), axis=1)
         qd = q if self.v_veto is None else self._without_v(q, x)
+        qd = qd if self.stall is None else self._without_stalled(qd, x)
         drive = np.where(qd.max(axis=1) > 0, np.argmax(qd, axis=1), nc)
         if self.veto_drop is not None:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed]), nc, drive)
@@ -263,6 +308,15 @@ class Policy:
         q[..., conf] = np.where(deep, np.float32(-np.inf), q[..., conf])
         return q
 
+    def _without_stalled(self, q, x):
+        """q_configs [..., n_conf] with the configuration being driven (one-hot in x [..., n]) at -inf where the
+        robot is stalled on sensed ground: slower than the speed fraction of the commanded speed, a main
+        track's current above the stall current, and every height of its DEM cells (the arm's) known."""
+        speed, current, v_real, v_cmd, cur, conf, cells = self.stall
+        stalled = ((x[..., v_real] < speed * x[..., v_cmd]) & (np.max(x[..., cur], axis=-1) > current)
+                   & ~np.isnan(x[..., cells]).any(axis=-1))
+        return np.where(stalled[..., None] & (x[..., conf] > 0.5), np.float32(-np.inf), q)
+
     def _hazard(self, heights, failed):
         """The veto's test on arm heights [..., n_arm] (NaN unknown) and failed flags [..., n_arm]."""
         with np.errstate(invalid="ignore"):
@@ -282,25 +336,28 @@ class Policy:
         nc = self.n_conf
         q, gate, qc = h[:nc], float(h[nc]), h[nc + 1:]
         mask = nan[self.arm] & (x[self.failed] < 0.5)
-        def probe(k: int, shielded: bool = False, v_vetoed: bool = False) -> Decision:
+        def probe(k: int, shielded: bool = False, v_vetoed: bool = False, stalled: bool = False) -> Decision:
             a = nc + 1 + k
             return Decision(a, self.actions[a], "probe", None, k, self.cell_names[k], gate, q, qc, mask,
-                            shielded=shielded, v_vetoed=v_vetoed)
+                            shielded=shielded, v_vetoed=v_vetoed, stalled=stalled)
         if gate >= self.eps and mask.any():
             return probe(int(np.argmax(np.where(mask, qc, -np.inf))))
-        qd = q if self.v_veto is None else self._without_v(q, x)
+        qv = q if self.v_veto is None else self._without_v(q, x)
+        qd = qv if self.stall is None else self._without_stalled(qv, x)
         c = int(np.argmax(qd))
         free = int(np.argmax(q))                           # the rule's drive without the V veto
-        v_vetoed = bool(q[free] > 0 and qd[free] != q[free])
+        v_vetoed = bool(q[free] > 0 and qv[free] != q[free])
+        unstalled = int(np.argmax(qv))                     # the rule's drive without the stall rule
+        stalled = bool(qv[unstalled] > 0 and qd[unstalled] != qv[unstalled])
         vetoed = bool(qd[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
         if qd[c] <= 0 or vetoed:
             return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed,
-                            v_vetoed=v_vetoed)
+                            v_vetoed=v_vetoed, stalled=stalled)
         blind, cell = self._blind(mask) if self.shield_cells is not None else (False, 0)
         if blind:
-            return probe(int(cell), shielded=True, v_vetoed=v_vetoed)
+            return probe(int(cell), shielded=True, v_vetoed=v_vetoed, stalled=stalled)
         return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask,
-                        v_vetoed=v_vetoed)
+                        v_vetoed=v_vetoed, stalled=stalled)
 
     __call__ = decide
 

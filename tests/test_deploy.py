@@ -1,6 +1,7 @@
 """Export and the numpy runtime: the JAX student, onnxruntime and jaxtrav.deploy agree to 1e-5 and decide the
 same on random and recorded inputs (NaN-heavy ones included); the runtime imports neither jax nor flax and
 rejects wrong shapes and dtypes clearly."""
+import dataclasses
 import json
 import subprocess
 import sys
@@ -11,10 +12,10 @@ import numpy as np
 import pytest
 
 from jaxtrav.agents.qat import decide
-from jaxtrav.config import SimConfig, to_dict
+from jaxtrav.config import STALL_CURRENT, STALL_SPEED, SimConfig, to_dict
 from jaxtrav.deploy import Policy, PolicyFormatError
 from jaxtrav.distill.dagger import save_student
-from jaxtrav.distill.export import build_onnx, export
+from jaxtrav.distill.export import build_onnx, export, stall_indices
 from jaxtrav.distill.export import main as export_main
 from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.distill.student import Student, to_numpy
@@ -32,13 +33,20 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
 
 # the V veto's DEM cells: lines 8 (under the body centre) to 15 (the arm's last), 5 columns a line
 AHEAD_CELLS = (35, 75)
+# what the stall rule reads in the raw input: the speeds, the main tracks' currents (N m), the one-hot of the
+# configuration being driven, and the arm cells' heights (DEM lines 11 and 12)
+V_REAL, V_CMD = LAY.n_dem + LAY.n_arm + 2, LAY.n_dem + LAY.n_arm + 3
+MAIN_CURRENTS = [LAY.n_dem + LAY.n_arm + 4, LAY.n_dem + LAY.n_arm + 5]
+CONFIG_ONEHOT = slice(LAY.n_dem + LAY.n_arm + 10, LAY.n_dem + LAY.n_arm + 14)
+ARM_CELLS = (50, 75)
 
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
-                    v_veto_rise=None):
+                    v_veto_rise=None, stall_speed=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
-                 shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise)
+                 shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
+                 stall_speed=stall_speed, stall_current=STALL_CURRENT)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -67,21 +75,29 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25),
                                         (None, False, None, "nearest", 0.25),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1),
-                                        (None, False, None, "nearest", None, 0.1)],
+                                        (None, False, None, "nearest", None, 0.1),
+                                        (None, False, None, "nearest", None, None, STALL_SPEED),
+                                        (None, False, None, "nearest", 0.25, None, STALL_SPEED),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
-                     "vveto-rise+rule+veto+shield@13far", "vrise+rule"])
+                     "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
+                     "vveto-rise+stall+rule+veto+shield@13far"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
     probing its furthest cell, and the V veto on the rule's choice before all of them, or before the rule
-    alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule."""
+    alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule;
+    and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them.
+    A student without the stall rule has a record without its keys, as one distilled before it."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
            "student": {"hidden": list(st.hidden), "eps": st.eps, "veto_drop": st.veto_drop, "shield": st.shield,
                        "shield_line": st.shield_line, "shield_probe": st.shield_probe,
                        "v_veto_drop": st.v_veto_drop, "v_veto_rise": st.v_veto_rise}}
+    if st.stall_speed is not None:
+        rec["student"].update(stall_speed=st.stall_speed, stall_current=st.stall_current)
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -90,16 +106,44 @@ def exported(tmp_path_factory, recorded, request):
     return {"student": st, "net": net, "norm": norm, "dir": out, "ckpt": ck, "result": res}
 
 
-def _inputs(recorded):
+def _stall_inputs(exported) -> dict:
+    """Raw inputs on which the stall rule fires ("stalled": every DEM cell from under the body centre to the
+    arm's reach known and level, so that neither veto nor the shield acts; v_real 0 of a commanded 0.3 m/s;
+    the left main track at 2 N m, over the stall current; driving in the configuration the network ranks
+    first, with a second one worth driving in), and the same with one of its conditions off: an arm cell
+    unknown, moving at the commanded speed, both main currents under the stall current."""
+    pol = Policy.load(exported["dir"])
+    x = synthetic_inputs(LAY, 256, seed=23)
+    ahead = slice(*AHEAD_CELLS)
+    x[:, ahead] = np.random.default_rng(0).uniform(-0.05, 0.05, x[:, ahead].shape)
+    x[:, LAY.failed_slice] = 0.0
+    x[:, V_REAL], x[:, V_CMD], x[:, MAIN_CURRENTS[0]], x[:, MAIN_CURRENTS[1]] = 0.0, 0.3, 2.0, 0.5
+    fired = []
+    for c in range(4):
+        xc = x.copy()
+        xc[:, CONFIG_ONEHOT] = np.eye(4, dtype=np.float32)[c]
+        q = pol.forward(xc)["q_configs"]
+        fired.append(xc[(q.argmax(1) == c) & (np.sort(q, 1)[:, -2] > 0)])
+    fired = np.concatenate(fired)
+    unknown, moving, idle = fired.copy(), fired.copy(), fired.copy()
+    unknown[:, ARM_CELLS[0] + 7] = np.nan
+    moving[:, V_REAL] = 0.3
+    idle[:, MAIN_CURRENTS[0]] = 1.0
+    return {"stalled": fired, "stalled_unknown_cell": unknown, "stalled_moving": moving,
+            "stalled_not_pushing": idle}
+
+
+def _inputs(recorded, exported):
     x = synthetic_inputs(LAY, 256, seed=11)
     all_nan = x[:8].copy()
     all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
-    return {"random": x, "all_unknown": all_nan, "recorded": recorded}
+    return {"random": x, "all_unknown": all_nan, "recorded": recorded, **_stall_inputs(exported)}
 
 
 def _jax(exported, x):
     st = exported["student"]
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
+    heads_q = q
     free = np.asarray(decide(q, g, qc, m, st.eps))
     rule = free
     low = high = np.zeros(len(x), bool)
@@ -111,11 +155,19 @@ def _jax(exported, x):
             if st.v_veto_rise is not None:
                 high = np.any(h > st.v_veto_rise, axis=1)
         deep = low | high
-        rule = np.asarray(decide(jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q),
-                                 g, qc, m, st.eps))
-    return {"q_configs": np.asarray(q), "gate": np.asarray(g), "q_cells": np.asarray(qc), "probe_mask": np.asarray(m),
-            "action": np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x))),
-            "rule_action": rule, "free_action": free, "rise_only": high & ~low}
+        q = jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q)
+        rule = np.asarray(decide(q, g, qc, m, st.eps))
+    v_rule = rule
+    if st.stall_speed is not None:   # the stall rule by hand: the configuration being driven out of the choice
+        stalled = ((x[:, V_REAL] < np.float32(st.stall_speed) * x[:, V_CMD])
+                   & (x[:, MAIN_CURRENTS].max(1) > np.float32(st.stall_current))
+                   & ~np.isnan(x[:, slice(*ARM_CELLS)]).any(1))
+        q = jnp.where(jnp.asarray(stalled[:, None] & (x[:, CONFIG_ONEHOT] > 0.5)), -jnp.inf, q)
+        rule = np.asarray(decide(q, g, qc, m, st.eps))
+    action = np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x)))
+    return {"q_configs": np.asarray(heads_q), "gate": np.asarray(g), "q_cells": np.asarray(qc),
+            "probe_mask": np.asarray(m), "action": action,
+            "rule_action": rule, "v_action": v_rule, "free_action": free, "rise_only": high & ~low}
 
 
 def _err(a, b):
@@ -133,17 +185,22 @@ def test_recorded_inputs_are_nan_heavy(recorded):
 def test_numpy_runtime_matches_jax(exported, recorded):
     pol = Policy.load(exported["dir"])
     kinds = set()
-    for name, x in _inputs(recorded).items():
+    for name, x in _inputs(recorded, exported).items():
         ref = _jax(exported, x)
         got = pol.forward(x)
         assert _err(got, ref) <= TOL, name
         np.testing.assert_array_equal(got["action"], ref["action"], err_msg=name)
         np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
-        a, rule, st = ref["action"], ref["rule_action"], exported["student"]
+        a, rule, v_rule, st = ref["action"], ref["rule_action"], ref["v_action"], exported["student"]
         kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
-        v_out = rule != ref["free_action"]                 # the V veto changed the rule's choice: only off V
-        assert (ref["free_action"][v_out] == 1).all() and (rule[v_out] != 1).all(), name
+        v_out = v_rule != ref["free_action"]               # the V veto changed the rule's choice: only off V
+        assert (ref["free_action"][v_out] == 1).all() and (v_rule[v_out] != 1).all(), name
         kinds |= {"v_vetoed"} if v_out.any() else set()
+        s_out = rule != v_rule           # the stall rule changed it: only off the configuration being driven
+        driven = x[:, CONFIG_ONEHOT].argmax(1)
+        assert (v_rule[s_out] == driven[s_out]).all() and (rule[s_out] != driven[s_out]).all(), name
+        assert st.stall_speed is not None or not s_out.any()
+        kinds |= {"stalled"} if s_out.any() else set()
         kinds |= {"v_vetoed_by_rise"} if (v_out & ref["rise_only"]).any() else set()   # no deep cell: the rise's
         vetoed = (rule < STOP) & (a == STOP)
         shielded = (rule < STOP) & (a >= FIRST_PROBE)
@@ -164,8 +221,10 @@ def test_numpy_runtime_matches_jax(exported, recorded):
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
                      | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set())
-                     | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set()))
+                     | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set())
+                     | ({"stalled"} if st.stall_speed is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
+    assert (pol.stall is not None) == (st.stall_speed is not None)
     assert (pol.v_veto is not None) == st.v_veto
     assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
                                                     else np.float32(st.v_veto_rise))
@@ -178,7 +237,7 @@ def test_onnxruntime_matches_jax_and_numpy(exported, recorded):
     names = [o.name for o in sess.get_outputs()]
     assert names == ["q_configs", "gate", "q_cells", "probe_mask", "action"]
     pol = Policy.load(exported["dir"])
-    for name, x in _inputs(recorded).items():
+    for name, x in _inputs(recorded, exported).items():
         ref = _jax(exported, x)
         got = dict(zip(names, sess.run(None, {"sense": x})))
         assert _err(got, ref) <= TOL, name
@@ -202,9 +261,10 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
-    # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5
+    # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6
     st = exported["student"]
-    assert meta["format"] == ("jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
+    assert meta["format"] == ("jaxtrav-policy/6" if st.stall_speed is not None
+                              else "jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
                               else "jaxtrav-policy/3" if st.shield
                               else "jaxtrav-policy/1" if st.veto_drop is None else "jaxtrav-policy/2")
     v_veto = meta["rule"]["v_veto"]
@@ -212,6 +272,14 @@ def test_export_files_and_metadata(exported):
     assert v_veto is None or (v_veto["configuration"] == "V" and v_veto["drop"] == st.v_veto_drop
                               and v_veto.get("rise") == st.v_veto_rise
                               and v_veto["dem_index"] == list(AHEAD_CELLS) and v_veto["lines"] == [8, 15])
+    stall = meta["rule"]["stall"]
+    assert (stall is None) == (st.stall_speed is None)
+    assert stall is None or (stall["speed_fraction"] == STALL_SPEED and stall["current"] == STALL_CURRENT
+                             and [names[stall[k]] for k in ("v_real_index", "v_cmd_index")] == ["v_real", "v_cmd"]
+                             and [names[k] for k in stall["current_indices"]] == ["cur_main_l", "cur_main_r"]
+                             and [names[k] for k in stall["config_indices"]] == ["config_I", "config_V", "config_L",
+                                                                                 "config_U"]
+                             and stall["dem_index"] == list(ARM_CELLS))
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
     assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
@@ -240,19 +308,21 @@ def test_onnx_graph_is_valid_and_small(exported):
     import onnx
     m = build_onnx(exported["student"], exported["net"], exported["norm"])
     onnx.checker.check_model(m, full_check=True)
-    assert len(m.graph.node) < 70
+    assert len(m.graph.node) < (90 if exported["student"].stall_speed is not None else 70)   # 17 for the stall rule
 
 
 def test_decide_one_sample(exported, recorded):
     pol, st = Policy.load(exported["dir"]), exported["student"]
-    xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11)])
+    xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11), *_stall_inputs(exported).values()])
     ref = _jax(exported, xs)
     seen = set()
-    for x, a_rule, a_free in zip(xs, ref["rule_action"], ref["free_action"]):
+    for x, a_rule, a_v, a_free in zip(xs, ref["rule_action"], ref["v_action"], ref["free_action"]):
         d = pol.decide(x)
         seen |= {"vetoed"} if d.vetoed else {"shielded"} if d.shielded else set()
         seen |= {"v_vetoed"} if d.v_vetoed else set()
-        assert d.v_vetoed == (a_free == 1 and a_rule != 1)     # a V-vetoed choice says so, shielded too
+        seen |= {"stalled"} if d.stalled else set()
+        assert d.v_vetoed == (a_free == 1 and a_v != 1)     # a V-vetoed choice says so, shielded too
+        assert d.stalled == (a_v < STOP and a_rule != a_v)  # and one the stall rule changed
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one
@@ -265,13 +335,45 @@ def test_decide_one_sample(exported, recorded):
             assert d.action == STOP
     # the single-sample path's veto and shield branches are exercised where they exist
     assert seen == (({"vetoed"} if st.veto_drop is not None else set()) | ({"shielded"} if st.shield else set())
-                    | ({"v_vetoed"} if st.v_veto else set()))
+                    | ({"v_vetoed"} if st.v_veto else set()) | ({"stalled"} if st.stall_speed is not None else set()))
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
+
+
+def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
+    """Where the robot is stalled on sensed ground the JAX student, the numpy runtime and onnxruntime all
+    drive in the second best configuration, where the student without the rule drives on in the one it is
+    stalled in, and each decision says so; with an arm cell unknown, at speed, or with the main tracks under
+    the stall current, the rule leaves the decision alone."""
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.stall_speed is None:
+        pytest.skip("the student has no stall rule")
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    from jaxtrav.distill.export import onnx_session
+    sess, pol = onnx_session(exported["dir"] / "policy.onnx"), Policy.load(exported["dir"])
+    without = dataclasses.replace(st, stall_speed=None)
+    sets = _stall_inputs(exported)
+    assert len(sets["stalled"]) >= 8
+    for name, x in sets.items():
+        a = np.asarray(st.act(net, norm, jnp.asarray(x)))
+        a_without = np.asarray(without.act(net, norm, jnp.asarray(x)))
+        np.testing.assert_array_equal(pol.forward(x)["action"], a, err_msg=name)
+        np.testing.assert_array_equal(sess.run(["action"], {"sense": x})[0], a, err_msg=name)
+        stalled = [pol.decide(xi).stalled for xi in x]
+        if name == "stalled":
+            driven = x[:, CONFIG_ONEHOT].argmax(1)
+            np.testing.assert_array_equal(a_without, driven)
+            q = pol.forward(x)["q_configs"]
+            np.testing.assert_array_equal(a, np.where(np.arange(4) == driven[:, None], -np.inf, q).argmax(1))
+            assert all(stalled)
+        else:
+            np.testing.assert_array_equal(a, a_without, err_msg=name)
+            assert not any(stalled), name
 
 
 def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     """policy.json of format /1 (before the veto and the shield) loads, with neither; an unknown format is
-    refused, and so is a shield under a format without one."""
+    refused, and so is a shield under a format without one; likewise the V veto (formats /4 to /6) and the
+    stall rule (format /6, with or without the V veto), each also refused malformed."""
     import shutil
     d = tmp_path / "old"
     shutil.copytree(exported["dir"], d)
@@ -279,6 +381,7 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     meta["rule"].pop("veto_drop")
     meta["rule"].pop("shield")
     meta["rule"].pop("v_veto")
+    meta["rule"].pop("stall")
     meta["format"] = "jaxtrav-policy/1"
     (d / "policy.json").write_text(json.dumps(meta))
     old = Policy.load(d)
@@ -342,6 +445,40 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
         (d / "policy.json").write_text(json.dumps(meta))
         with pytest.raises(PolicyFormatError, match="disagree"):
             Policy.load(d)
+    stall = {"speed_fraction": STALL_SPEED, "current": STALL_CURRENT, **stall_indices(LAY)}
+    meta["format"], meta["rule"]["v_veto"] = "jaxtrav-policy/5", {**good, "rise": 0.1}
+    meta["rule"]["stall"] = stall                        # the stall rule under /5: refused
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
+        Policy.load(d)
+    meta["format"] = "jaxtrav-policy/6"                  # under /6 it loads, with any V veto or none
+    for v_veto, want in (({**good, "rise": 0.1}, (np.float32(0.25), np.float32(0.1))), (good, (np.float32(0.25), None)),
+                         ({**good, "drop": None, "rise": 0.1}, (None, np.float32(0.1))), (None, None)):
+        meta["rule"]["v_veto"] = v_veto
+        (d / "policy.json").write_text(json.dumps(meta))
+        p = Policy.load(d)
+        assert (p.v_veto if p.v_veto is None else p.v_veto[2:]) == want and p.shield_cells is not None
+        assert p.stall[:4] == (np.float32(STALL_SPEED), np.float32(STALL_CURRENT), V_REAL, V_CMD)
+        assert p.stall[4].tolist() == MAIN_CURRENTS and p.stall[5].tolist() == list(range(135, 139))
+        assert p.stall[6] == slice(*ARM_CELLS)
+    meta["rule"]["v_veto"] = {**good, "drop": None}      # a V veto with neither bound: refused
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="rule.v_veto must be.*not both null"):
+        Policy.load(d)
+    meta["rule"]["v_veto"] = None
+    for bad in ({**stall, "speed_fraction": 0}, {**stall, "speed_fraction": 1.5}, {**stall, "speed_fraction": True},
+                {**stall, "current": 0}, {**stall, "v_real_index": 3}, {**stall, "v_cmd_index": 143},
+                {**stall, "current_indices": [129]}, {**stall, "config_indices": [135, 136, 137]},
+                {**stall, "config_indices": [135.0, 136, 137, 138]}, {**stall, "dem_index": [50, 999]},
+                {k: v for k, v in stall.items() if k != "current"}, [0.1]):
+        meta["rule"]["stall"] = bad                      # malformed: a format error naming it
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.stall must be"):
+            Policy.load(d)
+    meta["rule"]["stall"] = None                         # and /6 without one
+    (d / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyFormatError, match="disagree"):
+        Policy.load(d)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():

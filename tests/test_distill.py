@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import ConfigError, SimConfig, load
+from jaxtrav.config import STALL_CURRENT, STALL_SPEED, ConfigError, SimConfig, load, to_dict
 from jaxtrav.distill.dagger import (
     DistillConfig,
     DistillError,
@@ -18,11 +18,12 @@ from jaxtrav.distill.dagger import (
     decision_stats,
     distill,
     load_student,
+    save_student,
 )
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
-from jaxtrav.sensing.observation import ObsSpec, to_observation
+from jaxtrav.sensing.observation import ObsSpec, current_unit, to_observation
 from jaxtrav.terrain import split_families
 
 SIM = SimConfig()
@@ -31,7 +32,8 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
         "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1},
         "hazard_veto": True,     # the teacher has none: the override reaches the student and its record
-        "v_veto_rise": 0.08}     # nor a rise: likewise, its drop kept
+        "v_veto_rise": 0.08,     # nor a rise: likewise, its drop kept
+        "stall": True}           # nor the stall rule: likewise, at config.STALL_SPEED and its agent.stall_current
 
 
 def _teacher():
@@ -60,6 +62,9 @@ def test_config_file_loads_and_errors_name_the_key():
     for key in ("v_veto_drop", "v_veto_rise"):
         with pytest.raises(ConfigError, match=f"'{key}'"):
             load(DistillConfig, None, [f"{key}=-0.1"])
+    with pytest.raises(ConfigError, match="'stall'"):
+        load(DistillConfig, None, ["stall=0.1"])
+    assert load(DistillConfig, None, ["stall=false"]).stall is False and load(DistillConfig, None, []).stall is None
     assert load(DistillConfig, None, ["teacher=checkpoints/x"]).out_dir().as_posix() == "checkpoints/x_student"
 
 
@@ -191,11 +196,82 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     from jaxtrav.distill.evaluate import as_distilled           # evaluate's teacher acts as its student was
     t = as_distilled(tiny_run["teacher"], st)                   # distilled: with the config's added rise
     assert (t.agent.v_veto_drop, t.agent.v_veto_rise) == (0.25, 0.08) and tiny_run["teacher"].agent.v_veto_rise is None
+    # the config's stall rule, recorded in N m, and evaluate's teacher acting with it in observation units
+    assert rec["student"]["stall_speed"] == st.stall_speed == STALL_SPEED
+    assert rec["student"]["stall_current"] == st.stall_current == STALL_CURRENT
+    assert t.agent.stall_speed == STALL_SPEED and tiny_run["teacher"].agent.stall_speed is None
+    assert t.agent.stall_current == pytest.approx(STALL_CURRENT / current_unit(SIM))
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield
     with pytest.raises(DistillError, match="already holds a run"):
         distill(tiny_run["cfg"], teacher=tiny_run["teacher"], out=out, log=lambda m: None)
+
+
+def test_the_teacher_with_the_stall_rule_and_its_student_leave_out_the_same_configuration():
+    """Teacher.with_stall gives the agent the stall current in the observation's units: on the same inputs
+    its choice (after its V veto) is the student's, which reads the raw input in N m, and the stall rule
+    leaves a configuration out of it in some rows; the speed and the current are checked by key."""
+    from jaxtrav.agents.qat import without_stalled
+    from jaxtrav.distill.testvec import synthetic_inputs
+    t = _teacher()
+    s = t.with_stall(STALL_SPEED)
+    assert t.agent.stall_speed is None and s.agent.stall_speed == STALL_SPEED        # t unchanged
+    assert s.agent.stall_current == pytest.approx(STALL_CURRENT / current_unit(SIM))
+    assert t.with_stall(0.2, 3.0).agent.stall_current == pytest.approx(3.0 / current_unit(SIM))
+    assert s.with_stall(None).agent.stall_speed is None
+    for bad, key in (((1.5,), "agent.stall_speed"), ((0.1, -1.0), "agent.stall_current")):
+        with pytest.raises(ConfigError, match=key):
+            t.with_stall(*bad)
+    x = synthetic_inputs(LAY, 256, seed=29)
+    p = LAY.proprio_slice.start
+    x[::2, p + 4:p + 6] = np.random.default_rng(1).uniform(0.0, 2.4, (128, 2))      # main tracks about the current
+    x[::3, p + 2] = 0.0                                                             # more rows at a standstill
+    q = jnp.asarray(np.random.default_rng(0).normal(size=(len(x), 4)), jnp.float32)
+    obs = to_observation(SIM, jnp.asarray(x))
+    on_obs = np.asarray(s.agent.choosable(q, obs))
+    xj = jnp.asarray(x)
+    on_x = np.asarray(without_stalled(t.agent.choosable(q, obs), LAY.input_stalled(xj, STALL_SPEED, STALL_CURRENT),
+                                      LAY.input_config_onehot(xj)))
+    np.testing.assert_array_equal(on_x, on_obs)
+    out = np.isinf(on_obs) & ~np.isinf(np.asarray(t.agent.choosable(q, obs)))
+    assert 0 < out.any(1).sum() < len(x) and (out.sum(1) <= 1).all()
+    assert (out.argmax(1) == x[:, p + 10:p + 14].argmax(1))[out.any(1)].all()     # the configuration driven
+
+
+def test_a_student_record_without_the_stall_keys_has_no_stall_rule(tmp_path):
+    st = Student(LAY, (8,))
+    net, norm = to_numpy(st.init(jax.random.PRNGKey(0))), st.default_norm()
+    rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": None, "seed": 0},
+           "student": {"hidden": [8], "eps": st.eps}}
+    save_student(tmp_path / "old", net, norm, rec)
+    old = load_student(tmp_path / "old")[0]
+    assert old.stall_speed is None and old.v_veto_drop is None
+    rec["student"].update(stall_speed=0.2, stall_current=2.5)
+    save_student(tmp_path / "new", net, norm, rec)
+    new = load_student(tmp_path / "new")[0]
+    assert (new.stall_speed, new.stall_current) == (0.2, 2.5)
+
+
+def test_evaluate_stall_flag_sets_teacher_and_student_alike():
+    """``--stall``: run as the student's record, on (at its speed and current, or config.STALL_SPEED and the
+    teacher's agent.stall_current where it has none) or off, the teacher with the student."""
+    from jaxtrav.distill.evaluate import as_distilled, stall_line, with_stall_flag
+    t = _teacher()
+    unit = current_unit(SIM)
+    for st, flag, speed, current in ((Student(LAY, (8,)), "run", None, None),
+                                     (Student(LAY, (8,)), "on", STALL_SPEED, STALL_CURRENT),
+                                     (Student(LAY, (8,)), "off", None, None),
+                                     (Student(LAY, (8,), stall_speed=0.2, stall_current=2.0), "run", 0.2, 2.0),
+                                     (Student(LAY, (8,), stall_speed=0.2, stall_current=2.0), "on", 0.2, 2.0),
+                                     (Student(LAY, (8,), stall_speed=0.2, stall_current=2.0), "off", None, None)):
+        tt, ss = with_stall_flag(as_distilled(t, st), st, flag)
+        assert tt.agent.stall_speed == ss.stall_speed == speed, (flag, st.stall_speed)
+        assert current is None or (ss.stall_current == current
+                                   and tt.agent.stall_current == pytest.approx(current / unit))
+        assert stall_line(ss).startswith("stall rule: on" if speed else "stall rule: off")
+    with pytest.raises(ValueError, match="--stall"):
+        with_stall_flag(t, Student(LAY, (8,)), "maybe")
 
 
 def test_student_policy_reads_the_pipeline_state_not_the_obs(native_env):

@@ -41,11 +41,11 @@ import optax
 import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, masked_argmax
-from jaxtrav.agents.runner import EvalConfig, check_v_veto
-from jaxtrav.config import ConfigError, check_key, from_dict, to_dict
+from jaxtrav.agents.runner import EvalConfig, check_stall, check_v_veto
+from jaxtrav.config import STALL_SPEED, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
-from jaxtrav.sensing.observation import ObsSpec, to_observation
+from jaxtrav.sensing.observation import ObsSpec, current_unit, to_observation
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
 
@@ -91,6 +91,10 @@ class DistillConfig:
     v_veto_drop: float | None = None   # m: teacher and student act with the V veto's drop (and rise) at this,
     v_veto_rise: float | None = None   # whatever the teacher run was configured with; null: as it was
                                        # (agent.v_veto_drop, agent.v_veto_rise)
+    stall: bool | None = None          # teacher and student act with (true: at the teacher's agent.stall_speed, or
+                                       # config.STALL_SPEED if it has none) or without (false) the stall rule
+                                       # (qat.without_stalled, at the teacher's agent.stall_current), whatever
+                                       # the teacher run was configured with; null: as it was (agent.stall_speed)
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -111,6 +115,8 @@ class DistillConfig:
         check_key(self.recorded >= 0, "recorded", "must be >= 0")
         check_v_veto(self.v_veto_drop, "v_veto_drop")
         check_v_veto(self.v_veto_rise, "v_veto_rise")
+        check_key(self.stall is None or isinstance(self.stall, bool), "stall",
+                  f"must be true, false or null (as the teacher acts), got {self.stall!r}")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
@@ -150,6 +156,17 @@ class Teacher:
     def with_v_veto(self, drop: float | None, rise: float | None) -> Teacher:
         """The same teacher acting with the V veto at ``drop`` and ``rise`` m (None: no bound that way)."""
         return dataclasses.replace(self, agent=dataclasses.replace(self.agent, v_veto_drop=drop, v_veto_rise=rise))
+
+    def with_stall(self, speed: float | None, current: float | None = None) -> Teacher:
+        """The same teacher acting with the stall rule at the speed fraction ``speed`` (None: without it) and
+        the main-track current ``current`` N m (None: its ``agent.stall_current``), which its agent reads in
+        the observation's units (:func:`jaxtrav.sensing.observation.current_unit`). Out of range: ConfigError
+        naming the key."""
+        speed = None if speed is None else float(speed)
+        current = float(self.cfg.agent.stall_current if current is None else current)
+        check_stall(speed, current)
+        agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim))
+        return dataclasses.replace(self, agent=agent)
 
 
 def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
@@ -422,7 +439,9 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                  rec["student"].get("shield_line"),            # absent or None: the arm's first line
                  rec["student"].get("shield_probe", "nearest"),   # absent: distilled before the choice
                  rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
-                 rec["student"].get("v_veto_rise"))               # absent: distilled before its rise
+                 rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
+                 rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
+                 float(rec["student"].get("stall_current", 0.0)))
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
@@ -456,12 +475,16 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         a = teacher.agent
         teacher = teacher.with_v_veto(a.v_veto_drop if cfg.v_veto_drop is None else float(cfg.v_veto_drop),
                                       a.v_veto_rise if cfg.v_veto_rise is None else float(cfg.v_veto_rise))
+    if cfg.stall is not None:
+        trained = teacher.agent.stall_speed
+        teacher = teacher.with_stall((STALL_SPEED if trained is None else trained) if cfg.stall else None)
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
                       teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
-                      teacher.agent.v_veto_drop, teacher.agent.v_veto_rise)
+                      teacher.agent.v_veto_drop, teacher.agent.v_veto_rise, teacher.agent.stall_speed,
+                      float(teacher.cfg.agent.stall_current))    # N m: the agent reads it in observation units
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -537,6 +560,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
+                          "stall_speed": student.stall_speed, "stall_current": student.stall_current,
                           "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:

@@ -3,7 +3,7 @@
     python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
                                        [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
                                        [--episodes-per-terrain K] [--dynamics nominal|shifted]
-                                       [--hazard-veto on|off] [--json OUT.json]
+                                       [--hazard-veto on|off] [--stall run|on|off] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -11,8 +11,12 @@ sensing noise); the student decides on its raw input built from the simulator st
 the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
 table of ``jaxtrav.eval.suite.format_table``. ``--hazard-veto`` makes both act with or without the hazard
 veto (:func:`jaxtrav.agents.qat.veto_drives`, at the teacher's ``terrain.hazard_drop``) whatever they were
-configured with; the networks are unchanged. The teacher acts with the V veto its student was distilled with
-(the student's record: ``DistillConfig.v_veto_drop`` and ``v_veto_rise`` may have set it).
+configured with; the networks are unchanged. The teacher acts with the V veto and the stall rule its student
+was distilled with (the student's record: ``DistillConfig.v_veto_drop``, ``v_veto_rise`` and ``stall`` may have
+set them). ``--stall`` makes both act with the stall rule (:func:`jaxtrav.agents.qat.without_stalled`) as the
+student's record says (``run``, the default), with it (``on``: at the record's ``stall_speed``, or
+:data:`jaxtrav.config.STALL_SPEED` if it has none; at the record's ``stall_current``, or the teacher's
+``agent.stall_current`` if it has none) or without it (``off``); the header line says which.
 """
 from __future__ import annotations
 
@@ -25,9 +29,36 @@ import jaxtrav
 from jaxtrav.runs import write_json
 
 
+STALL_CHOICES = ("run", "on", "off")
+
+
 def as_distilled(teacher, student):
-    """The teacher acting with the V veto (drop and rise) of ``student``, as the DAgger labels were made."""
-    return teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
+    """The teacher acting with the V veto (drop and rise) and the stall rule of ``student``, as the DAgger
+    labels were made."""
+    teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
+    return teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
+
+
+def with_stall_flag(teacher, student, flag: str):
+    """(teacher, student) both acting with the stall rule as ``--stall`` says (module docstring): ``run`` as
+    the student's record, ``on`` with it, ``off`` without; the networks are unchanged."""
+    from jaxtrav.config import STALL_SPEED
+    if flag not in STALL_CHOICES:
+        raise ValueError(f"--stall: {flag!r}; expected one of {STALL_CHOICES}")
+    recorded = student.stall_speed is not None
+    speed = None if flag == "off" else student.stall_speed if flag == "run" or recorded else STALL_SPEED
+    current = student.stall_current if recorded else float(teacher.cfg.agent.stall_current)   # N m
+    student = dataclasses.replace(student, stall_speed=speed, stall_current=current)
+    return teacher.with_stall(speed, current), student
+
+
+def stall_line(student) -> str:
+    """Whether the stall rule was on, and at what: the printed header's first line."""
+    if student.stall_speed is None:
+        return "stall rule: off"
+    return (f"stall rule: on (the configuration being driven left out while the speed is under "
+            f"{student.stall_speed:g} of the commanded, a main track's current over {student.stall_current:g} N m "
+            f"and every arm cell known; teacher and student alike)")
 
 
 def main(argv=None) -> int:
@@ -44,6 +75,9 @@ def main(argv=None) -> int:
                    help="shifted: the robot, ground and sensing drawn outside the training ranges (sim.dynamics)")
     p.add_argument("--hazard-veto", choices=["on", "off"], default=None,
                    help="teacher and student act with or without the hazard veto (default: as configured)")
+    p.add_argument("--stall", choices=STALL_CHOICES, default="run",
+                   help="teacher and student act with the stall rule as the student's record says (run), with it "
+                        "(on) or without it (off)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -64,7 +98,7 @@ def main(argv=None) -> int:
     if args.per_family < 1 or args.episodes_per_terrain < 1:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
-    teacher = as_distilled(teacher, student)
+    teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
     if args.hazard_veto is not None:
         teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
         student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
@@ -75,8 +109,11 @@ def main(argv=None) -> int:
                     episodes_per_terrain=args.episodes_per_terrain, dynamics=args.dynamics)
     res["setup"] = {"teacher": teacher.run_dir, "student": str(args.checkpoint), "dynamics": args.dynamics,
                     "veto_drop": student.veto_drop, "v_veto_drop": student.v_veto_drop,
-                    "v_veto_rise": student.v_veto_rise,
+                    "v_veto_rise": student.v_veto_rise, "stall": student.stall_speed is not None,
+                    "stall_speed": student.stall_speed,
+                    "stall_current_nm": None if student.stall_speed is None else student.stall_current,
                     "wall_s": round(time.time() - t0, 1)}
+    print(stall_line(student))
     print(format_retention(res))
     if args.json:
         write_json(args.json, res)

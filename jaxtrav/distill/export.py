@@ -10,9 +10,9 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps (and the V veto, the hazard veto's drop and the track shield's cells, if the
-                              teacher acted with them), the action / configuration / cell names, the jaxtrav
-                              version and the source checkpoint
+                              the rule and eps (and the V veto, the stall rule, the hazard veto's drop and the track
+                              shield's cells, if the teacher acted with them), the action / configuration / cell
+                              names, the jaxtrav version and the source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
                               the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
 
@@ -34,12 +34,30 @@ import numpy as np
 
 import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
-from jaxtrav.deploy import FORMAT, FORMAT_NO_VETO, FORMAT_SHIELD, FORMAT_V_RISE, FORMAT_V_VETO   # numpy only: the runtime reads what this writes
+from jaxtrav.deploy import (   # numpy only: the runtime reads what this writes
+    FORMAT,
+    FORMAT_NO_VETO,
+    FORMAT_SHIELD,
+    FORMAT_STALL,
+    FORMAT_V_RISE,
+    FORMAT_V_VETO,
+)
 OPSET = 17
 
 
 def action_names(cell_names) -> list:
     return [f"drive_{c}" for c in CONFIG_NAMES] + ["STOP"] + [f"probe_{c}" for c in cell_names]
+
+
+def stall_indices(lay) -> dict:
+    """Where the stall rule reads the raw input x (:meth:`ObsSpec.input_stalled`), as policy.json's
+    ``rule.stall`` gives them: indices into x of v_real and v_cmd, the main tracks' currents [2] and the
+    configuration's one-hot [4] (CONFIG_NAMES order), and the arm cells' heights as a DEM slice [start, stop]."""
+    names = lay.input_names()
+    return {"v_real_index": names.index("v_real"), "v_cmd_index": names.index("v_cmd"),
+            "current_indices": [names.index("cur_main_l"), names.index("cur_main_r")],
+            "config_indices": [names.index(f"config_{c}") for c in CONFIG_NAMES],
+            "dem_index": [lay.arm_dem_slice.start, lay.arm_dem_slice.stop]}
 
 
 def _trained_under(record: dict) -> dict:
@@ -74,7 +92,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     return {
-        "format": (FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
+        "format": (FORMAT_STALL if student.stall_speed is not None
+                   else FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
                    else FORMAT_SHIELD if student.shield
                    else FORMAT if student.veto_drop is not None else FORMAT_NO_VETO),
         "jaxtrav_version": jaxtrav.__version__,
@@ -123,6 +142,11 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                        "; where a known height of v_veto.dem_index lies below -v_veto.drop or above v_veto.rise "
                        "(null: no bound that way), the configuration v_veto.configuration is left out of that "
                        "argmax and max")
+                    + ("" if student.stall_speed is None else
+                       "; where x[stall.v_real_index] < stall.speed_fraction * x[stall.v_cmd_index], "
+                       "max(x[stall.current_indices]) > stall.current and every height of stall.dem_index is known, "
+                       "the configuration k with x[stall.config_indices[k]] > 0.5 is left out of that argmax and "
+                       "max too")
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
                        "a known height below -veto_drop")
@@ -135,6 +159,12 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                 "dem_index": [lay.ahead_slice.start, lay.ahead_slice.stop],
                 "lines": [lay.body_line, lay.arm_last_line],
                 "what": "DEM heights (flat, line-major) of the lines from the body centre's to the arm's last"},
+            "stall": None if student.stall_speed is None else {
+                "speed_fraction": float(student.stall_speed), "current": float(student.stall_current),
+                **stall_indices(lay),
+                "what": "indices into the input: the last decision's speed and the commanded one (m/s), the main "
+                        "tracks' currents (N m; current is in N m too), the configuration being driven (one-hot), "
+                        "and the arm cells' heights (dem_index: DEM slice), all of which must be known"},
             "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
             "shield": None if not student.shield else {
                 "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line,
@@ -201,7 +231,8 @@ def build_onnx(student, net: dict, norm: dict):
         N("Split", ["out", "split"], ["q_configs", "gate2", "q_cells"], axis=1),
         N("Squeeze", ["gate2", "ax1"], ["gate"]),
     ]
-    choice = "q_choice" if student.v_veto else "q_configs"   # what the rule's argmax reads
+    stall = student.stall_speed is not None
+    choice = "q_choice" if student.v_veto or stall else "q_configs"   # what the rule's argmax reads
     if student.v_veto:
         # the V veto: V's value at -inf (out of the rule's choice) where a known cell ahead lies below -drop
         # or above rise; comparisons are False where NaN (unknown)
@@ -223,7 +254,34 @@ def build_onnx(student, net: dict, norm: dict):
             N("ReduceMax", ["ahead_deep_f"], ["deep_f"], axes=[1], keepdims=1),   # [batch, 1]
             N("Greater", ["deep_f", "zero"], ["deep"]),
             N("And", ["deep", "v_column"], ["v_out"]),                          # [batch, n_conf]
-            N("Where", ["v_out", "neg_inf", "q_configs"], ["q_choice"]),
+            N("Where", ["v_out", "neg_inf", "q_configs"], ["q_v" if stall else "q_choice"]),
+        ]
+    if stall:
+        # the stall rule: the configuration being driven at -inf while slower than the speed fraction of the
+        # commanded speed, a main track's current above the stall current and every arm cell known
+        ix = stall_indices(lay)
+        inits["stall_speed"], inits["stall_current"] = f32(student.stall_speed), f32(student.stall_current)
+        inits["v_real_index"], inits["v_cmd_index"] = i64([ix["v_real_index"]]), i64([ix["v_cmd_index"]])
+        inits["current_indices"], inits["config_indices"] = i64(ix["current_indices"]), i64(ix["config_indices"])
+        inits["stall_start"], inits["stall_end"] = i64(ix["dem_index"][:1]), i64(ix["dem_index"][1:])
+        nodes += [
+            N("Gather", ["sense", "v_real_index"], ["v_real"], axis=1),                # [batch, 1]
+            N("Gather", ["sense", "v_cmd_index"], ["v_cmd"], axis=1),
+            N("Mul", ["stall_speed", "v_cmd"], ["v_slow"]),
+            N("Less", ["v_real", "v_slow"], ["slow"]),
+            N("Gather", ["sense", "current_indices"], ["main_current"], axis=1),      # [batch, 2]
+            N("ReduceMax", ["main_current"], ["main_current_max"], axes=[1], keepdims=1),
+            N("Greater", ["main_current_max", "stall_current"], ["pushing"]),
+            N("Slice", ["nan", "stall_start", "stall_end", "ax1"], ["stall_unknown"]),
+            N("Cast", ["stall_unknown"], ["stall_unknown_f"], to=TensorProto.FLOAT),
+            N("ReduceMax", ["stall_unknown_f"], ["some_unknown"], axes=[1], keepdims=1),
+            N("Less", ["some_unknown", "half"], ["all_known"]),
+            N("And", ["slow", "pushing"], ["slow_pushing"]),
+            N("And", ["slow_pushing", "all_known"], ["stalled"]),                     # [batch, 1]
+            N("Gather", ["sense", "config_indices"], ["config_onehot"], axis=1),      # [batch, n_conf]
+            N("Greater", ["config_onehot", "half"], ["driving"]),
+            N("And", ["stalled", "driving"], ["stall_out"]),
+            N("Where", ["stall_out", "neg_inf", "q_v" if student.v_veto else "q_configs"], ["q_choice"]),
         ]
     nodes += [
         # the rule

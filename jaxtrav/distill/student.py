@@ -14,7 +14,11 @@ the first DAgger round's data (known values only). The decision is the teacher's
 (:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
 (unknown and not failed arm cells); with ``v_veto_drop`` or ``v_veto_rise`` (the teacher's, m) the rule does not
 choose V while a known height from under the body centre to the arm's reach lies below -v_veto_drop or above
-v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``veto_drop`` (the teacher's, m) the hazard veto follows it
+v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``stall_speed`` (the teacher's) the stall rule then leaves
+out the configuration being driven while the robot is stalled on sensed ground (:meth:`ObsSpec.input_stalled`: the
+input's v_real under stall_speed times its v_cmd, a main track's current above ``stall_current`` N m, every arm
+cell known; :func:`jaxtrav.agents.qat.without_stalled`); with ``veto_drop`` (the teacher's, m) the hazard veto
+follows it
 (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
 -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
 (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
@@ -31,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, shield_drives, veto_drives, without_v
+from jaxtrav.agents.qat import decide, shield_drives, veto_drives, without_stalled, without_v
 from jaxtrav.config import EPS
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import N_CONFIGS
@@ -51,6 +55,8 @@ class Student:
     shield_probe: str = "nearest"    # which window cell it probes (the teacher's agent.shield_probe)
     v_veto_drop: float | None = None  # m: the V veto on the rule's choice (the teacher's), or None
     v_veto_rise: float | None = None  # m: its rise (the teacher's), or None
+    stall_speed: float | None = None  # the stall rule's speed fraction after the V veto (the teacher's), or None
+    stall_current: float = 0.0       # N m (the raw input's unit): the stall rule's main-track current
 
     @property
     def v_veto(self) -> bool:
@@ -131,13 +137,17 @@ class Student:
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
         """x [..., n] -> the action [...] by the rule over the choosable configurations (the V veto, if
-        ``v_veto_drop`` or ``v_veto_rise``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
+        ``v_veto_drop`` or ``v_veto_rise``, then the stall rule, if ``stall_speed``), then the veto (if
+        ``veto_drop``), then the shield (if ``shield``)."""
         return self.acting(*self.heads(params, norm, x), x)
 
     def acting(self, q_configs, gate, q_cells, mask, x: jax.Array) -> jax.Array:
         """:meth:`act` from :meth:`heads`' outputs and the raw input x [..., n]."""
         if self.v_veto:
             q_configs = without_v(q_configs, self.layout.input_step_ahead(x, self.v_veto_drop, self.v_veto_rise))
+        if self.stall_speed is not None:
+            q_configs = without_stalled(q_configs, self.layout.input_stalled(x, self.stall_speed, self.stall_current),
+                                        self.layout.input_config_onehot(x))
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
