@@ -366,6 +366,20 @@ def test_gate_eps_study_reproduces_the_comparisons_rl_and_no_gate_columns(built,
     assert "V not chosen before a known rise of 0.08 m" in gate_eps.format_sweep({**res, "v_veto_rise": 0.08})
     assert v_veto_description(0.25, 0.08).endswith("lies over 0.25 m below or over 0.08 m above")
     assert v_veto_description(None, 0.08).endswith("lies over 0.08 m above")
+    # --stall: the same networks acting with the stall rule on, off, or as trained (tiny acts as the default)
+    from jaxtrav.agents.trained import with_stall_flag
+    from jaxtrav.compare.report import STALL_DESCRIPTION
+    from jaxtrav.config import STALL_SPEED
+    assert run.agent.stall_speed == STALL_SPEED
+    unstalled = with_stall_flag(run, "off")
+    assert unstalled.agent.stall_speed is None and unstalled.params is run.params
+    assert with_stall_flag(unstalled, "on").agent.stall_speed == STALL_SPEED
+    assert with_stall_flag(run, "run") is run and with_stall_flag(run, "on") is run
+    with pytest.raises(ValueError, match="--stall"):
+        with_stall_flag(run, "maybe")
+    assert "stalled in not chosen (speed under 0.1" in gate_eps.format_sweep({**res, "stall_speed": 0.1,
+                                                                               "stall_current_nm": 1.2})
+    assert STALL_DESCRIPTION.format(0.1, 1.2).endswith("over 1.2 N m and every arm cell known")
 
 
 def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys):
