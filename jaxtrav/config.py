@@ -25,7 +25,8 @@ class ConfigError(ValueError):
 EPS = 0.25
 # The stall rule's default reading (agent.stall_speed, agent.stall_current; jaxtrav.agents.qat.without_stalled):
 # stalled while the last decision's speed is under this fraction of the commanded one and a main track's
-# current is above this many N m (0.08 of one track's torque limit; a stand on level ground reads about 0).
+# current is above this many N m (0.08 of one track's torque limit; from the second decision of a stand on
+# level ground the currents read about 0).
 STALL_SPEED = 0.1
 STALL_CURRENT = 1.2
 

@@ -84,7 +84,8 @@ def test_the_stall_test_reads_a_stall_and_not_driving_or_standing():
     """Through env.step (native physics): driving I into a 0.40 m step (higher than any configuration climbs)
     the robot stalls, and :meth:`ObsSpec.stalled` (the stall rule's test, at its default reading) then reads
     true; it reads true only after a decision with no progress, never while driving on flat ground in any
-    configuration, nor after standing there for two decisions."""
+    configuration, nor after standing there for two decisions. After the first decision of a stand it reads
+    true: the currents still hold the halt's braking (the rule's documented limit, docs/training.md)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -113,6 +114,7 @@ def test_the_stall_test_reads_a_stall_and_not_driving_or_standing():
         alive.append(np.asarray(was_alive))
     stalled, progress, alive = np.array(stalled), np.array(progress), np.array(alive)
     assert not stalled[1:16, :n].any(), "read a stall while driving on flat ground"
+    assert stalled[16, :n].all(), "the first decision of a stand no longer reads as a stall: update the docs"
     assert not stalled[17, :n].any(), "read a stall after standing for two decisions"
     at_step = stalled[:, n] & alive[:, n]
     assert at_step.any(), "no stall read at the 0.40 m step"

@@ -150,7 +150,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     """python -m jaxtrav.studies.value_trace: greedy episodes a terrain, each decision's values as the
     rule read them (its action is the rule's on them, or the veto's STOP), what each probe found, the
     unknown arm cells, the episode's end named and counted; bad arguments exit 2."""
-    from jaxtrav.agents.qat import decide, without_v
+    from jaxtrav.agents.qat import decide, without_stalled, without_v
     from jaxtrav.env.traverse import STOP
     from jaxtrav.studies import value_trace as vt
     cfg, out, _ = tiny_rl
@@ -165,14 +165,18 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
         steps = ep["steps"]
         assert steps and steps[-1]["outcome"] and not any(s["outcome"] for s in steps[:-1])
         for s in steps:
-            # Where it does not probe, the rule is drive-or-stop on q, V left out where the V veto took it away;
-            # the veto may only turn its drive into STOP.
+            # Where it does not probe, the rule is drive-or-stop on q, V left out where the V veto took it away
+            # and the configuration being driven where the stall rule's test read true; the veto may only turn
+            # its drive into STOP.
             if not s["action"].startswith("probe"):
                 q = jnp.array([s["q"]])
                 pick = lambda q: vt.action_name(int(decide(q, jnp.array([-1.0]), no_cells,
                                                            jnp.zeros((1, n_arm), bool))[0]))
-                free, rule = pick(q), pick(without_v(q, jnp.array([s["v_vetoed"]])))
-                assert not s["v_vetoed"] or (free == vt.action_name(1) and rule != free), s   # only V is taken
+                q_v = without_v(q, jnp.array([s["v_vetoed"]]))
+                free, v_rule = pick(q), pick(q_v)
+                assert not s["v_vetoed"] or (free == vt.action_name(1) and v_rule != free), s   # only V is taken
+                driven = jnp.array([[vt.action_name(c) == s["config"] for c in range(4)]], jnp.float32)
+                rule = pick(without_stalled(q_v, jnp.array([s["stalled"]]), driven))
                 assert s["action"] == (stop if s["vetoed"] else rule) and (rule != stop or not s["vetoed"]), s
                 checked.append(s["action"])
             # q_stop is the head, or the bound below it: stand once, then drive or stand for good

@@ -180,7 +180,11 @@ class Agent:
     v_veto_drop: float | None = None  # m: the V veto's drop (module docstring), or None: none that way
     v_veto_rise: float | None = None  # m: the V veto's rise, or None: none that way
     stall_speed: float | None = None  # the stall rule's speed fraction (module docstring), or None: no stall rule
-    stall_current: float = 0.0       # the stall rule's main-track current, in the observation's units
+    stall_current: float | None = None  # the stall rule's main-track current, in the observation's units
+
+    def __post_init__(self):
+        if self.stall_speed is not None and self.stall_current is None:
+            raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
@@ -188,7 +192,7 @@ class Agent:
              veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
              shield_probe: str = "nearest", v_veto_drop: float | None = None,
              v_veto_rise: float | None = None, stall_speed: float | None = None,
-             stall_current: float = 0.0) -> Agent:
+             stall_current: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,

@@ -166,7 +166,9 @@ class Teacher:
         current = float(self.cfg.agent.stall_current if current is None else current)
         check_stall(speed, current)
         agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim))
-        return dataclasses.replace(self, agent=agent)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
+                                                                      stall_current=current))
+        return dataclasses.replace(self, cfg=cfg, agent=agent)
 
 
 def load_teacher(run_dir, seed_index: int = 0) -> Teacher:
@@ -434,14 +436,17 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
         raise DistillError(str(e)) from None
     sens = from_dict(SensingConfig, rec["sensing"], "sensing")
     veto = rec["student"].get("veto_drop")           # absent in runs distilled before the veto
-    st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
-                 None if veto is None else float(veto), bool(rec["student"].get("shield", False)),
-                 rec["student"].get("shield_line"),            # absent or None: the arm's first line
-                 rec["student"].get("shield_probe", "nearest"),   # absent: distilled before the choice
-                 rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
-                 rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
-                 rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
-                 float(rec["student"].get("stall_current", 0.0)))
+    try:
+        st = Student(ObsSpec.of(sens), tuple(rec["student"]["hidden"]), float(rec["student"]["eps"]),
+                     None if veto is None else float(veto), bool(rec["student"].get("shield", False)),
+                     rec["student"].get("shield_line"),            # absent or None: the arm's first line
+                     rec["student"].get("shield_probe", "nearest"),   # absent: distilled before the choice
+                     rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
+                     rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
+                     rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
+                     rec["student"].get("stall_current"))
+    except ValueError as e:
+        raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec

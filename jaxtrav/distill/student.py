@@ -56,7 +56,11 @@ class Student:
     v_veto_drop: float | None = None  # m: the V veto on the rule's choice (the teacher's), or None
     v_veto_rise: float | None = None  # m: its rise (the teacher's), or None
     stall_speed: float | None = None  # the stall rule's speed fraction after the V veto (the teacher's), or None
-    stall_current: float = 0.0       # N m (the raw input's unit): the stall rule's main-track current
+    stall_current: float | None = None  # N m (the raw input's unit): the stall rule's main-track current
+
+    def __post_init__(self):
+        if self.stall_speed is not None and self.stall_current is None:
+            raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
 
     @property
     def v_veto(self) -> bool:

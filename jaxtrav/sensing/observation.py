@@ -81,10 +81,12 @@ def known_step(heights, known, drop: float | None, rise: float | None = None) ->
 def stalled(v_real, v_cmd, current_main, known_arm, speed: float, current: float) -> jax.Array:
     """[...] bool: the robot is stalled on sensed ground: over the last decision it moved slower than ``speed``
     times the commanded speed (v_real, v_cmd [...] m/s), a main track's current (current_main [..., 2], in the
-    caller's units) is above ``current`` (the tracks pushed: standing still on level ground reads about 0),
-    and every arm cell is known (known_arm [..., n_arm] bool: on hidden ground a probe halts the robot and the
-    gate decides). The stall rule's test (:func:`jaxtrav.agents.qat.without_stalled`). It reads what the robot
-    senses only, whatever stalled it."""
+    caller's units) is above ``current`` (the tracks pushed), and every arm cell is known (known_arm [..., n_arm]
+    bool: on hidden ground a probe halts the robot and the gate decides). The stall rule's test
+    (:func:`jaxtrav.agents.qat.without_stalled`). It reads what the robot senses only, whatever stalled it; the
+    observation has no record of the last action, and the first decision after a halt reads as a stall too
+    (the currents still hold the halt's braking; from the second decision of a stand on level ground they read
+    about 0)."""
     return (v_real < speed * v_cmd) & (jnp.max(current_main, axis=-1) > current) & jnp.all(known_arm, axis=-1)
 
 

@@ -54,10 +54,10 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             episodes_per_terrain: int = 3, seed: int = 12345, shield: bool | None = None,
             shield_line: int | None = None, last: int = 8, n_steps: int | None = None,
             shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
-            v_veto_rise: str | None = None) -> dict:
+            v_veto_rise: str | None = None, stall: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
-    from jaxtrav.agents.trained import load_rl, with_v_veto_flags
+    from jaxtrav.agents.trained import load_rl, with_stall_flag, with_v_veto_flags
     from jaxtrav.baseline.closed_loop import closed_loop_sim
     from jaxtrav.compare.report import episode_draws
     from jaxtrav.env.traverse import FIRST_PROBE, STOP
@@ -67,7 +67,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     from jaxtrav.config import CONFIG_NAMES
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
-    rl = with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise)
+    rl = with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -101,7 +101,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
             "seeds": list(rl.seeds), "shield": shield,
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
-            "v_veto_rise": rl.agent.v_veto_rise,
+            "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 
@@ -144,6 +144,8 @@ def main(argv=None) -> int:
                    help="the V veto's drop: run (the run's agent.v_veto_drop), off, or a drop in m")
     p.add_argument("--v-veto-rise", default="run",
                    help="the V veto's rise: run (the run's agent.v_veto_rise), off, or a rise in m")
+    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+                   help="the stall rule: run (the run's agent.stall_speed), on or off")
     p.add_argument("--last", type=int, default=8, help="how many of the last decisions to list")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -154,7 +156,7 @@ def main(argv=None) -> int:
                                      {"run": None, "on": True, "off": False}[args.shield], args.shield_line,
                                      args.last, shield_probe=None if args.shield_probe == "run" else args.shield_probe,
                                      val_families=val_families_arg(args.val_families),
-                                     v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise),
+                                     v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall),
                      args.json, format_crashes)
 
 

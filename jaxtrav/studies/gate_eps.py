@@ -52,8 +52,9 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
     params, "eps": float32 [], "veto": bool []: the hazard veto at ``drop`` m after the rule, "shield": bool
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
     ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with
-    ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``. The V veto is
-    the agent's own (``agent.v_veto_drop``, ``agent.v_veto_rise``: :func:`jaxtrav.agents.trained.with_v_veto_flags` sets them)."""
+    ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``. The V veto and the
+    stall rule are the agent's own (``agent.v_veto_drop``, ``agent.v_veto_rise``, ``agent.stall_speed``:
+    :func:`jaxtrav.agents.trained.with_v_veto_flags` and :func:`~jaxtrav.agents.trained.with_stall_flag` set them)."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
     lay = agent.layout
 

@@ -37,25 +37,26 @@ def action_name(a: int) -> str:
 
 
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
-          episode_seed: int = 0, per_family: int = 4, episodes: int = 1) -> dict:
+          episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
-    "steps": [{x, action, vetoed, v_vetoed, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
+    "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
-    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice;
+    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice;
     q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
     ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
     episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
     suite), started in configuration U; episode e on the n-th terrain uses key fold_in(episode_seed,
     n * episodes + e)."""
-    from jaxtrav.agents.trained import load_rl
+    from jaxtrav.agents.qat import without_v
+    from jaxtrav.agents.trained import load_rl, with_stall_flag
     from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
     from jaxtrav.eval.suite import suite_bank
     from jaxtrav.sensing import dem as dem_lib
     from jaxtrav.sensing.observation import ObsSpec
     if per_family < 1 or episodes < 1:
         raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
-    rl = load_rl(run_dir)
+    rl = with_stall_flag(load_rl(run_dir), stall)    # the stall rule as --stall says (None: the run's)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
     spec = ObsSpec.of(rl.sim.sensing)
@@ -72,9 +73,18 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         free = agent.decide(q, g, qc, mask)
-        rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)          # through the V veto
+        v_rule = agent.decide(without_v_veto(q, obs[None]), g, qc, mask)             # through the V veto alone
+        rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through the V veto and the stall rule
+        stalled = (agent.layout.stalled(obs[None], agent.stall_speed, agent.stall_current)
+                   if agent.stall_speed is not None else jnp.zeros(1, bool))
+        config = jnp.argmax(agent.layout.config_onehot(obs))
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
-                free[0])
+                free[0], v_rule[0], stalled[0], config)
+
+    def without_v_veto(q, obs):
+        if agent.v_veto_drop is None and agent.v_veto_rise is None:
+            return q
+        return without_v(q, agent.layout.known_step_ahead(obs, agent.v_veto_drop, agent.v_veto_rise))
 
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
@@ -84,7 +94,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
             st = reset(key, jnp.int32(tid), jnp.int32(3))
             steps = []
             for _ in range(rl.sim.env.max_decisions):
-                q, g, q_stop, head, a, rule, free = look(st.obs)
+                q, g, q_stop, head, a, rule, free, v_rule, stalled, config = look(st.obs)
                 x = float(st.pipeline_state.qpos[0])
                 unknown = int(jnp.sum(~spec.known_arm(st.obs)))
                 before = st.pipeline_state.qpos
@@ -102,7 +112,9 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                     probe = {"cell": f"{line + 1}.{col + 1}",
                              "height": None if m["probe_failed"] > 0 else round(float(heights[line, col]), 3)}
                 steps.append({"x": round(x, 3), "action": action_name(int(a)), "vetoed": int(a) != int(rule),
-                              "v_vetoed": int(rule) != int(free),
+                              "v_vetoed": int(v_rule) != int(free),
+                              # the stall test read true, and the configuration it left out
+                              "stalled": bool(stalled), "config": action_name(int(config)),
                               # the values the rule read, unrounded: a q within rounding of 0 or of
                               # another decides the action
                               "q": [float(v) for v in q], "gate": float(g),
@@ -143,11 +155,14 @@ def main(argv=None) -> int:
     p.add_argument("--per-family", type=int, default=4, help="terrains a family in the suite (eval.py's val: 8)")
     p.add_argument("--terrains", type=int, default=2, help="the first this many of --family's terrains")
     p.add_argument("--episodes", type=int, default=1, help="greedy episodes a terrain")
+    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+                   help="the stall rule: run (the run's agent.stall_speed), on or off")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains,
-                                   per_family=args.per_family, episodes=args.episodes), args.json, format_trace)
+                                   per_family=args.per_family, episodes=args.episodes, stall=args.stall),
+                     args.json, format_trace)
 
 
 if __name__ == "__main__":
