@@ -68,4 +68,3 @@ for name, msk in (("after stalled drive", stalled), ("after moving drive", movin
     print(name, msk.sum(), "vreal q", np.percentile(R[msk, 2], [5, 50, 95]).round(3) if msk.sum() else None,
           "cur max q", np.percentile(cur[msk], [5, 25, 50, 75, 95]).round(3) if msk.sum() else None,
           "vreal/vcmd", np.percentile(R[msk, 2] / np.maximum(R[msk, 3], 1e-3), [5, 50, 95]).round(3) if msk.sum() else None)
-np.save(f"/tmp/diag/rows_{suite}_{dyn}.npy", R)
