@@ -1,7 +1,10 @@
-"""Prototype (not part of the package): the default's acting rule with the hazard veto's and the V veto's
+"""Prototype, kept with its log (not part of the package): the default's acting rule with the hazard veto's and the V veto's
 heights measured from the robot's lowest contact (flipper geometry, RobotLayout.clearance) instead of the tracks'
 plane. The networks read the observation as it is. Reads val only (16 terrains a family, 3 episodes, every
-val-only family), nominal and shifted, the default's stall rule on."""
+val-only family), nominal and shifted, the default's stall rule on.
+
+    python docs/measurements/2026-12-24d_contact_prototype.py nominal,shifted
+"""
 import sys
 import jaxtrav
 jaxtrav.configure_xla()

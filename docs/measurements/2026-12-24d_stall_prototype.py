@@ -1,5 +1,8 @@
-"""Prototype (not committed): the default's acting rule with a stall rule in front: the configuration the robot
-is stalled in is not choosable. Reads val only."""
+"""Prototype, kept with its log (not part of the package): the default's acting rule with a stall rule in front: the configuration the robot
+is stalled in is not choosable. Reads val only.
+
+    python docs/measurements/2026-12-24d_stall_prototype.py nominal,shifted 0.1:0.02:1 0.1:0.0:1   (SPEED:CURRENT[:KNOWN])
+"""
 import sys
 import jaxtrav
 jaxtrav.configure_xla()

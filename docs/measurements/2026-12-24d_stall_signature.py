@@ -1,5 +1,8 @@
-"""Diagnostic (not committed): on val (shifted or nominal), per episode: RL seed outcome, fixed configs'
-outcomes, and for drives the v_real / currents seen before a stall vs after STOP/probe."""
+"""Diagnostic, kept with its log (not part of the package): on val (shifted or nominal), per episode: RL seed outcome, fixed configs'
+outcomes, and for drives the v_real / currents seen before a stall vs after STOP/probe.
+
+    python docs/measurements/2026-12-24d_stall_signature.py shifted val   (from the repo root)
+"""
 import sys, json
 import jaxtrav
 jaxtrav.configure_xla()
