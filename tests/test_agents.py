@@ -154,13 +154,13 @@ def test_v_veto_config_names_its_key():
                 load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
 
 
-def stalled_obs(v_real: float, current: float, config: int, known: bool = True) -> np.ndarray:
+def stalled_obs(v_real: float, current: float, config: int, known: bool = True, track: int = 0) -> np.ndarray:
     """An obs [N_OBS] of flat ground with every DEM cell known (or one arm cell unknown), driving ``config``
-    at the commanded 0.3 m/s, having moved at ``v_real`` m/s over the last decision with the left main track's
-    current at ``current`` (observation units)."""
+    at the commanded 0.3 m/s, having moved at ``v_real`` m/s over the last decision with the left (``track``
+    0) or right (1) main track's current at ``current`` (observation units)."""
     o = with_cell(12, 0.0, known=known)
     p = 2 * LAY.n_dem + LAY.n_arm
-    o[p + 2], o[p + 3], o[p + 4] = v_real, 0.3, current
+    o[p + 2], o[p + 3], o[p + 4 + track] = v_real, 0.3, current
     o[p + 10 + config] = 1.0
     return o
 
@@ -172,16 +172,19 @@ def test_the_stall_rule_leaves_out_only_the_configuration_stalled_on_sensed_grou
     as it was; without stall_speed nothing changes. The filter never adds a drive."""
     from jaxtrav.agents.qat import without_stalled
     obs = jnp.asarray(np.stack([stalled_obs(0.0, 0.05, 3), stalled_obs(0.2, 0.05, 3), stalled_obs(0.0, 0.01, 3),
-                                stalled_obs(0.0, 0.05, 3, known=False), stalled_obs(0.0, 0.05, 2)]))
-    np.testing.assert_array_equal(np.asarray(LAY.stalled(obs, 0.1, 0.02)), [True, False, False, False, True])
-    q = jnp.tile(jnp.array([[0.1, -0.5, 0.3, 0.6]]), (5, 1))     # U best, L second
+                                stalled_obs(0.0, 0.05, 3, known=False), stalled_obs(0.0, 0.05, 2),
+                                stalled_obs(0.0, 0.05, 3, track=1)]))
+    np.testing.assert_array_equal(np.asarray(LAY.stalled(obs, 0.1, 0.02)), [True, False, False, False, True, True])
+    q = jnp.tile(jnp.array([[0.1, -0.5, 0.3, 0.6]]), (6, 1))     # U best, L second
     agent = dataclasses.replace(Agent.make(SENS), stall_speed=0.1, stall_current=0.02)
-    np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 3, 3, 3, 3])
-    np.testing.assert_array_equal(np.asarray(jnp.argmax(Agent.make(SENS).choosable(q, obs), -1)), [3] * 5)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(agent.choosable(q, obs), -1)), [2, 3, 3, 3, 3, 2])
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(Agent.make(SENS).choosable(q, obs), -1)), [3] * 6)
     only_u = jnp.array([[-0.1, -0.5, -0.3, 0.6]])
     a = decide(agent.choosable(only_u, obs[:1]), jnp.array([-9.0]), jnp.zeros((1, 25)), jnp.zeros((1, 25), bool))
     assert int(a[0]) == STOP
-    np.testing.assert_array_equal(np.asarray(without_stalled(q, jnp.zeros(5, bool), obs[:, -8:-4])), np.asarray(q))
+    np.testing.assert_array_equal(np.asarray(without_stalled(q, jnp.zeros(6, bool), obs[:, -8:-4])), np.asarray(q))
+    with pytest.raises(ValueError, match="stall_current"):
+        dataclasses.replace(Agent.make(SENS), stall_speed=0.1)     # a stall rule without its current
 
 
 def test_stall_config_names_its_key():
