@@ -32,7 +32,7 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 
-from jaxtrav.config import ConfigError, DemoConfig, load  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, ConfigError, DemoConfig, load  # noqa: E402
 
 
 def behaviour(argv) -> int:
@@ -232,7 +232,7 @@ def main(argv=None) -> int:
     p.add_argument("--v-veto-rise", default="run",
                    help="comparison: the V veto's rise (V left out while a known cell ahead lies this many m above "
                         "the tracks): a rise in m, off, or run (agent.v_veto_rise)")
-    p.add_argument("--stall", choices=["run", "on", "off"], default="run",
+    p.add_argument("--stall", choices=STALL_CHOICES, default="run",
                    help="comparison: the RL columns' stall rule (a hand-written filter: the configuration the robot "
                         "is stalled in on sensed ground is left out of the choice): on, off, or run (as the run was "
                         "configured, agent.stall_speed)")

@@ -29,6 +29,7 @@ EPS = 0.25
 # level ground the currents read about 0).
 STALL_SPEED = 0.1
 STALL_CURRENT = 1.2
+STALL_CHOICES = ("run", "on", "off")   # the --stall flags: as the run was configured, with it, without it
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

@@ -254,12 +254,22 @@ class Agent:
         """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` or
         ``v_veto_rise`` is set (:func:`without_v`) and the stall rule when ``stall_speed`` is
         (:func:`without_stalled`), else unchanged."""
-        if self.v_veto_drop is not None or self.v_veto_rise is not None:
-            q_configs = without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
+        q_configs = self.without_v_veto(q_configs, obs)
         if self.stall_speed is not None:
-            q_configs = without_stalled(q_configs, self.layout.stalled(obs, self.stall_speed, self.stall_current),
-                                        self.layout.config_onehot(obs))
+            q_configs = without_stalled(q_configs, self.stalled(obs), self.layout.config_onehot(obs))
         return q_configs
+
+    def without_v_veto(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
+        """q_configs [..., 4] through the V veto alone (:func:`without_v`; unchanged without its bounds)."""
+        if self.v_veto_drop is None and self.v_veto_rise is None:
+            return q_configs
+        return without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
+
+    def stalled(self, obs: jax.Array) -> jax.Array:
+        """[...] bool: the stall rule's test on obs [..., n_obs] (:meth:`ObsSpec.stalled`); False without it."""
+        if self.stall_speed is None:
+            return jnp.zeros(obs.shape[:-1], bool)
+        return self.layout.stalled(obs, self.stall_speed, self.stall_current)
 
     def acting(self, q_configs, gate, q_cells, mask, obs: jax.Array) -> jax.Array:
         """The acting policy's action [...] from :meth:`heads`' outputs and obs [..., n_obs]: the rule over the

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import RLConfig, check_stall, check_v_veto, make_agent, seed_keys, seed_slice
-from jaxtrav.config import STALL_SPEED, ConfigError, SimConfig, from_dict
+from jaxtrav.config import STALL_CHOICES, STALL_SPEED, ConfigError, SimConfig, from_dict
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -87,9 +87,6 @@ def with_v_veto_flags(rl: RLRun, drop: str | None, rise: str | None = None) -> R
     if (drop, rise) == (a.v_veto_drop, a.v_veto_rise):
         return rl
     return rl.with_v_veto(drop, rise)
-
-
-STALL_CHOICES = ("run", "on", "off")
 
 
 def with_stall_flag(rl: RLRun, flag: str | None) -> RLRun:

@@ -26,10 +26,8 @@ import sys
 import time
 
 import jaxtrav
+from jaxtrav.config import STALL_CHOICES
 from jaxtrav.runs import write_json
-
-
-STALL_CHOICES = ("run", "on", "off")
 
 
 def as_distilled(teacher, student):

@@ -183,8 +183,7 @@ class ObsSpec:
 
     def flipper_angles(self, obs):
         """[..., 4] rad: the flipper angles (FLIPPERS order) in obs [..., n_obs]; jax and numpy arrays alike."""
-        start = 2 * self.n_dem + self.n_arm
-        return obs[..., start + _ANGLES.start:start + _ANGLES.stop] * ANGLE_SCALE
+        return self.proprio(obs)[..., _ANGLES] * ANGLE_SCALE
 
     def probe_mask(self, obs: jax.Array) -> jax.Array:
         """[..., n_arm] bool: cells worth probing = unknown and not already probed in vain. Known cells

@@ -32,6 +32,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxtrav.config import STALL_CHOICES  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
@@ -144,7 +145,7 @@ def main(argv=None) -> int:
                    help="the V veto's drop: run (the run's agent.v_veto_drop), off, or a drop in m")
     p.add_argument("--v-veto-rise", default="run",
                    help="the V veto's rise: run (the run's agent.v_veto_rise), off, or a rise in m")
-    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+    p.add_argument("--stall", default="run", choices=STALL_CHOICES,
                    help="the stall rule: run (the run's agent.stall_speed), on or off")
     p.add_argument("--last", type=int, default=8, help="how many of the last decisions to list")
     p.add_argument("--json", default=None)

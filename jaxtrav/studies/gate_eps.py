@@ -44,6 +44,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax.numpy as jnp  # noqa: E402
 
+from jaxtrav.config import STALL_CHOICES  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
@@ -227,7 +228,7 @@ def main(argv=None) -> int:
     p.add_argument("--v-veto-rise", default="run",
                    help="the V veto's rise (no drive in V while a known cell ahead lies this many m above the "
                         "tracks): run (the run's agent.v_veto_rise), off, or a rise in m")
-    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+    p.add_argument("--stall", default="run", choices=STALL_CHOICES,
                    help="the stall rule (the configuration the robot is stalled in is not chosen, on sensed "
                         "ground): run (the run's agent.stall_speed), on or off")
     p.add_argument("--json", default=None)

@@ -27,6 +27,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from jaxtrav.config import STALL_CHOICES  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 ACTION_NAMES = ("I", "V", "L", "U", "STOP")
@@ -48,7 +49,6 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
     suite), started in configuration U; episode e on the n-th terrain uses key fold_in(episode_seed,
     n * episodes + e)."""
-    from jaxtrav.agents.qat import without_v
     from jaxtrav.agents.trained import load_rl, with_stall_flag
     from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
     from jaxtrav.eval.suite import suite_bank
@@ -73,18 +73,11 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         free = agent.decide(q, g, qc, mask)
-        v_rule = agent.decide(without_v_veto(q, obs[None]), g, qc, mask)             # through the V veto alone
+        v_rule = agent.decide(agent.without_v_veto(q, obs[None]), g, qc, mask)       # through the V veto alone
         rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through the V veto and the stall rule
-        stalled = (agent.layout.stalled(obs[None], agent.stall_speed, agent.stall_current)
-                   if agent.stall_speed is not None else jnp.zeros(1, bool))
         config = jnp.argmax(agent.layout.config_onehot(obs))
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
-                free[0], v_rule[0], stalled[0], config)
-
-    def without_v_veto(q, obs):
-        if agent.v_veto_drop is None and agent.v_veto_rise is None:
-            return q
-        return without_v(q, agent.layout.known_step_ahead(obs, agent.v_veto_drop, agent.v_veto_rise))
+                free[0], v_rule[0], agent.stalled(obs[None])[0], config)
 
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
@@ -155,7 +148,7 @@ def main(argv=None) -> int:
     p.add_argument("--per-family", type=int, default=4, help="terrains a family in the suite (eval.py's val: 8)")
     p.add_argument("--terrains", type=int, default=2, help="the first this many of --family's terrains")
     p.add_argument("--episodes", type=int, default=1, help="greedy episodes a terrain")
-    p.add_argument("--stall", default="run", choices=["run", "on", "off"],
+    p.add_argument("--stall", default="run", choices=STALL_CHOICES,
                    help="the stall rule: run (the run's agent.stall_speed), on or off")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
