@@ -30,6 +30,9 @@ EPS = 0.25
 STALL_SPEED = 0.1
 STALL_CURRENT = 1.2
 STALL_CHOICES = ("run", "on", "off")   # the --stall flags: as the run was configured, with it, without it
+# Where the hazard veto's drop and the V veto's drop and rise are measured from (agent.veto_reference): the main
+# tracks' plane (the DEM's zero), or the robot's lowest contact (jaxtrav.robot.mjcf.LowestContact: lower in U).
+VETO_REFERENCES = ("tracks", "contact")
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

@@ -44,7 +44,7 @@ import optax
 from flax import struct
 
 from jaxtrav.agents.qat import Agent, masked_argmax
-from jaxtrav.config import EPS, STALL_CURRENT, check_key
+from jaxtrav.config import CONFIG_NAMES, EPS, STALL_CURRENT, check_key
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset
 
 
@@ -134,6 +134,13 @@ class AgentConfig:
                                        # track's current above stall_current, every arm cell known);
                                        # acting-only, like the V veto (config.STALL_SPEED is the tested value)
     stall_current: float = STALL_CURRENT  # N m: the stall rule's main-track current
+    acting_configs: tuple = CONFIG_NAMES  # the configurations the acting policy chooses among (qat.only_configs:
+                                       # the others' values at -inf before the rule); acting-only, like the V
+                                       # veto: training's rule, targets and behaviour policy keep all four. V flips
+                                       # where I, L and U do not (docs/results.md, (pp))
+    veto_reference: str = "tracks"     # where hazard_veto's drop and the V veto's drop and rise are measured from:
+                                       # "tracks" (the main tracks' plane, the DEM's zero) or "contact" (the
+                                       # robot's lowest contact from the flipper encoders: 0.139 m lower in U)
     huber_delta: float = 1.0           # TD errors beyond this (return units) get a constant-size gradient. The
                                        # rewards are not clipped (a crash is -25): with delta 1 the fit tends to
                                        # the median of the targets and a rare crash hardly moves it, so a delta

@@ -65,6 +65,7 @@ import jax.numpy as jnp
 from jaxtrav.config import CONFIG_NAMES, EPS, SensingConfig
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP
+from jaxtrav.robot.mjcf import LowestContact
 
 
 
@@ -149,6 +150,13 @@ def without_stalled(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(jnp.asarray(stalled)[..., None] & (config_onehot > 0.5), -jnp.inf, q_configs)
 
 
+def only_configs(q_configs: jax.Array, configs: tuple) -> jax.Array:
+    """The acting configurations on the rule's input: q_configs [..., 4] with every configuration not in
+    ``configs`` (indices into CONFIG_NAMES) at -inf, so that the rule drives in the best of ``configs`` or stops."""
+    allowed = jnp.asarray([c in configs for c in range(N_CONFIGS)])
+    return jnp.where(allowed, q_configs, -jnp.inf)
+
+
 def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:
     """The hazard veto, a filter on any rule's action [...]: a drive (0..3) becomes STOP where ``hazard``
     [...]; probes and STOP pass. Safe by construction against hazards already sensed, blind to unknown ones."""
@@ -181,6 +189,9 @@ class Agent:
     v_veto_rise: float | None = None  # m: the V veto's rise, or None: none that way
     stall_speed: float | None = None  # the stall rule's speed fraction (module docstring), or None: no stall rule
     stall_current: float | None = None  # the stall rule's main-track current, in the observation's units
+    acting_configs: tuple | None = None  # indices into CONFIG_NAMES the acting rule chooses among, or None: all
+    contact: LowestContact | None = None  # the vetoes' heights from the lowest contact (:meth:`lift`), or None:
+                                          # from the tracks' plane
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -192,11 +203,12 @@ class Agent:
              veto_drop: float | None = None, shield: bool = False, shield_line: int | None = None,
              shield_probe: str = "nearest", v_veto_drop: float | None = None,
              v_veto_rise: float | None = None, stall_speed: float | None = None,
-             stall_current: float | None = None) -> Agent:
+             stall_current: float | None = None, acting_configs: tuple | None = None,
+             contact: LowestContact | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
-                     v_veto_rise, stall_speed, stall_current)
+                     v_veto_rise, stall_speed, stall_current, acting_configs, contact)
 
     @property
     def stop(self) -> str:
@@ -246,14 +258,25 @@ class Agent:
         """The rule alone (no veto): what the TD targets and the behaviour policy follow."""
         return decide(q_configs, gate, q_cells, mask, self.eps)
 
+    def lift(self, obs: jax.Array) -> jax.Array:
+        """[...] m >= 0 added to obs [..., n_obs]'s known heights before the vetoes read them: the lowest
+        contact's depth below the tracks' plane from the flipper angles (:class:`LowestContact`) with ``contact``,
+        else 0 (the tracks' plane)."""
+        if self.contact is None:
+            return jnp.zeros(obs.shape[:-1], jnp.float32)
+        return self.contact.depth(self.layout.flipper_angles(obs))
+
     def hazard(self, obs: jax.Array, drop: float) -> jax.Array:
-        """[...] bool: :func:`known_hazard` of obs [..., n_obs]."""
-        return self.layout.known_hazard(obs, drop)
+        """[...] bool: :func:`known_hazard` of obs [..., n_obs], its heights raised by :meth:`lift`."""
+        return self.layout.known_hazard(obs, drop, self.lift(obs))
 
     def choosable(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
-        """q_configs [..., 4] the acting rule chooses among: through the V veto when ``v_veto_drop`` or
-        ``v_veto_rise`` is set (:func:`without_v`) and the stall rule when ``stall_speed`` is
-        (:func:`without_stalled`), else unchanged."""
+        """q_configs [..., 4] the acting rule chooses among: only ``acting_configs`` when set
+        (:func:`only_configs`), through the V veto when ``v_veto_drop`` or ``v_veto_rise`` is set
+        (:func:`without_v`) and the stall rule when ``stall_speed`` is (:func:`without_stalled`), else
+        unchanged."""
+        if self.acting_configs is not None:
+            q_configs = only_configs(q_configs, self.acting_configs)
         q_configs = self.without_v_veto(q_configs, obs)
         if self.stall_speed is not None:
             q_configs = without_stalled(q_configs, self.stalled(obs), self.layout.config_onehot(obs))
@@ -263,7 +286,8 @@ class Agent:
         """q_configs [..., 4] through the V veto alone (:func:`without_v`; unchanged without its bounds)."""
         if self.v_veto_drop is None and self.v_veto_rise is None:
             return q_configs
-        return without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise))
+        return without_v(q_configs, self.layout.known_step_ahead(obs, self.v_veto_drop, self.v_veto_rise,
+                                                                  self.lift(obs)))
 
     def stalled(self, obs: jax.Array) -> jax.Array:
         """[...] bool: the stall rule's test on obs [..., n_obs] (:meth:`ObsSpec.stalled`); False without it."""

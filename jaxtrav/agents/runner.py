@@ -33,11 +33,12 @@ import numpy as np
 from jaxtrav import runs
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import SimConfig, check_at_least, check_key, to_dict
+from jaxtrav.config import CONFIG_NAMES, VETO_REFERENCES, SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
+from jaxtrav.robot.mjcf import LowestContact, build_mjcf
 from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, current_unit
 from jaxtrav.terrain import make_bank
 
@@ -123,6 +124,9 @@ class RLConfig:
         check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_stall(self.agent.stall_speed, self.agent.stall_current)
+        check_acting_configs(self.agent.acting_configs)
+        check_key(self.agent.veto_reference in VETO_REFERENCES, "agent.veto_reference",
+                  f"must be one of {VETO_REFERENCES}, got {self.agent.veto_reference!r}")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -146,6 +150,20 @@ def check_stall(speed, current) -> None:
               f"must be a current in N m above 0, got {current!r}")
 
 
+def check_acting_configs(configs) -> None:
+    """``agent.acting_configs``: distinct names of CONFIG_NAMES, at least one (ConfigError naming the key)."""
+    ok = (isinstance(configs, (list, tuple)) and len(configs) >= 1 and len(set(configs)) == len(configs)
+          and all(isinstance(c, str) and c in CONFIG_NAMES for c in configs))
+    check_key(ok, "agent.acting_configs", f"must be distinct configurations of {list(CONFIG_NAMES)}, at least one, "
+              f"got {configs!r}")
+
+
+def acting_indices(configs) -> tuple | None:
+    """``agent.acting_configs`` as the Agent's indices into CONFIG_NAMES, in their order (None: all four)."""
+    idx = tuple(sorted(CONFIG_NAMES.index(c) for c in configs))
+    return None if idx == tuple(range(len(CONFIG_NAMES))) else idx
+
+
 # ------------------------------------------------------------------------------------------ building
 
 def training_bank(cfg: RLConfig):
@@ -162,7 +180,13 @@ def make_agent(cfg: RLConfig) -> Agent:
                       None if a.v_veto_drop is None else float(a.v_veto_drop),
                       None if a.v_veto_rise is None else float(a.v_veto_rise),
                       None if a.stall_speed is None else float(a.stall_speed),
-                      float(a.stall_current) / current_unit(cfg.sim))
+                      float(a.stall_current) / current_unit(cfg.sim), acting_indices(a.acting_configs),
+                      lowest_contact(cfg.sim) if a.veto_reference == "contact" else None)
+
+
+def lowest_contact(sim: SimConfig) -> LowestContact:
+    """The robot's :class:`~jaxtrav.robot.mjcf.LowestContact` geometry under ``sim`` (its generated model's rollers)."""
+    return build_mjcf(sim.robot, sim.physics, sim.terrain)[1].lowest_contact(sim.robot)
 
 
 def build(cfg: RLConfig):

@@ -11,8 +11,10 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import RLConfig, check_stall, check_v_veto, make_agent, seed_keys, seed_slice
-from jaxtrav.config import STALL_CHOICES, STALL_SPEED, ConfigError, SimConfig, from_dict
+from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_v_veto, make_agent, seed_keys,
+                                   seed_slice)
+from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig, check_key,
+                            from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -64,6 +66,19 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
+    def with_acting(self, configs: tuple, reference: str) -> RLRun:
+        """The same run acting with only ``configs`` (names of CONFIG_NAMES) and the vetoes' heights measured
+        from ``reference`` (VETO_REFERENCES), whatever its ``agent.acting_configs`` and
+        ``agent.veto_reference``: the networks are unchanged, only the acting rule differs. A bad value fails
+        naming its key."""
+        configs = tuple(configs)
+        check_acting_configs(configs)
+        check_key(reference in VETO_REFERENCES, "agent.veto_reference",
+                  f"must be one of {VETO_REFERENCES}, got {reference!r}")
+        agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference)
+        cfg = dataclasses.replace(self.cfg, agent=agent)
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""
         return seed_slice(self.params, i)
@@ -100,6 +115,52 @@ def with_stall_flag(rl: RLRun, flag: str | None) -> RLRun:
     trained = rl.cfg.agent.stall_speed
     speed = None if flag == "off" else (STALL_SPEED if trained is None else trained)
     return rl if speed == trained else rl.with_stall(speed)
+
+
+def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> RLRun:
+    """The flags ``--acting-configs`` and ``--veto-reference`` (eval.py, the studies): the run ``rl`` acting with
+    only the configurations ``configs`` names (comma-separated, as ``I,L,U``; ``all``: the four) and the vetoes'
+    heights from ``reference`` (``tracks`` or ``contact``); None or ``run`` keeps the run's own. A bad value
+    fails naming its flag."""
+    a = rl.cfg.agent
+    if configs is None or configs == "run":
+        names = tuple(a.acting_configs)
+    elif configs == "all":
+        names = CONFIG_NAMES
+    else:
+        names = tuple(c.strip() for c in configs.split(","))
+        if not names or any(c not in CONFIG_NAMES for c in names) or len(set(names)) != len(names):
+            raise ValueError(f"--acting-configs: {configs!r}; expected run, all or distinct names of "
+                             f"{','.join(CONFIG_NAMES)} separated by commas")
+    ref = a.veto_reference if reference is None or reference == "run" else reference
+    if ref not in VETO_REFERENCES:
+        raise ValueError(f"--veto-reference: {reference!r}; expected run or one of {VETO_REFERENCES}")
+    if (names, ref) == (tuple(a.acting_configs), a.veto_reference):
+        return rl
+    return rl.with_acting(names, ref)
+
+
+def acting_description(configs, reference) -> str:
+    """The words every table uses for a rule's acting configurations and vetoes' plane ("" for the defaults:
+    all four, the tracks' plane; None for a record that has neither)."""
+    out = ""
+    if configs is not None and tuple(configs) != CONFIG_NAMES:
+        out += f"; drives only in {', '.join(configs)}"
+    if reference == "contact":
+        out += "; the vetoes' heights from the lowest contact"
+    return out
+
+
+def add_acting_args(parser, scope: str = "") -> None:
+    """Add ``--acting-configs`` and ``--veto-reference`` (read by :func:`with_acting_flags`) to an argparse
+    parser; ``scope`` prefixes their help (eval.py: ``"comparison: the RL columns' "``)."""
+    parser.add_argument("--acting-configs", default="run",
+                        help=f"{scope}configurations the acting rule chooses among: run (as the run was configured, "
+                             "agent.acting_configs), all, or names separated by commas (I,L,U)")
+    parser.add_argument("--veto-reference", default="run", choices=("run",) + VETO_REFERENCES,
+                        help=f"{scope}plane the hazard veto's and the V veto's heights are measured from: run (as "
+                             "the run was configured, agent.veto_reference), tracks (the main tracks') or contact "
+                             "(the robot's lowest contact, from the flipper angles)")
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

@@ -61,6 +61,11 @@ class RobotLayout:
         rear = jnp.min(robot.track_z + s * jnp.sin(jnp.asarray(rear_angle)[..., None]) - r, axis=-1)
         return jnp.minimum(main, jnp.minimum(front, rear))
 
+    def lowest_contact(self, robot: RobotConfig) -> LowestContact:
+        """The geometry :class:`LowestContact` reads, for this model's flipper rollers and ``robot``."""
+        return LowestContact(tuple(float(v) for v in self.flipper_roller_s),
+                             tuple(float(r - robot.main_roller_radius) for r in self.flipper_roller_r))
+
     def clearance(self, robot: RobotConfig, angles):
         """[...] m (positive): how high the body centre stands above the robot's lowest contact, its main
         tracks or its flippers where they reach lower, for a level body and flipper angles [..., 4] (rad,
@@ -69,6 +74,26 @@ class RobotLayout:
         a = jnp.asarray(angles)
         return -jnp.minimum(self.lowest_point(robot, a[..., 0], a[..., 2]),
                             self.lowest_point(robot, a[..., 1], a[..., 3]))
+
+
+@dataclasses.dataclass(frozen=True)
+class LowestContact:
+    """How far the robot's lowest contact lies below its main tracks' contact plane (the plane DEM heights are
+    measured from), from the flipper encoders alone: for a level body, a flipper roller at distance s from its
+    hinge, of radius r, reaches s * sin(angle) + r - r_main below it on a front flipper and -s * sin(angle) + r -
+    r_main on a rear one (:meth:`RobotLayout.lowest_point`). With the default robot: 0 in V, 0.004 m in I and L, 0.139 m
+    in U."""
+    roller_s: tuple       # m: each flipper roller's distance from its hinge
+    roller_excess: tuple  # m: each flipper roller's radius less the main rollers' radius
+    SIGNS = (1.0, 1.0, -1.0, -1.0)  # FLIPPERS order: a front flipper's rollers go down as sin(angle) grows
+
+    def depth(self, angles):
+        """angles [..., 4] (rad, FLIPPERS order; numpy or jax) -> [...] m >= 0: the lowest contact's depth below
+        the tracks' plane (:meth:`RobotLayout.clearance` plus :meth:`RobotLayout.track_bottom`)."""
+        import jax.numpy as jnp
+        down = (jnp.sin(jnp.asarray(angles, jnp.float32)) * jnp.asarray(self.SIGNS, jnp.float32))[..., None]
+        reach = down * jnp.asarray(self.roller_s, jnp.float32) + jnp.asarray(self.roller_excess, jnp.float32)
+        return jnp.maximum(jnp.max(reach, axis=(-2, -1)), 0.0)
 
 
 def _roller_xml(name: str, pos, radius: float, cfg: RobotConfig) -> str:

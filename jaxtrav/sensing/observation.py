@@ -190,9 +190,10 @@ class ObsSpec:
         would reveal nothing; failed ones would fail again."""
         return ~self.known_arm(obs) & ~self.failed_arm(obs)
 
-    def known_hazard(self, obs: jax.Array, drop: float) -> jax.Array:
-        """[...] bool: :func:`known_hazard` of obs [..., n_obs] (its heights are 0 where unknown)."""
-        heights = obs[..., self.arm_first:self.arm_first + self.n_arm]
+    def known_hazard(self, obs: jax.Array, drop: float, lift=0.0) -> jax.Array:
+        """[...] bool: :func:`known_hazard` of obs [..., n_obs] (its heights are 0 where unknown), the heights
+        raised by ``lift`` [...] m (measured from a lower plane than the tracks')."""
+        heights = obs[..., self.arm_first:self.arm_first + self.n_arm] + jnp.asarray(lift)[..., None]
         return known_hazard(heights, self.known_arm(obs), self.failed_arm(obs), drop)
 
     def proprio(self, obs):
@@ -226,16 +227,23 @@ class ObsSpec:
         reads them."""
         return slice((self.body_line - 1) * self.cols, self.arm_last_line * self.cols)
 
-    def known_step_ahead(self, obs: jax.Array, drop: float | None, rise: float | None = None) -> jax.Array:
-        """[...] bool: :func:`known_step` of obs [..., n_obs] over :attr:`ahead_slice`."""
+    def known_step_ahead(self, obs: jax.Array, drop: float | None, rise: float | None = None,
+                         lift=0.0) -> jax.Array:
+        """[...] bool: :func:`known_step` of obs [..., n_obs] over :attr:`ahead_slice`, the heights raised by
+        ``lift`` [...] m."""
         cells = self.ahead_slice
-        return known_step(obs[..., cells], obs[..., self.n_dem:][..., cells] > 0.5, drop, rise)
+        return known_step(obs[..., cells] + jnp.asarray(lift)[..., None], obs[..., self.n_dem:][..., cells] > 0.5,
+                          drop, rise)
 
-    def input_step_ahead(self, x, drop: float | None, rise: float | None = None):
+    def input_step_ahead(self, x, drop: float | None, rise: float | None = None, lift=0.0):
         """[...] bool: :func:`known_step` of the raw input x [..., n_inputs] (NaN unknown) over
-        :attr:`ahead_slice`."""
+        :attr:`ahead_slice`, the heights raised by ``lift`` [...] m."""
         h = x[..., self.ahead_slice]
-        return known_step(h, ~jnp.isnan(h), drop, rise)
+        return known_step(h + jnp.asarray(lift)[..., None], ~jnp.isnan(h), drop, rise)
+
+    def input_flipper_angles(self, x):
+        """[..., 4] rad: the flipper angles (FLIPPERS order) in the raw input x [..., n_inputs]."""
+        return x[..., self.proprio_slice][..., _ANGLES]
 
     @property
     def track_columns(self) -> tuple:
