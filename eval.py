@@ -32,6 +32,7 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 
+from jaxtrav.agents.trained import add_acting_args  # noqa: E402
 from jaxtrav.config import STALL_CHOICES, ConfigError, DemoConfig, load  # noqa: E402
 
 
@@ -138,7 +139,8 @@ def comparison(args) -> int:
                              offline=not args.no_offline, report_dir=args.report, render=not args.no_video,
                              n_steps=args.decisions, episode_seed=args.episode_seed,
                              hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on",
-                             v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall)
+                             v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
+                             acting_configs=args.acting_configs, veto_reference=args.veto_reference)
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)
@@ -236,6 +238,7 @@ def main(argv=None) -> int:
                    help="comparison: the RL columns' stall rule (a hand-written filter: the configuration the robot "
                         "is stalled in on sensed ground is left out of the choice): on, off, or run (as the run was "
                         "configured, agent.stall_speed)")
+    add_acting_args(p, "comparison: the RL columns' ")
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None, metavar="OUT.md",

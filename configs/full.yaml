@@ -35,6 +35,8 @@ agent:
   v_veto_drop: 0.08           # as quick.yaml (candidate (ll))
   v_veto_rise: 0.08
   stall_speed: 0.1            # as quick.yaml (candidate (oo))
+  acting_configs: [I, L, U]   # as quick.yaml (candidate (pp))
+  veto_reference: contact
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

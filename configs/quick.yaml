@@ -65,6 +65,12 @@ agent:
   # drives in the best other one, or stops. Hand-written, acting-only; selected on val over 5 seeds under
   # shifted dynamics, where the networks keep driving into the stall (docs/results.md, candidate (oo)).
   stall_speed: 0.1
+  # And it drives only in I, L and U: under dynamics outside the training ranges V flips on ground where I, L
+  # and U, fixed or switched at random every decision, never do; and the vetoes measure heights from the robot's
+  # lowest contact (its flippers in U, 0.139 m below the tracks), not from the tracks' plane. Hand-written,
+  # acting-only; selected on val over 5 seeds (docs/results.md, candidate (pp)).
+  acting_configs: [I, L, U]
+  veto_reference: contact
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -42,6 +42,8 @@ agent:
   v_veto_drop: 0.08
   v_veto_rise: 0.08
   stall_speed: 0.1
+  acting_configs: [I, L, U]
+  veto_reference: contact
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 0.0, stand: 0.5}}

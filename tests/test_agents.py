@@ -205,6 +205,123 @@ def test_stall_config_names_its_key():
             load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
 
 
+def in_configuration(o: np.ndarray, angles) -> np.ndarray:
+    """o [N_OBS] with the flipper encoders reading ``angles`` (rad, FLIPPERS order)."""
+    from jaxtrav.sensing.observation import ANGLE_SCALE
+    o = o.copy()
+    p = 2 * LAY.n_dem + LAY.n_arm
+    o[p + 14:p + 18] = np.asarray(angles, np.float32) / ANGLE_SCALE
+    return o
+
+
+U_ANGLES, I_ANGLES = (0.6, 0.6, -0.6, -0.6), (0.0, 0.0, 0.0, 0.0)   # the configurations' flipper set points
+
+
+def contact_agent(**kw) -> Agent:
+    from jaxtrav.agents.runner import lowest_contact
+    return dataclasses.replace(Agent.make(SENS), contact=lowest_contact(SimConfig()), **kw)
+
+
+def test_the_lowest_contact_is_the_flippers_in_u_and_the_tracks_otherwise():
+    """LowestContact.depth is RobotLayout.clearance plus track_bottom (how far the lowest contact lies below the
+    tracks' plane) at any flipper angles, 0.139 m in U and within 5 mm of 0 in I, V and L."""
+    from jaxtrav.agents.runner import lowest_contact
+    from jaxtrav.robot.mjcf import RobotLayout, build_mjcf
+    sim = SimConfig()
+    layout = build_mjcf(sim.robot, sim.physics, sim.terrain)[1]
+    angles = np.random.default_rng(0).uniform(-3.0, 3.0, (256, 4))
+    np.testing.assert_allclose(np.asarray(lowest_contact(sim).depth(angles)),
+                               np.asarray(layout.clearance(sim.robot, angles)) + RobotLayout.track_bottom(sim.robot),
+                               atol=1e-6)
+    from jaxtrav.config import RobotConfig
+    configs = RobotConfig().configs
+    depth = {c: float(lowest_contact(sim).depth(np.array([f.front_angle, f.front_angle, f.rear_angle, f.rear_angle])))
+             for c, f in configs.items()}
+    assert depth["U"] == pytest.approx(0.139, abs=0.002)
+    assert all(0.0 <= depth[c] < 0.005 for c in ("I", "V", "L")), depth
+
+
+def test_the_vetoes_read_heights_from_the_lowest_contact_with_veto_reference_contact():
+    """In U the flippers stand 0.139 m below the tracks' plane: a known arm cell 0.50 m below the tracks is a
+    0.36 m drop from where the robot stands, a hazard at 0.45 m from the tracks but not from the contact; in I
+    (lift 4 mm) it is one either way. The V veto reads the same lift: in U the ground it stands on reads 0.139 m
+    below the tracks (a drop for the tracks' plane, level from the contact) and a cell 0.10 m below them a rise of
+    0.04 m from the contact."""
+    tracks, contact = Agent.make(SENS), contact_agent()
+    stand_u = float(contact.contact.depth(np.asarray(U_ANGLES)))
+
+    def standing_in_u(o):      # the ground the robot stands on lies stand_u below the tracks' plane in U
+        o = o.copy()
+        cell = (12 - 1) * LAY.cols + 2
+        ground = np.arange(LAY.n_dem) != cell
+        o[:LAY.n_dem][ground] -= stand_u
+        return in_configuration(o, U_ANGLES)
+
+    obs = jnp.asarray(np.stack([standing_in_u(with_cell(12, -0.50)), in_configuration(with_cell(12, -0.50), I_ANGLES),
+                                standing_in_u(with_cell(12, -0.10)), in_configuration(with_cell(12, -0.10), I_ANGLES)]))
+    np.testing.assert_allclose(np.asarray(contact.lift(obs)), [0.139, 0.004, 0.139, 0.004], atol=0.002)
+    np.testing.assert_array_equal(np.asarray(tracks.lift(obs)), [0.0] * 4)
+    np.testing.assert_array_equal(np.asarray(tracks.hazard(obs, 0.45)), [True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(contact.hazard(obs, 0.45)), [False, True, False, False])
+    q = jnp.tile(jnp.array([[0.1, 0.5, 0.3, -1.0]]), (4, 1))    # V best, L second
+    v_tracks = dataclasses.replace(tracks, v_veto_drop=0.08, v_veto_rise=0.08)
+    v_contact = dataclasses.replace(contact, v_veto_drop=0.08, v_veto_rise=0.08)
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(v_tracks.choosable(q, obs), -1)), [2, 2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(jnp.argmax(v_contact.choosable(q, obs), -1)), [2, 2, 1, 2])
+    g, qc, m = jnp.full(4, -1.0), jnp.zeros((4, 25)), jnp.zeros((4, 25), bool)
+    vetoed = dataclasses.replace(contact, veto_drop=0.45)
+    np.testing.assert_array_equal(np.asarray(vetoed.acting(q, g, qc, m, obs)), [1, STOP, 1, 1])
+
+
+def test_the_acting_configurations_leave_the_others_out_of_the_choice():
+    """With acting_configs (I, L, U) the rule never drives V: the best of the others drives, STOP where none
+    is worth it; probes pass; without it nothing changes."""
+    from jaxtrav.agents.qat import only_configs
+    obs = jnp.asarray(np.stack([with_cell(12, 0.0)] * 3))
+    q = jnp.array([[0.1, 0.5, 0.3, -1.0], [-0.1, 0.5, -0.3, -1.0], [0.1, 0.5, 0.3, -1.0]])
+    g, qc, m = jnp.array([-1.0, -1.0, 1.0]), jnp.zeros((3, 25)), jnp.ones((3, 25), bool)
+    agent = dataclasses.replace(Agent.make(SENS), acting_configs=(0, 2, 3))
+    np.testing.assert_array_equal(np.asarray(agent.acting(q, g, qc, m, obs)), [2, STOP, FIRST_PROBE])
+    np.testing.assert_array_equal(np.asarray(Agent.make(SENS).acting(q, g, qc, m, obs)), [1, 1, FIRST_PROBE])
+    np.testing.assert_array_equal(np.asarray(only_configs(q, (1,))[0]), [-np.inf, 0.5, -np.inf, -np.inf])
+
+
+def test_acting_config_keys_name_their_key():
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import load
+    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
+        agent = make_agent(load(RLConfig, default))
+        assert agent.acting_configs == (0, 2, 3) and agent.contact is not None, default
+    everything = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.acting_configs=[I,V,L,U]",
+                                                                "agent.veto_reference=tracks"]))
+    assert everything.acting_configs is None and everything.contact is None
+    some = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.acting_configs=[U,I]", "agent.veto_reference=contact"]))
+    assert some.acting_configs == (0, 3) and some.contact is not None
+    for key, bad in (("agent.acting_configs", "[]"), ("agent.acting_configs", "[I,I]"), ("agent.acting_configs", "[X]"),
+                     ("agent.acting_configs", "I"), ("agent.veto_reference", "ground")):
+        with pytest.raises(ConfigError, match=key):
+            load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
+
+
+def test_the_acting_flags_set_the_rule_of_a_trained_run():
+    """--acting-configs and --veto-reference (eval.py, the studies) over a run's own: run keeps it, all and
+    names set it, bad values name their flag."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.agents.trained import RLRun, with_acting_flags
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.acting_configs=[I,V,L,U]", "agent.veto_reference=tracks"])
+    rl = RLRun(path=None, cfg=cfg, seeds=(0,), params={}, agent=make_agent(cfg), versions={}, step=0)
+    assert with_acting_flags(rl, "run", "run") is rl
+    new = with_acting_flags(rl, "I,L,U", "contact")
+    assert new.agent.acting_configs == (0, 2, 3) and new.agent.contact is not None
+    assert new.cfg.agent.acting_configs == ("I", "L", "U") and new.cfg.agent.veto_reference == "contact"
+    assert with_acting_flags(new, "all", "tracks").agent.acting_configs is None
+    with pytest.raises(ValueError, match="--acting-configs"):
+        with_acting_flags(rl, "I,X", None)
+    with pytest.raises(ValueError, match="--veto-reference"):
+        with_acting_flags(rl, None, "ground")
+
+
 def test_probe_mask_excludes_known_and_failed_cells():
     m = np.asarray(LAY.probe_mask(_obs(known_arm=(0, 1, 7), failed_arm=(3, 7))))
     expect = np.ones(25, bool)

@@ -53,6 +53,16 @@ units, and every arm cell known): the rule drives in the best other configuratio
 never taught to: training's terrain and dynamics rarely stall a configuration that another one gets past (a step
 up under weak servos, a pallet, stairs, rubble rougher than training's). Hand-written and acting-only like the
 V veto, applied with it; it never adds a drive, and off hidden ground only.
+
+With ``Agent.acting_configs`` set (indices), the rule chooses among those configurations only
+(:func:`only_configs`, applied before the V veto and the stall rule). The default configs leave V out: under
+dynamics outside the training ranges V flips on ground where I, L and U, fixed or switched at random every
+decision, never do (docs/results.md, (pp)). Acting-only: the networks keep valuing all four.
+
+With ``Agent.contact`` set, the hazard veto and the V veto measure heights from the robot's lowest contact
+instead of the tracks' plane (:meth:`Agent.lift`, :class:`jaxtrav.robot.mjcf.LowestContact`): in U the flippers
+hold the tracks 0.139 m above the ground, so a cell 0.45 m below the tracks is only a 0.31 m drop from where the
+robot stands, which U descends.
 """
 from __future__ import annotations
 

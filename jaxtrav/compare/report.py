@@ -114,6 +114,8 @@ class ReportConfig:
     v_veto_rise: str = "run"                   # as the run's config; jaxtrav.agents.trained.with_v_veto_flags)
     stall: str = "run"                         # the RL columns' stall rule: "on", "off" or "run" (as the run's
                                                # config; jaxtrav.agents.trained.with_stall_flag)
+    acting_configs: str = "run"                # the RL columns' acting configurations and vetoes' plane ("run":
+    veto_reference: str = "run"                # as the run's config; jaxtrav.agents.trained.with_acting_flags)
 
 
 class Missing(Exception):
@@ -272,7 +274,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         rl = load_rl_or_missing(rc.checkpoint)
         if rc.hazard_veto is not None:
             rl = rl.with_hazard_veto(rc.hazard_veto)
-        rl = trained.with_stall_flag(trained.with_v_veto_flags(rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall)
+        rl = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
+            rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -322,7 +325,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             orc = load_rl_or_missing(rc.oracle_checkpoint)
             if rc.hazard_veto is not None:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
-            orc = trained.with_stall_flag(trained.with_v_veto_flags(orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall)
+            orc = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
+                orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -379,6 +383,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_v_veto_drop": rl.agent.v_veto_drop if rl is not None else None,
                   "rl_v_veto_rise": rl.agent.v_veto_rise if rl is not None else None,
                   "rl_stall_speed": rl.agent.stall_speed if rl is not None else None,
+                  "rl_acting_configs": list(rl.cfg.agent.acting_configs) if rl is not None else None,
+                  "rl_veto_reference": rl.cfg.agent.veto_reference if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],
@@ -391,6 +397,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     }
     run_of = {m: rl for m in RL_MODES} | ({"oracle": orc} if "oracle" in methods else {})
     for m, run in run_of.items():
+        if m in methods:
+            results["methods"][m]["description"] += trained.acting_description(run.cfg.agent.acting_configs,
+                                                                                run.cfg.agent.veto_reference)
         if m in methods and (run.agent.v_veto_drop is not None or run.agent.v_veto_rise is not None):
             results["methods"][m]["description"] += v_veto_description(run.agent.v_veto_drop, run.agent.v_veto_rise)
         if m in methods and run.agent.stall_speed is not None:

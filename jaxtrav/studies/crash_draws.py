@@ -4,7 +4,8 @@ dynamics draw and the decisions that led to it.
     python -m jaxtrav.studies.crash_draws --checkpoint checkpoints/RUN [--suite val] [--dynamics shifted]
         [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--shield run|on|off] [--shield-line L]
         [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M]
-        [--v-veto-rise run|off|M] [--last 8]
+        [--v-veto-rise run|off|M] [--stall run|on|off] [--acting-configs run|all|I,L,U]
+        [--veto-reference run|tracks|contact] [--last 8]
         [--json OUT]
 
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
@@ -32,6 +33,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxtrav.agents.trained import add_acting_args  # noqa: E402
 from jaxtrav.config import STALL_CHOICES  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -55,10 +57,11 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             episodes_per_terrain: int = 3, seed: int = 12345, shield: bool | None = None,
             shield_line: int | None = None, last: int = 8, n_steps: int | None = None,
             shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
-            v_veto_rise: str | None = None, stall: str | None = None) -> dict:
+            v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
+            veto_reference: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
-    from jaxtrav.agents.trained import load_rl, with_stall_flag, with_v_veto_flags
+    from jaxtrav.agents.trained import load_rl, with_acting_flags, with_stall_flag, with_v_veto_flags
     from jaxtrav.baseline.closed_loop import closed_loop_sim
     from jaxtrav.compare.report import episode_draws
     from jaxtrav.env.traverse import FIRST_PROBE, STOP
@@ -68,7 +71,8 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     from jaxtrav.config import CONFIG_NAMES
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
-    rl = with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall)
+    rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
+                           acting_configs, veto_reference)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -103,6 +107,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             "seeds": list(rl.seeds), "shield": shield,
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
+            "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 
@@ -148,6 +153,7 @@ def main(argv=None) -> int:
     p.add_argument("--stall", default="run", choices=STALL_CHOICES,
                    help="the stall rule: run (the run's agent.stall_speed), on or off")
     p.add_argument("--last", type=int, default=8, help="how many of the last decisions to list")
+    add_acting_args(p)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     from jaxtrav.studies.gate_eps import val_families_arg
@@ -157,7 +163,8 @@ def main(argv=None) -> int:
                                      {"run": None, "on": True, "off": False}[args.shield], args.shield_line,
                                      args.last, shield_probe=None if args.shield_probe == "run" else args.shield_probe,
                                      val_families=val_families_arg(args.val_families),
-                                     v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall),
+                                     v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
+                                     acting_configs=args.acting_configs, veto_reference=args.veto_reference),
                      args.json, format_crashes)
 
 

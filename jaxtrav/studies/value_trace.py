@@ -1,7 +1,8 @@
 """What a trained policy believes along its own episodes: the values behind every greedy decision.
 
     python -m jaxtrav.studies.value_trace --checkpoint checkpoints/rl_quick --family pit [--seed-index 0]
-        [--suite val] [--per-family 4] [--terrains 2] [--episodes 1] [--json OUT]
+        [--suite val] [--per-family 4] [--terrains 2] [--episodes 1] [--stall run|on|off]
+        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact] [--json OUT]
 
 For the first ``--terrains`` terrains of ``--family`` in the suite (``--per-family`` terrains a family, the
 run's terrain seed; eval.py's val suite has 8), ``--episodes`` greedy episodes each (nominal dynamics),
@@ -27,6 +28,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from jaxtrav.agents.trained import add_acting_args  # noqa: E402
 from jaxtrav.config import STALL_CHOICES  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -38,7 +40,8 @@ def action_name(a: int) -> str:
 
 
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
-          episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None) -> dict:
+          episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None,
+          acting_configs: str | None = None, veto_reference: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
@@ -49,14 +52,15 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     episodes on each of the first ``terrains`` terrains of ``family`` (``per_family`` a family in the
     suite), started in configuration U; episode e on the n-th terrain uses key fold_in(episode_seed,
     n * episodes + e)."""
-    from jaxtrav.agents.trained import load_rl, with_stall_flag
+    from jaxtrav.agents.trained import load_rl, with_acting_flags, with_stall_flag
     from jaxtrav.env.traverse import FIRST_PROBE, TraverseEnv
     from jaxtrav.eval.suite import suite_bank
     from jaxtrav.sensing import dem as dem_lib
     from jaxtrav.sensing.observation import ObsSpec
     if per_family < 1 or episodes < 1:
         raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
-    rl = with_stall_flag(load_rl(run_dir), stall)    # the stall rule as --stall says (None: the run's)
+    # the stall rule, the acting configurations and the vetoes' plane as the flags say (None: the run's)
+    rl = with_acting_flags(with_stall_flag(load_rl(run_dir), stall), acting_configs, veto_reference)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
     spec = ObsSpec.of(rl.sim.sensing)
@@ -74,7 +78,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         free = agent.decide(q, g, qc, mask)
         v_rule = agent.decide(agent.without_v_veto(q, obs[None]), g, qc, mask)       # through the V veto alone
-        rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through the V veto and the stall rule
+        rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through every filter of the choice
         config = jnp.argmax(agent.layout.config_onehot(obs))
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
                 free[0], v_rule[0], agent.stalled(obs[None])[0], config)
@@ -150,11 +154,13 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=1, help="greedy episodes a terrain")
     p.add_argument("--stall", default="run", choices=STALL_CHOICES,
                    help="the stall rule: run (the run's agent.stall_speed), on or off")
+    add_acting_args(p)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains,
-                                   per_family=args.per_family, episodes=args.episodes, stall=args.stall),
+                                   per_family=args.per_family, episodes=args.episodes, stall=args.stall,
+                                   acting_configs=args.acting_configs, veto_reference=args.veto_reference),
                      args.json, format_trace)
 
 
