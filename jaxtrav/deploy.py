@@ -15,19 +15,22 @@ another dtype (TypeError), another shape (ValueError), NaN outside the DEM heigh
 
 The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step, in float32:
     v = where(isnan(x), 0, (clip(x, clip_low, clip_high) - shift) / scale); unknown = isnan(x[:n_dem])
-    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP), choosing among the
-    configurations that, if policy.json's rule has a ``v_veto``, leaves out ``v_veto.configuration`` (V) while
-    a known height of the cells ``v_veto.dem_index`` lies more than ``v_veto.drop`` m below the tracks or more
-    than ``v_veto.rise`` m above them (each null: no bound that way), and, if it has a ``stall``, then leaves out
-    the configuration being driven (``x[stall.config_indices] > 0.5``) while the robot is stalled on sensed
-    ground: ``x[stall.v_real_index] < stall.speed_fraction * x[stall.v_cmd_index]``, the larger of
-    ``x[stall.current_indices]`` (the main tracks, N m) above ``stall.current`` and every height of
-    ``stall.dem_index`` (the arm cells) known; then, if policy.json's rule has a ``veto_drop``, the hazard
-    veto: a drive becomes STOP while an arm cell is flagged failed or
-    known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
-    ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all
-    of its cells are probeable (``rule.shield.cells``: per track column, in the order the shield probes them,
-    ``rule.shield.probe``; the first such column's).
+    out = MLP(concat(v, unknown)); then the rule with eps (probe / drive / STOP), choosing among the configurations
+    ``rule.acting_configs`` (null or absent: all) that, if policy.json's rule has a ``v_veto``, leaves out
+    ``v_veto.configuration`` (V) while a known height of the cells ``v_veto.dem_index`` lies more than
+    ``v_veto.drop`` m below the tracks or more than ``v_veto.rise`` m above them (each null: no bound that way),
+    and, if it has a ``stall``, then leaves out the configuration being driven (``x[stall.config_indices] > 0.5``)
+    while the robot is stalled on sensed ground: ``x[stall.v_real_index] < stall.speed_fraction *
+    x[stall.v_cmd_index]``, the larger of ``x[stall.current_indices]`` (the main tracks, N m) above
+    ``stall.current`` and every height of ``stall.dem_index`` (the arm cells) known; then, if policy.json's rule has
+    a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or known more than
+    veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a ``shield``, the track
+    shield: a drive becomes a probe of a track column's first listed arm cell while all of its cells are probeable
+    (``rule.shield.cells``: per track column, in the order the shield probes them, ``rule.shield.probe``; the first
+    such column's). With ``rule.veto_reference``'s plane "contact" both vetoes compare every known height plus the
+    lowest contact's depth below the tracks' plane, from the input's flipper angles: ``lift = max(0, max over
+    flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] + roller_excess[j])`` m (its plane
+    "tracks", null or absent: lift 0).
 """
 from __future__ import annotations
 
@@ -45,7 +48,9 @@ FORMAT_V_VETO = "jaxtrav-policy/4"   # as /3 (the shield optional), the rule's c
 FORMAT_V_RISE = "jaxtrav-policy/5"   # as /4, the V veto with a rise (rule.v_veto.rise; its drop may be null)
 FORMAT_STALL = "jaxtrav-policy/6"    # as /5 (the V veto optional, its drop or its rise null), then the stall rule
                                      # on the rule's choice (rule.stall)
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL)
+FORMAT_ACTING = "jaxtrav-policy/7"   # as /6 (the stall rule optional), the rule's choice only among
+                                     # rule.acting_configs first, and the vetoes' heights from rule.veto_reference
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL, FORMAT_ACTING)
 
 
 class PolicyFormatError(ValueError):
@@ -94,23 +99,36 @@ class Policy:
         shield = meta["rule"].get("shield")          # absent or null: no shield
         if (meta["format"] == FORMAT_SHIELD and shield is None) or (
                 shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE,
-                                                              FORMAT_STALL)):
+                                                              FORMAT_STALL, FORMAT_ACTING)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
         if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE) and v_veto is None) or (
-                v_veto is not None and meta["format"] not in (FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL)):
+                v_veto is not None and meta["format"] not in (FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL,
+                                                              FORMAT_ACTING)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
         # (config, dem slice, drop or None, rise or None)
         self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"], source)
         stall = meta["rule"].get("stall")            # absent or null: no stall rule
-        if (meta["format"] == FORMAT_STALL) != (stall is not None):
+        if (meta["format"] == FORMAT_STALL and stall is None) or (
+                stall is not None and meta["format"] not in (FORMAT_STALL, FORMAT_ACTING)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.stall {stall!r} disagree")
         # (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices, config indices,
         # dem slice)
         self.stall = None if stall is None else self._stall(stall, source)
+        acting = meta["rule"].get("acting_configs")  # absent or null: all configurations
+        reference = meta["rule"].get("veto_reference")   # absent or null: the tracks' plane
+        plane = reference.get("plane") if isinstance(reference, dict) else reference
+        agree = (reference is not None and (acting is not None or plane != "tracks")   # /7: one of them at least
+                 if meta["format"] == FORMAT_ACTING else acting is None and reference is None)
+        if not agree:
+            raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.acting_configs {acting!r}, "
+                                    f"rule.veto_reference {reference!r} disagree")
+        self.acting = None if acting is None else self._acting(acting, source)     # bool [n_conf]
+        # (angle indices [4], float32 signs [4], roller_s [rollers], roller_excess [rollers]), or None: lift 0
+        self.contact = None if reference is None else self._contact(reference, source)
         self.cell_names = [c["name"] for c in meta["cells"]]
         self.n_conf = len(self.configurations)
         try:
@@ -156,15 +174,16 @@ class Policy:
         keys = ("configuration", "dem_index", "drop", "rise")
         conf, cells, drop, rise = (v_veto.get(k) for k in keys) if ok else (None,) * 4
         height = lambda h: isinstance(h, (int, float)) and not isinstance(h, bool) and h > 0
+        either = (drop is not None or rise is not None) and all(h is None or height(h) for h in (drop, rise))
         bounded = {FORMAT_V_VETO: height(drop) and rise is None,
                    FORMAT_V_RISE: height(rise) and (drop is None or height(drop)),
-                   FORMAT_STALL: (drop is not None or rise is not None) and all(h is None or height(h)
-                                                                                for h in (drop, rise))}[fmt]
+                   FORMAT_STALL: either, FORMAT_ACTING: either}[fmt]
         ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
               and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem and bounded)
         if not ok:
             bounds = {FORMAT_V_VETO: "drop: m > 0, no rise", FORMAT_V_RISE: "rise: m > 0, drop: m > 0 or null",
-                      FORMAT_STALL: "drop and rise: m > 0 or null, not both null"}[fmt]
+                      FORMAT_STALL: "drop and rise: m > 0 or null, not both null",
+                      FORMAT_ACTING: "drop and rise: m > 0 or null, not both null"}[fmt]
             raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
                                     f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, {bounds}}}, "
                                     f"got {v_veto!r}")
@@ -193,6 +212,37 @@ class Policy:
                                     f"[start, stop] inside the {self.n_dem} DEM heights}}, got {stall!r}")
         return (np.float32(speed), np.float32(current), v_real, v_cmd, np.asarray(cur, np.int64),
                 np.asarray(conf, np.int64), slice(*cells))
+
+    def _acting(self, acting, source: str) -> np.ndarray:
+        """rule.acting_configs as bool [n_conf] (which configurations the rule chooses among), or a
+        PolicyFormatError: distinct names of the configurations, at least one."""
+        ok = (isinstance(acting, list) and acting and all(isinstance(c, str) and c in self.configurations
+                                                          for c in acting) and len(set(acting)) == len(acting))
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.acting_configs must be null or distinct names of "
+                                    f"{self.configurations}, at least one, got {acting!r}")
+        return np.asarray([c in acting for c in self.configurations])
+
+    def _contact(self, reference, source: str) -> tuple | None:
+        """rule.veto_reference as None (plane "tracks") or (angle indices [4], float32 signs [4], roller_s
+        [rollers], roller_excess [rollers]) (plane "contact"), or a PolicyFormatError."""
+        plane = reference.get("plane") if isinstance(reference, dict) else None
+        if plane == "tracks":
+            return None
+        keys = ("angle_indices", "signs", "roller_s", "roller_excess")
+        angles, signs, s, e = (reference.get(k) for k in keys) if plane == "contact" else (None,) * 4
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        numbers = lambda v: isinstance(v, list) and v and all(number(k) for k in v)
+        ok = (isinstance(angles, list) and len(angles) == 4
+              and all(type(k) is int and self.n_dem + self.n_arm <= k < self.n_inputs for k in angles)
+              and isinstance(signs, list) and len(signs) == 4 and all(number(k) and k in (1, -1) for k in signs)
+              and numbers(s) and numbers(e) and len(s) == len(e))
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.veto_reference must be {{plane: \"tracks\"}} or {{plane: "
+                                    f"\"contact\", angle_indices: 4 input indices of the proprioception, signs: 4 of "
+                                    f"1 or -1, roller_s, roller_excess: m, one each a roller}}, got {reference!r}")
+        return (np.asarray(angles, np.int64), np.asarray(signs, np.float32), np.asarray(s, np.float32),
+                np.asarray(e, np.float32))
 
     @classmethod
     def load(cls, path) -> Policy:
@@ -275,11 +325,13 @@ class Policy:
         mask = nan[:, self.arm] & (x[:, self.failed] < 0.5)
         probe = (gate >= self.eps) & mask.any(axis=1)
         cell = np.argmax(np.where(mask, qc, -np.inf), axis=1)
-        qd = q if self.v_veto is None else self._without_v(q, x)
+        lift = self._lift(x)
+        qd = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
+        qd = qd if self.v_veto is None else self._without_v(qd, x, lift)
         qd = qd if self.stall is None else self._without_stalled(qd, x)
         drive = np.where(qd.max(axis=1) > 0, np.argmax(qd, axis=1), nc)
         if self.veto_drop is not None:
-            drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed]), nc, drive)
+            drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed], lift), nc, drive)
         action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
         if self.shield_cells is not None:
             blind, shield_cell = self._blind(mask)
@@ -292,11 +344,22 @@ class Policy:
         col_blind = np.all(mask[..., self.shield_cells], axis=-1)              # [..., C]
         return col_blind.any(axis=-1), self.shield_cells[np.argmax(col_blind, axis=-1), 0]
 
-    def _without_v(self, q, x):
+    def _lift(self, x):
+        """[...] float32 m >= 0 added to the known heights of x [..., n] before the vetoes compare them: the lowest
+        contact's depth below the tracks' plane from x's flipper angles (rule.veto_reference), or None (plane
+        "tracks": nothing added)."""
+        if self.contact is None:
+            return None
+        angles, signs, s, e = self.contact
+        reach = (np.sin(x[..., angles]) * signs)[..., None] * s + e          # [..., 4, rollers]
+        return np.maximum(np.max(reach, axis=(-2, -1)), np.float32(0.0))
+
+    def _without_v(self, q, x, lift=None):
         """q_configs [..., n_conf] with the V veto's configuration at -inf where a known height of its cells
-        in x [..., n] lies below -drop or above rise (NaN, unknown, compares False)."""
+        in x [..., n] (plus ``lift`` [...], if any) lies below -drop or above rise (NaN, unknown, compares
+        False)."""
         conf, cells, drop, rise = self.v_veto
-        h = x[..., cells]
+        h = x[..., cells] if lift is None else x[..., cells] + lift[..., None]
         with np.errstate(invalid="ignore"):
             off = np.zeros(h.shape, bool)
             if drop is not None:
@@ -317,8 +380,10 @@ class Policy:
                    & ~np.isnan(x[..., cells]).any(axis=-1))
         return np.where(stalled[..., None] & (x[..., conf] > 0.5), np.float32(-np.inf), q)
 
-    def _hazard(self, heights, failed):
-        """The veto's test on arm heights [..., n_arm] (NaN unknown) and failed flags [..., n_arm]."""
+    def _hazard(self, heights, failed, lift=None):
+        """The veto's test on arm heights [..., n_arm] (NaN unknown; plus ``lift`` [...], if any) and failed
+        flags [..., n_arm]."""
+        heights = heights if lift is None else heights + lift[..., None]
         with np.errstate(invalid="ignore"):
             return np.any((failed >= 0.5) | (heights < -self.veto_drop), axis=-1)
 
@@ -342,14 +407,16 @@ class Policy:
                             shielded=shielded, v_vetoed=v_vetoed, stalled=stalled)
         if gate >= self.eps and mask.any():
             return probe(int(np.argmax(np.where(mask, qc, -np.inf))))
-        qv = q if self.v_veto is None else self._without_v(q, x)
+        lift = self._lift(x)
+        qa = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
+        qv = qa if self.v_veto is None else self._without_v(qa, x, lift)
         qd = qv if self.stall is None else self._without_stalled(qv, x)
         c = int(np.argmax(qd))
-        free = int(np.argmax(q))                           # the rule's drive without the V veto
-        v_vetoed = bool(q[free] > 0 and qv[free] != q[free])
+        free = int(np.argmax(qa))                          # the rule's drive without the V veto
+        v_vetoed = bool(qa[free] > 0 and qv[free] != qa[free])
         unstalled = int(np.argmax(qv))                     # the rule's drive without the stall rule
         stalled = bool(qv[unstalled] > 0 and qd[unstalled] != qv[unstalled])
-        vetoed = bool(qd[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed]))
+        vetoed = bool(qd[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed], lift))
         if qd[c] <= 0 or vetoed:
             return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed,
                             v_vetoed=v_vetoed, stalled=stalled)

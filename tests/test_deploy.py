@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 from jaxtrav.agents.qat import decide
+from jaxtrav.agents.runner import lowest_contact
 from jaxtrav.config import STALL_CURRENT, STALL_SPEED, SimConfig, to_dict
 from jaxtrav.deploy import Policy, PolicyFormatError
-from jaxtrav.distill.dagger import save_student
-from jaxtrav.distill.export import build_onnx, export, stall_indices
+from jaxtrav.distill.dagger import acting_record, save_student
+from jaxtrav.distill.export import angle_indices, build_onnx, export, stall_indices
 from jaxtrav.distill.export import main as export_main
 from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.distill.student import Student, to_numpy
-from jaxtrav.distill.testvec import synthetic_inputs
+from jaxtrav.distill.testvec import U_ANGLES, posed_inputs, synthetic_inputs
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
@@ -39,14 +40,19 @@ V_REAL, V_CMD = LAY.n_dem + LAY.n_arm + 2, LAY.n_dem + LAY.n_arm + 3
 MAIN_CURRENTS = [LAY.n_dem + LAY.n_arm + 4, LAY.n_dem + LAY.n_arm + 5]
 CONFIG_ONEHOT = slice(LAY.n_dem + LAY.n_arm + 10, LAY.n_dem + LAY.n_arm + 14)
 ARM_CELLS = (50, 75)
+# the lowest contact's geometry (the default robot's) and where it reads the flipper angles in the raw input
+CONTACT = lowest_contact(SIM)
+ANGLES = slice(LAY.n_dem + LAY.n_arm + 14, LAY.n_dem + LAY.n_arm + 18)
+ILU, IVU = (0, 2, 3), (0, 1, 3)  # acting configurations: V left out, or L (the V veto still has V to leave out)
 
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
-                    v_veto_rise=None, stall_speed=None):
+                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
-                 stall_speed=stall_speed, stall_current=STALL_CURRENT)
+                 stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
+                 contact=contact)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -78,18 +84,27 @@ def recorded(native_env):
                                         (None, False, None, "nearest", None, 0.1),
                                         (None, False, None, "nearest", None, None, STALL_SPEED),
                                         (None, False, None, "nearest", 0.25, None, STALL_SPEED),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED)],
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED),
+                                        (None, False, None, "nearest", None, None, None, ILU),
+                                        (SIM.terrain.hazard_drop, False, None, "nearest", 0.25, None, None, None,
+                                         CONTACT),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
+                                         CONTACT)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
-                     "vveto-rise+stall+rule+veto+shield@13far"])
+                     "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
+                     "acting+contact+vveto-rise+stall+rule+veto+shield@13far"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
     probing its furthest cell, and the V veto on the rule's choice before all of them, or before the rule
     alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule;
-    and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them.
-    A student without the stall rule has a record without its keys, as one distilled before it."""
+    and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them;
+    and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
+    the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them. A student without the
+    stall rule has a record without its keys, as one distilled before it; likewise without the acting
+    configurations or the contact."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -98,6 +113,8 @@ def exported(tmp_path_factory, recorded, request):
                        "v_veto_drop": st.v_veto_drop, "v_veto_rise": st.v_veto_rise}}
     if st.stall_speed is not None:
         rec["student"].update(stall_speed=st.stall_speed, stall_current=st.stall_current)
+    if st.acting_configs is not None or st.contact is not None:
+        rec["student"].update(acting_record(st))
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -110,19 +127,21 @@ def _stall_inputs(exported) -> dict:
     """Raw inputs on which the stall rule fires ("stalled": every DEM cell from under the body centre to the
     arm's reach known and level, so that neither veto nor the shield acts; v_real 0 of a commanded 0.3 m/s;
     the left main track at 2 N m, over the stall current; driving in the configuration the network ranks
-    first, with a second one worth driving in), and the same with one of its conditions off: an arm cell
+    first among the acting configurations, with a second one worth driving in; the flippers level, so that the
+    ground reads level from the lowest contact too), and the same with one of its conditions off: an arm cell
     unknown, moving at the commanded speed, both main currents under the stall current."""
     pol = Policy.load(exported["dir"])
     x = synthetic_inputs(LAY, 256, seed=23)
     ahead = slice(*AHEAD_CELLS)
     x[:, ahead] = np.random.default_rng(0).uniform(-0.05, 0.05, x[:, ahead].shape)
+    x[:, ANGLES] = 0.0
     x[:, LAY.failed_slice] = 0.0
     x[:, V_REAL], x[:, V_CMD], x[:, MAIN_CURRENTS[0]], x[:, MAIN_CURRENTS[1]] = 0.0, 0.3, 2.0, 0.5
     fired = []
     for c in range(4):
         xc = x.copy()
         xc[:, CONFIG_ONEHOT] = np.eye(4, dtype=np.float32)[c]
-        q = pol.forward(xc)["q_configs"]
+        q = _acting_q(pol, pol.forward(xc)["q_configs"])
         fired.append(xc[(q.argmax(1) == c) & (np.sort(q, 1)[:, -2] > 0)])
     fired = np.concatenate(fired)
     unknown, moving, idle = fired.copy(), fired.copy(), fired.copy()
@@ -133,22 +152,40 @@ def _stall_inputs(exported) -> dict:
             "stalled_not_pushing": idle}
 
 
+def _acting_q(pol, q):
+    """q_configs [N, 4] with the configurations the policy does not act in at -inf."""
+    return q if pol.acting is None else np.where(pol.acting, q, -np.inf)
+
+
 def _inputs(recorded, exported):
     x = synthetic_inputs(LAY, 256, seed=11)
     all_nan = x[:8].copy()
     all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
-    return {"random": x, "all_unknown": all_nan, "recorded": recorded, **_stall_inputs(exported)}
+    return {"random": x, "all_unknown": all_nan, "recorded": recorded, "posed": posed_inputs(LAY, 64, seed=31),
+            **_stall_inputs(exported)}
+
+
+def _lift(st, x):
+    """The lowest contact's depth [N] (m) by hand, in float32 (0 without the contact)."""
+    if st.contact is None:
+        return np.zeros(len(x), np.float32)
+    down = np.sin(x[:, ANGLES]) * np.float32([1, 1, -1, -1])
+    reach = down[:, :, None] * np.float32(st.contact.roller_s) + np.float32(st.contact.roller_excess)
+    return np.maximum(reach.max((1, 2)), np.float32(0))
 
 
 def _jax(exported, x):
     st = exported["student"]
     q, g, qc, m = st.heads(exported["net"], exported["norm"], jnp.asarray(x))
     heads_q = q
+    raw = np.asarray(decide(q, g, qc, m, st.eps))
+    if st.acting_configs is not None:   # the acting configurations by hand: the others out of the choice
+        q = jnp.where(jnp.isin(jnp.arange(4), jnp.asarray(st.acting_configs)), q, -jnp.inf)
     free = np.asarray(decide(q, g, qc, m, st.eps))
     rule = free
     low = high = np.zeros(len(x), bool)
     if st.v_veto:       # the V veto by hand: V out of the choice over a known deep or high cell ahead
-        h = x[:, slice(*AHEAD_CELLS)]
+        h = x[:, slice(*AHEAD_CELLS)] + _lift(st, x)[:, None]
         with np.errstate(invalid="ignore"):
             if st.v_veto_drop is not None:
                 low = np.any(h < -st.v_veto_drop, axis=1)
@@ -166,7 +203,7 @@ def _jax(exported, x):
         rule = np.asarray(decide(q, g, qc, m, st.eps))
     action = np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x)))
     return {"q_configs": np.asarray(heads_q), "gate": np.asarray(g), "q_cells": np.asarray(qc),
-            "probe_mask": np.asarray(m), "action": action,
+            "probe_mask": np.asarray(m), "action": action, "raw_action": raw,
             "rule_action": rule, "v_action": v_rule, "free_action": free, "rise_only": high & ~low}
 
 
@@ -193,6 +230,12 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         np.testing.assert_array_equal(got["probe_mask"], ref["probe_mask"], err_msg=name)
         a, rule, v_rule, st = ref["action"], ref["rule_action"], ref["v_action"], exported["student"]
         kinds |= {"drive" if v < STOP else "stop" if v == STOP else "probe" for v in a}
+        restricted = ref["free_action"] != ref["raw_action"]   # the acting configurations changed the choice:
+        acting = st.acting_configs or ()                       # only off one they leave out
+        assert st.acting_configs is not None or not restricted.any(), name
+        assert (~np.isin(ref["raw_action"][restricted], acting) & (ref["raw_action"][restricted] < STOP)).all(), name
+        assert np.isin(ref["free_action"][restricted], acting + (STOP,)).all(), name
+        kinds |= {"restricted"} if restricted.any() else set()
         v_out = v_rule != ref["free_action"]               # the V veto changed the rule's choice: only off V
         assert (ref["free_action"][v_out] == 1).all() and (v_rule[v_out] != 1).all(), name
         kinds |= {"v_vetoed"} if v_out.any() else set()
@@ -222,9 +265,11 @@ def test_numpy_runtime_matches_jax(exported, recorded):
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
                      | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set())
                      | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set())
-                     | ({"stalled"} if st.stall_speed is not None else set()))
+                     | ({"stalled"} if st.stall_speed is not None else set())
+                     | ({"restricted"} if st.acting_configs is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
     assert (pol.stall is not None) == (st.stall_speed is not None)
+    assert (pol.acting is None) == (st.acting_configs is None) and (pol.contact is None) == (st.contact is None)
     assert (pol.v_veto is not None) == st.v_veto
     assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
                                                     else np.float32(st.v_veto_rise))
@@ -261,9 +306,11 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["eps"] == pytest.approx(exported["student"].eps)
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
-    # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6
+    # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6; with
+    # the acting configurations or the vetoes' heights from the lowest contact, /7
     st = exported["student"]
-    assert meta["format"] == ("jaxtrav-policy/6" if st.stall_speed is not None
+    acting = st.acting_configs is not None or st.contact is not None
+    assert meta["format"] == ("jaxtrav-policy/7" if acting else "jaxtrav-policy/6" if st.stall_speed is not None
                               else "jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
                               else "jaxtrav-policy/3" if st.shield
                               else "jaxtrav-policy/1" if st.veto_drop is None else "jaxtrav-policy/2")
@@ -280,6 +327,14 @@ def test_export_files_and_metadata(exported):
                              and [names[k] for k in stall["config_indices"]] == ["config_I", "config_V", "config_L",
                                                                                  "config_U"]
                              and stall["dem_index"] == list(ARM_CELLS))
+    assert meta["rule"]["acting_configs"] == (None if st.acting_configs is None
+                                              else ["IVLU"[i] for i in st.acting_configs])
+    ref = meta["rule"]["veto_reference"]
+    assert ref == (None if not acting else {"plane": "tracks"} if st.contact is None else {
+        "plane": "contact", "roller_s": list(CONTACT.roller_s), "roller_excess": list(CONTACT.roller_excess),
+        "signs": [1, 1, -1, -1], "angle_indices": list(range(ANGLES.start, ANGLES.stop)), "what": ref["what"]})
+    assert [names[k] for k in angle_indices(LAY)] == ["angle_front_left", "angle_front_right", "angle_rear_left",
+                                                     "angle_rear_right"]
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
     assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
@@ -308,7 +363,10 @@ def test_onnx_graph_is_valid_and_small(exported):
     import onnx
     m = build_onnx(exported["student"], exported["net"], exported["norm"])
     onnx.checker.check_model(m, full_check=True)
-    assert len(m.graph.node) < (90 if exported["student"].stall_speed is not None else 70)   # 17 for the stall rule
+    st = exported["student"]
+    # 17 nodes for the stall rule, 1 for the acting configurations, 9 for the lowest contact and 1 a veto
+    assert len(m.graph.node) < 70 + 20 * (st.stall_speed is not None) + 15 * (st.acting_configs is not None
+                                                                           or st.contact is not None)
 
 
 def test_decide_one_sample(exported, recorded):
@@ -362,7 +420,7 @@ def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
         if name == "stalled":
             driven = x[:, CONFIG_ONEHOT].argmax(1)
             np.testing.assert_array_equal(a_without, driven)
-            q = pol.forward(x)["q_configs"]
+            q = _acting_q(pol, pol.forward(x)["q_configs"])
             np.testing.assert_array_equal(a, np.where(np.arange(4) == driven[:, None], -np.inf, q).argmax(1))
             assert all(stalled)
         else:
@@ -370,10 +428,81 @@ def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
             assert not any(stalled), name
 
 
+def test_the_acting_configurations_and_the_lowest_contact_decide_alike_in_every_runtime(exported):
+    """Where the network ranks first a configuration the acting rule leaves out, the JAX student, the numpy
+    runtime (batch and single sample) and onnxruntime never drive in it; in U (posed inputs: the lowest contact
+    0.139 m below the tracks) a known arm cell 0.50 m down is a hazard at drop 0.45 from the tracks' plane, not
+    from the lowest contact, and 0.30 m down leaves V out at drop 0.25 from the tracks only: the three decide
+    alike, and otherwise than the same student measuring from the tracks."""
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.acting_configs is None and st.contact is None:
+        pytest.skip("the student chooses among all four configurations, its vetoes from the tracks' plane")
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    from jaxtrav.distill.export import onnx_session
+    sess, pol = onnx_session(exported["dir"] / "policy.onnx"), Policy.load(exported["dir"])
+    n = 384                            # posed: a third of them 0.50 m down, two thirds 0.30 m down
+    x = np.concatenate([posed_inputs(LAY, n, seed=37, steps=(-0.50, -0.30, -0.30)),
+                        synthetic_inputs(LAY, 256, seed=41)])
+    act = lambda s: np.asarray(s.act(net, norm, jnp.asarray(x)))
+    a = act(st)
+    np.testing.assert_array_equal(pol.forward(x)["action"], a)
+    np.testing.assert_array_equal(sess.run(["action"], {"sense": x})[0], a)
+    np.testing.assert_array_equal([pol.decide(xi).action for xi in x], a)
+    if st.acting_configs is not None:
+        left_out = [c for c in range(4) if c not in st.acting_configs]
+        a_all = act(dataclasses.replace(st, acting_configs=None))
+        assert np.isin(a_all, left_out).sum() >= 8 and not np.isin(a, left_out).any()
+    if st.contact is not None:
+        np.testing.assert_allclose(_lift(st, x[:n]), 0.139, atol=1e-3)           # U's flipper tips
+        assert (x[:n, ANGLES] == np.float32(U_ANGLES)).all()
+        a_tracks = act(dataclasses.replace(st, contact=None))[:n]
+        a = a[:n]
+        step = x[np.arange(n), ARM_CELLS[0] + np.arange(n) % LAY.n_arm]         # posed_inputs' known step
+        deep, mid = step == np.float32(-0.50), step == np.float32(-0.30)
+        assert deep.sum() == n // 3 and mid.sum() == 2 * n // 3 and not (a >= FIRST_PROBE).any()   # nothing to probe
+        if st.veto_drop is not None:       # 0.50 m down: a hazard from the tracks, 0.36 m from the contact
+            assert (a_tracks[deep] == STOP).all() and (a[deep] < STOP).sum() >= 8
+        if st.v_veto_rise is None:         # 0.30 m down: V out from the tracks, 0.16 m from the contact
+            assert (a_tracks[mid] != 1).all() and (a[mid] == 1).sum() >= 3
+        else:                              # level ground 0.139 m above the contact: V out at a rise of 0.1
+            assert (a != 1).all()
+
+
+@pytest.mark.parametrize("acting,contact,rise", [(ILU, None, None), (None, CONTACT, 0.1), (ILU, CONTACT, None),
+                                                (IVU, CONTACT, 0.1)],
+                         ids=["acting", "contact+rise", "acting+contact", "acting-L+contact+rise"])
+def test_the_student_and_the_agent_act_alike_with_the_acting_configurations_and_the_contact(acting, contact, rise):
+    """The acting rule on the raw input x (student) and on the observation made from it (agent), with the
+    acting configurations, the vetoes' heights from the lowest contact or both, with the V veto's drop (and
+    rise), the stall rule and the hazard veto: the same actions on the same heads, and each new rule changes
+    some of them."""
+    from jaxtrav.agents.qat import Agent
+    from jaxtrav.sensing.observation import current_unit, to_observation
+    x = np.concatenate([synthetic_inputs(LAY, 256, seed=43),
+                        posed_inputs(LAY, 192, seed=47, steps=(-0.05, -0.30, -0.50))])   # in U, each veto or none
+    rng = np.random.default_rng(2)
+    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
+             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
+             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
+    rules = {"veto_drop": 0.45, "v_veto_drop": 0.25, "v_veto_rise": rise, "stall_speed": STALL_SPEED}
+    agent = Agent.make(SIM.sensing, **rules, stall_current=STALL_CURRENT / current_unit(SIM), acting_configs=acting,
+                       contact=contact)
+    student = Student(LAY, (8,), **rules, stall_current=STALL_CURRENT, acting_configs=acting, contact=contact)
+    on_x = np.asarray(student.acting(*heads, jnp.asarray(x)))
+    on_obs = np.asarray(agent.acting(*heads, to_observation(SIM, jnp.asarray(x))))
+    np.testing.assert_array_equal(on_x, on_obs)
+    without = lambda **k: np.asarray(dataclasses.replace(student, **k).acting(*heads, jnp.asarray(x)))
+    if acting is not None:
+        assert (without(acting_configs=None) != on_x).sum() >= 8
+    if contact is not None:
+        assert (without(contact=None) != on_x).sum() >= 8
+
+
 def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     """policy.json of format /1 (before the veto and the shield) loads, with neither; an unknown format is
-    refused, and so is a shield under a format without one; likewise the V veto (formats /4 to /6) and the
-    stall rule (format /6, with or without the V veto), each also refused malformed."""
+    refused, and so is a shield under a format without one; likewise the V veto (formats /4 to /7), the
+    stall rule (formats /6 and /7, with or without the V veto), and the acting configurations and the vetoes'
+    plane (format /7), each also refused malformed."""
     import shutil
     d = tmp_path / "old"
     shutil.copytree(exported["dir"], d)
@@ -382,6 +511,8 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     meta["rule"].pop("shield")
     meta["rule"].pop("v_veto")
     meta["rule"].pop("stall")
+    meta["rule"].pop("acting_configs")
+    meta["rule"].pop("veto_reference")
     meta["format"] = "jaxtrav-policy/1"
     (d / "policy.json").write_text(json.dumps(meta))
     old = Policy.load(d)
@@ -479,6 +610,48 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="disagree"):
         Policy.load(d)
+    contact = {"plane": "contact", "roller_s": list(CONTACT.roller_s), "roller_excess": list(CONTACT.roller_excess),
+               "signs": [1, 1, -1, -1], "angle_indices": list(range(ANGLES.start, ANGLES.stop))}
+    meta["rule"]["stall"] = stall
+    for key, value in (("acting_configs", ["I", "L", "U"]), ("veto_reference", contact)):
+        meta["rule"][key] = value                        # either under /6: refused
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="disagree"):
+            Policy.load(d)
+        meta["rule"][key] = None
+    meta["format"] = "jaxtrav-policy/7"                  # under /7 they load, the stall rule optional
+    for acting, ref, stall_rule, want in ((["I", "L", "U"], {"plane": "tracks"}, stall, [True, False, True, True]),
+                                          (None, contact, None, None), (["U", "I"], contact, stall,
+                                                                        [True, False, False, True])):
+        meta["rule"].update(acting_configs=acting, veto_reference=ref, stall=stall_rule)
+        (d / "policy.json").write_text(json.dumps(meta))
+        p = Policy.load(d)
+        assert (p.acting if p.acting is None else p.acting.tolist()) == want
+        assert (p.contact is None) == (ref["plane"] == "tracks") and (p.stall is None) == (stall_rule is None)
+        if p.contact is not None:
+            assert p.contact[0].tolist() == list(range(ANGLES.start, ANGLES.stop))
+            np.testing.assert_array_equal(p.contact[2], np.float32(CONTACT.roller_s))
+    for acting, ref in ((None, None), (["I"], None), (None, {"plane": "tracks"})):
+        meta["rule"].update(acting_configs=acting, veto_reference=ref)    # /7 without either rule, or without
+        (d / "policy.json").write_text(json.dumps(meta))                  # its plane: refused
+        with pytest.raises(PolicyFormatError, match="disagree"):
+            Policy.load(d)
+    meta["rule"]["veto_reference"] = contact
+    for bad in ([], ["I", "I"], ["X"], "I", [0, 2]):
+        meta["rule"]["acting_configs"] = bad             # malformed: a format error naming it
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.acting_configs must be"):
+            Policy.load(d)
+    meta["rule"]["acting_configs"] = None
+    for bad in ({**contact, "plane": "ground"}, {**contact, "roller_s": []}, {**contact, "roller_s": [0.1, True, 0.2]},
+                {**contact, "roller_excess": [0.0]}, {**contact, "signs": [1, 1, -1]},
+                {**contact, "signs": [1, 1, 2, -1]},
+                {**contact, "angle_indices": [3, 4, 5, 6]}, {**contact, "angle_indices": [139.0, 140, 141, 142]},
+                {k: v for k, v in contact.items() if k != "roller_excess"}, "contact"):
+        meta["rule"]["veto_reference"] = bad
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(PolicyFormatError, match="rule.veto_reference must be"):
+            Policy.load(d)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():

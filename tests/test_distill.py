@@ -1,6 +1,7 @@
 """Distillation: the student's raw input is the robot's sensing (NaN where unknown) and carries the same
 information as the teacher's observation; DAgger labels the states the student itself visits; a tiny
 end-to-end run writes the run directory with closed-loop teacher-vs-student results."""
+import dataclasses
 import json
 
 import jax
@@ -33,7 +34,9 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
         "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1},
         "hazard_veto": True,     # the teacher has none: the override reaches the student and its record
         "v_veto_rise": 0.08,     # nor a rise: likewise, its drop kept
-        "stall": True}           # nor the stall rule: likewise, at config.STALL_SPEED and its agent.stall_current
+        "stall": True,           # nor the stall rule: likewise, at config.STALL_SPEED and its agent.stall_current
+        "acting_configs": ["I", "L", "U"],   # it acts in all four, from the tracks' plane: likewise, V left out
+        "veto_reference": "contact"}         # and the vetoes' heights from its robot's lowest contact
 
 
 def _teacher():
@@ -65,6 +68,15 @@ def test_config_file_loads_and_errors_name_the_key():
     with pytest.raises(ConfigError, match="'stall'"):
         load(DistillConfig, None, ["stall=0.1"])
     assert load(DistillConfig, None, ["stall=false"]).stall is False and load(DistillConfig, None, []).stall is None
+    for bad in ('["I", "X"]', '["I", "I"]', "[]", "I", "[1, 2]"):
+        with pytest.raises(ConfigError, match="'acting_configs'"):
+            load(DistillConfig, None, [f"acting_configs={bad}"])
+    for bad in ("ground", "true", "[contact]"):
+        with pytest.raises(ConfigError, match="'veto_reference'"):
+            load(DistillConfig, None, [f"veto_reference={bad}"])
+    ok = load(DistillConfig, None, ["acting_configs=[U, I]", "veto_reference=contact"])
+    assert (ok.acting_configs, ok.veto_reference) == (["U", "I"], "contact")
+    assert (load(DistillConfig, None, []).acting_configs, load(DistillConfig, None, []).veto_reference) == (None, None)
     assert load(DistillConfig, None, ["teacher=checkpoints/x"]).out_dir().as_posix() == "checkpoints/x_student"
 
 
@@ -201,6 +213,16 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["student"]["stall_current"] == st.stall_current == STALL_CURRENT
     assert t.agent.stall_speed == STALL_SPEED and tiny_run["teacher"].agent.stall_speed is None
     assert t.agent.stall_current == pytest.approx(STALL_CURRENT / current_unit(SIM))
+    # the config's acting configurations and the vetoes' plane, recorded by name with the contact's geometry,
+    # and evaluate's teacher acting with them
+    from jaxtrav.agents.runner import lowest_contact
+    assert rec["student"]["acting_configs"] == ["I", "L", "U"] and st.acting_configs == (0, 2, 3)
+    assert rec["student"]["veto_reference"] == "contact" and st.contact == lowest_contact(SIM)
+    assert rec["student"]["contact"] == {"roller_s": list(st.contact.roller_s),
+                                         "roller_excess": list(st.contact.roller_excess)}
+    assert (t.agent.acting_configs, t.agent.contact) == (st.acting_configs, st.contact)
+    assert (tuple(t.cfg.agent.acting_configs), t.cfg.agent.veto_reference) == (("I", "L", "U"), "contact")
+    assert tiny_run["teacher"].agent.acting_configs is None and tiny_run["teacher"].agent.contact is None
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield
@@ -272,6 +294,95 @@ def test_evaluate_stall_flag_sets_teacher_and_student_alike():
         assert stall_line(ss).startswith("stall rule: on" if speed else "stall rule: off")
     with pytest.raises(ValueError, match="--stall"):
         with_stall_flag(t, Student(LAY, (8,)), "maybe")
+
+
+def test_the_teacher_with_the_acting_rule_and_its_student_act_alike():
+    """Teacher.with_acting gives the agent the acting configurations as indices and the lowest contact of its
+    robot, its config in step (names and plane), and a bad value fails naming the key; the student built from
+    that agent's fields acts as the agent on the same states and heads, and each rule changes some actions
+    (in U over known steps, and where the network ranks V first)."""
+    from jaxtrav.agents.runner import lowest_contact
+    from jaxtrav.distill.testvec import posed_inputs, synthetic_inputs
+    t = _teacher().with_hazard_veto(True)
+    s = t.with_acting(["I", "L", "U"], "contact")
+    assert t.agent.acting_configs is None and t.agent.contact is None                  # t unchanged
+    assert s.agent.acting_configs == (0, 2, 3) and s.agent.contact == lowest_contact(SIM)
+    assert (s.cfg.agent.acting_configs, s.cfg.agent.veto_reference) == (("I", "L", "U"), "contact")
+    back = s.with_acting(("I", "V", "L", "U"), "tracks")
+    assert back.agent.acting_configs is None and back.agent.contact is None
+    for bad, key in (((["I", "X"], "tracks"), "agent.acting_configs"), (([], "tracks"), "agent.acting_configs"),
+                     ((["I"], "ground"), "agent.veto_reference")):
+        with pytest.raises(ConfigError, match=key):
+            t.with_acting(*bad)
+    a = s.agent
+    st = Student(LAY, (8,), a.eps, a.veto_drop, a.shield, a.shield_line, a.shield_probe, a.v_veto_drop,
+                 a.v_veto_rise, acting_configs=a.acting_configs, contact=a.contact)
+    x = np.concatenate([synthetic_inputs(LAY, 256, seed=31), posed_inputs(LAY, 192, seed=33,
+                                                                           steps=(-0.05, -0.30, -0.50))])
+    rng = np.random.default_rng(3)
+    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
+             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
+             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
+    obs = to_observation(SIM, jnp.asarray(x))
+    on_x = np.asarray(st.acting(*heads, jnp.asarray(x)))
+    np.testing.assert_array_equal(on_x, np.asarray(a.acting(*heads, obs)))
+    for off in (t.agent, dataclasses.replace(a, acting_configs=None), dataclasses.replace(a, contact=None)):
+        assert (np.asarray(off.acting(*heads, obs)) != on_x).sum() >= 8
+
+
+def test_a_student_record_without_the_acting_keys_acts_in_all_four_from_the_tracks(tmp_path):
+    """A record distilled before the acting configurations and the vetoes' plane loads with all four and the
+    tracks' plane; one with them loads them (the contact's geometry as recorded); a malformed one is a
+    DistillError naming the entry."""
+    from jaxtrav.distill.dagger import acting_record
+    st = Student(LAY, (8,))
+    net, norm = to_numpy(st.init(jax.random.PRNGKey(0))), st.default_norm()
+    rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": None, "seed": 0},
+           "student": {"hidden": [8], "eps": st.eps}}
+    save_student(tmp_path / "old", net, norm, rec)
+    old = load_student(tmp_path / "old")[0]
+    assert old.acting_configs is None and old.contact is None
+    assert acting_record(old) == {"acting_configs": ["I", "V", "L", "U"], "veto_reference": "tracks", "contact": None}
+    geo = {"roller_s": [0.1, 0.2], "roller_excess": [0.004, -0.002]}
+    rec["student"].update(acting_configs=["U", "I"], veto_reference="contact", contact=geo)
+    save_student(tmp_path / "new", net, norm, rec)
+    new = load_student(tmp_path / "new")[0]
+    assert new.acting_configs == (0, 3) and new.contact.roller_s == (0.1, 0.2)
+    assert new.contact.roller_excess == (0.004, -0.002) and acting_record(new)["contact"] == geo
+    for bad, what in (({"acting_configs": ["X"]}, "student.acting_configs"),
+                      ({"veto_reference": "ground"}, "student.veto_reference"),
+                      ({"contact": None}, "student.contact"), ({"contact": {"roller_s": [0.1]}}, "student.contact"),
+                      ({"contact": {**geo, "roller_excess": [0.0]}}, "student.contact")):
+        save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], **bad}})
+        with pytest.raises(DistillError, match=what):
+            load_student(tmp_path / "bad")
+
+
+def test_evaluate_acting_flags_set_teacher_and_student_alike():
+    """``--acting-configs`` and ``--veto-reference``: run as the student's record, all or the names given, and
+    tracks or contact (the record's geometry, or the teacher robot's where it has none); the teacher with the
+    student; a bad value names its flag."""
+    from jaxtrav.agents.runner import lowest_contact
+    from jaxtrav.distill.evaluate import acting_line, as_distilled, with_acting_flags
+    t = _teacher()
+    geo = lowest_contact(SIM)
+    recorded = Student(LAY, (8,), acting_configs=(0, 2, 3), contact=geo)
+    for st, configs, reference, want_configs, want_contact in (
+            (Student(LAY, (8,)), "run", "run", None, None),
+            (Student(LAY, (8,)), "I,L,U", "contact", (0, 2, 3), geo),
+            (recorded, "run", "run", (0, 2, 3), geo),
+            (recorded, "all", "tracks", None, None),
+            (recorded, "U, I", "run", (0, 3), geo)):
+        tt, ss = with_acting_flags(as_distilled(t, st), st, configs, reference)
+        assert tt.agent.acting_configs == ss.acting_configs == want_configs, (configs, reference)
+        assert tt.agent.contact == ss.contact == want_contact, (configs, reference)
+        assert acting_line(ss).startswith("acting rule: " + ("all four" if want_configs is None else "only "))
+        assert ("lowest contact" in acting_line(ss)) == (want_contact is not None)
+    assert as_distilled(t, recorded).agent.acting_configs == (0, 2, 3)       # run: as the student was distilled
+    for configs, reference, flag in (("I,X", "run", "--acting-configs"), ("I,I", "run", "--acting-configs"),
+                                     ("", "run", "--acting-configs"), ("run", "ground", "--veto-reference")):
+        with pytest.raises(ValueError, match=flag):
+            with_acting_flags(t, Student(LAY, (8,)), configs, reference)
 
 
 def test_student_policy_reads_the_pipeline_state_not_the_obs(native_env):

@@ -150,12 +150,12 @@ def check_stall(speed, current) -> None:
               f"must be a current in N m above 0, got {current!r}")
 
 
-def check_acting_configs(configs) -> None:
-    """``agent.acting_configs``: distinct names of CONFIG_NAMES, at least one (ConfigError naming the key)."""
-    ok = (isinstance(configs, (list, tuple)) and len(configs) >= 1 and len(set(configs)) == len(configs)
-          and all(isinstance(c, str) and c in CONFIG_NAMES for c in configs))
-    check_key(ok, "agent.acting_configs", f"must be distinct configurations of {list(CONFIG_NAMES)}, at least one, "
-              f"got {configs!r}")
+def check_acting_configs(configs, key: str = "agent.acting_configs") -> None:
+    """``agent.acting_configs`` (or the config key ``key``): distinct names of CONFIG_NAMES, at least one
+    (ConfigError naming the key)."""
+    ok = (isinstance(configs, (list, tuple)) and len(configs) >= 1
+          and all(isinstance(c, str) and c in CONFIG_NAMES for c in configs) and len(set(configs)) == len(configs))
+    check_key(ok, key, f"must be distinct configurations of {list(CONFIG_NAMES)}, at least one, got {configs!r}")
 
 
 def acting_indices(configs) -> tuple | None:

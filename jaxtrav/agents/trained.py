@@ -117,14 +117,12 @@ def with_stall_flag(rl: RLRun, flag: str | None) -> RLRun:
     return rl if speed == trained else rl.with_stall(speed)
 
 
-def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> RLRun:
-    """The flags ``--acting-configs`` and ``--veto-reference`` (eval.py, the studies): the run ``rl`` acting with
-    only the configurations ``configs`` names (comma-separated, as ``I,L,U``; ``all``: the four) and the vetoes'
-    heights from ``reference`` (``tracks`` or ``contact``); None or ``run`` keeps the run's own. A bad value
-    fails naming its flag."""
-    a = rl.cfg.agent
+def acting_flag_values(configs: str | None, reference: str | None, own_configs, own_reference) -> tuple:
+    """(configuration names, veto reference) the flags ``--acting-configs`` and ``--veto-reference`` say: the
+    names given comma-separated (``I,L,U``), ``all`` the four, None or ``run`` ``own_configs``; ``tracks`` or
+    ``contact``, None or ``run`` ``own_reference``. A bad value: ValueError naming its flag."""
     if configs is None or configs == "run":
-        names = tuple(a.acting_configs)
+        names = tuple(own_configs)
     elif configs == "all":
         names = CONFIG_NAMES
     else:
@@ -132,9 +130,18 @@ def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> 
         if not names or any(c not in CONFIG_NAMES for c in names) or len(set(names)) != len(names):
             raise ValueError(f"--acting-configs: {configs!r}; expected run, all or distinct names of "
                              f"{','.join(CONFIG_NAMES)} separated by commas")
-    ref = a.veto_reference if reference is None or reference == "run" else reference
+    ref = own_reference if reference is None or reference == "run" else reference
     if ref not in VETO_REFERENCES:
         raise ValueError(f"--veto-reference: {reference!r}; expected run or one of {VETO_REFERENCES}")
+    return names, ref
+
+
+def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> RLRun:
+    """The flags ``--acting-configs`` and ``--veto-reference`` (eval.py, the studies; :func:`acting_flag_values`):
+    the run ``rl`` acting with only those configurations and the vetoes' heights from that plane; None or
+    ``run`` keeps the run's own. A bad value fails naming its flag."""
+    a = rl.cfg.agent
+    names, ref = acting_flag_values(configs, reference, a.acting_configs, a.veto_reference)
     if (names, ref) == (tuple(a.acting_configs), a.veto_reference):
         return rl
     return rl.with_acting(names, ref)

@@ -41,8 +41,9 @@ import optax
 import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, masked_argmax
-from jaxtrav.agents.runner import EvalConfig, check_stall, check_v_veto
-from jaxtrav.config import STALL_SPEED, ConfigError, check_key, from_dict, to_dict
+from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_v_veto,
+                                   lowest_contact)
+from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
 from jaxtrav.sensing.observation import ObsSpec, current_unit, to_observation
@@ -95,6 +96,12 @@ class DistillConfig:
                                        # config.STALL_SPEED if it has none) or without (false) the stall rule
                                        # (qat.without_stalled, at the teacher's agent.stall_current), whatever
                                        # the teacher run was configured with; null: as it was (agent.stall_speed)
+    acting_configs: list | None = None  # teacher and student act choosing only among these configurations (names
+                                       # of CONFIG_NAMES; qat.only_configs), whatever the teacher run was
+                                       # configured with; null: as it was (agent.acting_configs)
+    veto_reference: str | None = None  # teacher and student measure the vetoes' heights from "tracks" or "contact"
+                                       # (VETO_REFERENCES), whatever the teacher run was configured with; null: as
+                                       # it was (agent.veto_reference)
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -117,6 +124,10 @@ class DistillConfig:
         check_v_veto(self.v_veto_rise, "v_veto_rise")
         check_key(self.stall is None or isinstance(self.stall, bool), "stall",
                   f"must be true, false or null (as the teacher acts), got {self.stall!r}")
+        if self.acting_configs is not None:
+            check_acting_configs(self.acting_configs, "acting_configs")
+        check_key(self.veto_reference is None or self.veto_reference in VETO_REFERENCES, "veto_reference",
+                  f"must be one of {VETO_REFERENCES} or null (as the teacher acts), got {self.veto_reference!r}")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
@@ -168,6 +179,21 @@ class Teacher:
         agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim))
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
                                                                       stall_current=current))
+        return dataclasses.replace(self, cfg=cfg, agent=agent)
+
+    def with_acting(self, configs, reference: str) -> Teacher:
+        """The same teacher acting with only ``configs`` (names of CONFIG_NAMES) and the vetoes' heights
+        measured from ``reference`` (VETO_REFERENCES: the lowest contact of its ``sim``'s robot for
+        "contact"), its config in step (``agent.acting_configs``, ``agent.veto_reference``); the networks are
+        unchanged. A bad value: ConfigError naming the key."""
+        configs = tuple(configs)
+        check_acting_configs(configs)
+        check_key(reference in VETO_REFERENCES, "agent.veto_reference",
+                  f"must be one of {VETO_REFERENCES}, got {reference!r}")
+        agent = dataclasses.replace(self.agent, acting_configs=acting_indices(configs),
+                                    contact=lowest_contact(self.cfg.sim) if reference == "contact" else None)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, acting_configs=configs,
+                                                                      veto_reference=reference))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
 
@@ -444,12 +470,44 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                      rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
                      rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
                      rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
-                     rec["student"].get("stall_current"))
+                     rec["student"].get("stall_current"), *acting_from_record(rec["student"]))
     except ValueError as e:
         raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
+
+
+def acting_record(student: Student) -> dict:
+    """The student record's acting configurations (names) and vetoes' plane, with the lowest contact's
+    geometry (m) when the vetoes read heights from it."""
+    configs = range(N_CONFIGS) if student.acting_configs is None else student.acting_configs
+    c = student.contact
+    return {"acting_configs": [CONFIG_NAMES[i] for i in configs],
+            "veto_reference": "tracks" if c is None else "contact",
+            "contact": None if c is None else {"roller_s": list(c.roller_s), "roller_excess": list(c.roller_excess)}}
+
+
+def acting_from_record(rec: dict) -> tuple:
+    """(acting_configs, contact) of a student record's ``student`` entry (:func:`acting_record`); a record
+    without them (distilled before these rules): all four configurations, the tracks' plane. A ValueError
+    naming the entry when malformed."""
+    from jaxtrav.robot.mjcf import LowestContact
+    names = rec.get("acting_configs", list(CONFIG_NAMES))
+    check_acting_configs(names, "student.acting_configs")      # a ConfigError is a ValueError
+    ref = rec.get("veto_reference", "tracks")
+    if ref not in VETO_REFERENCES:
+        raise ValueError(f"student.veto_reference must be one of {VETO_REFERENCES}, got {ref!r}")
+    if ref == "tracks":
+        return acting_indices(names), None
+    geo = rec.get("contact")
+    keys = ("roller_s", "roller_excess")
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    if not (isinstance(geo, dict) and all(isinstance(geo.get(k), list) and geo[k] and all(number(v) for v in geo[k])
+                                          for k in keys) and len(geo["roller_s"]) == len(geo["roller_excess"])):
+        raise ValueError(f"student.contact must be {{roller_s, roller_excess: lists of m of one length}} with "
+                         f"veto_reference 'contact', got {geo!r}")
+    return acting_indices(names), LowestContact(*(tuple(float(v) for v in geo[k]) for k in keys))
 
 
 def recorded_sample(x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -483,13 +541,18 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     if cfg.stall is not None:
         trained = teacher.agent.stall_speed
         teacher = teacher.with_stall((STALL_SPEED if trained is None else trained) if cfg.stall else None)
+    if cfg.acting_configs is not None or cfg.veto_reference is not None:
+        a = teacher.cfg.agent
+        teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
+                                      a.veto_reference if cfg.veto_reference is None else cfg.veto_reference)
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
     student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
                       teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
                       teacher.agent.v_veto_drop, teacher.agent.v_veto_rise, teacher.agent.stall_speed,
-                      float(teacher.cfg.agent.stall_current))    # N m: the agent reads it in observation units
+                      float(teacher.cfg.agent.stall_current),    # N m: the agent reads it in observation units
+                      teacher.agent.acting_configs, teacher.agent.contact)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:
@@ -566,7 +629,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
                           "stall_speed": student.stall_speed, "stall_current": student.stall_current,
-                          "inputs": lay.input_names()},
+                          **acting_record(student), "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:
         for name in ("student.npz", "config.json", "metrics.jsonl", "eval.json", "recorded_inputs.npz", "dataset.npz"):

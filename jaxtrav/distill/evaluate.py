@@ -3,7 +3,9 @@
     python -m jaxtrav.distill.evaluate --checkpoint checkpoints/RUN_student [--teacher checkpoints/RUN]
                                        [--suite test] [--per-family 8] [--terrain-seed 12345] [--seed 0]
                                        [--episodes-per-terrain K] [--dynamics nominal|shifted]
-                                       [--hazard-veto on|off] [--stall run|on|off] [--json OUT.json]
+                                       [--hazard-veto on|off] [--stall run|on|off]
+                                       [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact]
+                                       [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -11,12 +13,18 @@ sensing noise); the student decides on its raw input built from the simulator st
 the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
 table of ``jaxtrav.eval.suite.format_table``. ``--hazard-veto`` makes both act with or without the hazard
 veto (:func:`jaxtrav.agents.qat.veto_drives`, at the teacher's ``terrain.hazard_drop``) whatever they were
-configured with; the networks are unchanged. The teacher acts with the V veto and the stall rule its student
-was distilled with (the student's record: ``DistillConfig.v_veto_drop``, ``v_veto_rise`` and ``stall`` may have
-set them). ``--stall`` makes both act with the stall rule (:func:`jaxtrav.agents.qat.without_stalled`) as the
+configured with; the networks are unchanged. The teacher acts with the V veto, the stall rule, the acting
+configurations and the vetoes' plane its student was distilled with (the student's record:
+``DistillConfig.v_veto_drop``, ``v_veto_rise``, ``stall``, ``acting_configs`` and ``veto_reference`` may have set
+them). ``--stall`` makes both act with the stall rule (:func:`jaxtrav.agents.qat.without_stalled`) as the
 student's record says (``run``, the default), with it (``on``: at the record's ``stall_speed``, or
 :data:`jaxtrav.config.STALL_SPEED` if it has none; at the record's ``stall_current``, or the teacher's
 ``agent.stall_current`` if it has none) or without it (``off``); the header line says which.
+``--acting-configs`` makes both choose only among those configurations (:func:`jaxtrav.agents.qat.only_configs`):
+as the student's record says (``run``, the default), all four (``all``) or the names given (``I,L,U``);
+``--veto-reference`` makes both vetoes measure their heights from the main tracks' plane (``tracks``), the
+robot's lowest contact (``contact``: the record's geometry, or the teacher robot's if it has none) or as the
+record says (``run``); the second header line says which.
 """
 from __future__ import annotations
 
@@ -26,15 +34,18 @@ import sys
 import time
 
 import jaxtrav
-from jaxtrav.config import STALL_CHOICES
+from jaxtrav.config import CONFIG_NAMES, STALL_CHOICES, VETO_REFERENCES
 from jaxtrav.runs import write_json
 
 
 def as_distilled(teacher, student):
-    """The teacher acting with the V veto (drop and rise) and the stall rule of ``student``, as the DAgger
-    labels were made."""
+    """The teacher acting with the V veto (drop and rise), the stall rule, the acting configurations and the
+    vetoes' plane of ``student``, as the DAgger labels were made."""
+    from jaxtrav.distill.dagger import acting_record
     teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
-    return teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
+    teacher = teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
+    rec = acting_record(student)
+    return teacher.with_acting(rec["acting_configs"], rec["veto_reference"])
 
 
 def with_stall_flag(teacher, student, flag: str):
@@ -48,6 +59,28 @@ def with_stall_flag(teacher, student, flag: str):
     current = student.stall_current if recorded else float(teacher.cfg.agent.stall_current)   # N m
     student = dataclasses.replace(student, stall_speed=speed, stall_current=current)
     return teacher.with_stall(speed, current), student
+
+
+def with_acting_flags(teacher, student, configs: str, reference: str):
+    """(teacher, student) both choosing among the configurations ``--acting-configs`` names and measuring the
+    vetoes' heights from the plane ``--veto-reference`` names (module docstring); the networks are unchanged.
+    A bad value: ValueError naming its flag."""
+    from jaxtrav.agents.runner import acting_indices
+    from jaxtrav.agents.trained import acting_flag_values
+    from jaxtrav.distill.dagger import acting_record
+    rec = acting_record(student)
+    names, ref = acting_flag_values(configs, reference, rec["acting_configs"], rec["veto_reference"])
+    teacher = teacher.with_acting(names, ref)
+    contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
+    return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact)
+
+
+def acting_line(student) -> str:
+    """The acting configurations and the vetoes' plane: the printed header's second line."""
+    configs = ("all four configurations" if student.acting_configs is None
+               else "only " + ", ".join(CONFIG_NAMES[i] for i in student.acting_configs))
+    plane = "the tracks' plane" if student.contact is None else "the lowest contact (the flipper angles')"
+    return f"acting rule: {configs}; the vetoes' heights from {plane} (teacher and student alike)"
 
 
 def stall_line(student) -> str:
@@ -76,11 +109,18 @@ def main(argv=None) -> int:
     p.add_argument("--stall", choices=STALL_CHOICES, default="run",
                    help="teacher and student act with the stall rule as the student's record says (run), with it "
                         "(on) or without it (off)")
+    p.add_argument("--acting-configs", default="run",
+                   help="teacher and student choose among the configurations as the student's record says (run), "
+                        "all four (all), or the names given, separated by commas (I,L,U)")
+    p.add_argument("--veto-reference", default="run", choices=("run",) + VETO_REFERENCES,
+                   help="teacher and student measure the vetoes' heights as the student's record says (run), from "
+                        "the main tracks' plane (tracks) or from the robot's lowest contact (contact)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
     from jaxtrav.distill.dagger import (
         DistillError,
+        acting_record,
         format_retention,
         load_student,
         load_teacher,
@@ -97,6 +137,11 @@ def main(argv=None) -> int:
         print("error: --per-family and --episodes-per-terrain must be >= 1", file=sys.stderr)
         return 2
     teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
+    try:
+        teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.hazard_veto is not None:
         teacher = teacher.with_hazard_veto(args.hazard_veto == "on")
         student = dataclasses.replace(student, veto_drop=teacher.agent.veto_drop)
@@ -110,8 +155,10 @@ def main(argv=None) -> int:
                     "v_veto_rise": student.v_veto_rise, "stall": student.stall_speed is not None,
                     "stall_speed": student.stall_speed,
                     "stall_current_nm": None if student.stall_speed is None else student.stall_current,
+                    **{k: v for k, v in acting_record(student).items() if k != "contact"},
                     "wall_s": round(time.time() - t0, 1)}
     print(stall_line(student))
+    print(acting_line(student))
     print(format_retention(res))
     if args.json:
         write_json(args.json, res)

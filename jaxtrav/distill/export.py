@@ -10,9 +10,10 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps (and the V veto, the stall rule, the hazard veto's drop and the track
-                              shield's cells, if the teacher acted with them), the action / configuration / cell
-                              names, the jaxtrav version and the source checkpoint
+                              the rule and eps (and the acting configurations, the V veto, the stall rule, the hazard
+                              veto's drop, the track shield's cells and the lowest contact's geometry the vetoes'
+                              heights are measured from, if the teacher acted with them), the action / configuration
+                              / cell names, the jaxtrav version and the source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
                               the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
 
@@ -36,6 +37,7 @@ import jaxtrav
 from jaxtrav.config import CONFIG_NAMES
 from jaxtrav.deploy import (   # numpy only: the runtime reads what this writes
     FORMAT,
+    FORMAT_ACTING,
     FORMAT_NO_VETO,
     FORMAT_SHIELD,
     FORMAT_STALL,
@@ -58,6 +60,29 @@ def stall_indices(lay) -> dict:
             "current_indices": [names.index("cur_main_l"), names.index("cur_main_r")],
             "config_indices": [names.index(f"config_{c}") for c in CONFIG_NAMES],
             "dem_index": [lay.arm_dem_slice.start, lay.arm_dem_slice.stop]}
+
+
+def angle_indices(lay) -> list:
+    """Where the lowest contact's depth reads the raw input x: indices into x of the four flipper angles (rad,
+    FLIPPERS order; :meth:`ObsSpec.input_flipper_angles`), as policy.json's ``rule.veto_reference`` gives them."""
+    from jaxtrav.robot.mjcf import FLIPPERS
+    names = lay.input_names()
+    return [names.index(f"angle_{f}") for f in FLIPPERS]
+
+
+def veto_reference(student) -> dict:
+    """policy.json's ``rule.veto_reference`` (format /7): the plane the vetoes' heights are measured from, with
+    the lowest contact's geometry (m) and where its flipper angles are in the input."""
+    c = student.contact
+    if c is None:
+        return {"plane": "tracks"}
+    return {"plane": "contact", "roller_s": [float(v) for v in c.roller_s],
+            "roller_excess": [float(v) for v in c.roller_excess], "signs": [float(v) for v in c.SIGNS],
+            "angle_indices": angle_indices(student.layout),
+            "what": "lift = max(0, max over flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * "
+                    "roller_s[j] + roller_excess[j]) m: the lowest contact's depth below the main tracks' plane "
+                    "(roller_s: each flipper roller's distance from its hinge, roller_excess: its radius less the "
+                    "main rollers'); the V veto and the hazard veto compare every known height plus lift"}
 
 
 def _trained_under(record: dict) -> dict:
@@ -91,8 +116,9 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     cells = lay.cell_names()
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
+    acting = student.acting_configs is not None or student.contact is not None
     return {
-        "format": (FORMAT_STALL if student.stall_speed is not None
+        "format": (FORMAT_ACTING if acting else FORMAT_STALL if student.stall_speed is not None
                    else FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
                    else FORMAT_SHIELD if student.shield
                    else FORMAT if student.veto_drop is not None else FORMAT_NO_VETO),
@@ -138,6 +164,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "probe_mask": "isnan(x[arm cells' heights]) and x[arm_failed] < 0.5",
             "text": "probe argmax over probeable cells of q_cells if gate >= eps and some cell is probeable; "
                     "else drive on in argmax q_configs if max q_configs > 0; else STOP (ties: the first index)"
+                    + ("" if student.acting_configs is None else
+                       "; only the configurations acting_configs are in that argmax and max")
                     + ("" if not student.v_veto else
                        "; where a known height of v_veto.dem_index lies below -v_veto.drop or above v_veto.rise "
                        "(null: no bound that way), the configuration v_veto.configuration is left out of that "
@@ -152,7 +180,13 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                        "a known height below -veto_drop")
                     + ("" if not student.shield else
                        "; then the track shield: a drive becomes a probe of shield.cells[j][0] for the first "
-                       "track column j whose cells shield.cells[j] are all probeable"),
+                       "track column j whose cells shield.cells[j] are all probeable")
+                    + ("" if student.contact is None else
+                       "; the V veto and the hazard veto compare every known height plus veto_reference's lift "
+                       "(the heights from the robot's lowest contact)"),
+            "acting_configs": (None if student.acting_configs is None
+                               else [CONFIG_NAMES[i] for i in student.acting_configs]),
+            "veto_reference": veto_reference(student) if acting else None,
             "v_veto": None if not student.v_veto else {
                 "configuration": "V", "drop": None if student.v_veto_drop is None else float(student.v_veto_drop),
                 **({} if student.v_veto_rise is None else {"rise": float(student.v_veto_rise)}),
@@ -232,14 +266,42 @@ def build_onnx(student, net: dict, norm: dict):
         N("Squeeze", ["gate2", "ax1"], ["gate"]),
     ]
     stall = student.stall_speed is not None
-    choice = "q_choice" if student.v_veto or stall else "q_configs"   # what the rule's argmax reads
+    choice = "q_configs"               # what the rule's argmax reads, after each filter on the choice
+    if student.acting_configs is not None:
+        # the acting configurations: the others' values at -inf, out of the rule's choice, before the V veto
+        inits["acting"] = np.asarray([c in student.acting_configs for c in range(n_conf)], bool)
+        nodes.append(N("Where", ["acting", "q_configs", "neg_inf"], ["q_acting"]))
+        choice = "q_acting"
+    lifted = student.contact is not None and (student.v_veto or student.veto_drop is not None)
+    if lifted:
+        # the lowest contact's depth below the tracks' plane from the flipper angles, [batch, 1] m >= 0: both
+        # vetoes compare the known heights plus it
+        c = student.contact
+        inits["angle_indices"] = i64(angle_indices(lay))
+        inits["contact_signs"], inits["ax2"] = f32(c.SIGNS), i64([2])
+        inits["roller_s"], inits["roller_excess"] = f32(c.roller_s), f32(c.roller_excess)
+        nodes += [
+            N("Gather", ["sense", "angle_indices"], ["flipper_angles"], axis=1),       # [batch, 4] rad
+            N("Sin", ["flipper_angles"], ["flipper_sin"]),
+            N("Mul", ["flipper_sin", "contact_signs"], ["flipper_down"]),
+            N("Unsqueeze", ["flipper_down", "ax2"], ["flipper_down3"]),               # [batch, 4, 1]
+            N("Mul", ["flipper_down3", "roller_s"], ["roller_down"]),                 # [batch, 4, rollers]
+            N("Add", ["roller_down", "roller_excess"], ["roller_reach"]),
+            N("ReduceMax", ["roller_reach"], ["flipper_reach"], axes=[2], keepdims=0),  # [batch, 4]
+            N("ReduceMax", ["flipper_reach"], ["reach"], axes=[1], keepdims=1),       # [batch, 1]
+            N("Max", ["reach", "zero"], ["lift"]),
+        ]
     if student.v_veto:
         # the V veto: V's value at -inf (out of the rule's choice) where a known cell ahead lies below -drop
         # or above rise; comparisons are False where NaN (unknown)
         ahead = lay.ahead_slice
         inits["ahead_start"], inits["ahead_end"] = i64([ahead.start]), i64([ahead.stop])
         inits["v_column"] = np.asarray([c == "V" for c in CONFIG_NAMES], bool)
-        nodes.append(N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_h"]))
+        if lifted:
+            nodes += [N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_sensed"]),
+                      N("Add", ["ahead_sensed", "lift"], ["ahead_h"])]
+        else:
+            nodes.append(N("Slice", ["sense", "ahead_start", "ahead_end", "ax1"], ["ahead_h"]))
         both = student.v_veto_drop is not None and student.v_veto_rise is not None
         if student.v_veto_drop is not None:
             inits["neg_v_drop"] = f32(-student.v_veto_drop)
@@ -254,8 +316,9 @@ def build_onnx(student, net: dict, norm: dict):
             N("ReduceMax", ["ahead_deep_f"], ["deep_f"], axes=[1], keepdims=1),   # [batch, 1]
             N("Greater", ["deep_f", "zero"], ["deep"]),
             N("And", ["deep", "v_column"], ["v_out"]),                          # [batch, n_conf]
-            N("Where", ["v_out", "neg_inf", "q_configs"], ["q_v" if stall else "q_choice"]),
+            N("Where", ["v_out", "neg_inf", choice], ["q_v"]),
         ]
+        choice = "q_v"
     if stall:
         # the stall rule: the configuration being driven at -inf while slower than the speed fraction of the
         # commanded speed, a main track's current above the stall current and every arm cell known
@@ -281,8 +344,9 @@ def build_onnx(student, net: dict, norm: dict):
             N("Gather", ["sense", "config_indices"], ["config_onehot"], axis=1),      # [batch, n_conf]
             N("Greater", ["config_onehot", "half"], ["driving"]),
             N("And", ["stalled", "driving"], ["stall_out"]),
-            N("Where", ["stall_out", "neg_inf", "q_v" if student.v_veto else "q_configs"], ["q_choice"]),
+            N("Where", ["stall_out", "neg_inf", choice], ["q_stall"]),
         ]
+        choice = "q_stall"
     nodes += [
         # the rule
         N("Slice", ["nan", "arm_start", "arm_end", "ax1"], ["arm_unknown"]),
@@ -308,7 +372,8 @@ def build_onnx(student, net: dict, norm: dict):
         # the hazard veto: a drive (action < STOP) becomes STOP at a failed probe or a known cell below -drop
         inits["neg_drop"] = f32(-student.veto_drop)
         nodes += [
-            N("Slice", ["sense", "arm_start", "arm_end", "ax1"], ["arm_h"]),
+            N("Slice", ["sense", "arm_start", "arm_end", "ax1"], ["arm_sensed" if lifted else "arm_h"]),
+            *([N("Add", ["arm_sensed", "lift"], ["arm_h"])] if lifted else []),
             N("Less", ["arm_h", "neg_drop"], ["arm_deep"]),                   # False where NaN (unknown)
             N("GreaterOrEqual", ["failed", "half"], ["arm_failed"]),        # as the runtimes: NaN is not failed
             N("Or", ["arm_deep", "arm_failed"], ["arm_hazard"]),
@@ -393,14 +458,15 @@ def export(checkpoint, out, log=print, with_onnx: bool = True) -> dict:
 
 
 def _test_inputs(student, checkpoint: Path) -> np.ndarray:
-    """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown."""
-    from jaxtrav.distill.testvec import synthetic_inputs
+    """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown, and
+    in U over known steps whose vetoes differ by the plane their heights are measured from."""
+    from jaxtrav.distill.testvec import posed_inputs, synthetic_inputs
     rec = checkpoint / "recorded_inputs.npz"
     parts = []
     if rec.exists():
         with np.load(rec) as z:
             parts.append(np.asarray(z["x"], np.float32))
-    parts.append(synthetic_inputs(student.layout, 64, seed=0))
+    parts += [synthetic_inputs(student.layout, 64, seed=0), posed_inputs(student.layout, 32, seed=0)]
     return np.concatenate(parts)
 
 

@@ -11,20 +11,23 @@
 ``clip``/``shift``/``scale`` (the normalisation, per input) are fixed constants, not trained: heights are
 clipped to +-1 m like the teacher's observation; shift and scale are the mean and standard deviation of
 the first DAgger round's data (known values only). The decision is the teacher's rule
-(:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself
-(unknown and not failed arm cells); with ``v_veto_drop`` or ``v_veto_rise`` (the teacher's, m) the rule does not
-choose V while a known height from under the body centre to the arm's reach lies below -v_veto_drop or above
-v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``stall_speed`` (the teacher's) the stall rule then leaves
-out the configuration being driven while the robot is stalled on sensed ground (:meth:`ObsSpec.input_stalled`: the
-input's v_real under stall_speed times its v_cmd, a main track's current above ``stall_current`` N m, every arm
-cell known; :func:`jaxtrav.agents.qat.without_stalled`); with ``veto_drop`` (the teacher's, m) the hazard veto
-follows it
-(:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed flag, or a known arm height below
--veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track shield follows that
-(:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in the shield's
-window, from line ``shield_line`` on, are probeable becomes a probe of one of them, the nearest or the furthest
-by ``shield_probe``, read from the input's probe mask). ``jaxtrav.deploy`` (numpy) and
-the exported ONNX graph compute exactly this, in float32.
+(:func:`jaxtrav.agents.qat.decide`) with the same eps, and the probe mask comes from the input itself (unknown and
+not failed arm cells); with ``acting_configs`` (the teacher's) the rule chooses only among those configurations, the
+others left out first (:func:`jaxtrav.agents.qat.only_configs`); with ``v_veto_drop`` or ``v_veto_rise`` (the
+teacher's, m) it then does not choose V while a known height from under the body centre to the arm's reach lies
+below -v_veto_drop or above v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``stall_speed`` (the teacher's)
+the stall rule then leaves out the configuration being driven while the robot is stalled on sensed ground
+(:meth:`ObsSpec.input_stalled`: the input's v_real under stall_speed times its v_cmd, a main track's current above
+``stall_current`` N m, every arm cell known; :func:`jaxtrav.agents.qat.without_stalled`); with ``veto_drop`` (the
+teacher's, m) the hazard veto follows it (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed
+flag, or a known arm height below -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track
+shield follows that (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in
+the shield's window, from line ``shield_line`` on, are probeable becomes a probe of one of them, the nearest or the
+furthest by ``shield_probe``, read from the input's probe mask). With ``contact`` (the teacher's) the V veto and the
+hazard veto read every known height raised by the lowest contact's depth below the tracks' plane, from the input's
+flipper angles (:meth:`Student.lift`, :class:`jaxtrav.robot.mjcf.LowestContact`: 0.139 m in U), so that their drop
+and rise are measured from the robot's lowest contact, not its main tracks. ``jaxtrav.deploy`` (numpy) and the
+exported ONNX graph compute exactly this, in float32.
 """
 from __future__ import annotations
 
@@ -35,8 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, shield_drives, veto_drives, without_stalled, without_v
+from jaxtrav.agents.qat import decide, only_configs, shield_drives, veto_drives, without_stalled, without_v
 from jaxtrav.config import EPS
+from jaxtrav.robot.mjcf import LowestContact
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
 from jaxtrav.env.traverse import N_CONFIGS
 
@@ -57,10 +61,19 @@ class Student:
     v_veto_rise: float | None = None  # m: its rise (the teacher's), or None
     stall_speed: float | None = None  # the stall rule's speed fraction after the V veto (the teacher's), or None
     stall_current: float | None = None  # N m (the raw input's unit): the stall rule's main-track current
+    acting_configs: tuple | None = None  # indices into CONFIG_NAMES the rule chooses among (the teacher's), or
+                                         # None: all
+    contact: LowestContact | None = None  # the vetoes' heights from the lowest contact (the teacher's), or None:
+                                          # from the tracks' plane
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
             raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
+        a = self.acting_configs
+        if a is not None and not (isinstance(a, tuple) and a and all(type(c) is int and 0 <= c < N_CONFIGS for c in a)
+                                  and len(set(a)) == len(a)):
+            raise ValueError(f"acting_configs must be distinct configuration indices below {N_CONFIGS}, at least "
+                             f"one, got {a!r}")
 
     @property
     def v_veto(self) -> bool:
@@ -140,27 +153,39 @@ class Student:
         return out[..., :N_CONFIGS], out[..., N_CONFIGS], out[..., N_CONFIGS + 1:], self.layout.input_probe_mask(x)
 
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
-        """x [..., n] -> the action [...] by the rule over the choosable configurations (the V veto, if
-        ``v_veto_drop`` or ``v_veto_rise``, then the stall rule, if ``stall_speed``), then the veto (if
-        ``veto_drop``), then the shield (if ``shield``)."""
+        """x [..., n] -> the action [...] by the rule over the choosable configurations (only
+        ``acting_configs``, if set, then the V veto, if ``v_veto_drop`` or ``v_veto_rise``, then the stall
+        rule, if ``stall_speed``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
         return self.acting(*self.heads(params, norm, x), x)
+
+    def lift(self, x: jax.Array) -> jax.Array:
+        """[...] m >= 0 added to the raw input x [..., n]'s known heights before the vetoes read them: the
+        lowest contact's depth below the tracks' plane from the input's flipper angles with ``contact``, else
+        0 (as :meth:`jaxtrav.agents.qat.Agent.lift` on the observation of the same state)."""
+        if self.contact is None:
+            return jnp.zeros(jnp.shape(x)[:-1], jnp.float32)
+        return self.contact.depth(self.layout.input_flipper_angles(x))
 
     def acting(self, q_configs, gate, q_cells, mask, x: jax.Array) -> jax.Array:
         """:meth:`act` from :meth:`heads`' outputs and the raw input x [..., n]."""
+        if self.acting_configs is not None:
+            q_configs = only_configs(q_configs, self.acting_configs)
         if self.v_veto:
-            q_configs = without_v(q_configs, self.layout.input_step_ahead(x, self.v_veto_drop, self.v_veto_rise))
+            q_configs = without_v(q_configs, self.layout.input_step_ahead(x, self.v_veto_drop, self.v_veto_rise,
+                                                                          self.lift(x)))
         if self.stall_speed is not None:
             q_configs = without_stalled(q_configs, self.layout.input_stalled(x, self.stall_speed, self.stall_current),
                                         self.layout.input_config_onehot(x))
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
-        """action [...] through the hazard veto and then the track shield, each read from the raw input
-        x [..., n] (each only if set)."""
+        """action [...] through the hazard veto (its known heights raised by :meth:`lift`) and then the track
+        shield, each read from the raw input x [..., n] (each only if set)."""
         lay = self.layout
         if self.veto_drop is not None:
             h = x[..., lay.arm_dem_slice]
-            hazard = known_hazard(h, ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5, self.veto_drop)
+            hazard = known_hazard(h + self.lift(x)[..., None], ~jnp.isnan(h), x[..., lay.failed_slice] >= 0.5,
+                                  self.veto_drop)
             action = veto_drives(action, hazard)
         if self.shield:
             action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x), first_line=self.shield_line,

@@ -1,5 +1,7 @@
 """Synthetic raw inputs for parity checks and benchmarks (numpy only): plausible values, with every amount
-of unknown DEM (none, some, most, all), heights beyond the clip, failed probes and every configuration."""
+of unknown DEM (none, some, most, all), heights beyond the clip, failed probes and every configuration; and
+posed ones (:func:`posed_inputs`: in U over known steps) on which the vetoes differ by the plane their heights are
+measured from."""
 from __future__ import annotations
 
 import numpy as np
@@ -29,4 +31,30 @@ def synthetic_inputs(layout, n: int, seed: int = 0) -> np.ndarray:
     conf = rng.integers(0, len(CONFIG_NAMES), n)
     x[np.arange(n), p + 10 + conf] = 1.0
     x[:, p + 14:p + 18] = rng.uniform(-2.4, 2.4, (n, 4))       # flipper angles (rad)
+    return x
+
+
+# U's flipper angles (rad, FLIPPERS order): the flipper tips 0.139 m below the main tracks' plane with the
+# default robot (jaxtrav.robot.mjcf.LowestContact), where the vetoes' two planes differ most
+U_ANGLES = (0.6, 0.6, -0.6, -0.6)
+STEPS = (-0.50, -0.30)   # m below the tracks: one known arm cell a sample at one of these
+
+
+def posed_inputs(layout, n: int, seed: int = 0, angles=U_ANGLES, steps=STEPS) -> np.ndarray:
+    """[n, layout.n_inputs] float32: :func:`synthetic_inputs` with every sample's flipper angles at ``angles``,
+    no failed probe, the V veto's cells (from under the body centre to the arm's last line) known and level to
+    +-0.02 m but one arm cell (sample i's: arm cell i % n_arm) at steps[i % len(steps)] m. In U the default steps
+    read differently from the tracks' plane and from the lowest contact (0.139 m lower): 0.50 m down is a hazard
+    at the hazard veto's 0.45 m from the tracks only, 0.30 m down leaves V out at a V veto drop of 0.25 m from the
+    tracks only, and the level cells (0.139 m above the contact) leave V out at a rise of 0.08 m from the contact
+    only. No arm cell is probeable: the rule drives or stops."""
+    x = synthetic_inputs(layout, n, seed)
+    rng = np.random.default_rng(seed + 1)
+    ahead, arm = layout.ahead_slice, layout.arm_dem_slice
+    x[:, ahead] = rng.uniform(-0.02, 0.02, (n, ahead.stop - ahead.start))
+    x[:, layout.failed_slice] = 0.0
+    i = np.arange(n)
+    x[i, arm.start + i % layout.n_arm] = np.asarray(steps, np.float32)[i % len(steps)]
+    p = layout.proprio_slice.start
+    x[:, p + 14:p + 18] = np.asarray(angles, np.float32)
     return x
