@@ -32,8 +32,7 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # the XLA CPU flag against the scheduler hang, before jax starts
 
-from jaxtrav.agents.trained import add_acting_args  # noqa: E402
-from jaxtrav.config import STALL_CHOICES, ConfigError, DemoConfig, load  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, ConfigError, DemoConfig, add_acting_args, load  # noqa: E402
 
 
 def behaviour(argv) -> int:

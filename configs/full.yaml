@@ -35,7 +35,8 @@ agent:
   v_veto_drop: 0.08           # as quick.yaml (candidate (ll))
   v_veto_rise: 0.08
   stall_speed: 0.1            # as quick.yaml (candidate (oo))
-  acting_configs: [I, L, U]   # as quick.yaml (candidate (pp))
+  acting_configs: [I, L, U]   # as quick.yaml (candidate (pp), chosen on quick's networks: full's own seed 3 values
+                              # V and stands without it, docs/results.md)
   veto_reference: contact
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:

@@ -35,6 +35,30 @@ STALL_CHOICES = ("run", "on", "off")   # the --stall flags: as the run was confi
 VETO_REFERENCES = ("tracks", "contact")
 
 
+def acting_description(configs, reference) -> str:
+    """The words every table uses for a rule's acting configurations and vetoes' plane ("" for the defaults:
+    all four, the tracks' plane; None for a record that has neither)."""
+    out = ""
+    if configs is not None and tuple(configs) != CONFIG_NAMES:
+        out += f"; drives only in {', '.join(configs)}"
+    if reference == "contact":
+        out += "; the vetoes' heights from the lowest contact"
+    return out
+
+
+def add_acting_args(parser, scope: str = "") -> None:
+    """Add ``--acting-configs`` and ``--veto-reference`` (read by
+    :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
+    (eval.py: ``"comparison: the RL columns' "``)."""
+    parser.add_argument("--acting-configs", default="run",
+                        help=f"{scope}configurations the acting rule chooses among: run (as the run was configured, "
+                             "agent.acting_configs), all, or names separated by commas (I,L,U)")
+    parser.add_argument("--veto-reference", default="run", choices=("run",) + VETO_REFERENCES,
+                        help=f"{scope}plane the hazard veto's and the V veto's heights are measured from: run (as "
+                             "the run was configured, agent.veto_reference), tracks (the main tracks') or contact "
+                             "(the robot's lowest contact, from the flipper angles)")
+
+
 def check_key(cond: bool, key: str, msg: str) -> None:
     """Raise ConfigError naming ``key`` unless ``cond``: every config's ``validate`` uses it."""
     if not cond:

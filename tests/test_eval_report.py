@@ -390,9 +390,9 @@ def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys
     from jaxtrav.studies import crash_draws, gate_eps
     rc, _, _ = built
     run = load_rl(rc.checkpoint)
-    # without the V veto, which ends the tiny run's crashes here: the listing must be exercised
+    # driving V and without the V veto, which end the tiny run's crashes here: the listing must be exercised
     kw = dict(suite=rc.suite, per_family=rc.per_family, episodes_per_terrain=2, seed=rc.seed, n_steps=24,
-              dynamics="shifted", v_veto="off", v_veto_rise="off")
+              dynamics="shifted", v_veto="off", v_veto_rise="off", acting_configs="all")
     res = crash_draws.crashes(rc.checkpoint, **kw)
     want = gate_eps.sweep(rc.checkpoint, [run.agent.eps], **kw)["per_eps"][0]
     assert sum(c["flipped"] + c["fell"] for c in res["crashes"]) / len(res["seeds"]) == pytest.approx(want["crashes"])

@@ -150,7 +150,8 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     """python -m jaxtrav.studies.value_trace: greedy episodes a terrain, each decision's values as the
     rule read them (its action is the rule's on them, or the veto's STOP), what each probe found, the
     unknown arm cells, the episode's end named and counted; bad arguments exit 2."""
-    from jaxtrav.agents.qat import decide, without_stalled, without_v
+    from jaxtrav.agents.qat import decide, only_configs, without_stalled, without_v
+    from jaxtrav.config import CONFIG_NAMES
     from jaxtrav.env.traverse import STOP
     from jaxtrav.studies import value_trace as vt
     cfg, out, _ = tiny_rl
@@ -160,6 +161,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     n_arm = cfg.sim.sensing.arm_cells
     no_cells = jnp.zeros((1, n_arm))
     stop, stand, checked = vt.action_name(STOP), cfg.sim.env.reward.stand, []
+    acting = tuple(CONFIG_NAMES.index(c) for c in cfg.agent.acting_configs)
     assert cfg.agent.stop == "learned" and cfg.agent.stop_bound and cfg.agent.hazard_veto
     for ep in res["episodes"]:
         steps = ep["steps"]
@@ -169,7 +171,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
             # and the configuration being driven where the stall rule's test read true; the veto may only turn
             # its drive into STOP.
             if not s["action"].startswith("probe"):
-                q = jnp.array([s["q"]])
+                q = only_configs(jnp.array([s["q"]]), acting)       # the rule chooses among the acting configs
                 pick = lambda q: vt.action_name(int(decide(q, jnp.array([-1.0]), no_cells,
                                                            jnp.zeros((1, n_arm), bool))[0]))
                 q_v = without_v(q, jnp.array([s["v_vetoed"]]))

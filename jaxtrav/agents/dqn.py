@@ -136,8 +136,8 @@ class AgentConfig:
     stall_current: float = STALL_CURRENT  # N m: the stall rule's main-track current
     acting_configs: tuple = CONFIG_NAMES  # the configurations the acting policy chooses among (qat.only_configs:
                                        # the others' values at -inf before the rule); acting-only, like the V
-                                       # veto: training's rule, targets and behaviour policy keep all four. V flips
-                                       # where I, L and U do not (docs/results.md, (pp))
+                                       # veto: training's rule, targets and behaviour policy keep all four. Off
+                                       # the nominal model V flips where I, L and U do not (docs/results.md)
     veto_reference: str = "tracks"     # where hazard_veto's drop and the V veto's drop and rise are measured from:
                                        # "tracks" (the main tracks' plane, the DEM's zero) or "contact" (the
                                        # robot's lowest contact from the flipper encoders: 0.139 m lower in U)

@@ -57,7 +57,8 @@ V veto, applied with it; it never adds a drive, and off hidden ground only.
 With ``Agent.acting_configs`` set (indices), the rule chooses among those configurations only
 (:func:`only_configs`, applied before the V veto and the stall rule). The default configs leave V out: under
 dynamics outside the training ranges V flips on ground where I, L and U, fixed or switched at random every
-decision, never do (docs/results.md, (pp)). Acting-only: the networks keep valuing all four.
+decision, never do. Acting-only: the networks keep valuing all four, and the gate's no-probe value D(o) reads
+them all, as it does where the V veto or the stall rule takes a configuration out.
 
 With ``Agent.contact`` set, the hazard veto and the V veto measure heights from the robot's lowest contact
 instead of the tracks' plane (:meth:`Agent.lift`, :class:`jaxtrav.robot.mjcf.LowestContact`): in U the flippers
@@ -285,12 +286,14 @@ class Agent:
         (:func:`only_configs`), through the V veto when ``v_veto_drop`` or ``v_veto_rise`` is set
         (:func:`without_v`) and the stall rule when ``stall_speed`` is (:func:`without_stalled`), else
         unchanged."""
-        if self.acting_configs is not None:
-            q_configs = only_configs(q_configs, self.acting_configs)
-        q_configs = self.without_v_veto(q_configs, obs)
+        q_configs = self.without_v_veto(self.restricted(q_configs), obs)
         if self.stall_speed is not None:
             q_configs = without_stalled(q_configs, self.stalled(obs), self.layout.config_onehot(obs))
         return q_configs
+
+    def restricted(self, q_configs: jax.Array) -> jax.Array:
+        """q_configs [..., 4] with only ``acting_configs`` choosable (:func:`only_configs`; unchanged without it)."""
+        return q_configs if self.acting_configs is None else only_configs(q_configs, self.acting_configs)
 
     def without_v_veto(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
         """q_configs [..., 4] through the V veto alone (:func:`without_v`; unchanged without its bounds)."""

@@ -125,8 +125,7 @@ class RLConfig:
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_stall(self.agent.stall_speed, self.agent.stall_current)
         check_acting_configs(self.agent.acting_configs)
-        check_key(self.agent.veto_reference in VETO_REFERENCES, "agent.veto_reference",
-                  f"must be one of {VETO_REFERENCES}, got {self.agent.veto_reference!r}")
+        check_veto_reference(self.agent.veto_reference)
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -156,6 +155,11 @@ def check_acting_configs(configs, key: str = "agent.acting_configs") -> None:
     ok = (isinstance(configs, (list, tuple)) and len(configs) >= 1
           and all(isinstance(c, str) and c in CONFIG_NAMES for c in configs) and len(set(configs)) == len(configs))
     check_key(ok, key, f"must be distinct configurations of {list(CONFIG_NAMES)}, at least one, got {configs!r}")
+
+
+def check_veto_reference(reference, key: str = "agent.veto_reference") -> None:
+    """``agent.veto_reference`` (or the config key ``key``): one of VETO_REFERENCES (ConfigError naming the key)."""
+    check_key(reference in VETO_REFERENCES, key, f"must be one of {VETO_REFERENCES}, got {reference!r}")
 
 
 def acting_indices(configs) -> tuple | None:

@@ -11,9 +11,9 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_v_veto, make_agent, seed_keys,
-                                   seed_slice)
-from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig, check_key,
+from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_v_veto, check_veto_reference,
+                                   make_agent, seed_keys, seed_slice)
+from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig,
                             from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
@@ -73,8 +73,7 @@ class RLRun:
         naming its key."""
         configs = tuple(configs)
         check_acting_configs(configs)
-        check_key(reference in VETO_REFERENCES, "agent.veto_reference",
-                  f"must be one of {VETO_REFERENCES}, got {reference!r}")
+        check_veto_reference(reference)
         agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference)
         cfg = dataclasses.replace(self.cfg, agent=agent)
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
@@ -145,29 +144,6 @@ def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> 
     if (names, ref) == (tuple(a.acting_configs), a.veto_reference):
         return rl
     return rl.with_acting(names, ref)
-
-
-def acting_description(configs, reference) -> str:
-    """The words every table uses for a rule's acting configurations and vetoes' plane ("" for the defaults:
-    all four, the tracks' plane; None for a record that has neither)."""
-    out = ""
-    if configs is not None and tuple(configs) != CONFIG_NAMES:
-        out += f"; drives only in {', '.join(configs)}"
-    if reference == "contact":
-        out += "; the vetoes' heights from the lowest contact"
-    return out
-
-
-def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs`` and ``--veto-reference`` (read by :func:`with_acting_flags`) to an argparse
-    parser; ``scope`` prefixes their help (eval.py: ``"comparison: the RL columns' "``)."""
-    parser.add_argument("--acting-configs", default="run",
-                        help=f"{scope}configurations the acting rule chooses among: run (as the run was configured, "
-                             "agent.acting_configs), all, or names separated by commas (I,L,U)")
-    parser.add_argument("--veto-reference", default="run", choices=("run",) + VETO_REFERENCES,
-                        help=f"{scope}plane the hazard veto's and the V veto's heights are measured from: run (as "
-                             "the run was configured, agent.veto_reference), tracks (the main tracks') or contact "
-                             "(the robot's lowest contact, from the flipper angles)")
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

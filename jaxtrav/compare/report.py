@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
-from jaxtrav.config import CONFIG_NAMES, SimConfig, to_dict
+from jaxtrav.config import CONFIG_NAMES, SimConfig, acting_description, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
@@ -398,8 +398,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
     run_of = {m: rl for m in RL_MODES} | ({"oracle": orc} if "oracle" in methods else {})
     for m, run in run_of.items():
         if m in methods:
-            results["methods"][m]["description"] += trained.acting_description(run.cfg.agent.acting_configs,
-                                                                                run.cfg.agent.veto_reference)
+            results["methods"][m]["description"] += acting_description(run.cfg.agent.acting_configs,
+                                                                        run.cfg.agent.veto_reference)
         if m in methods and (run.agent.v_veto_drop is not None or run.agent.v_veto_rise is not None):
             results["methods"][m]["description"] += v_veto_description(run.agent.v_veto_drop, run.agent.v_veto_rise)
         if m in methods and run.agent.stall_speed is not None:

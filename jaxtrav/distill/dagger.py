@@ -42,7 +42,7 @@ import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, masked_argmax
 from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_v_veto,
-                                   lowest_contact)
+                                   check_veto_reference, lowest_contact)
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
@@ -188,8 +188,7 @@ class Teacher:
         unchanged. A bad value: ConfigError naming the key."""
         configs = tuple(configs)
         check_acting_configs(configs)
-        check_key(reference in VETO_REFERENCES, "agent.veto_reference",
-                  f"must be one of {VETO_REFERENCES}, got {reference!r}")
+        check_veto_reference(reference)
         agent = dataclasses.replace(self.agent, acting_configs=acting_indices(configs),
                                     contact=lowest_contact(self.cfg.sim) if reference == "contact" else None)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, acting_configs=configs,
@@ -496,8 +495,7 @@ def acting_from_record(rec: dict) -> tuple:
     names = rec.get("acting_configs", list(CONFIG_NAMES))
     check_acting_configs(names, "student.acting_configs")      # a ConfigError is a ValueError
     ref = rec.get("veto_reference", "tracks")
-    if ref not in VETO_REFERENCES:
-        raise ValueError(f"student.veto_reference must be one of {VETO_REFERENCES}, got {ref!r}")
+    check_veto_reference(ref, "student.veto_reference")     # a ConfigError is a ValueError
     if ref == "tracks":
         return acting_indices(names), None
     geo = rec.get("contact")

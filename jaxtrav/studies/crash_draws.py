@@ -33,8 +33,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxtrav.agents.trained import add_acting_args  # noqa: E402
-from jaxtrav.config import STALL_CHOICES  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, add_acting_args  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 

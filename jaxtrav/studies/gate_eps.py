@@ -46,8 +46,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax.numpy as jnp  # noqa: E402
 
-from jaxtrav.agents.trained import acting_description, add_acting_args  # noqa: E402
-from jaxtrav.config import STALL_CHOICES  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, acting_description, add_acting_args  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 

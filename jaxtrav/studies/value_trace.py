@@ -28,8 +28,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from jaxtrav.agents.trained import add_acting_args  # noqa: E402
-from jaxtrav.config import STALL_CHOICES  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, add_acting_args  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 ACTION_NAMES = ("I", "V", "L", "U", "STOP")
@@ -45,7 +44,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
-    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice;
+    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice among the acting configurations; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice;
     q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
     ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
@@ -76,8 +75,8 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         values = agent.values(params, obs[None], raw_stop=True)
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
-        free = agent.decide(q, g, qc, mask)
-        v_rule = agent.decide(agent.without_v_veto(q, obs[None]), g, qc, mask)       # through the V veto alone
+        free = agent.decide(agent.restricted(q), g, qc, mask)        # among the acting configurations
+        v_rule = agent.decide(agent.without_v_veto(agent.restricted(q), obs[None]), g, qc, mask)   # and the V veto
         rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through every filter of the choice
         config = jnp.argmax(agent.layout.config_onehot(obs))
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
