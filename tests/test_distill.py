@@ -460,3 +460,24 @@ def test_pooled_readings_known_answers_and_bad_files(tmp_path, capsys):
     assert pool.main([str(f0), str(bad)]) == 2
     assert "bad.json" in capsys.readouterr().err
     assert pool.main([str(tmp_path / "none.json")]) == 2
+
+
+def test_the_choice_is_taught_among_the_acting_configurations():
+    """Where the teacher values V best and L second, a student acting in I, L, U is taught L: ranking L above I
+    costs less than the reverse, with V on top either way; with all four configurations both rankings miss V
+    alike. Drive-or-stop follows the allowed values: a teacher whose only positive value is V's teaches STOP."""
+    import jax.numpy as jnp
+    from jaxtrav.distill.dagger import choice_loss
+    q_t = jnp.array([[0.1, 0.5, 0.3, -1.0]])
+    favours_l, favours_i = jnp.array([[0.0, 0.9, 0.4, -1.0]]), jnp.array([[0.4, 0.9, 0.0, -1.0]])
+    w = jnp.ones(1)
+    ce_l, _ = choice_loss(favours_l, q_t, (0, 2, 3), 0.1, w)
+    ce_i, _ = choice_loss(favours_i, q_t, (0, 2, 3), 0.1, w)
+    assert float(ce_l) < float(ce_i)
+    all_l, _ = choice_loss(favours_l, q_t, None, 0.1, w)
+    all_i, _ = choice_loss(favours_i, q_t, None, 0.1, w)
+    assert abs(float(all_l) - float(all_i)) < 1e-4
+    only_v = jnp.array([[-0.1, 0.5, -0.3, -1.0]])
+    _, stop_taught = choice_loss(jnp.array([[-0.5, 0.9, -0.5, -1.0]]), only_v, (0, 2, 3), 0.1, w)
+    _, drive_taught = choice_loss(jnp.array([[0.5, 0.9, 0.5, -1.0]]), only_v, (0, 2, 3), 0.1, w)
+    assert float(stop_taught) < float(drive_taught)

@@ -305,6 +305,19 @@ def _wmean(v, w):
     return jnp.sum(v * w) / jnp.maximum(jnp.sum(w), 1e-6)
 
 
+def choice_loss(q, q_t, configs: tuple | None, tau: float, w):
+    """(cross-entropy of the student's configuration choice against the teacher's, binary cross-entropy of
+    drive-or-stop) over a minibatch: q, q_t [B, 4] the student's and the teacher's values, w [B] the state
+    weights. Both read only ``configs`` (indices; None: all four), the configurations the rule acts in: where
+    the teacher values a left-out one best, the student learns which of the others it drives, or that it stops."""
+    allowed = (jnp.ones(N_CONFIGS, bool) if configs is None
+               else jnp.asarray([c in configs for c in range(N_CONFIGS)]))
+    q_a, q_ta = jnp.where(allowed, q, -1e9), jnp.where(allowed, q_t, -1e9)
+    ce = _wmean(optax.softmax_cross_entropy_with_integer_labels(q_a / tau, jnp.argmax(q_ta, -1)), w)
+    drive_t = (jnp.max(q_ta, -1) > 0).astype(jnp.float32)
+    return ce, _wmean(optax.sigmoid_binary_cross_entropy(jnp.max(q_a, -1) / tau, drive_t), w)
+
+
 def distill_loss(student: Student, cfg: DistillConfig, net, norm, batch: dict):
     """The regression + agreement loss on a minibatch (per-state weights: 1, or 1 + w_probe_states where
     the teacher probes); returns (loss, aux)."""
@@ -318,9 +331,7 @@ def distill_loss(student: Student, cfg: DistillConfig, net, norm, batch: dict):
     l_c = jnp.sum(optax.huber_loss(qc, qc_t, delta=d) * mf * w[:, None]) / jnp.maximum(jnp.sum(mf * w[:, None]), 1.0)
     tau, eps = cfg.agree_temp, student.eps
     can_probe = jnp.any(mask, -1).astype(jnp.float32)
-    ce_conf = _wmean(optax.softmax_cross_entropy_with_integer_labels(q / tau, jnp.argmax(q_t, -1)), w)
-    drive_t = (jnp.max(q_t, -1) > 0).astype(jnp.float32)
-    bce_drive = _wmean(optax.sigmoid_binary_cross_entropy(jnp.max(q, -1) / tau, drive_t), w)
+    ce_conf, bce_drive = choice_loss(q, q_t, student.acting_configs, tau, w)
     gate_t = (g_t >= eps).astype(jnp.float32)
     bce_gate = _wmean(optax.sigmoid_binary_cross_entropy((g - eps) / tau, gate_t), w * can_probe)
     cell_t = masked_argmax(qc_t, mask)
