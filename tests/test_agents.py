@@ -988,3 +988,30 @@ def test_the_shield_can_probe_its_windows_furthest_cell():
                                              "agent.shield_probe=furthest"])
     with pytest.raises(ValueError, match="probe"):
         LAY.shield_cells(probe="middle")
+
+
+def test_learning_among_the_acting_configurations_never_values_or_explores_the_others():
+    """With agent.learn_acting_configs the values every rule and target reads hold V at -inf, the behaviour
+    policy never drives V even exploring every decision, and the TD loss stays finite; off, V is explored."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import load
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.learn_acting_configs=true"])
+    agent = make_agent(cfg)
+    assert agent.learn_acting and agent.acting_configs == (0, 2, 3)
+    params = agent.init(jax.random.PRNGKey(0), N_OBS)
+    obs = jnp.asarray(np.stack([with_cell(12, 0.0)] * 64))
+    q = agent.values(params, obs)[0]
+    assert bool(jnp.all(jnp.isneginf(q[:, 1]))) and bool(jnp.all(jnp.isfinite(q[:, [0, 2, 3]])))
+    burst = jnp.zeros(64, jnp.int32)
+    acts = np.concatenate([np.asarray(dqn.behaviour_action(agent, cfg.agent, params, obs, burst,
+                                                           jax.random.PRNGKey(k), 1.0, 0.0)[0]) for k in range(8)])
+    drives = acts[acts < N_CONFIGS]
+    assert drives.size > 50 and 1 not in drives and set(drives) == {0, 2, 3}
+    free = make_agent(load(RLConfig, "configs/tiny.yaml"))
+    acts = np.concatenate([np.asarray(dqn.behaviour_action(free, cfg.agent, params, obs, burst,
+                                                           jax.random.PRNGKey(k), 1.0, 0.0)[0]) for k in range(8)])
+    assert 1 in acts
+    batch = {"obs": obs, "action": jnp.full(64, 2, jnp.int32),        # drives in L
+             "reward": jnp.zeros(64), "next_obs": obs, "discount": jnp.full(64, 0.9)}
+    loss, _ = dqn.td_loss(agent, params, params, batch)
+    assert bool(jnp.isfinite(loss))

@@ -481,3 +481,21 @@ def test_the_choice_is_taught_among_the_acting_configurations():
     _, stop_taught = choice_loss(jnp.array([[-0.5, 0.9, -0.5, -1.0]]), only_v, (0, 2, 3), 0.1, w)
     _, drive_taught = choice_loss(jnp.array([[0.5, 0.9, 0.5, -1.0]]), only_v, (0, 2, 3), 0.1, w)
     assert float(stop_taught) < float(drive_taught)
+
+
+def test_a_teacher_that_learned_among_the_acting_configurations_distils_to_a_finite_loss():
+    """A teacher trained with agent.learn_acting_configs values the left-out configurations -inf; a student
+    acting among the same configurations regresses only theirs, so its loss and gradient stay finite, and they
+    do not depend on the left-out values at all."""
+    from jaxtrav.distill.dagger import distill_loss
+    st = Student(LAY, (8,), acting_configs=(0, 2, 3))
+    net, norm = st.init(jax.random.PRNGKey(0)), st.default_norm()
+    x = jnp.full((6, LAY.n_inputs), jnp.nan).at[:, LAY.n_dem:].set(0.0)
+    q_t = jnp.tile(jnp.array([[0.2, -jnp.inf, 0.4, -0.3]]), (6, 1))
+    batch = {"x": x, "q": q_t, "gate": jnp.full(6, -1.0), "q_cells": jnp.zeros((6, LAY.n_arm)),
+             "a_teacher": jnp.full(6, 2, jnp.int32)}
+    cfg = load(DistillConfig, None, ["teacher=checkpoints/x"])
+    (loss, _), grads = jax.value_and_grad(lambda n: distill_loss(st, cfg, n, norm, batch), has_aux=True)(net)
+    assert bool(jnp.isfinite(loss)) and all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
+    other = distill_loss(st, cfg, net, norm, dict(batch, q=q_t.at[:, 1].set(5.0)))[0]
+    assert float(other) == pytest.approx(float(loss))

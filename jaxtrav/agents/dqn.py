@@ -138,6 +138,10 @@ class AgentConfig:
                                        # the others' values at -inf before the rule); acting-only, like the V
                                        # veto: training's rule, targets and behaviour policy keep all four. Off
                                        # the nominal model V flips where I, L and U do not (docs/results.md)
+    learn_acting_configs: bool = False  # training's rule, targets, behaviour policy and exploration also choose
+                                       # only among acting_configs (the others' values at -inf in every head
+                                       # the rule and the targets read), so that the networks learn the choice
+                                       # they act with; off: acting_configs is acting-only
     veto_reference: str = "tracks"     # where hazard_veto's drop and the V veto's drop and rise are measured from:
                                        # "tracks" (the main tracks' plane, the DEM's zero) or "contact" (the
                                        # robot's lowest contact from the flipper encoders: 0.139 m lower in U)
@@ -295,7 +299,9 @@ def behaviour_action(agent: Agent, cfg: AgentConfig, params, obs, burst, key, ex
     else:
         cell = jnp.where(u(k_pick) < 0.5, masked_argmax(jax.random.uniform(k_cell, qc.shape), mask),
                          masked_argmax(qc, mask))
-    random_drive = jax.random.randint(k_conf, (b,), 0, N_CONFIGS + (agent.stop == "learned"))
+    drives = tuple(range(N_CONFIGS)) if not agent.learn_acting or agent.acting_configs is None else agent.acting_configs
+    choices = jnp.asarray(drives + ((STOP,) if agent.stop == "learned" else ()), jnp.int32)
+    random_drive = choices[jax.random.randint(k_conf, (b,), 0, choices.shape[0])]
     action = jnp.where(in_burst, FIRST_PROBE + cell, jnp.where(explore_now, random_drive, greedy))
     if cfg.track_shield:        # the networks learn under the filter they act with
         action, greedy = agent.shielded(action, obs), agent.shielded(greedy, obs)

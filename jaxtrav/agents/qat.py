@@ -203,6 +203,8 @@ class Agent:
     acting_configs: tuple | None = None  # indices into CONFIG_NAMES the acting rule chooses among, or None: all
     contact: LowestContact | None = None  # the vetoes' heights from the lowest contact (:meth:`lift`), or None:
                                           # from the tracks' plane
+    learn_acting: bool = False  # the values themselves read only acting_configs (:meth:`values`): training's
+                                # rule and targets choose among them too
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -215,11 +217,11 @@ class Agent:
              shield_probe: str = "nearest", v_veto_drop: float | None = None,
              v_veto_rise: float | None = None, stall_speed: float | None = None,
              stall_current: float | None = None, acting_configs: tuple | None = None,
-             contact: LowestContact | None = None) -> Agent:
+             contact: LowestContact | None = None, learn_acting: bool = False) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
-                     v_veto_rise, stall_speed, stall_current, acting_configs, contact)
+                     v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting)
 
     @property
     def stop(self) -> str:
@@ -234,8 +236,11 @@ class Agent:
     def values(self, params: dict, obs: jax.Array, raw_stop: bool = False):
         """The learned action values in return units: obs [..., n_obs] -> (q_configs [..., 4], q_stop [...],
         q_cells [..., n_arm], gate head [...], mask [..., n_arm]). What the TD targets use. ``q_stop`` is
-        :meth:`bound_stop`'s unless ``raw_stop`` (the STOP head's own output, what its loss trains)."""
+        :meth:`bound_stop`'s unless ``raw_stop`` (the STOP head's own output, what its loss trains). With
+        ``learn_acting`` the configurations outside ``acting_configs`` are at -inf (:meth:`restricted`)."""
         q, g, q_stop = self.qat.apply(params["qat"], obs)
+        if self.learn_acting:     # no rule, target or gate of training or acting ever reads a left-out one
+            q = self.restricted(q)
         if not raw_stop:
             q_stop = self.bound_stop(q, q_stop)
         return q, q_stop, self.probe.apply(params["probe"], obs), g, self.layout.probe_mask(obs)

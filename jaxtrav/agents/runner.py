@@ -185,7 +185,8 @@ def make_agent(cfg: RLConfig) -> Agent:
                       None if a.v_veto_rise is None else float(a.v_veto_rise),
                       None if a.stall_speed is None else float(a.stall_speed),
                       float(a.stall_current) / current_unit(cfg.sim), acting_indices(a.acting_configs),
-                      lowest_contact(cfg.sim) if a.veto_reference == "contact" else None)
+                      lowest_contact(cfg.sim) if a.veto_reference == "contact" else None,
+                      bool(a.learn_acting_configs))
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

@@ -325,7 +325,11 @@ def distill_loss(student: Student, cfg: DistillConfig, net, norm, batch: dict):
     q_t, g_t, qc_t = batch["q"], batch["gate"], batch["q_cells"]
     w = 1.0 + cfg.w_probe_states * (batch["a_teacher"] >= FIRST_PROBE).astype(jnp.float32)
     d = cfg.huber_delta
-    l_q = _wmean(jnp.mean(optax.huber_loss(q, q_t, delta=d), -1), w)
+    # Regress only the configurations the rule acts in: a teacher that learned among them values the others -inf.
+    allowed = (jnp.ones(N_CONFIGS, bool) if student.acting_configs is None
+               else jnp.asarray([c in student.acting_configs for c in range(N_CONFIGS)]))
+    q_err = optax.huber_loss(q, jnp.where(allowed, q_t, 0.0), delta=d)
+    l_q = _wmean(jnp.sum(jnp.where(allowed, q_err, 0.0), -1) / jnp.sum(allowed), w)
     l_g = _wmean(optax.huber_loss(g, g_t, delta=d), w)
     mf = mask.astype(jnp.float32)
     l_c = jnp.sum(optax.huber_loss(qc, qc_t, delta=d) * mf * w[:, None]) / jnp.maximum(jnp.sum(mf * w[:, None]), 1.0)
