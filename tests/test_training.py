@@ -17,8 +17,9 @@ pytestmark = pytest.mark.xdist_group("tiny_rl")
 
 def test_training_learns(tiny_rl):
     """The greedy policy after training does measurably better than the initial parameters on a fixed
-    set of evaluation episodes (both seeds). Both act by the learned rule alone: the hazard veto the run
-    acts with would stop before these visible pits whatever the networks had learnt."""
+    set of evaluation episodes (both seeds). Both act by the learned rule alone, over the four configurations
+    it learned among: the hazard veto the run acts with would stop before these visible pits whatever the
+    networks had learnt, and its acting configurations (I, L, U) leave out the one an untrained rule crashes in."""
     from jaxtrav.agents.runner import seed_keys, seed_slice
     from jaxtrav.agents.trained import load_rl
     from jaxtrav.env.traverse import TraverseEnv
@@ -28,7 +29,8 @@ def test_training_learns(tiny_rl):
     rl = load_rl(out)
     assert rl.cfg == cfg and rl.seeds == (0, 1) and rl.step == cfg.agent.iterations and not rl.fallback
     assert rl.agent.veto_drop is not None                                    # the run acts with the veto ...
-    agent, params = dataclasses.replace(rl.agent, veto_drop=None), rl.params  # ... which this test leaves out
+    assert rl.agent.acting_configs is not None and not rl.agent.learn_acting    # acting-only, like the veto
+    agent, params = dataclasses.replace(rl.agent, veto_drop=None, acting_configs=None), rl.params  # left out here
     # The run's own initial parameters (dqn.make_train's init draws them from the first split of the seed key).
     init_params = jax.vmap(lambda k: agent.init(jax.random.split(k, 3)[0], N_OBS))(seed_keys((0, 1)))
     env = TraverseEnv(cfg.sim, suite_bank(cfg.sim, "val", 4, seed=777))     # not the training terrains
