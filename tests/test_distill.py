@@ -261,13 +261,19 @@ def test_the_teacher_with_the_stall_rule_and_its_student_leave_out_the_same_conf
     assert (out.argmax(1) == x[:, p + 10:p + 14].argmax(1))[out.any(1)].all()     # the configuration driven
 
 
-def test_a_student_record_without_the_stall_keys_has_no_stall_rule(tmp_path):
+def saved_pre_rule_student(tmp_path):
+    """(student, params, norm, record, the student loaded back) of a record written before the stall rule and
+    the acting rules: no keys for either."""
     st = Student(LAY, (8,))
     net, norm = to_numpy(st.init(jax.random.PRNGKey(0))), st.default_norm()
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": None, "seed": 0},
            "student": {"hidden": [8], "eps": st.eps}}
     save_student(tmp_path / "old", net, norm, rec)
-    old = load_student(tmp_path / "old")[0]
+    return st, net, norm, rec, load_student(tmp_path / "old")[0]
+
+
+def test_a_student_record_without_the_stall_keys_has_no_stall_rule(tmp_path):
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
     assert old.stall_speed is None and old.v_veto_drop is None
     rec["student"].update(stall_speed=0.2, stall_current=2.5)
     save_student(tmp_path / "new", net, norm, rec)
@@ -335,12 +341,7 @@ def test_a_student_record_without_the_acting_keys_acts_in_all_four_from_the_trac
     tracks' plane; one with them loads them (the contact's geometry as recorded); a malformed one is a
     DistillError naming the entry."""
     from jaxtrav.distill.dagger import acting_record
-    st = Student(LAY, (8,))
-    net, norm = to_numpy(st.init(jax.random.PRNGKey(0))), st.default_norm()
-    rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": None, "seed": 0},
-           "student": {"hidden": [8], "eps": st.eps}}
-    save_student(tmp_path / "old", net, norm, rec)
-    old = load_student(tmp_path / "old")[0]
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
     assert old.acting_configs is None and old.contact is None
     assert acting_record(old) == {"acting_configs": ["I", "V", "L", "U"], "veto_reference": "tracks", "contact": None}
     geo = {"roller_s": [0.1, 0.2], "roller_excess": [0.004, -0.002]}

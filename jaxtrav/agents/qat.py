@@ -161,11 +161,15 @@ def without_stalled(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(jnp.asarray(stalled)[..., None] & (config_onehot > 0.5), -jnp.inf, q_configs)
 
 
+def acting_mask(configs: tuple | None) -> jax.Array:
+    """[4] bool: True for the configurations in ``configs`` (indices into CONFIG_NAMES; None: all four)."""
+    return jnp.asarray([configs is None or c in configs for c in range(N_CONFIGS)])
+
+
 def only_configs(q_configs: jax.Array, configs: tuple) -> jax.Array:
     """The acting configurations on the rule's input: q_configs [..., 4] with every configuration not in
     ``configs`` (indices into CONFIG_NAMES) at -inf, so that the rule drives in the best of ``configs`` or stops."""
-    allowed = jnp.asarray([c in configs for c in range(N_CONFIGS)])
-    return jnp.where(allowed, q_configs, -jnp.inf)
+    return jnp.where(acting_mask(configs), q_configs, -jnp.inf)
 
 
 def veto_drives(action: jax.Array, hazard: jax.Array) -> jax.Array:

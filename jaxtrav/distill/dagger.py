@@ -40,7 +40,7 @@ import optax
 
 import jaxtrav
 from jaxtrav import runs
-from jaxtrav.agents.qat import Agent, masked_argmax
+from jaxtrav.agents.qat import Agent, acting_mask, masked_argmax
 from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_v_veto,
                                    check_veto_reference, lowest_contact)
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
@@ -310,8 +310,7 @@ def choice_loss(q, q_t, configs: tuple | None, tau: float, w):
     drive-or-stop) over a minibatch: q, q_t [B, 4] the student's and the teacher's values, w [B] the state
     weights. Both read only ``configs`` (indices; None: all four), the configurations the rule acts in: where
     the teacher values a left-out one best, the student learns which of the others it drives, or that it stops."""
-    allowed = (jnp.ones(N_CONFIGS, bool) if configs is None
-               else jnp.asarray([c in configs for c in range(N_CONFIGS)]))
+    allowed = acting_mask(configs)
     q_a, q_ta = jnp.where(allowed, q, -1e9), jnp.where(allowed, q_t, -1e9)
     ce = _wmean(optax.softmax_cross_entropy_with_integer_labels(q_a / tau, jnp.argmax(q_ta, -1)), w)
     drive_t = (jnp.max(q_ta, -1) > 0).astype(jnp.float32)
@@ -326,8 +325,7 @@ def distill_loss(student: Student, cfg: DistillConfig, net, norm, batch: dict):
     w = 1.0 + cfg.w_probe_states * (batch["a_teacher"] >= FIRST_PROBE).astype(jnp.float32)
     d = cfg.huber_delta
     # Regress only the configurations the rule acts in: a teacher that learned among them values the others -inf.
-    allowed = (jnp.ones(N_CONFIGS, bool) if student.acting_configs is None
-               else jnp.asarray([c in student.acting_configs for c in range(N_CONFIGS)]))
+    allowed = acting_mask(student.acting_configs)
     q_err = optax.huber_loss(q, jnp.where(allowed, q_t, 0.0), delta=d)
     l_q = _wmean(jnp.sum(jnp.where(allowed, q_err, 0.0), -1) / jnp.sum(allowed), w)
     l_g = _wmean(optax.huber_loss(g, g_t, delta=d), w)
