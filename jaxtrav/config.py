@@ -30,6 +30,8 @@ EPS = 0.25
 STALL_SPEED = 0.1
 STALL_CURRENT = 1.2
 STALL_CHOICES = ("run", "on", "off")   # the --stall flags: as the run was configured, with it, without it
+# Where the stall rule drives (agent.stall_escape): the best other configuration, or the one named.
+STALL_ESCAPES = ("best",) + CONFIG_NAMES
 # Where the hazard veto's drop and the V veto's drop and rise are measured from (agent.veto_reference): the main
 # tracks' plane (the DEM's zero), or the robot's lowest contact (jaxtrav.robot.mjcf.LowestContact: lower in U).
 VETO_REFERENCES = ("tracks", "contact")
@@ -46,8 +48,13 @@ def acting_description(configs, reference) -> str:
     return out
 
 
+def stall_escape_description(escape) -> str:
+    """The words every table adds to a stall rule's for where it drives ("" for ``best`` or a record without one)."""
+    return "" if escape in (None, "best") else f"; a stall drives {escape} (unless stalled in {escape})"
+
+
 def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs`` and ``--veto-reference`` (read by
+    """Add ``--acting-configs``, ``--veto-reference`` and ``--stall-escape`` (read by
     :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
     (eval.py: ``"comparison: the RL columns' "``)."""
     parser.add_argument("--acting-configs", default="run",
@@ -57,6 +64,10 @@ def add_acting_args(parser, scope: str = "") -> None:
                         help=f"{scope}plane the hazard veto's and the V veto's heights are measured from: run (as "
                              "the run was configured, agent.veto_reference), tracks (the main tracks') or contact "
                              "(the robot's lowest contact, from the flipper angles)")
+    parser.add_argument("--stall-escape", default="run", choices=("run",) + STALL_ESCAPES,
+                        help=f"{scope}where the stall rule drives: run (as the run was configured, "
+                             "agent.stall_escape), best (the best other configuration) or a configuration's name "
+                             "(that one, unless it is the one stalled in)")
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

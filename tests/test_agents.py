@@ -205,6 +205,54 @@ def test_stall_config_names_its_key():
             load(RLConfig, "configs/tiny.yaml", [f"{key}={bad}"])
 
 
+def test_a_stall_drives_the_escape_configuration_unless_stalled_in_it():
+    """With stall_escape U, a stall in L or I drives U (at the best choosable value, so the drive-or-stop
+    decision is the one without it); a stall in U drives the best other configuration; no stall, or U out of
+    the choosable configurations, leaves the choice to the values; where nothing choosable is worth driving it
+    still stops."""
+    from jaxtrav.agents.qat import stall_escape_to
+    obs = jnp.asarray(np.stack([stalled_obs(0.0, 0.05, 2), stalled_obs(0.0, 0.05, 0), stalled_obs(0.0, 0.05, 3),
+                                stalled_obs(0.2, 0.05, 2)]))
+    q = jnp.tile(jnp.array([[0.3, 0.9, 0.6, 0.1]]), (4, 1))     # V best (left out), L, I, then U
+    agent = dataclasses.replace(Agent.make(SENS), stall_speed=0.1, stall_current=0.02, acting_configs=(0, 2, 3),
+                                stall_escape=3)
+    g, qc, m = jnp.full(4, -9.0), jnp.zeros((4, 25)), jnp.zeros((4, 25), bool)
+    np.testing.assert_array_equal(np.asarray(agent.acting(q, g, qc, m, obs)), [3, 3, 2, 2])
+    chosen = agent.choosable(q, obs)
+    np.testing.assert_allclose(np.asarray(jnp.max(chosen, -1)), [0.3, 0.6, 0.6, 0.6])   # the value without escape
+    best = dataclasses.replace(agent, stall_escape=None)
+    np.testing.assert_array_equal(np.asarray(best.acting(q, g, qc, m, obs)), [0, 2, 2, 2])
+    no_u = dataclasses.replace(agent, acting_configs=(0, 2))
+    np.testing.assert_array_equal(np.asarray(no_u.acting(q, g, qc, m, obs)), [0, 2, 2, 2])
+    worthless = jnp.tile(jnp.array([[-0.3, 0.9, -0.6, -0.1]]), (4, 1))
+    np.testing.assert_array_equal(np.asarray(agent.acting(worthless, g, qc, m, obs)), [STOP, STOP, STOP, STOP])
+    np.testing.assert_array_equal(np.asarray(stall_escape_to(q, jnp.zeros(4, bool), obs[:, -8:-4], 3)), np.asarray(q))
+    with pytest.raises(ValueError, match="stall_escape"):
+        dataclasses.replace(Agent.make(SENS), stall_escape=4)
+
+
+def test_stall_escape_config_names_its_key():
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.agents.trained import RLRun, with_acting_flags
+    from jaxtrav.config import load
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=best"])).stall_escape is None
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=U"])
+    assert make_agent(cfg).stall_escape == 3
+    for bad in (["agent.stall_escape=X"], ["agent.stall_escape=V"],                 # V is not an acting configuration
+                ["agent.stall_escape=U", "agent.stall_speed=null"], ["agent.stall_escape=null"]):
+        with pytest.raises(ConfigError, match="agent.stall_escape"):
+            load(RLConfig, "configs/tiny.yaml", bad)
+    rl = RLRun(path=None, cfg=cfg, seeds=(0,), params={}, agent=make_agent(cfg), versions={}, step=0)
+    assert with_acting_flags(rl, "run", "run", "run") is rl
+    assert with_acting_flags(rl, None, None, "best").agent.stall_escape is None
+    assert with_acting_flags(rl, None, None, "L").cfg.agent.stall_escape == "L"
+    assert rl.with_stall(None).cfg.agent.stall_escape == "best"        # no stall rule, nowhere it drives
+    with pytest.raises(ValueError, match="--stall-escape"):
+        with_acting_flags(rl, None, None, "X")
+    with pytest.raises(ConfigError, match="agent.stall_escape"):
+        with_acting_flags(rl, "I,L", None)                               # the run's escape U left out
+
+
 def in_configuration(o: np.ndarray, angles) -> np.ndarray:
     """o [N_OBS] with the flipper encoders reading ``angles`` (rad, FLIPPERS order)."""
     from jaxtrav.sensing.observation import ANGLE_SCALE

@@ -134,6 +134,9 @@ class AgentConfig:
                                        # track's current above stall_current, every arm cell known);
                                        # acting-only, like the V veto (config.STALL_SPEED is the tested value)
     stall_current: float = STALL_CURRENT  # N m: the stall rule's main-track current
+    stall_escape: str = "best"         # where the stall rule drives (qat.stall_escape_to): "best" (the best other
+                                       # configuration) or a name of acting_configs (that one, unless it is the one
+                                       # stalled in; the decision to drive or stop is unchanged); acting-only
     acting_configs: tuple = CONFIG_NAMES  # the configurations the acting policy chooses among (qat.only_configs:
                                        # the others' values at -inf before the rule); acting-only, like the V
                                        # veto: training's rule, targets and behaviour policy keep all four. Off

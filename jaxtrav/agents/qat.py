@@ -49,7 +49,9 @@ hazard veto; it never adds a drive.
 With ``Agent.stall_speed`` set, the stall rule takes the configuration being driven out of the rule's choice
 while the robot is stalled on sensed ground (:meth:`ObsSpec.stalled`: the last decision's speed under
 ``stall_speed`` times the commanded one, a main track's current above ``stall_current``, in the observation's
-units, and every arm cell known): the rule drives in the best other configuration, or stops. The networks were
+units, and every arm cell known): the rule drives in the best other configuration, or stops; with
+``Agent.stall_escape`` set (an index), in that configuration, unless it is the one stalled in
+(:func:`stall_escape_to`: the decision to drive or stop is unchanged). The networks were
 never taught to: training's terrain and dynamics rarely stall a configuration that another one gets past (a step
 up under weak servos, a pallet, stairs, rubble rougher than training's). Hand-written and acting-only like the
 V veto, applied with it; it never adds a drive, and off hidden ground only.
@@ -161,6 +163,17 @@ def without_stalled(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(jnp.asarray(stalled)[..., None] & (config_onehot > 0.5), -jnp.inf, q_configs)
 
 
+def stall_escape_to(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax.Array, escape: int) -> jax.Array:
+    """The stall rule's escape on its output: q_configs [..., 4] (the stalled configuration already out) with
+    configuration ``escape`` (an index into CONFIG_NAMES) at the best value among them and the others at -inf,
+    where ``stalled`` [...], the robot is not in ``escape`` (config_onehot [..., 4]) and ``escape`` is choosable
+    (finite): the rule's decision to drive or stop is the same, and a drive goes in ``escape``."""
+    q_configs = jnp.asarray(q_configs)
+    go = jnp.asarray(stalled) & (config_onehot[..., escape] <= 0.5) & jnp.isfinite(q_configs[..., escape])
+    only = jnp.where(jnp.arange(q_configs.shape[-1]) == escape, jnp.max(q_configs, axis=-1, keepdims=True), -jnp.inf)
+    return jnp.where(go[..., None], only, q_configs)
+
+
 def acting_mask(configs: tuple | None) -> jax.Array:
     """[4] bool: True for the configurations in ``configs`` (indices into CONFIG_NAMES; None: all four)."""
     return jnp.asarray([configs is None or c in configs for c in range(N_CONFIGS)])
@@ -209,10 +222,13 @@ class Agent:
                                           # from the tracks' plane
     learn_acting: bool = False  # the values themselves read only acting_configs (:meth:`values`): training's
                                 # rule and targets choose among them too
+    stall_escape: int | None = None  # the configuration (index) a stall drives, or None: the best other one
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
             raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
+        if self.stall_escape is not None and not 0 <= self.stall_escape < N_CONFIGS:
+            raise ValueError(f"stall_escape must be a configuration index in [0, {N_CONFIGS}), got {self.stall_escape!r}")
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
@@ -221,11 +237,12 @@ class Agent:
              shield_probe: str = "nearest", v_veto_drop: float | None = None,
              v_veto_rise: float | None = None, stall_speed: float | None = None,
              stall_current: float | None = None, acting_configs: tuple | None = None,
-             contact: LowestContact | None = None, learn_acting: bool = False) -> Agent:
+             contact: LowestContact | None = None, learn_acting: bool = False,
+             stall_escape: int | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
-                     v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting)
+                     v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape)
 
     @property
     def stop(self) -> str:
@@ -293,11 +310,14 @@ class Agent:
     def choosable(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
         """q_configs [..., 4] the acting rule chooses among: only ``acting_configs`` when set
         (:func:`only_configs`), through the V veto when ``v_veto_drop`` or ``v_veto_rise`` is set
-        (:func:`without_v`) and the stall rule when ``stall_speed`` is (:func:`without_stalled`), else
-        unchanged."""
+        (:func:`without_v`) and the stall rule when ``stall_speed`` is (:func:`without_stalled`, then
+        :func:`stall_escape_to` when ``stall_escape`` is set), else unchanged."""
         q_configs = self.without_v_veto(self.restricted(q_configs), obs)
         if self.stall_speed is not None:
-            q_configs = without_stalled(q_configs, self.stalled(obs), self.layout.config_onehot(obs))
+            stalled, onehot = self.stalled(obs), self.layout.config_onehot(obs)
+            q_configs = without_stalled(q_configs, stalled, onehot)
+            if self.stall_escape is not None:
+                q_configs = stall_escape_to(q_configs, stalled, onehot, self.stall_escape)
         return q_configs
 
     def restricted(self, q_configs: jax.Array) -> jax.Array:

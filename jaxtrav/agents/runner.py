@@ -33,7 +33,7 @@ import numpy as np
 from jaxtrav import runs
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import CONFIG_NAMES, VETO_REFERENCES, SimConfig, check_at_least, check_key, to_dict
+from jaxtrav.config import CONFIG_NAMES, STALL_ESCAPES, VETO_REFERENCES, SimConfig, check_at_least, check_key, to_dict
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
@@ -126,6 +126,9 @@ class RLConfig:
         check_stall(self.agent.stall_speed, self.agent.stall_current)
         check_acting_configs(self.agent.acting_configs)
         check_veto_reference(self.agent.veto_reference)
+        check_stall_escape(self.agent.stall_escape, self.agent.acting_configs)
+        check_key(self.agent.stall_escape == "best" or self.agent.stall_speed is not None, "agent.stall_escape",
+                  "is where the stall rule drives: set agent.stall_speed, or agent.stall_escape: best")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -162,6 +165,20 @@ def check_veto_reference(reference, key: str = "agent.veto_reference") -> None:
     check_key(reference in VETO_REFERENCES, key, f"must be one of {VETO_REFERENCES}, got {reference!r}")
 
 
+def check_stall_escape(escape, configs, key: str = "agent.stall_escape") -> None:
+    """``agent.stall_escape`` (or the config key ``key``): ``best`` or one of the acting configurations
+    ``configs`` (names), so that a stall never drives a configuration the rule leaves out (ConfigError naming
+    the key)."""
+    check_key(escape in STALL_ESCAPES, key, f"must be one of {STALL_ESCAPES}, got {escape!r}")
+    check_key(escape == "best" or escape in tuple(configs), key,
+              f"must be best or one of the acting configurations {list(configs)}, got {escape!r}")
+
+
+def escape_index(escape: str) -> int | None:
+    """``agent.stall_escape`` as the Agent's index into CONFIG_NAMES (None: ``best``)."""
+    return None if escape == "best" else CONFIG_NAMES.index(escape)
+
+
 def acting_indices(configs) -> tuple | None:
     """``agent.acting_configs`` as the Agent's indices into CONFIG_NAMES, in their order (None: all four)."""
     idx = tuple(sorted(CONFIG_NAMES.index(c) for c in configs))
@@ -186,7 +203,7 @@ def make_agent(cfg: RLConfig) -> Agent:
                       None if a.stall_speed is None else float(a.stall_speed),
                       float(a.stall_current) / current_unit(cfg.sim), acting_indices(a.acting_configs),
                       lowest_contact(cfg.sim) if a.veto_reference == "contact" else None,
-                      bool(a.learn_acting_configs))
+                      bool(a.learn_acting_configs), escape_index(a.stall_escape))
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

@@ -11,10 +11,10 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_v_veto, check_veto_reference,
-                                   make_agent, seed_keys, seed_slice)
-from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig,
-                            from_dict)
+from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_stall_escape, check_v_veto,
+                                   check_veto_reference, make_agent, seed_keys, seed_slice)
+from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError,
+                            SimConfig, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -63,18 +63,24 @@ class RLRun:
         rule differs. A fraction out of range fails naming its key."""
         speed = None if speed is None else float(speed)
         check_stall(speed, self.cfg.agent.stall_current)
-        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed))
+        escape = self.cfg.agent.stall_escape if speed is not None else "best"   # no stall rule, nowhere it drives
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
+                                                                      stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
-    def with_acting(self, configs: tuple, reference: str) -> RLRun:
-        """The same run acting with only ``configs`` (names of CONFIG_NAMES) and the vetoes' heights measured
-        from ``reference`` (VETO_REFERENCES), whatever its ``agent.acting_configs`` and
-        ``agent.veto_reference``: the networks are unchanged, only the acting rule differs. A bad value fails
+    def with_acting(self, configs: tuple, reference: str, escape: str | None = None) -> RLRun:
+        """The same run acting with only ``configs`` (names of CONFIG_NAMES), the vetoes' heights measured
+        from ``reference`` (VETO_REFERENCES) and a stall driving ``escape`` (STALL_ESCAPES; None: the run's
+        ``agent.stall_escape``), whatever its ``agent.acting_configs``, ``agent.veto_reference`` and
+        ``agent.stall_escape``: the networks are unchanged, only the acting rule differs. A bad value fails
         naming its key."""
         configs = tuple(configs)
+        escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
         check_veto_reference(reference)
-        agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference)
+        check_stall_escape(escape, configs)
+        agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference,
+                                    stall_escape=escape)
         cfg = dataclasses.replace(self.cfg, agent=agent)
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
@@ -135,15 +141,27 @@ def acting_flag_values(configs: str | None, reference: str | None, own_configs, 
     return names, ref
 
 
-def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None) -> RLRun:
-    """The flags ``--acting-configs`` and ``--veto-reference`` (eval.py, the studies; :func:`acting_flag_values`):
-    the run ``rl`` acting with only those configurations and the vetoes' heights from that plane; None or
-    ``run`` keeps the run's own. A bad value fails naming its flag."""
+def stall_escape_flag_value(flag: str | None, own: str) -> str:
+    """Where the flag ``--stall-escape`` says a stall drives: one of STALL_ESCAPES, or ``own`` for None or
+    ``run``. A bad value: ValueError naming the flag."""
+    if flag is None or flag == "run":
+        return own
+    if flag not in STALL_ESCAPES:
+        raise ValueError(f"--stall-escape: {flag!r}; expected run or one of {STALL_ESCAPES}")
+    return flag
+
+
+def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None) -> RLRun:
+    """The flags ``--acting-configs``, ``--veto-reference`` and ``--stall-escape`` (eval.py, the studies;
+    :func:`acting_flag_values`, :func:`stall_escape_flag_value`): the run ``rl`` acting with only those
+    configurations, the vetoes' heights from that plane and a stall driving there; None or ``run`` keeps the
+    run's own. A bad value fails naming its flag (or, for an escape outside the acting configurations, its key)."""
     a = rl.cfg.agent
     names, ref = acting_flag_values(configs, reference, a.acting_configs, a.veto_reference)
-    if (names, ref) == (tuple(a.acting_configs), a.veto_reference):
+    esc = stall_escape_flag_value(escape, a.stall_escape)
+    if (names, ref, esc) == (tuple(a.acting_configs), a.veto_reference, a.stall_escape):
         return rl
-    return rl.with_acting(names, ref)
+    return rl.with_acting(names, ref, esc)
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

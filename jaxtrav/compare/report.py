@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
-from jaxtrav.config import CONFIG_NAMES, SimConfig, acting_description, to_dict
+from jaxtrav.config import CONFIG_NAMES, SimConfig, acting_description, stall_escape_description, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
@@ -116,6 +116,7 @@ class ReportConfig:
                                                # config; jaxtrav.agents.trained.with_stall_flag)
     acting_configs: str = "run"                # the RL columns' acting configurations and vetoes' plane ("run":
     veto_reference: str = "run"                # as the run's config; jaxtrav.agents.trained.with_acting_flags)
+    stall_escape: str = "run"                  # the RL columns' stall escape ("run": the run's agent.stall_escape)
 
 
 class Missing(Exception):
@@ -275,7 +276,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if rc.hazard_veto is not None:
             rl = rl.with_hazard_veto(rc.hazard_veto)
         rl = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
-            rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference)
+            rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -326,7 +327,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             if rc.hazard_veto is not None:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
             orc = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
-                orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference)
+                orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -385,6 +386,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_stall_speed": rl.agent.stall_speed if rl is not None else None,
                   "rl_acting_configs": list(rl.cfg.agent.acting_configs) if rl is not None else None,
                   "rl_veto_reference": rl.cfg.agent.veto_reference if rl is not None else None,
+                  "rl_stall_escape": rl.cfg.agent.stall_escape if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],
@@ -403,8 +405,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if m in methods and (run.agent.v_veto_drop is not None or run.agent.v_veto_rise is not None):
             results["methods"][m]["description"] += v_veto_description(run.agent.v_veto_drop, run.agent.v_veto_rise)
         if m in methods and run.agent.stall_speed is not None:
-            results["methods"][m]["description"] += STALL_DESCRIPTION.format(run.agent.stall_speed,
-                                                                              run.cfg.agent.stall_current)
+            results["methods"][m]["description"] += (STALL_DESCRIPTION.format(run.agent.stall_speed,
+                                                                               run.cfg.agent.stall_current)
+                                                     + stall_escape_description(run.cfg.agent.stall_escape))
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:

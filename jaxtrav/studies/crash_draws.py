@@ -5,7 +5,7 @@ dynamics draw and the decisions that led to it.
         [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--shield run|on|off] [--shield-line L]
         [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M]
         [--v-veto-rise run|off|M] [--stall run|on|off] [--acting-configs run|all|I,L,U]
-        [--veto-reference run|tracks|contact] [--last 8]
+        [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--last 8]
         [--json OUT]
 
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
@@ -57,7 +57,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             shield_line: int | None = None, last: int = 8, n_steps: int | None = None,
             shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
             v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
-            veto_reference: str | None = None) -> dict:
+            veto_reference: str | None = None, stall_escape: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl, with_acting_flags, with_stall_flag, with_v_veto_flags
@@ -71,7 +71,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
-                           acting_configs, veto_reference)
+                           acting_configs, veto_reference, stall_escape)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -107,6 +107,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
+            "stall_escape": rl.cfg.agent.stall_escape,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 
@@ -163,7 +164,8 @@ def main(argv=None) -> int:
                                      args.last, shield_probe=None if args.shield_probe == "run" else args.shield_probe,
                                      val_families=val_families_arg(args.val_families),
                                      v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
-                                     acting_configs=args.acting_configs, veto_reference=args.veto_reference),
+                                     acting_configs=args.acting_configs, veto_reference=args.veto_reference,
+                                     stall_escape=args.stall_escape),
                      args.json, format_crashes)
 
 

@@ -5,7 +5,7 @@
         [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
         [--val-families all|F,G] [--v-veto-drop run|off|M]
         [--v-veto-rise run|off|M] [--stall run|on|off] [--acting-configs run|all|I,L,U]
-        [--veto-reference run|tracks|contact] [--json OUT]
+        [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -29,8 +29,9 @@ default keeps a run's val the one its rule was written for. ``--v-veto-drop`` an
 the V veto at that drop and rise (m; :meth:`jaxtrav.agents.qat.Agent.choosable`), ``off`` without it that way,
 ``run`` (the default) as the run is configured (``agent.v_veto_drop``, ``agent.v_veto_rise``). ``--stall`` acts with the
 stall rule (:func:`jaxtrav.agents.qat.without_stalled`) ``on``, ``off`` or as the run is configured (``run``,
-``agent.stall_speed``). ``--acting-configs`` and ``--veto-reference`` act with only those configurations and the
-vetoes' heights from that plane (:func:`jaxtrav.agents.trained.with_acting_flags`). Choose on val, and read test once
+``agent.stall_speed``). ``--acting-configs``, ``--veto-reference`` and ``--stall-escape`` act with only those
+configurations, the vetoes' heights from that plane and a stall driving there
+(:func:`jaxtrav.agents.trained.with_acting_flags`). Choose on val, and read test once
 for the choice made. Prints a table; the last line is JSON: per eps, the success mean over seeds with its bootstrap
 interval, the worst seed, flip-overs plus falls, unsafe moves and needless stops a seed, probes an episode,
 each outcome's episodes a seed and the per-family success.
@@ -46,7 +47,7 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax.numpy as jnp  # noqa: E402
 
-from jaxtrav.config import STALL_CHOICES, acting_description, add_acting_args  # noqa: E402
+from jaxtrav.config import STALL_CHOICES, acting_description, add_acting_args, stall_escape_description  # noqa: E402
 from jaxtrav.studies import run_study  # noqa: E402
 
 
@@ -110,7 +111,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
           v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
-          veto_reference: str | None = None) -> dict:
+          veto_reference: str | None = None, stall_escape: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -135,7 +136,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
-                           acting_configs, veto_reference)
+                           acting_configs, veto_reference, stall_escape)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -170,7 +171,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "stall_current_nm": None if rl.agent.stall_speed is None else rl.cfg.agent.stall_current,
-            "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference}
+            "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
+            "stall_escape": rl.cfg.agent.stall_escape}
 
 
 def format_sweep(res: dict) -> str:
@@ -184,7 +186,8 @@ def format_sweep(res: dict) -> str:
                 f"{res['v_veto_rise']:g} m")
              + ("" if res.get("stall_speed") is None else f"; the configuration it is stalled in not chosen "
                 f"(speed under {res['stall_speed']:g} of the commanded, a main track over "
-                f"{res['stall_current_nm']:g} N m, the arm's cells known)")
+                f"{res['stall_current_nm']:g} N m, the arm's cells known)"
+                + stall_escape_description(res.get("stall_escape")))
              + acting_description(res.get("acting_configs"), res.get("veto_reference")),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
@@ -256,7 +259,8 @@ def main(argv=None) -> int:
                                    shield_probe=None if args.shield_probe == "run" else args.shield_probe,
                                    val_families=val_families, v_veto=args.v_veto_drop,
                                    v_veto_rise=args.v_veto_rise, stall=args.stall,
-                                   acting_configs=args.acting_configs, veto_reference=args.veto_reference),
+                                   acting_configs=args.acting_configs, veto_reference=args.veto_reference,
+                                   stall_escape=args.stall_escape),
                      args.json, format_sweep)
 
 

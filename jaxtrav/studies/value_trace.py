@@ -2,7 +2,7 @@
 
     python -m jaxtrav.studies.value_trace --checkpoint checkpoints/rl_quick --family pit [--seed-index 0]
         [--suite val] [--per-family 4] [--terrains 2] [--episodes 1] [--stall run|on|off]
-        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact] [--json OUT]
+        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--json OUT]
 
 For the first ``--terrains`` terrains of ``--family`` in the suite (``--per-family`` terrains a family, the
 run's terrain seed; eval.py's val suite has 8), ``--episodes`` greedy episodes each (nominal dynamics),
@@ -40,7 +40,8 @@ def action_name(a: int) -> str:
 
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
           episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None,
-          acting_configs: str | None = None, veto_reference: str | None = None) -> dict:
+          acting_configs: str | None = None, veto_reference: str | None = None,
+          stall_escape: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
@@ -59,7 +60,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     if per_family < 1 or episodes < 1:
         raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
     # the stall rule, the acting configurations and the vetoes' plane as the flags say (None: the run's)
-    rl = with_acting_flags(with_stall_flag(load_rl(run_dir), stall), acting_configs, veto_reference)
+    rl = with_acting_flags(with_stall_flag(load_rl(run_dir), stall), acting_configs, veto_reference, stall_escape)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
     spec = ObsSpec.of(rl.sim.sensing)
@@ -159,7 +160,8 @@ def main(argv=None) -> int:
     jaxtrav.enable_compilation_cache()
     return run_study(lambda: trace(args.checkpoint, args.family, args.seed_index, args.suite, args.terrains,
                                    per_family=args.per_family, episodes=args.episodes, stall=args.stall,
-                                   acting_configs=args.acting_configs, veto_reference=args.veto_reference),
+                                   acting_configs=args.acting_configs, veto_reference=args.veto_reference,
+                                   stall_escape=args.stall_escape),
                      args.json, format_trace)
 
 
