@@ -38,6 +38,7 @@ agent:
   acting_configs: [I, L, U]   # as quick.yaml (candidate (pp), chosen on quick's networks: full's own seed 3 values
                               # V and stands without it, docs/results.md)
   veto_reference: contact
+  stall_escape: U             # as quick.yaml (candidate (rr))
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -71,6 +71,11 @@ agent:
   # acting-only; selected on val over 5 seeds (docs/results.md, candidate (pp)).
   acting_configs: [I, L, U]
   veto_reference: contact
+  # And a stall on sensed ground drives U, the configuration with the most clearance, unless U is the one stalled
+  # in (then the best other one): with V out, the best other can be a second configuration that stalls, and the
+  # two alternate. The decision to drive or stop is unchanged. Hand-written, acting-only; selected on val over 5
+  # seeds (docs/results.md, candidate (rr)).
+  stall_escape: U
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

@@ -44,6 +44,7 @@ agent:
   stall_speed: 0.1
   acting_configs: [I, L, U]
   veto_reference: contact
+  stall_escape: U
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 0.0, stand: 0.5}}

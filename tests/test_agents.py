@@ -193,7 +193,7 @@ def test_stall_config_names_its_key():
     from jaxtrav.sensing.observation import current_unit
     for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
         assert make_agent(load(RLConfig, default)).stall_speed == STALL_SPEED, default
-    off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null"]))
+    off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null", "agent.stall_escape=best"]))
     assert off.stall_speed is None
     on = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=0.2", "agent.stall_current=3.0"]))
     cfg = load(RLConfig, "configs/tiny.yaml")
@@ -235,6 +235,8 @@ def test_stall_escape_config_names_its_key():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.agents.trained import RLRun, with_acting_flags
     from jaxtrav.config import load
+    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
+        assert make_agent(load(RLConfig, default)).stall_escape == 3, default
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=best"])).stall_escape is None
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=U"])
     assert make_agent(cfg).stall_escape == 3
