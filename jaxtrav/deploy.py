@@ -22,15 +22,18 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     and, if it has a ``stall``, then leaves out the configuration being driven (``x[stall.config_indices] > 0.5``)
     while the robot is stalled on sensed ground: ``x[stall.v_real_index] < stall.speed_fraction *
     x[stall.v_cmd_index]``, the larger of ``x[stall.current_indices]`` (the main tracks, N m) above
-    ``stall.current`` and every height of ``stall.dem_index`` (the arm cells) known; then, if policy.json's rule has
-    a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged failed or known more than
-    veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a ``shield``, the track
-    shield: a drive becomes a probe of a track column's first listed arm cell while all of its cells are probeable
-    (``rule.shield.cells``: per track column, in the order the shield probes them, ``rule.shield.probe``; the first
-    such column's). With ``rule.veto_reference``'s plane "contact" both vetoes compare every known height plus the
-    lowest contact's depth below the tracks' plane, from the input's flipper angles: ``lift = max(0, max over
-    flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] + roller_excess[j])`` m (its plane
-    "tracks", null or absent: lift 0).
+    ``stall.current`` and every height of ``stall.dem_index`` (the arm cells) known; with ``stall.escape`` (a
+    configuration's name e, format /8; absent or null: the best other one), where it fires, the robot is not in e
+    (``x[stall.config_indices[e]] <= 0.5``) and e is still in the choice, every other configuration leaves the
+    choice and e takes the best value left (a drive goes in e; the decision to drive or stop is unchanged); then,
+    if policy.json's rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged
+    failed or known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
+    ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all of its
+    cells are probeable (``rule.shield.cells``: per track column, in the order the shield probes them,
+    ``rule.shield.probe``; the first such column's). With ``rule.veto_reference``'s plane "contact" both vetoes
+    compare every known height plus the lowest contact's depth below the tracks' plane, from the input's flipper
+    angles: ``lift = max(0, max over flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] +
+    roller_excess[j])`` m (its plane "tracks", null or absent: lift 0).
 """
 from __future__ import annotations
 
@@ -50,7 +53,10 @@ FORMAT_STALL = "jaxtrav-policy/6"    # as /5 (the V veto optional, its drop or i
                                      # on the rule's choice (rule.stall)
 FORMAT_ACTING = "jaxtrav-policy/7"   # as /6 (the stall rule optional), the rule's choice only among
                                      # rule.acting_configs first, and the vetoes' heights from rule.veto_reference
-FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL, FORMAT_ACTING)
+FORMAT_STALL_ESCAPE = "jaxtrav-policy/8"   # as /7 (acting_configs null or not, either plane), with the stall
+                                           # rule and where it drives (rule.stall.escape)
+FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL, FORMAT_ACTING,
+           FORMAT_STALL_ESCAPE)
 
 
 class PolicyFormatError(ValueError):
@@ -73,8 +79,8 @@ class Decision(NamedTuple):
     vetoed: bool = False         # the rule would have driven; the hazard veto made it STOP
     shielded: bool = False       # the rule would have driven; the track shield made it this probe
     v_vetoed: bool = False       # the rule would have driven in V; the V veto left it out of the choice
-    stalled: bool = False        # the rule would have driven in the configuration it is stalled in; the stall
-                                 # rule left that one out of the choice
+    stalled: bool = False        # the rule would have driven otherwise: the stall rule left the configuration it
+                                 # is stalled in out of the choice, or drove in its escape
 
 
 class Policy:
@@ -99,7 +105,7 @@ class Policy:
         shield = meta["rule"].get("shield")          # absent or null: no shield
         if (meta["format"] == FORMAT_SHIELD and shield is None) or (
                 shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE,
-                                                              FORMAT_STALL, FORMAT_ACTING)):
+                                                              FORMAT_STALL, FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
@@ -107,13 +113,13 @@ class Policy:
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
         if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE) and v_veto is None) or (
                 v_veto is not None and meta["format"] not in (FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL,
-                                                              FORMAT_ACTING)):
+                                                              FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
         # (config, dem slice, drop or None, rise or None)
         self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"], source)
         stall = meta["rule"].get("stall")            # absent or null: no stall rule
-        if (meta["format"] == FORMAT_STALL and stall is None) or (
-                stall is not None and meta["format"] not in (FORMAT_STALL, FORMAT_ACTING)):
+        if (meta["format"] in (FORMAT_STALL, FORMAT_STALL_ESCAPE) and stall is None) or (
+                stall is not None and meta["format"] not in (FORMAT_STALL, FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.stall {stall!r} disagree")
         # (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices, config indices,
         # dem slice)
@@ -122,11 +128,14 @@ class Policy:
         reference = meta["rule"].get("veto_reference")   # absent or null: the tracks' plane
         plane = reference.get("plane") if isinstance(reference, dict) else reference
         agree = (reference is not None and (acting is not None or plane != "tracks")   # /7: one of them at least
-                 if meta["format"] == FORMAT_ACTING else acting is None and reference is None)
+                 if meta["format"] == FORMAT_ACTING else reference is not None   # /8: its plane, the escape its own
+                 if meta["format"] == FORMAT_STALL_ESCAPE else acting is None and reference is None)
         if not agree:
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.acting_configs {acting!r}, "
                                     f"rule.veto_reference {reference!r} disagree")
         self.acting = None if acting is None else self._acting(acting, source)     # bool [n_conf]
+        # the configuration index a stall drives, or None: the best other one
+        self.stall_escape = None if stall is None else self._escape(stall.get("escape"), meta["format"], source)
         # (angle indices [4], float32 signs [4], roller_s [rollers], roller_excess [rollers]), or None: lift 0
         self.contact = None if reference is None else self._contact(reference, source)
         self.cell_names = [c["name"] for c in meta["cells"]]
@@ -177,13 +186,14 @@ class Policy:
         either = (drop is not None or rise is not None) and all(h is None or height(h) for h in (drop, rise))
         bounded = {FORMAT_V_VETO: height(drop) and rise is None,
                    FORMAT_V_RISE: height(rise) and (drop is None or height(drop)),
-                   FORMAT_STALL: either, FORMAT_ACTING: either}[fmt]
+                   FORMAT_STALL: either, FORMAT_ACTING: either, FORMAT_STALL_ESCAPE: either}[fmt]
         ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
               and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem and bounded)
         if not ok:
             bounds = {FORMAT_V_VETO: "drop: m > 0, no rise", FORMAT_V_RISE: "rise: m > 0, drop: m > 0 or null",
                       FORMAT_STALL: "drop and rise: m > 0 or null, not both null",
-                      FORMAT_ACTING: "drop and rise: m > 0 or null, not both null"}[fmt]
+                      FORMAT_ACTING: "drop and rise: m > 0 or null, not both null",
+                      FORMAT_STALL_ESCAPE: "drop and rise: m > 0 or null, not both null"}[fmt]
             raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
                                     f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, {bounds}}}, "
                                     f"got {v_veto!r}")
@@ -212,6 +222,20 @@ class Policy:
                                     f"[start, stop] inside the {self.n_dem} DEM heights}}, got {stall!r}")
         return (np.float32(speed), np.float32(current), v_real, v_cmd, np.asarray(cur, np.int64),
                 np.asarray(conf, np.int64), slice(*cells))
+
+    def _escape(self, escape, fmt: str, source: str) -> int | None:
+        """rule.stall.escape as a configuration index (None under the formats before /8, where it must be absent
+        or null), or a PolicyFormatError: under /8 the name of one of the configurations the rule chooses among."""
+        if fmt != FORMAT_STALL_ESCAPE:
+            if escape is not None:
+                raise PolicyFormatError(f"{source}: rule.stall.escape {escape!r} under format {fmt!r}, which has none "
+                                        f"(format {FORMAT_STALL_ESCAPE!r} does)")
+            return None
+        choosable = [c for i, c in enumerate(self.configurations) if self.acting is None or self.acting[i]]
+        if not (isinstance(escape, str) and escape in choosable):
+            raise PolicyFormatError(f"{source}: rule.stall.escape must be one of the acting configurations "
+                                    f"{choosable} under format {fmt!r}, got {escape!r}")
+        return self.configurations.index(escape)
 
     def _acting(self, acting, source: str) -> np.ndarray:
         """rule.acting_configs as bool [n_conf] (which configurations the rule chooses among), or a
@@ -328,7 +352,10 @@ class Policy:
         lift = self._lift(x)
         qd = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
         qd = qd if self.v_veto is None else self._without_v(qd, x, lift)
-        qd = qd if self.stall is None else self._without_stalled(qd, x)
+        if self.stall is not None:
+            stalled = self._stalled(x)
+            qd = self._without_stalled(qd, x, stalled)
+            qd = qd if self.stall_escape is None else self._stall_escape_to(qd, x, stalled)
         drive = np.where(qd.max(axis=1) > 0, np.argmax(qd, axis=1), nc)
         if self.veto_drop is not None:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed], lift), nc, drive)
@@ -371,14 +398,29 @@ class Policy:
         q[..., conf] = np.where(deep, np.float32(-np.inf), q[..., conf])
         return q
 
-    def _without_stalled(self, q, x):
-        """q_configs [..., n_conf] with the configuration being driven (one-hot in x [..., n]) at -inf where the
-        robot is stalled on sensed ground: slower than the speed fraction of the commanded speed, a main
-        track's current above the stall current, and every height of its DEM cells (the arm's) known."""
-        speed, current, v_real, v_cmd, cur, conf, cells = self.stall
-        stalled = ((x[..., v_real] < speed * x[..., v_cmd]) & (np.max(x[..., cur], axis=-1) > current)
-                   & ~np.isnan(x[..., cells]).any(axis=-1))
+    def _stalled(self, x):
+        """[...] bool: the stall rule's test on x [..., n]: the robot is stalled on sensed ground, slower than the
+        speed fraction of the commanded speed, a main track's current above the stall current, and every height
+        of its DEM cells (the arm's) known."""
+        speed, current, v_real, v_cmd, cur, _, cells = self.stall
+        return ((x[..., v_real] < speed * x[..., v_cmd]) & (np.max(x[..., cur], axis=-1) > current)
+                & ~np.isnan(x[..., cells]).any(axis=-1))
+
+    def _without_stalled(self, q, x, stalled):
+        """q_configs [..., n_conf] with the configuration being driven (one-hot in x [..., n]) at -inf where
+        ``stalled`` [...] (:meth:`_stalled`)."""
+        conf = self.stall[5]
         return np.where(stalled[..., None] & (x[..., conf] > 0.5), np.float32(-np.inf), q)
+
+    def _stall_escape_to(self, q, x, stalled):
+        """q_configs [..., n_conf] (after :meth:`_without_stalled`) with the escape configuration at their best
+        value and the others at -inf where ``stalled`` [...], the robot is not in the escape (its one-hot in
+        x [..., n] at most 0.5) and the escape is still in the choice (finite): a drive goes there, the decision
+        to drive or stop is unchanged."""
+        e = self.stall_escape
+        go = stalled & (x[..., self.stall[5][e]] <= 0.5) & np.isfinite(q[..., e])
+        only = np.where(np.arange(self.n_conf) == e, np.max(q, axis=-1, keepdims=True), np.float32(-np.inf))
+        return np.where(go[..., None], only, q)
 
     def _hazard(self, heights, failed, lift=None):
         """The veto's test on arm heights [..., n_arm] (NaN unknown; plus ``lift`` [...], if any) and failed
@@ -410,12 +452,16 @@ class Policy:
         lift = self._lift(x)
         qa = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
         qv = qa if self.v_veto is None else self._without_v(qa, x, lift)
-        qd = qv if self.stall is None else self._without_stalled(qv, x)
+        qd = qv
+        if self.stall is not None:
+            stuck = self._stalled(x)
+            qd = self._without_stalled(qv, x, stuck)
+            qd = qd if self.stall_escape is None else self._stall_escape_to(qd, x, stuck)
         c = int(np.argmax(qd))
         free = int(np.argmax(qa))                          # the rule's drive without the V veto
         v_vetoed = bool(qa[free] > 0 and qv[free] != qa[free])
-        unstalled = int(np.argmax(qv))                     # the rule's drive without the stall rule
-        stalled = bool(qv[unstalled] > 0 and qd[unstalled] != qv[unstalled])
+        unstalled = int(np.argmax(qv))                     # the rule's drive without the stall rule: it changed
+        stalled = bool(qv[unstalled] > 0 and qd[unstalled] != qv[unstalled])   # the choice iff it moved that value
         vetoed = bool(qd[c] > 0 and self.veto_drop is not None and self._hazard(x[self.arm], x[self.failed], lift))
         if qd[c] <= 0 or vetoed:
             return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed,

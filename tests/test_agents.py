@@ -249,6 +249,8 @@ def test_stall_escape_config_names_its_key():
     assert with_acting_flags(rl, None, None, "best").agent.stall_escape is None
     assert with_acting_flags(rl, None, None, "L").cfg.agent.stall_escape == "L"
     assert rl.with_stall(None).cfg.agent.stall_escape == "best"        # no stall rule, nowhere it drives
+    with pytest.raises(ConfigError, match="agent.stall_escape"):
+        with_acting_flags(rl.with_stall(None), None, None, "U")
     with pytest.raises(ValueError, match="--stall-escape"):
         with_acting_flags(rl, None, None, "X")
     with pytest.raises(ConfigError, match="agent.stall_escape"):

@@ -20,7 +20,7 @@ from jaxtrav.distill.export import angle_indices, build_onnx, export, stall_indi
 from jaxtrav.distill.export import main as export_main
 from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
 from jaxtrav.distill.student import Student, to_numpy
-from jaxtrav.distill.testvec import U_ANGLES, posed_inputs, synthetic_inputs
+from jaxtrav.distill.testvec import U_ANGLES, posed_inputs, stalled_inputs, synthetic_inputs
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
@@ -44,15 +44,16 @@ ARM_CELLS = (50, 75)
 CONTACT = lowest_contact(SIM)
 ANGLES = slice(LAY.n_dem + LAY.n_arm + 14, LAY.n_dem + LAY.n_arm + 18)
 ILU, IVU = (0, 2, 3), (0, 1, 3)  # acting configurations: V left out, or L (the V veto still has V to leave out)
+L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
 
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
-                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None):
+                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
                  stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
-                 contact=contact)
+                 contact=contact, stall_escape=stall_escape)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -89,12 +90,16 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, False, None, "nearest", 0.25, None, None, None,
                                          CONTACT),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
-                                         CONTACT)],
+                                         CONTACT),
+                                        (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
+                                         CONTACT, U)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
-                     "acting+contact+vveto-rise+stall+rule+veto+shield@13far"])
+                     "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
+                     "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -102,9 +107,9 @@ def exported(tmp_path_factory, recorded, request):
     alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule;
     and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them;
     and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
-    the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them. A student without the
-    stall rule has a record without its keys, as one distilled before it; likewise without the acting
-    configurations or the contact."""
+    the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
+    driving in L alone, and in U with all of them. A student without the stall rule has a record without its keys,
+    as one distilled before it; likewise without the acting configurations, the contact or the stall escape."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -113,7 +118,7 @@ def exported(tmp_path_factory, recorded, request):
                        "v_veto_drop": st.v_veto_drop, "v_veto_rise": st.v_veto_rise}}
     if st.stall_speed is not None:
         rec["student"].update(stall_speed=st.stall_speed, stall_current=st.stall_current)
-    if st.acting_configs is not None or st.contact is not None:
+    if st.acting_configs is not None or st.contact is not None or st.stall_escape is not None:
         rec["student"].update(acting_record(st))
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
@@ -162,7 +167,7 @@ def _inputs(recorded, exported):
     all_nan = x[:8].copy()
     all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
     return {"random": x, "all_unknown": all_nan, "recorded": recorded, "posed": posed_inputs(LAY, 64, seed=31),
-            **_stall_inputs(exported)}
+            "stalled_in_each": stalled_inputs(LAY, 64, seed=51), **_stall_inputs(exported)}
 
 
 def _lift(st, x):
@@ -200,6 +205,11 @@ def _jax(exported, x):
                    & (x[:, MAIN_CURRENTS].max(1) > np.float32(st.stall_current))
                    & ~np.isnan(x[:, slice(*ARM_CELLS)]).any(1))
         q = jnp.where(jnp.asarray(stalled[:, None] & (x[:, CONFIG_ONEHOT] > 0.5)), -jnp.inf, q)
+        if st.stall_escape is not None:   # its escape by hand: elsewhere, a drive in it at the best value left
+            e, qn = st.stall_escape, np.asarray(q)
+            go = stalled & (x[:, CONFIG_ONEHOT][:, e] <= 0.5) & np.isfinite(qn[:, e])
+            q = jnp.asarray(np.where(go[:, None] & (np.arange(4) != e), -np.inf,
+                                     np.where(go[:, None], qn.max(1, keepdims=True), qn)), jnp.float32)
         rule = np.asarray(decide(q, g, qc, m, st.eps))
     action = np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x)))
     return {"q_configs": np.asarray(heads_q), "gate": np.asarray(g), "q_cells": np.asarray(qc),
@@ -239,11 +249,14 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         v_out = v_rule != ref["free_action"]               # the V veto changed the rule's choice: only off V
         assert (ref["free_action"][v_out] == 1).all() and (v_rule[v_out] != 1).all(), name
         kinds |= {"v_vetoed"} if v_out.any() else set()
-        s_out = rule != v_rule           # the stall rule changed it: only off the configuration being driven
-        driven = x[:, CONFIG_ONEHOT].argmax(1)
-        assert (v_rule[s_out] == driven[s_out]).all() and (rule[s_out] != driven[s_out]).all(), name
+        s_out = rule != v_rule           # the stall rule changed it: only off the configuration being driven, or
+        driven = x[:, CONFIG_ONEHOT].argmax(1)        # into its escape
+        escaped = s_out & (rule == (-1 if st.stall_escape is None else st.stall_escape))
+        assert (v_rule[s_out & ~escaped] == driven[s_out & ~escaped]).all(), name
+        assert (rule[s_out] != driven[s_out]).all(), name
         assert st.stall_speed is not None or not s_out.any()
         kinds |= {"stalled"} if s_out.any() else set()
+        kinds |= {"escaped"} if (escaped & (v_rule != driven)).any() else set()   # the escape alone changed it
         kinds |= {"v_vetoed_by_rise"} if (v_out & ref["rise_only"]).any() else set()   # no deep cell: the rise's
         vetoed = (rule < STOP) & (a == STOP)
         shielded = (rule < STOP) & (a >= FIRST_PROBE)
@@ -266,9 +279,10 @@ def test_numpy_runtime_matches_jax(exported, recorded):
                      | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set())
                      | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set())
                      | ({"stalled"} if st.stall_speed is not None else set())
+                     | ({"escaped"} if st.stall_escape is not None else set())
                      | ({"restricted"} if st.acting_configs is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
-    assert (pol.stall is not None) == (st.stall_speed is not None)
+    assert (pol.stall is not None) == (st.stall_speed is not None) and pol.stall_escape == st.stall_escape
     assert (pol.acting is None) == (st.acting_configs is None) and (pol.contact is None) == (st.contact is None)
     assert (pol.v_veto is not None) == st.v_veto
     assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
@@ -307,10 +321,12 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
     # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6; with
-    # the acting configurations or the vetoes' heights from the lowest contact, /7
+    # the acting configurations or the vetoes' heights from the lowest contact, /7; with the stall escape, /8
     st = exported["student"]
     acting = st.acting_configs is not None or st.contact is not None
-    assert meta["format"] == ("jaxtrav-policy/7" if acting else "jaxtrav-policy/6" if st.stall_speed is not None
+    escape = st.stall_escape is not None
+    assert meta["format"] == ("jaxtrav-policy/8" if escape else "jaxtrav-policy/7" if acting
+                              else "jaxtrav-policy/6" if st.stall_speed is not None
                               else "jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
                               else "jaxtrav-policy/3" if st.shield
                               else "jaxtrav-policy/1" if st.veto_drop is None else "jaxtrav-policy/2")
@@ -326,11 +342,13 @@ def test_export_files_and_metadata(exported):
                              and [names[k] for k in stall["current_indices"]] == ["cur_main_l", "cur_main_r"]
                              and [names[k] for k in stall["config_indices"]] == ["config_I", "config_V", "config_L",
                                                                                  "config_U"]
-                             and stall["dem_index"] == list(ARM_CELLS))
+                             and stall["dem_index"] == list(ARM_CELLS)
+                             and stall.get("escape") == (None if not escape else "IVLU"[st.stall_escape]))
+    assert stall is None or escape or "escape" not in stall          # /6 and /7 as they were
     assert meta["rule"]["acting_configs"] == (None if st.acting_configs is None
                                               else ["IVLU"[i] for i in st.acting_configs])
     ref = meta["rule"]["veto_reference"]
-    assert ref == (None if not acting else {"plane": "tracks"} if st.contact is None else {
+    assert ref == (None if not (acting or escape) else {"plane": "tracks"} if st.contact is None else {
         "plane": "contact", "roller_s": list(CONTACT.roller_s), "roller_excess": list(CONTACT.roller_excess),
         "signs": [1, 1, -1, -1], "angle_indices": list(range(ANGLES.start, ANGLES.stop)), "what": ref["what"]})
     assert [names[k] for k in angle_indices(LAY)] == ["angle_front_left", "angle_front_right", "angle_rear_left",
@@ -364,14 +382,16 @@ def test_onnx_graph_is_valid_and_small(exported):
     m = build_onnx(exported["student"], exported["net"], exported["norm"])
     onnx.checker.check_model(m, full_check=True)
     st = exported["student"]
-    # 17 nodes for the stall rule, 1 for the acting configurations, 9 for the lowest contact and 1 a veto
-    assert len(m.graph.node) < 70 + 20 * (st.stall_speed is not None) + 15 * (st.acting_configs is not None
-                                                                           or st.contact is not None)
+    # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact
+    # and 1 a veto
+    assert len(m.graph.node) < (70 + 20 * (st.stall_speed is not None) + 12 * (st.stall_escape is not None)
+                                + 15 * (st.acting_configs is not None or st.contact is not None))
 
 
 def test_decide_one_sample(exported, recorded):
     pol, st = Policy.load(exported["dir"]), exported["student"]
-    xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11), *_stall_inputs(exported).values()])
+    xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11), stalled_inputs(LAY, 64, seed=51),
+                         *_stall_inputs(exported).values()])
     ref = _jax(exported, xs)
     seen = set()
     for x, a_rule, a_v, a_free in zip(xs, ref["rule_action"], ref["v_action"], ref["free_action"]):
@@ -380,7 +400,7 @@ def test_decide_one_sample(exported, recorded):
         seen |= {"v_vetoed"} if d.v_vetoed else set()
         seen |= {"stalled"} if d.stalled else set()
         assert d.v_vetoed == (a_free == 1 and a_v != 1)     # a V-vetoed choice says so, shielded too
-        assert d.stalled == (a_v < STOP and a_rule != a_v)  # and one the stall rule changed
+        assert d.stalled == (a_v < STOP and a_rule != a_v)  # and one the stall rule (or its escape) changed
         assert d.name == pol.actions[d.action] and d.action == int(pol.forward(x)["action"][0])
         assert d.vetoed == (a_rule < STOP and d.action == STOP)   # a vetoed drive says so
         assert d.shielded == (a_rule < STOP and d.kind == "probe")  # and a shielded one
@@ -399,16 +419,16 @@ def test_decide_one_sample(exported, recorded):
 
 def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
     """Where the robot is stalled on sensed ground the JAX student, the numpy runtime and onnxruntime all
-    drive in the second best configuration, where the student without the rule drives on in the one it is
-    stalled in, and each decision says so; with an arm cell unknown, at speed, or with the main tracks under
-    the stall current, the rule leaves the decision alone."""
+    drive in the second best configuration (or, with a stall escape, in it, unless stalled in it), where the
+    student without the rule drives on in the one it is stalled in, and each decision says so; with an arm cell
+    unknown, at speed, or with the main tracks under the stall current, the rule leaves the decision alone."""
     st, net, norm = exported["student"], exported["net"], exported["norm"]
     if st.stall_speed is None:
         pytest.skip("the student has no stall rule")
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
     from jaxtrav.distill.export import onnx_session
     sess, pol = onnx_session(exported["dir"] / "policy.onnx"), Policy.load(exported["dir"])
-    without = dataclasses.replace(st, stall_speed=None)
+    without = dataclasses.replace(st, stall_speed=None, stall_escape=None)
     sets = _stall_inputs(exported)
     assert len(sets["stalled"]) >= 8
     for name, x in sets.items():
@@ -421,11 +441,54 @@ def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
             driven = x[:, CONFIG_ONEHOT].argmax(1)
             np.testing.assert_array_equal(a_without, driven)
             q = _acting_q(pol, pol.forward(x)["q_configs"])
-            np.testing.assert_array_equal(a, np.where(np.arange(4) == driven[:, None], -np.inf, q).argmax(1))
+            want = np.where(np.arange(4) == driven[:, None], -np.inf, q).argmax(1)
+            if st.stall_escape is not None:
+                e = st.stall_escape
+                want = np.where(driven != e, e, want)
+            np.testing.assert_array_equal(a, want)
             assert all(stalled)
         else:
             np.testing.assert_array_equal(a, a_without, err_msg=name)
             assert not any(stalled), name
+
+
+def test_the_stall_escape_decides_alike_in_every_runtime(exported):
+    """Stalled in each configuration in turn (:func:`jaxtrav.distill.testvec.stalled_inputs`: level ground, nothing
+    probeable, so that neither veto nor the shield acts), the JAX student, the numpy runtime (batch and single
+    sample) and onnxruntime (where installed) decide alike: a drive goes in the escape from the other
+    configurations, where the same student driving the best other one chooses otherwise in some rows; stalled in
+    the escape, or stopping, they decide as that student; at speed as without the stall rule. Each single decision
+    the stall rule changed, the escape included, says so."""
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.stall_escape is None:
+        pytest.skip("the student has no stall escape")
+    import importlib.util
+    pol, e = Policy.load(exported["dir"]), st.stall_escape
+    x = stalled_inputs(LAY, 256, seed=53)
+    moving = x.copy()
+    moving[:, V_REAL] = 0.3                                   # at the commanded speed: not stalled
+    act = lambda s, x: np.asarray(s.act(net, norm, jnp.asarray(x)))
+    best, unstalled = dataclasses.replace(st, stall_escape=None), dataclasses.replace(st, stall_speed=None,
+                                                                                      stall_escape=None)
+    sess = None
+    if importlib.util.find_spec("onnxruntime") is not None:
+        from jaxtrav.distill.export import onnx_session
+        sess = onnx_session(exported["dir"] / "policy.onnx")
+    for name, xs, want in (("stalled", x, act(st, x)), ("moving", moving, act(unstalled, moving))):
+        np.testing.assert_array_equal(act(st, xs), want, err_msg=name)
+        np.testing.assert_array_equal(pol.forward(xs)["action"], want, err_msg=name)
+        np.testing.assert_array_equal([pol.decide(xi).action for xi in xs], want, err_msg=name)
+        if sess is not None:
+            np.testing.assert_array_equal(sess.run(["action"], {"sense": xs})[0], want, err_msg=name)
+    a, a_best, a_free = act(st, x), act(best, x), act(unstalled, x)
+    driven = x[:, CONFIG_ONEHOT].argmax(1)
+    assert set(driven) == {0, 1, 2, 3} and not (a >= FIRST_PROBE).any()
+    np.testing.assert_array_equal(a[driven == e], a_best[driven == e])        # stalled in the escape
+    away = (driven != e) & (a_best < STOP)
+    assert away.sum() >= 32 and (a[away] == e).all()                          # elsewhere a drive goes there
+    np.testing.assert_array_equal(a[a_best == STOP], a_best[a_best == STOP])  # and a stop stays a stop
+    assert (a != a_best).sum() >= 8                                           # not where the best other one is
+    np.testing.assert_array_equal([pol.decide(xi).stalled for xi in x], (a_free < STOP) & (a != a_free))
 
 
 def test_the_acting_configurations_and_the_lowest_contact_decide_alike_in_every_runtime(exported):
@@ -496,6 +559,48 @@ def test_the_student_and_the_agent_act_alike_with_the_acting_configurations_and_
         assert (without(acting_configs=None) != on_x).sum() >= 8
     if contact is not None:
         assert (without(contact=None) != on_x).sum() >= 8
+
+
+@pytest.mark.parametrize("acting", [None, ILU], ids=["all", "acting"])
+def test_the_student_and_the_agent_act_alike_with_the_stall_escape(acting):
+    """The acting rule with the stall escape U on the raw input x (student) and on the observation made from it
+    (agent), stalled in each configuration and not (synthetic inputs), with the V veto, the stall rule and the
+    hazard veto: the same actions on the same heads, otherwise than without the escape in some rows. On values
+    ranking V, L, I, U: stalled in I, V or L both drive U, stalled in U the best other one, and not stalled the
+    best one, as without the escape."""
+    from jaxtrav.agents.qat import Agent
+    from jaxtrav.sensing.observation import current_unit, to_observation
+    x = np.concatenate([stalled_inputs(LAY, 64, seed=59), synthetic_inputs(LAY, 256, seed=61)])
+    rng = np.random.default_rng(4)
+    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
+             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
+             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
+    rules = {"veto_drop": 0.45, "v_veto_drop": 0.25, "stall_speed": STALL_SPEED, "acting_configs": acting,
+             "stall_escape": U}
+    agent = Agent.make(SIM.sensing, **rules, stall_current=STALL_CURRENT / current_unit(SIM))
+    student = Student(LAY, (8,), **rules, stall_current=STALL_CURRENT)
+    on_x = np.asarray(student.acting(*heads, jnp.asarray(x)))
+    np.testing.assert_array_equal(on_x, np.asarray(agent.acting(*heads, to_observation(SIM, jnp.asarray(x)))))
+    best = dataclasses.replace(student, stall_escape=None)
+    assert (np.asarray(best.acting(*heads, jnp.asarray(x))) != on_x).sum() >= 8
+    xs = stalled_inputs(LAY, 8, seed=67)                                    # in I, V, L, U, I, V, L, U
+    moving = xs.copy()
+    moving[:, V_REAL] = 0.3
+    q = jnp.tile(jnp.asarray([[0.5, 0.9, 0.8, 0.1]], jnp.float32), (8, 1))
+    fixed = (q, jnp.full(8, -9.0), jnp.zeros((8, LAY.n_arm)), jnp.zeros((8, LAY.n_arm), bool))
+    top = 1 if acting is None else 2                                       # V, or L with V left out
+    stuck_in_u = 1 if acting is None else 2                                # the best other one than U
+    for s in (student, agent):
+        xo = jnp.asarray(xs) if s is student else to_observation(SIM, jnp.asarray(xs))
+        mo = jnp.asarray(moving) if s is student else to_observation(SIM, jnp.asarray(moving))
+        np.testing.assert_array_equal(np.asarray(s.acting(*fixed, xo)), [U, U, U, stuck_in_u] * 2)
+        np.testing.assert_array_equal(np.asarray(s.acting(*fixed, mo)), [top] * 8)
+        no_escape = dataclasses.replace(s, stall_escape=None)
+        second = {None: [1, 2, 1, 1], ILU: [2, 2, 0, 2]}[acting]             # stalled in I, V, L, U
+        np.testing.assert_array_equal(np.asarray(no_escape.acting(*fixed, xo)), second * 2)
+    for bad in ({"stall_escape": 4}, {"stall_escape": 1, "acting_configs": ILU}, {"stall_speed": None}):
+        with pytest.raises(ValueError, match="stall_escape"):
+            Student(LAY, (8,), **{**rules, **bad}, stall_current=STALL_CURRENT)
 
 
 def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
@@ -652,6 +757,54 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
         (d / "policy.json").write_text(json.dumps(meta))
         with pytest.raises(PolicyFormatError, match="rule.veto_reference must be"):
             Policy.load(d)
+
+
+def test_a_policy_json_of_format_8_names_its_stall_escape(exported, tmp_path):
+    """Format /8 loads with rule.stall.escape one of the acting configurations (acting_configs null or not, from
+    either plane); /8 without it (absent or null) or naming another, /8 without the stall rule or the vetoes' plane,
+    and an escape under /6 or /7 are refused, naming the field."""
+    import copy
+    import shutil
+    if exported["student"].stall_escape is None:
+        pytest.skip("the student has no stall escape")
+    d = tmp_path / "escape"
+    shutil.copytree(exported["dir"], d)
+    meta = json.loads((d / "policy.json").read_text())
+    assert meta["format"] == "jaxtrav-policy/8"
+
+    def load(fmt, stall="keep", **rule):
+        m = copy.deepcopy(meta)
+        m["format"] = fmt
+        m["rule"].update(rule)
+        if stall != "keep":
+            m["rule"]["stall"] = stall
+        (d / "policy.json").write_text(json.dumps(m))
+        return Policy.load(d)
+
+    stall = {k: v for k, v in meta["rule"]["stall"].items() if k != "escape"}
+    contact = meta["rule"]["veto_reference"]
+    for acting, escape, ref, want in ((None, "V", {"plane": "tracks"}, 1), (["I", "L", "U"], "I", contact, 0),
+                                      (["U", "L"], "L", {"plane": "tracks"}, 2)):
+        assert load("jaxtrav-policy/8", {**stall, "escape": escape}, acting_configs=acting,
+                    veto_reference=ref).stall_escape == want
+    for bad in (stall, {**stall, "escape": None}, {**stall, "escape": "X"}, {**stall, "escape": "best"},
+                {**stall, "escape": 3}, {**stall, "escape": ["U"]}):
+        with pytest.raises(PolicyFormatError, match="rule.stall.escape must be"):
+            load("jaxtrav-policy/8", bad)
+    with pytest.raises(PolicyFormatError, match=r"rule.stall.escape must be one of the acting configurations \['I', "
+                                                r"'L', 'U'\]"):
+        load("jaxtrav-policy/8", {**stall, "escape": "V"}, acting_configs=["I", "L", "U"])
+    with pytest.raises(PolicyFormatError, match="rule.stall None disagree"):          # /8 without the stall rule
+        load("jaxtrav-policy/8", None)
+    with pytest.raises(PolicyFormatError, match="rule.veto_reference None disagree"):  # nor its plane
+        load("jaxtrav-policy/8", {**stall, "escape": "U"}, acting_configs=None, veto_reference=None)
+    for fmt, rule in (("jaxtrav-policy/7", {"acting_configs": ["I", "V", "L", "U"]}),
+                      ("jaxtrav-policy/6", {"acting_configs": None, "veto_reference": None})):
+        for escape in ("U", "best"):
+            with pytest.raises(PolicyFormatError, match=f"rule.stall.escape '{escape}' under format '{fmt}'"):
+                load(fmt, {**stall, "escape": escape}, **rule)
+        assert load(fmt, {**stall, "escape": None}, **rule).stall_escape is None   # null: the best other one
+        assert load(fmt, stall, **rule).stall_escape is None                       # as /6 and /7 always were
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():

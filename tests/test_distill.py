@@ -36,7 +36,8 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
         "v_veto_rise": 0.08,     # nor a rise: likewise, its drop kept
         "stall": True,           # nor the stall rule: likewise, at config.STALL_SPEED and its agent.stall_current
         "acting_configs": ["I", "L", "U"],   # it acts in all four, from the tracks' plane: likewise, V left out
-        "veto_reference": "contact"}         # and the vetoes' heights from its robot's lowest contact
+        "veto_reference": "contact",         # and the vetoes' heights from its robot's lowest contact
+        "stall_escape": "U"}                 # and a stall drives the best other configuration: likewise, U
 
 
 def _teacher():
@@ -78,6 +79,19 @@ def test_config_file_loads_and_errors_name_the_key():
     assert (ok.acting_configs, ok.veto_reference) == (["U", "I"], "contact")
     assert (load(DistillConfig, None, []).acting_configs, load(DistillConfig, None, []).veto_reference) == (None, None)
     assert load(DistillConfig, None, ["teacher=checkpoints/x"]).out_dir().as_posix() == "checkpoints/x_student"
+
+
+def test_distill_config_stall_escape_names_its_key():
+    """``stall_escape``: null (as the teacher acts), best or a configuration's name, one of ``acting_configs``
+    where they are set, and not with the stall rule off; anything else is a ConfigError naming the key."""
+    assert load(DistillConfig, None, []).stall_escape is None
+    for ok in (["stall_escape=U"], ["stall_escape=best", "stall=false"], ["stall_escape=L", "acting_configs=[I, L]"],
+               ["stall_escape=V", "stall=true"]):
+        assert load(DistillConfig, None, ok).stall_escape == ok[0].split("=")[1]
+    for bad in (["stall_escape=X"], ["stall_escape=u"], ["stall_escape=[U]"], ["stall_escape=true"],
+                ["stall_escape=V", "acting_configs=[I, L, U]"], ["stall_escape=U", "stall=false"]):
+        with pytest.raises(ConfigError, match="'stall_escape'"):
+            load(DistillConfig, None, bad)
 
 
 def test_student_size_and_nan_handling():
@@ -223,6 +237,10 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert (t.agent.acting_configs, t.agent.contact) == (st.acting_configs, st.contact)
     assert (tuple(t.cfg.agent.acting_configs), t.cfg.agent.veto_reference) == (("I", "L", "U"), "contact")
     assert tiny_run["teacher"].agent.acting_configs is None and tiny_run["teacher"].agent.contact is None
+    # the config's stall escape, recorded by name, and evaluate's teacher acting with it
+    assert rec["student"]["stall_escape"] == "U" and st.stall_escape == 3
+    assert (t.agent.stall_escape, t.cfg.agent.stall_escape) == (3, "U")
+    assert tiny_run["teacher"].agent.stall_escape is None
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield
@@ -343,7 +361,8 @@ def test_a_student_record_without_the_acting_keys_acts_in_all_four_from_the_trac
     from jaxtrav.distill.dagger import acting_record
     st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
     assert old.acting_configs is None and old.contact is None
-    assert acting_record(old) == {"acting_configs": ["I", "V", "L", "U"], "veto_reference": "tracks", "contact": None}
+    assert acting_record(old) == {"acting_configs": ["I", "V", "L", "U"], "veto_reference": "tracks", "contact": None,
+                                  "stall_escape": "best"}
     geo = {"roller_s": [0.1, 0.2], "roller_excess": [0.004, -0.002]}
     rec["student"].update(acting_configs=["U", "I"], veto_reference="contact", contact=geo)
     save_student(tmp_path / "new", net, norm, rec)
@@ -357,6 +376,87 @@ def test_a_student_record_without_the_acting_keys_acts_in_all_four_from_the_trac
         save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], **bad}})
         with pytest.raises(DistillError, match=what):
             load_student(tmp_path / "bad")
+
+
+def test_the_teacher_with_the_stall_escape_and_its_student_act_alike():
+    """Teacher.with_acting gives the agent the stall escape as an index, its config in step (the name);
+    Teacher.with_stall without the rule makes it ``best`` in both; an escape outside the acting configurations
+    or without the stall rule fails naming the key. The student built from that agent's fields acts as the agent
+    on the same states and heads (stalled in each configuration, and not), and the escape changes some actions."""
+    from jaxtrav.distill.testvec import stalled_inputs, synthetic_inputs
+    t = _teacher().with_stall(STALL_SPEED)
+    s = t.with_acting(["I", "L", "U"], "tracks", "U")
+    assert t.agent.stall_escape is None and t.cfg.agent.stall_escape == "best"            # t unchanged
+    assert (s.agent.stall_escape, s.cfg.agent.stall_escape) == (3, "U")
+    assert s.with_acting(["I", "L", "U"], "tracks").agent.stall_escape == 3               # None: the teacher's own
+    back = s.with_acting(["I", "L", "U"], "tracks", "best")
+    assert (back.agent.stall_escape, back.cfg.agent.stall_escape) == (None, "best")
+    off = s.with_stall(None)                                     # no stall rule: nowhere it drives
+    assert (off.agent.stall_escape, off.cfg.agent.stall_escape, off.agent.stall_speed) == (None, "best", None)
+    assert s.with_stall(0.2).agent.stall_escape == 3            # another speed keeps it
+    for teacher, args in ((t, (["I", "L"], "tracks", "U")), (s, (["I", "L"], "tracks")), (t, (["I"], "tracks", "X")),
+                          (_teacher(), (["I", "L", "U"], "tracks", "U"))):
+        with pytest.raises(ConfigError, match="agent.stall_escape"):
+            teacher.with_acting(*args)
+    a = s.agent
+    st = Student(LAY, (8,), a.eps, a.veto_drop, a.shield, a.shield_line, a.shield_probe, a.v_veto_drop,
+                 a.v_veto_rise, a.stall_speed, float(s.cfg.agent.stall_current), a.acting_configs, a.contact,
+                 a.stall_escape)
+    x = np.concatenate([stalled_inputs(LAY, 128, seed=35), synthetic_inputs(LAY, 128, seed=37)])
+    rng = np.random.default_rng(5)
+    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
+             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
+             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
+    obs = to_observation(SIM, jnp.asarray(x))
+    on_x = np.asarray(st.acting(*heads, jnp.asarray(x)))
+    np.testing.assert_array_equal(on_x, np.asarray(a.acting(*heads, obs)))
+    assert (np.asarray(back.agent.acting(*heads, obs)) != on_x).sum() >= 8
+
+
+def test_a_student_record_without_the_stall_escape_drives_the_best_other_one(tmp_path):
+    """A record distilled before the stall escape loads with none (``best``); one with it loads its index; a
+    malformed one (no configuration, one the rule leaves out, or no stall rule) is a DistillError naming it."""
+    from jaxtrav.distill.dagger import acting_record
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
+    assert old.stall_escape is None and acting_record(old)["stall_escape"] == "best"
+    rec["student"].update(stall_speed=0.2, stall_current=2.5)
+    save_student(tmp_path / "stall", net, norm, rec)
+    assert load_student(tmp_path / "stall")[0].stall_escape is None        # the stall rule, still no escape
+    rec["student"].update(stall_escape="U")
+    save_student(tmp_path / "new", net, norm, rec)
+    new = load_student(tmp_path / "new")[0]
+    assert new.stall_escape == 3 and acting_record(new)["stall_escape"] == "U"
+    assert load_student(tmp_path / "new")[3]["student"]["stall_escape"] == "U"
+    for bad in ({"stall_escape": "X"}, {"stall_escape": "V", "acting_configs": ["I", "L", "U"]},
+                {"stall_escape": None}, {"stall_escape": "U", "stall_speed": None}):
+        save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], **bad}})
+        with pytest.raises(DistillError, match="stall_escape"):
+            load_student(tmp_path / "bad")
+
+
+def test_evaluate_stall_escape_flag_sets_teacher_and_student_alike():
+    """``--stall-escape``: run as the student's record, best or a configuration's name, the teacher with the
+    student; ``--stall off`` leaves no escape; a bad value, or an escape without the stall rule, names its flag,
+    and one the acting configurations leave out its key."""
+    from jaxtrav.distill.evaluate import as_distilled, stall_line, with_acting_flags, with_stall_flag
+    t = _teacher()
+    escaping = Student(LAY, (8,), stall_speed=0.2, stall_current=2.0, acting_configs=(0, 2, 3), stall_escape=3)
+    for st, flag, want in ((escaping, "run", 3), (escaping, "best", None), (escaping, "L", 2),
+                           (Student(LAY, (8,), stall_speed=0.2, stall_current=2.0), "run", None),
+                           (Student(LAY, (8,), stall_speed=0.2, stall_current=2.0), "U", 3)):
+        tt, ss = with_acting_flags(as_distilled(t, st), st, "run", "run", flag)
+        assert tt.agent.stall_escape == ss.stall_escape == want, (flag, st.stall_escape)
+        assert tt.cfg.agent.stall_escape == ("best" if want is None else "IVLU"[want])
+        assert ("a stall drives" in stall_line(ss)) == (want is not None)
+    assert as_distilled(t, escaping).agent.stall_escape == 3           # run: as the student was distilled
+    tt, ss = with_stall_flag(as_distilled(t, escaping), escaping, "off")
+    assert tt.agent.stall_escape is ss.stall_escape is None and tt.cfg.agent.stall_escape == "best"
+    assert with_acting_flags(tt, ss, "run", "run", "run")[1].stall_escape is None
+    for st, flag in ((escaping, "X"), (Student(LAY, (8,)), "U"), (ss, "U")):
+        with pytest.raises(ValueError, match="--stall-escape"):
+            with_acting_flags(as_distilled(t, st), st, "run", "run", flag)
+    with pytest.raises(ConfigError, match="agent.stall_escape"):
+        with_acting_flags(as_distilled(t, escaping), escaping, "I,L", "run")      # the recorded U left out
 
 
 def test_evaluate_acting_flags_set_teacher_and_student_alike():

@@ -14,7 +14,7 @@ from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_stall_escape, check_v_veto,
                                    check_veto_reference, make_agent, seed_keys, seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError,
-                            SimConfig, from_dict)
+                            SimConfig, check_key, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -79,6 +79,8 @@ class RLRun:
         check_acting_configs(configs)
         check_veto_reference(reference)
         check_stall_escape(escape, configs)
+        check_key(escape == "best" or self.cfg.agent.stall_speed is not None, "agent.stall_escape",
+                  "is where the stall rule drives: act with the stall rule (--stall on), or --stall-escape best")
         agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference,
                                     stall_escape=escape)
         cfg = dataclasses.replace(self.cfg, agent=agent)

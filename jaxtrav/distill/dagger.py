@@ -41,8 +41,8 @@ import optax
 import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, acting_mask, masked_argmax
-from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_v_veto,
-                                   check_veto_reference, lowest_contact)
+from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_stall_escape,
+                                   check_v_veto, check_veto_reference, escape_index, lowest_contact)
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
@@ -102,6 +102,10 @@ class DistillConfig:
     veto_reference: str | None = None  # teacher and student measure the vetoes' heights from "tracks" or "contact"
                                        # (VETO_REFERENCES), whatever the teacher run was configured with; null: as
                                        # it was (agent.veto_reference)
+    stall_escape: str | None = None    # teacher and student drive a stall in this configuration (a name of the acting
+                                       # configurations, unless stalled in it; qat.stall_escape_to) or the best
+                                       # other one ("best"; STALL_ESCAPES), whatever the teacher run was configured
+                                       # with; null: as it was (agent.stall_escape)
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -128,6 +132,11 @@ class DistillConfig:
             check_acting_configs(self.acting_configs, "acting_configs")
         check_key(self.veto_reference is None or self.veto_reference in VETO_REFERENCES, "veto_reference",
                   f"must be one of {VETO_REFERENCES} or null (as the teacher acts), got {self.veto_reference!r}")
+        if self.stall_escape is not None:   # against the teacher's own acting configurations once it is loaded
+            check_stall_escape(self.stall_escape, CONFIG_NAMES if self.acting_configs is None else self.acting_configs,
+                               "stall_escape")
+            check_key(self.stall_escape == "best" or self.stall is not False, "stall_escape",
+                      "is where the stall rule drives: not with stall: false")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
@@ -172,27 +181,36 @@ class Teacher:
         """The same teacher acting with the stall rule at the speed fraction ``speed`` (None: without it) and
         the main-track current ``current`` N m (None: its ``agent.stall_current``), which its agent reads in
         the observation's units (:func:`jaxtrav.sensing.observation.current_unit`). Out of range: ConfigError
-        naming the key."""
+        naming the key. Without the stall rule a stall drives nowhere: its escape becomes ``best``."""
         speed = None if speed is None else float(speed)
         current = float(self.cfg.agent.stall_current if current is None else current)
         check_stall(speed, current)
-        agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim))
+        escape = self.cfg.agent.stall_escape if speed is not None else "best"
+        agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim),
+                                    stall_escape=escape_index(escape))
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
-                                                                      stall_current=current))
+                                                                      stall_current=current, stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
-    def with_acting(self, configs, reference: str) -> Teacher:
-        """The same teacher acting with only ``configs`` (names of CONFIG_NAMES) and the vetoes' heights
+    def with_acting(self, configs, reference: str, escape: str | None = None) -> Teacher:
+        """The same teacher acting with only ``configs`` (names of CONFIG_NAMES), the vetoes' heights
         measured from ``reference`` (VETO_REFERENCES: the lowest contact of its ``sim``'s robot for
-        "contact"), its config in step (``agent.acting_configs``, ``agent.veto_reference``); the networks are
-        unchanged. A bad value: ConfigError naming the key."""
+        "contact") and a stall driving ``escape`` (STALL_ESCAPES; None: its ``agent.stall_escape``), its config
+        in step (``agent.acting_configs``, ``agent.veto_reference``, ``agent.stall_escape``); the networks are
+        unchanged. A bad value, or an escape other than ``best`` without the stall rule: ConfigError naming the
+        key."""
         configs = tuple(configs)
+        escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
         check_veto_reference(reference)
+        check_stall_escape(escape, configs)
+        check_key(escape == "best" or self.agent.stall_speed is not None, "agent.stall_escape",
+                  "is where the stall rule drives: set agent.stall_speed, or agent.stall_escape: best")
         agent = dataclasses.replace(self.agent, acting_configs=acting_indices(configs),
-                                    contact=lowest_contact(self.cfg.sim) if reference == "contact" else None)
+                                    contact=lowest_contact(self.cfg.sim) if reference == "contact" else None,
+                                    stall_escape=escape_index(escape))
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, acting_configs=configs,
-                                                                      veto_reference=reference))
+                                                                      veto_reference=reference, stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
 
@@ -491,26 +509,29 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
 
 
 def acting_record(student: Student) -> dict:
-    """The student record's acting configurations (names) and vetoes' plane, with the lowest contact's
-    geometry (m) when the vetoes read heights from it."""
+    """The student record's acting configurations (names), vetoes' plane, with the lowest contact's
+    geometry (m) when the vetoes read heights from it, and where a stall drives (a name, or ``best``)."""
     configs = range(N_CONFIGS) if student.acting_configs is None else student.acting_configs
     c = student.contact
     return {"acting_configs": [CONFIG_NAMES[i] for i in configs],
             "veto_reference": "tracks" if c is None else "contact",
-            "contact": None if c is None else {"roller_s": list(c.roller_s), "roller_excess": list(c.roller_excess)}}
+            "contact": None if c is None else {"roller_s": list(c.roller_s), "roller_excess": list(c.roller_excess)},
+            "stall_escape": "best" if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]}
 
 
 def acting_from_record(rec: dict) -> tuple:
-    """(acting_configs, contact) of a student record's ``student`` entry (:func:`acting_record`); a record
-    without them (distilled before these rules): all four configurations, the tracks' plane. A ValueError
-    naming the entry when malformed."""
+    """(acting_configs, contact, stall_escape) of a student record's ``student`` entry (:func:`acting_record`); a
+    record without them (distilled before these rules): all four configurations, the tracks' plane, ``best``.
+    A ValueError naming the entry when malformed."""
     from jaxtrav.robot.mjcf import LowestContact
     names = rec.get("acting_configs", list(CONFIG_NAMES))
     check_acting_configs(names, "student.acting_configs")      # a ConfigError is a ValueError
     ref = rec.get("veto_reference", "tracks")
     check_veto_reference(ref, "student.veto_reference")     # a ConfigError is a ValueError
+    escape = rec.get("stall_escape", "best")
+    check_stall_escape(escape, names, "student.stall_escape")   # a ConfigError is a ValueError
     if ref == "tracks":
-        return acting_indices(names), None
+        return acting_indices(names), None, escape_index(escape)
     geo = rec.get("contact")
     keys = ("roller_s", "roller_excess")
     number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -518,7 +539,7 @@ def acting_from_record(rec: dict) -> tuple:
                                           for k in keys) and len(geo["roller_s"]) == len(geo["roller_excess"])):
         raise ValueError(f"student.contact must be {{roller_s, roller_excess: lists of m of one length}} with "
                          f"veto_reference 'contact', got {geo!r}")
-    return acting_indices(names), LowestContact(*(tuple(float(v) for v in geo[k]) for k in keys))
+    return acting_indices(names), LowestContact(*(tuple(float(v) for v in geo[k]) for k in keys)), escape_index(escape)
 
 
 def recorded_sample(x: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -552,10 +573,11 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     if cfg.stall is not None:
         trained = teacher.agent.stall_speed
         teacher = teacher.with_stall((STALL_SPEED if trained is None else trained) if cfg.stall else None)
-    if cfg.acting_configs is not None or cfg.veto_reference is not None:
+    if cfg.acting_configs is not None or cfg.veto_reference is not None or cfg.stall_escape is not None:
         a = teacher.cfg.agent
         teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
-                                      a.veto_reference if cfg.veto_reference is None else cfg.veto_reference)
+                                      a.veto_reference if cfg.veto_reference is None else cfg.veto_reference,
+                                      cfg.stall_escape)
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
@@ -563,7 +585,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                       teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
                       teacher.agent.v_veto_drop, teacher.agent.v_veto_rise, teacher.agent.stall_speed,
                       float(teacher.cfg.agent.stall_current),    # N m: the agent reads it in observation units
-                      teacher.agent.acting_configs, teacher.agent.contact)
+                      teacher.agent.acting_configs, teacher.agent.contact, teacher.agent.stall_escape)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:

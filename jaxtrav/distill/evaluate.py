@@ -5,7 +5,7 @@
                                        [--episodes-per-terrain K] [--dynamics nominal|shifted]
                                        [--hazard-veto on|off] [--stall run|on|off]
                                        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact]
-                                       [--json OUT.json]
+                                       [--stall-escape run|best|U] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -13,18 +13,22 @@ sensing noise); the student decides on its raw input built from the simulator st
 the retention line (student success / teacher success, goal >= 0.98; unsafe moves, goal no more) and the
 table of ``jaxtrav.eval.suite.format_table``. ``--hazard-veto`` makes both act with or without the hazard
 veto (:func:`jaxtrav.agents.qat.veto_drives`, at the teacher's ``terrain.hazard_drop``) whatever they were
-configured with; the networks are unchanged. The teacher acts with the V veto, the stall rule, the acting
-configurations and the vetoes' plane its student was distilled with (the student's record:
-``DistillConfig.v_veto_drop``, ``v_veto_rise``, ``stall``, ``acting_configs`` and ``veto_reference`` may have set
-them). ``--stall`` makes both act with the stall rule (:func:`jaxtrav.agents.qat.without_stalled`) as the
-student's record says (``run``, the default), with it (``on``: at the record's ``stall_speed``, or
-:data:`jaxtrav.config.STALL_SPEED` if it has none; at the record's ``stall_current``, or the teacher's
-``agent.stall_current`` if it has none) or without it (``off``); the header line says which.
+configured with; the networks are unchanged. The teacher acts with the V veto, the stall rule and its escape,
+the acting configurations and the vetoes' plane its student was distilled with (the student's record:
+``DistillConfig.v_veto_drop``, ``v_veto_rise``, ``stall``, ``stall_escape``, ``acting_configs`` and
+``veto_reference`` may have set them). ``--stall`` makes both act with the stall rule
+(:func:`jaxtrav.agents.qat.without_stalled`) as the student's record says (``run``, the default), with it (``on``:
+at the record's ``stall_speed``, or :data:`jaxtrav.config.STALL_SPEED` if it has none; at the record's
+``stall_current``, or the teacher's ``agent.stall_current`` if it has none) or without it (``off``, and so with no
+escape); the header line says which.
 ``--acting-configs`` makes both choose only among those configurations (:func:`jaxtrav.agents.qat.only_configs`):
 as the student's record says (``run``, the default), all four (``all``) or the names given (``I,L,U``);
 ``--veto-reference`` makes both vetoes measure their heights from the main tracks' plane (``tracks``), the
 robot's lowest contact (``contact``: the record's geometry, or the teacher robot's if it has none) or as the
-record says (``run``); the second header line says which.
+record says (``run``); the second header line says which. ``--stall-escape`` makes a stall of both drive in the
+configuration named (one of the acting configurations, unless stalled in it:
+:func:`jaxtrav.agents.qat.stall_escape_to`; it needs the stall rule), the best other one (``best``) or as the record
+says (``run``); the first header line says which.
 """
 from __future__ import annotations
 
@@ -34,45 +38,52 @@ import sys
 import time
 
 import jaxtrav
-from jaxtrav.config import CONFIG_NAMES, STALL_CHOICES, VETO_REFERENCES
+from jaxtrav.config import CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, VETO_REFERENCES, stall_escape_description
 from jaxtrav.runs import write_json
 
 
 def as_distilled(teacher, student):
-    """The teacher acting with the V veto (drop and rise), the stall rule, the acting configurations and the
-    vetoes' plane of ``student``, as the DAgger labels were made."""
+    """The teacher acting with the V veto (drop and rise), the stall rule and its escape, the acting
+    configurations and the vetoes' plane of ``student``, as the DAgger labels were made."""
     from jaxtrav.distill.dagger import acting_record
     teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
     teacher = teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
     rec = acting_record(student)
-    return teacher.with_acting(rec["acting_configs"], rec["veto_reference"])
+    return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"])
 
 
 def with_stall_flag(teacher, student, flag: str):
     """(teacher, student) both acting with the stall rule as ``--stall`` says (module docstring): ``run`` as
-    the student's record, ``on`` with it, ``off`` without; the networks are unchanged."""
+    the student's record, ``on`` with it, ``off`` without (a stall then drives nowhere: no escape); the networks
+    are unchanged."""
     from jaxtrav.config import STALL_SPEED
     if flag not in STALL_CHOICES:
         raise ValueError(f"--stall: {flag!r}; expected one of {STALL_CHOICES}")
     recorded = student.stall_speed is not None
     speed = None if flag == "off" else student.stall_speed if flag == "run" or recorded else STALL_SPEED
     current = student.stall_current if recorded else float(teacher.cfg.agent.stall_current)   # N m
-    student = dataclasses.replace(student, stall_speed=speed, stall_current=current)
+    student = dataclasses.replace(student, stall_speed=speed, stall_current=current,
+                                  stall_escape=None if speed is None else student.stall_escape)
     return teacher.with_stall(speed, current), student
 
 
-def with_acting_flags(teacher, student, configs: str, reference: str):
-    """(teacher, student) both choosing among the configurations ``--acting-configs`` names and measuring the
-    vetoes' heights from the plane ``--veto-reference`` names (module docstring); the networks are unchanged.
-    A bad value: ValueError naming its flag."""
-    from jaxtrav.agents.runner import acting_indices
-    from jaxtrav.agents.trained import acting_flag_values
+def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run"):
+    """(teacher, student) both choosing among the configurations ``--acting-configs`` names, measuring the
+    vetoes' heights from the plane ``--veto-reference`` names and driving a stall where ``--stall-escape`` says
+    (module docstring); the networks are unchanged. A bad value: ValueError naming its flag (or, for an escape
+    outside the acting configurations, ConfigError naming its key)."""
+    from jaxtrav.agents.runner import acting_indices, escape_index
+    from jaxtrav.agents.trained import acting_flag_values, stall_escape_flag_value
     from jaxtrav.distill.dagger import acting_record
     rec = acting_record(student)
     names, ref = acting_flag_values(configs, reference, rec["acting_configs"], rec["veto_reference"])
-    teacher = teacher.with_acting(names, ref)
+    esc = stall_escape_flag_value(escape, rec["stall_escape"])
+    if esc != "best" and student.stall_speed is None:
+        raise ValueError(f"--stall-escape: {esc!r} is where the stall rule drives, and it is off (--stall on)")
+    teacher = teacher.with_acting(names, ref, esc)
     contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
-    return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact)
+    return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact,
+                                        stall_escape=escape_index(esc))
 
 
 def acting_line(student) -> str:
@@ -87,9 +98,10 @@ def stall_line(student) -> str:
     """Whether the stall rule was on, and at what: the printed header's first line."""
     if student.stall_speed is None:
         return "stall rule: off"
+    escape = None if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]
     return (f"stall rule: on (the configuration being driven left out while the speed is under "
             f"{student.stall_speed:g} of the commanded, a main track's current over {student.stall_current:g} N m "
-            f"and every arm cell known; teacher and student alike)")
+            f"and every arm cell known{stall_escape_description(escape)}; teacher and student alike)")
 
 
 def main(argv=None) -> int:
@@ -115,6 +127,9 @@ def main(argv=None) -> int:
     p.add_argument("--veto-reference", default="run", choices=("run",) + VETO_REFERENCES,
                    help="teacher and student measure the vetoes' heights as the student's record says (run), from "
                         "the main tracks' plane (tracks) or from the robot's lowest contact (contact)")
+    p.add_argument("--stall-escape", default="run", choices=("run",) + STALL_ESCAPES,
+                   help="teacher and student drive a stall as the student's record says (run), in the best other "
+                        "configuration (best) or in the one named (unless stalled in it; needs the stall rule)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -138,7 +153,8 @@ def main(argv=None) -> int:
         return 2
     teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
     try:
-        teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference)
+        teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference,
+                                             args.stall_escape)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

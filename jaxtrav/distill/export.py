@@ -10,10 +10,10 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps (and the acting configurations, the V veto, the stall rule, the hazard
-                              veto's drop, the track shield's cells and the lowest contact's geometry the vetoes'
-                              heights are measured from, if the teacher acted with them), the action / configuration
-                              / cell names, the jaxtrav version and the source checkpoint
+                              the rule and eps (and the acting configurations, the V veto, the stall rule and where
+                              it drives, the hazard veto's drop, the track shield's cells and the lowest contact's
+                              geometry the vetoes' heights are measured from, if the teacher acted with them), the
+                              action / configuration / cell names, the jaxtrav version and the source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
                               the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
 
@@ -41,6 +41,7 @@ from jaxtrav.deploy import (   # numpy only: the runtime reads what this writes
     FORMAT_NO_VETO,
     FORMAT_SHIELD,
     FORMAT_STALL,
+    FORMAT_STALL_ESCAPE,
     FORMAT_V_RISE,
     FORMAT_V_VETO,
 )
@@ -71,8 +72,8 @@ def angle_indices(lay) -> list:
 
 
 def veto_reference(student) -> dict:
-    """policy.json's ``rule.veto_reference`` (format /7): the plane the vetoes' heights are measured from, with
-    the lowest contact's geometry (m) and where its flipper angles are in the input."""
+    """policy.json's ``rule.veto_reference`` (formats /7 and /8): the plane the vetoes' heights are measured from,
+    with the lowest contact's geometry (m) and where its flipper angles are in the input."""
     c = student.contact
     if c is None:
         return {"plane": "tracks"}
@@ -117,8 +118,10 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     arm = lay.arm_dem_slice
     sens = record.get("sensing", {})
     acting = student.acting_configs is not None or student.contact is not None
+    escape = None if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]
     return {
-        "format": (FORMAT_ACTING if acting else FORMAT_STALL if student.stall_speed is not None
+        "format": (FORMAT_STALL_ESCAPE if escape is not None else FORMAT_ACTING if acting
+                   else FORMAT_STALL if student.stall_speed is not None
                    else FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
                    else FORMAT_SHIELD if student.shield
                    else FORMAT if student.veto_drop is not None else FORMAT_NO_VETO),
@@ -175,6 +178,9 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                        "max(x[stall.current_indices]) > stall.current and every height of stall.dem_index is known, "
                        "the configuration k with x[stall.config_indices[k]] > 0.5 is left out of that argmax and "
                        "max too")
+                    + ("" if escape is None else
+                       "; there, unless x[stall.config_indices[e]] > 0.5 for e = stall.escape or e is already out, "
+                       "every configuration but e is left out too and e takes the largest value left (max unchanged)")
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
                        "a known height below -veto_drop")
@@ -186,7 +192,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                        "(the heights from the robot's lowest contact)"),
             "acting_configs": (None if student.acting_configs is None
                                else [CONFIG_NAMES[i] for i in student.acting_configs]),
-            "veto_reference": veto_reference(student) if acting else None,
+            "veto_reference": veto_reference(student) if acting or escape is not None else None,
             "v_veto": None if not student.v_veto else {
                 "configuration": "V", "drop": None if student.v_veto_drop is None else float(student.v_veto_drop),
                 **({} if student.v_veto_rise is None else {"rise": float(student.v_veto_rise)}),
@@ -195,7 +201,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                 "what": "DEM heights (flat, line-major) of the lines from the body centre's to the arm's last"},
             "stall": None if student.stall_speed is None else {
                 "speed_fraction": float(student.stall_speed), "current": float(student.stall_current),
-                **stall_indices(lay),
+                **stall_indices(lay), **({} if escape is None else {"escape": escape}),
                 "what": "indices into the input: the last decision's speed and the commanded one (m/s), the main "
                         "tracks' currents (N m; current is in N m too), the configuration being driven (one-hot), "
                         "and the arm cells' heights (dem_index: DEM slice), all of which must be known"},
@@ -347,6 +353,25 @@ def build_onnx(student, net: dict, norm: dict):
             N("Where", ["stall_out", "neg_inf", choice], ["q_stall"]),
         ]
         choice = "q_stall"
+    if stall and student.stall_escape is not None:
+        # the stall rule's escape: where stalled, not in the escape and the escape still finite, it alone keeps a
+        # value, the best left (drive or stop unchanged)
+        e = student.stall_escape
+        inits["escape_index"] = i64([e])
+        inits["escape_column"] = np.arange(n_conf) == e
+        nodes += [
+            N("Gather", ["config_onehot", "escape_index"], ["in_escape_f"], axis=1),     # [batch, 1]
+            N("LessOrEqual", ["in_escape_f", "half"], ["not_in_escape"]),
+            N("Gather", [choice, "escape_index"], ["q_escape"], axis=1),
+            N("Sub", ["q_escape", "q_escape"], ["q_escape_0"]),     # 0 where finite, NaN at an infinity
+            N("Equal", ["q_escape_0", "zero"], ["escape_finite"]),
+            N("And", ["stalled", "not_in_escape"], ["stalled_elsewhere"]),
+            N("And", ["stalled_elsewhere", "escape_finite"], ["escape_out"]),
+            N("ReduceMax", [choice], ["q_stall_max"], axes=[1], keepdims=1),           # [batch, 1]
+            N("Where", ["escape_column", "q_stall_max", "neg_inf"], ["q_only_escape"]),   # [batch, n_conf]
+            N("Where", ["escape_out", "q_only_escape", choice], ["q_escape_to"]),
+        ]
+        choice = "q_escape_to"
     nodes += [
         # the rule
         N("Slice", ["nan", "arm_start", "arm_end", "ax1"], ["arm_unknown"]),
@@ -459,14 +484,17 @@ def export(checkpoint, out, log=print, with_onnx: bool = True) -> dict:
 
 def _test_inputs(student, checkpoint: Path) -> np.ndarray:
     """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown, and
-    in U over known steps whose vetoes differ by the plane their heights are measured from."""
-    from jaxtrav.distill.testvec import posed_inputs, synthetic_inputs
+    in U over known steps whose vetoes differ by the plane their heights are measured from; with a stall escape,
+    stalled in every configuration too."""
+    from jaxtrav.distill.testvec import posed_inputs, stalled_inputs, synthetic_inputs
     rec = checkpoint / "recorded_inputs.npz"
     parts = []
     if rec.exists():
         with np.load(rec) as z:
             parts.append(np.asarray(z["x"], np.float32))
     parts += [synthetic_inputs(student.layout, 64, seed=0), posed_inputs(student.layout, 32, seed=0)]
+    if student.stall_escape is not None:   # only then: the other policies' test vectors stay as they were
+        parts.append(stalled_inputs(student.layout, 32, seed=0))
     return np.concatenate(parts)
 
 

@@ -18,7 +18,9 @@ teacher's, m) it then does not choose V while a known height from under the body
 below -v_veto_drop or above v_veto_rise (:func:`jaxtrav.agents.qat.without_v`); with ``stall_speed`` (the teacher's)
 the stall rule then leaves out the configuration being driven while the robot is stalled on sensed ground
 (:meth:`ObsSpec.input_stalled`: the input's v_real under stall_speed times its v_cmd, a main track's current above
-``stall_current`` N m, every arm cell known; :func:`jaxtrav.agents.qat.without_stalled`); with ``veto_drop`` (the
+``stall_current`` N m, every arm cell known; :func:`jaxtrav.agents.qat.without_stalled`) and, with ``stall_escape``
+(the teacher's, an index), a drive it leaves goes in that configuration unless the robot is in it
+(:func:`jaxtrav.agents.qat.stall_escape_to`: the decision to drive or stop unchanged); with ``veto_drop`` (the
 teacher's, m) the hazard veto follows it (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed
 flag, or a known arm height below -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track
 shield follows that (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in
@@ -38,7 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import decide, only_configs, shield_drives, veto_drives, without_stalled, without_v
+from jaxtrav.agents.qat import (decide, only_configs, shield_drives, stall_escape_to, veto_drives, without_stalled,
+                                without_v)
 from jaxtrav.config import EPS
 from jaxtrav.robot.mjcf import LowestContact
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
@@ -65,6 +68,8 @@ class Student:
                                          # None: all
     contact: LowestContact | None = None  # the vetoes' heights from the lowest contact (the teacher's), or None:
                                           # from the tracks' plane
+    stall_escape: int | None = None  # the configuration (index) a stall drives (the teacher's), or None: the best
+                                     # other one
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -74,6 +79,12 @@ class Student:
                                   and len(set(a)) == len(a)):
             raise ValueError(f"acting_configs must be distinct configuration indices below {N_CONFIGS}, at least "
                              f"one, got {a!r}")
+        e = self.stall_escape
+        # as policy.json's rule.stall.escape must be: a configuration the rule chooses among, under the stall rule
+        if e is not None and not (type(e) is int and 0 <= e < N_CONFIGS and (a is None or e in a)
+                                  and self.stall_speed is not None):
+            raise ValueError(f"stall_escape must be a configuration index below {N_CONFIGS} among acting_configs "
+                             f"{a!r}, with the stall rule (stall_speed), got {e!r}")
 
     @property
     def v_veto(self) -> bool:
@@ -155,7 +166,8 @@ class Student:
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
         """x [..., n] -> the action [...] by the rule over the choosable configurations (only
         ``acting_configs``, if set, then the V veto, if ``v_veto_drop`` or ``v_veto_rise``, then the stall
-        rule, if ``stall_speed``), then the veto (if ``veto_drop``), then the shield (if ``shield``)."""
+        rule, if ``stall_speed``, and its escape, if ``stall_escape``), then the veto (if ``veto_drop``), then the
+        shield (if ``shield``)."""
         return self.acting(*self.heads(params, norm, x), x)
 
     def lift(self, x: jax.Array) -> jax.Array:
@@ -174,8 +186,11 @@ class Student:
             q_configs = without_v(q_configs, self.layout.input_step_ahead(x, self.v_veto_drop, self.v_veto_rise,
                                                                           self.lift(x)))
         if self.stall_speed is not None:
-            q_configs = without_stalled(q_configs, self.layout.input_stalled(x, self.stall_speed, self.stall_current),
-                                        self.layout.input_config_onehot(x))
+            stalled = self.layout.input_stalled(x, self.stall_speed, self.stall_current)
+            onehot = self.layout.input_config_onehot(x)
+            q_configs = without_stalled(q_configs, stalled, onehot)
+            if self.stall_escape is not None:
+                q_configs = stall_escape_to(q_configs, stalled, onehot, self.stall_escape)
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:

@@ -1,7 +1,7 @@
 """Synthetic raw inputs for parity checks and benchmarks (numpy only): plausible values, with every amount
 of unknown DEM (none, some, most, all), heights beyond the clip, failed probes and every configuration; and
 posed ones (:func:`posed_inputs`: in U over known steps) on which the vetoes differ by the plane their heights are
-measured from."""
+measured from; and stalled ones (:func:`stalled_inputs`) on which the stall rule fires in every configuration."""
 from __future__ import annotations
 
 import numpy as np
@@ -57,4 +57,17 @@ def posed_inputs(layout, n: int, seed: int = 0, angles=U_ANGLES, steps=STEPS) ->
     x[i, arm.start + i % layout.n_arm] = np.asarray(steps, np.float32)[i % len(steps)]
     p = layout.proprio_slice.start
     x[:, p + 14:p + 18] = np.asarray(angles, np.float32)
+    return x
+
+
+def stalled_inputs(layout, n: int, seed: int = 0, current: float = 2.0) -> np.ndarray:
+    """[n, layout.n_inputs] float32: :func:`posed_inputs` with the flippers level and no step (every cell from under
+    the body centre to the arm's reach known and level to +-0.02 m: neither veto nor the shield acts), stalled: v_real
+    0 of a commanded 0.3 m/s, the left main track at ``current`` N m (over config.STALL_CURRENT), in configuration
+    i % 4 (sample i's). The stall rule fires on every sample; with an escape it drives there from the three other
+    configurations."""
+    x = posed_inputs(layout, n, seed, angles=(0.0, 0.0, 0.0, 0.0), steps=(0.0,))
+    p = layout.proprio_slice.start
+    x[:, p + 2], x[:, p + 3], x[:, p + 4] = 0.0, 0.3, current
+    x[:, p + 10:p + 14] = np.eye(len(CONFIG_NAMES), dtype=np.float32)[np.arange(n) % len(CONFIG_NAMES)]
     return x
