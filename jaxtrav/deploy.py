@@ -23,7 +23,7 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     while the robot is stalled on sensed ground: ``x[stall.v_real_index] < stall.speed_fraction *
     x[stall.v_cmd_index]``, the larger of ``x[stall.current_indices]`` (the main tracks, N m) above
     ``stall.current`` and every height of ``stall.dem_index`` (the arm cells) known; with ``stall.escape`` (a
-    configuration's name e, format /8; absent or null: the best other one), where it fires, the robot is not in e
+    configuration's name e, required in format /8; formats /6 and /7 have none and drive the best other one), where it fires, the robot is not in e
     (``x[stall.config_indices[e]] <= 0.5``) and e is still in the choice, every other configuration leaves the
     choice and e takes the best value left (a drive goes in e; the decision to drive or stop is unchanged); then,
     if policy.json's rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged

@@ -222,13 +222,16 @@ def test_a_stall_drives_the_escape_configuration_unless_stalled_in_it():
     np.testing.assert_allclose(np.asarray(jnp.max(chosen, -1)), [0.3, 0.6, 0.6, 0.6])   # the value without escape
     best = dataclasses.replace(agent, stall_escape=None)
     np.testing.assert_array_equal(np.asarray(best.acting(q, g, qc, m, obs)), [0, 2, 2, 2])
-    no_u = dataclasses.replace(agent, acting_configs=(0, 2))
-    np.testing.assert_array_equal(np.asarray(no_u.acting(q, g, qc, m, obs)), [0, 2, 2, 2])
+    deep = np.asarray(obs).copy()
+    deep[:, (12 - 1) * LAY.cols + 2] = -0.3                    # a known drop ahead: the V veto takes V out
+    v_esc = dataclasses.replace(agent, acting_configs=None, v_veto_drop=0.08, stall_escape=1)
+    np.testing.assert_array_equal(np.asarray(v_esc.acting(q, g, qc, m, obs)), [1, 1, 1, 1])
+    np.testing.assert_array_equal(np.asarray(v_esc.acting(q, g, qc, m, jnp.asarray(deep))), [0, 2, 2, 2])  # no escape
     worthless = jnp.tile(jnp.array([[-0.3, 0.9, -0.6, -0.1]]), (4, 1))
     np.testing.assert_array_equal(np.asarray(agent.acting(worthless, g, qc, m, obs)), [STOP, STOP, STOP, STOP])
-    np.testing.assert_array_equal(np.asarray(stall_escape_to(q, jnp.zeros(4, bool), obs[:, -8:-4], 3)), np.asarray(q))
-    with pytest.raises(ValueError, match="stall_escape"):
-        dataclasses.replace(Agent.make(SENS), stall_escape=4)
+    for bad in (dict(stall_escape=4), dict(acting_configs=(0, 2)), dict(stall_speed=None)):   # U left out; no rule
+        with pytest.raises(ValueError, match="stall_escape"):
+            dataclasses.replace(agent, **bad)
 
 
 def test_stall_escape_config_names_its_key():

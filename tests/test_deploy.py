@@ -417,7 +417,7 @@ def test_decide_one_sample(exported, recorded):
     assert pol.decide(recorded[0].astype(np.float64)).action == pol.decide(recorded[0]).action
 
 
-def test_the_stall_rule_drives_in_the_second_best_configuration(exported):
+def test_the_stall_rule_drives_in_the_second_best_configuration_or_its_escape(exported):
     """Where the robot is stalled on sensed ground the JAX student, the numpy runtime and onnxruntime all
     drive in the second best configuration (or, with a stall escape, in it, unless stalled in it), where the
     student without the rule drives on in the one it is stalled in, and each decision says so; with an arm cell
@@ -474,8 +474,8 @@ def test_the_stall_escape_decides_alike_in_every_runtime(exported):
     if importlib.util.find_spec("onnxruntime") is not None:
         from jaxtrav.distill.export import onnx_session
         sess = onnx_session(exported["dir"] / "policy.onnx")
+    np.testing.assert_array_equal(act(st, moving), act(unstalled, moving))       # at speed: no stall rule
     for name, xs, want in (("stalled", x, act(st, x)), ("moving", moving, act(unstalled, moving))):
-        np.testing.assert_array_equal(act(st, xs), want, err_msg=name)
         np.testing.assert_array_equal(pol.forward(xs)["action"], want, err_msg=name)
         np.testing.assert_array_equal([pol.decide(xi).action for xi in xs], want, err_msg=name)
         if sess is not None:

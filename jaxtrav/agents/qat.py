@@ -227,8 +227,10 @@ class Agent:
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
             raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
-        if self.stall_escape is not None and not 0 <= self.stall_escape < N_CONFIGS:
-            raise ValueError(f"stall_escape must be a configuration index in [0, {N_CONFIGS}), got {self.stall_escape!r}")
+        e, a = self.stall_escape, self.acting_configs
+        if e is not None and not (0 <= e < N_CONFIGS and (a is None or e in a) and self.stall_speed is not None):
+            raise ValueError(f"stall_escape must be a configuration index below {N_CONFIGS} among acting_configs "
+                             f"{a!r}, with the stall rule (stall_speed), got {e!r}")
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,

@@ -126,9 +126,8 @@ class RLConfig:
         check_stall(self.agent.stall_speed, self.agent.stall_current)
         check_acting_configs(self.agent.acting_configs)
         check_veto_reference(self.agent.veto_reference)
-        check_stall_escape(self.agent.stall_escape, self.agent.acting_configs)
-        check_key(self.agent.stall_escape == "best" or self.agent.stall_speed is not None, "agent.stall_escape",
-                  "is where the stall rule drives: set agent.stall_speed, or agent.stall_escape: best")
+        check_stall_escape(self.agent.stall_escape, self.agent.acting_configs, self.agent.stall_speed is not None,
+                           hint="set agent.stall_speed, or agent.stall_escape: best")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -165,18 +164,31 @@ def check_veto_reference(reference, key: str = "agent.veto_reference") -> None:
     check_key(reference in VETO_REFERENCES, key, f"must be one of {VETO_REFERENCES}, got {reference!r}")
 
 
-def check_stall_escape(escape, configs, key: str = "agent.stall_escape") -> None:
-    """``agent.stall_escape`` (or the config key ``key``): ``best`` or one of the acting configurations
-    ``configs`` (names), so that a stall never drives a configuration the rule leaves out (ConfigError naming
-    the key)."""
+def check_stall_escape(escape, configs, stall: bool = True, key: str = "agent.stall_escape",
+                       hint: str = "act with the stall rule, or a stall escape of best") -> None:
+    """``agent.stall_escape`` (or the config key ``key``): ``best``, or one of the acting configurations
+    ``configs`` (names) under a stall rule (``stall``), so that a stall never drives a configuration the rule
+    leaves out and the key never stands where it does nothing (ConfigError naming the key; ``hint`` says how
+    to mend the second)."""
     check_key(escape in STALL_ESCAPES, key, f"must be one of {STALL_ESCAPES}, got {escape!r}")
     check_key(escape == "best" or escape in tuple(configs), key,
               f"must be best or one of the acting configurations {list(configs)}, got {escape!r}")
+    check_key(escape == "best" or stall, key, f"is where the stall rule drives, and there is none: {hint}")
 
 
 def escape_index(escape: str) -> int | None:
     """``agent.stall_escape`` as the Agent's index into CONFIG_NAMES (None: ``best``)."""
     return None if escape == "best" else CONFIG_NAMES.index(escape)
+
+
+def escape_name(index: int | None) -> str:
+    """An Agent's or Student's ``stall_escape`` index as the config's name (``best`` for None)."""
+    return "best" if index is None else CONFIG_NAMES[index]
+
+
+def escape_under(escape: str, stall_speed) -> str:
+    """``escape`` under a stall rule at ``stall_speed``, or ``best`` without one (a stall then drives nowhere)."""
+    return escape if stall_speed is not None else "best"
 
 
 def acting_indices(configs) -> tuple | None:

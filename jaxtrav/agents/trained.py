@@ -12,9 +12,9 @@ import jax.numpy as jnp
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_stall_escape, check_v_veto,
-                                   check_veto_reference, make_agent, seed_keys, seed_slice)
+                                   check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError,
-                            SimConfig, check_key, from_dict)
+                            SimConfig, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -63,7 +63,7 @@ class RLRun:
         rule differs. A fraction out of range fails naming its key."""
         speed = None if speed is None else float(speed)
         check_stall(speed, self.cfg.agent.stall_current)
-        escape = self.cfg.agent.stall_escape if speed is not None else "best"   # no stall rule, nowhere it drives
+        escape = escape_under(self.cfg.agent.stall_escape, speed)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
                                                                       stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
@@ -78,9 +78,8 @@ class RLRun:
         escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
         check_veto_reference(reference)
-        check_stall_escape(escape, configs)
-        check_key(escape == "best" or self.cfg.agent.stall_speed is not None, "agent.stall_escape",
-                  "is where the stall rule drives: act with the stall rule (--stall on), or --stall-escape best")
+        check_stall_escape(escape, configs, self.cfg.agent.stall_speed is not None,
+                           hint="act with the stall rule (--stall on), or --stall-escape best")
         agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference,
                                     stall_escape=escape)
         cfg = dataclasses.replace(self.cfg, agent=agent)

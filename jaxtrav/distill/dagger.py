@@ -42,7 +42,8 @@ import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, acting_mask, masked_argmax
 from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_stall_escape,
-                                   check_v_veto, check_veto_reference, escape_index, lowest_contact)
+                                   check_v_veto, check_veto_reference, escape_index, escape_name, escape_under,
+                                   lowest_contact)
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
@@ -134,9 +135,7 @@ class DistillConfig:
                   f"must be one of {VETO_REFERENCES} or null (as the teacher acts), got {self.veto_reference!r}")
         if self.stall_escape is not None:   # against the teacher's own acting configurations once it is loaded
             check_stall_escape(self.stall_escape, CONFIG_NAMES if self.acting_configs is None else self.acting_configs,
-                               "stall_escape")
-            check_key(self.stall_escape == "best" or self.stall is not False, "stall_escape",
-                      "is where the stall rule drives: not with stall: false")
+                               self.stall is not False, "stall_escape", hint="stall_escape: best, or stall: true")
         self.eval.validate("eval")
         from jaxtrav.config import SimConfig
         n = Student(ObsSpec.of(SimConfig().sensing), tuple(self.hidden)).n_params()
@@ -185,27 +184,27 @@ class Teacher:
         speed = None if speed is None else float(speed)
         current = float(self.cfg.agent.stall_current if current is None else current)
         check_stall(speed, current)
-        escape = self.cfg.agent.stall_escape if speed is not None else "best"
+        escape = escape_under(self.cfg.agent.stall_escape, speed)
         agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim),
                                     stall_escape=escape_index(escape))
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
                                                                       stall_current=current, stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
-    def with_acting(self, configs, reference: str, escape: str | None = None) -> Teacher:
+    def with_acting(self, configs, reference: str, escape: str | None = None,
+                    key: str = "agent.stall_escape") -> Teacher:
         """The same teacher acting with only ``configs`` (names of CONFIG_NAMES), the vetoes' heights
         measured from ``reference`` (VETO_REFERENCES: the lowest contact of its ``sim``'s robot for
         "contact") and a stall driving ``escape`` (STALL_ESCAPES; None: its ``agent.stall_escape``), its config
         in step (``agent.acting_configs``, ``agent.veto_reference``, ``agent.stall_escape``); the networks are
         unchanged. A bad value, or an escape other than ``best`` without the stall rule: ConfigError naming the
-        key."""
+        key (the escape's: ``key``)."""
         configs = tuple(configs)
         escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
         check_veto_reference(reference)
-        check_stall_escape(escape, configs)
-        check_key(escape == "best" or self.agent.stall_speed is not None, "agent.stall_escape",
-                  "is where the stall rule drives: set agent.stall_speed, or agent.stall_escape: best")
+        check_stall_escape(escape, configs, self.agent.stall_speed is not None, key,
+                           hint=f"{key}: best, or a teacher acting with the stall rule")
         agent = dataclasses.replace(self.agent, acting_configs=acting_indices(configs),
                                     contact=lowest_contact(self.cfg.sim) if reference == "contact" else None,
                                     stall_escape=escape_index(escape))
@@ -516,7 +515,7 @@ def acting_record(student: Student) -> dict:
     return {"acting_configs": [CONFIG_NAMES[i] for i in configs],
             "veto_reference": "tracks" if c is None else "contact",
             "contact": None if c is None else {"roller_s": list(c.roller_s), "roller_excess": list(c.roller_excess)},
-            "stall_escape": "best" if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]}
+            "stall_escape": escape_name(student.stall_escape)}
 
 
 def acting_from_record(rec: dict) -> tuple:
@@ -577,7 +576,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         a = teacher.cfg.agent
         teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
                                       a.veto_reference if cfg.veto_reference is None else cfg.veto_reference,
-                                      cfg.stall_escape)
+                                      cfg.stall_escape, key="stall_escape")
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")

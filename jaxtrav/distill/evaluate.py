@@ -63,7 +63,7 @@ def with_stall_flag(teacher, student, flag: str):
     speed = None if flag == "off" else student.stall_speed if flag == "run" or recorded else STALL_SPEED
     current = student.stall_current if recorded else float(teacher.cfg.agent.stall_current)   # N m
     student = dataclasses.replace(student, stall_speed=speed, stall_current=current,
-                                  stall_escape=None if speed is None else student.stall_escape)
+                                  stall_escape=None if speed is None else student.stall_escape)   # none without it
     return teacher.with_stall(speed, current), student
 
 
@@ -98,7 +98,8 @@ def stall_line(student) -> str:
     """Whether the stall rule was on, and at what: the printed header's first line."""
     if student.stall_speed is None:
         return "stall rule: off"
-    escape = None if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]
+    from jaxtrav.agents.runner import escape_name
+    escape = escape_name(student.stall_escape)
     return (f"stall rule: on (the configuration being driven left out while the speed is under "
             f"{student.stall_speed:g} of the commanded, a main track's current over {student.stall_current:g} N m "
             f"and every arm cell known{stall_escape_description(escape)}; teacher and student alike)")

@@ -493,7 +493,7 @@ def _test_inputs(student, checkpoint: Path) -> np.ndarray:
         with np.load(rec) as z:
             parts.append(np.asarray(z["x"], np.float32))
     parts += [synthetic_inputs(student.layout, 64, seed=0), posed_inputs(student.layout, 32, seed=0)]
-    if student.stall_escape is not None:   # only then: the other policies' test vectors stay as they were
+    if student.stall_escape is not None:   # the inputs where the escape acts; without one they add nothing
         parts.append(stalled_inputs(student.layout, 32, seed=0))
     return np.concatenate(parts)
 

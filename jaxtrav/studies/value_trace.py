@@ -45,7 +45,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
-    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice among the acting configurations; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice;
+    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice among the acting configurations; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice, and its escape, if the run has one, then drove where ``action`` says;
     q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
     ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
