@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
-from jaxtrav.config import CONFIG_NAMES, SimConfig, acting_description, stall_escape_description, to_dict
+from jaxtrav.config import CONFIG_NAMES, ConfigError, SimConfig, acting_description, stall_escape_description, to_dict
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
@@ -332,6 +332,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
             missing["oracle"] = str(e)
+        except ConfigError as e:     # the RL columns' acting flags do not fit the oracle run: keep what ran
+            missing["oracle"] = f"{rc.oracle_checkpoint}: the acting flags do not apply to it ({e})"
         else:
             # the same terrains and episode key; only the laser differs
             o_env = suite_env(dataclasses.replace(sim, sensing=dataclasses.replace(sim.sensing, oracle=True)),
