@@ -528,9 +528,19 @@ def check_parity(out: Path, x: np.ndarray, ref: dict) -> dict:
     return res
 
 
+PARITY_TOL = 1e-5   # the largest output error a runtime may show, relative to max(1, |the JAX student's output|)
+
+
 def _compare(got: dict, ref: dict) -> dict:
-    err = max(float(np.max(np.abs(np.asarray(got[k], np.float64) - ref[k]))) for k in ("q_configs", "gate", "q_cells"))
-    return {"max_abs_err": err, "same_actions": bool(np.array_equal(np.asarray(got["action"]), ref["action"])),
+    """A runtime's outputs against the JAX student's: the largest absolute error, and the largest relative to
+    max(1, |output|) (what PARITY_TOL bounds: float32 sums of Q values in the tens differ by a few ulps, 1e-5 or
+    more), over q_configs, gate and q_cells, and whether actions and probe masks are the same."""
+    keys = ("q_configs", "gate", "q_cells")
+    diff = {k: np.abs(np.asarray(got[k], np.float64) - ref[k]) for k in keys}
+    err = max(float(np.max(diff[k])) for k in keys)
+    rel = max(float(np.max(diff[k] / np.maximum(1.0, np.abs(ref[k])))) for k in keys)
+    return {"max_abs_err": err, "max_rel_err": rel,
+            "same_actions": bool(np.array_equal(np.asarray(got["action"]), ref["action"])),
             "same_probe_mask": bool(np.array_equal(np.asarray(got["probe_mask"]), ref["probe_mask"])),
             "n": len(ref["action"])}
 
@@ -556,7 +566,7 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     bad = [k for k, v in res["parity"].items() if isinstance(v, dict)
-           and (v["max_abs_err"] > 1e-5 or not v["same_actions"])]
+           and (v["max_rel_err"] > PARITY_TOL or not v["same_actions"] or not v["same_probe_mask"])]
     if bad:
         print(f"error: parity check failed for {bad}", file=sys.stderr)
         return 1
