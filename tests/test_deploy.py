@@ -912,13 +912,13 @@ def test_bench_deploy_fresh_student_is_a_loadable_student_run(tmp_path):
 
 
 def test_parity_bounds_the_error_relative_to_the_outputs_size():
-    """The export's parity check: a few float32 ulps of a Q value in the tens (2e-5 at 40) pass, the same error
-    on a value under 1 fails, and so does a different action."""
+    """The export's parity check: a few float32 ulps of outputs that reach the tens (2e-5 where one Q value is
+    40) pass, the same error where every output is under 1 fails, and so does a different action."""
     from jaxtrav.distill.export import PARITY_TOL, _compare
-    ref = {"q_configs": np.array([[40.0, 0.5, 1.0, 2.0]]), "gate": np.array([0.3]), "q_cells": np.zeros((1, 25)),
-           "probe_mask": np.zeros((1, 25), bool), "action": np.array([0])}
-    near = dict(ref, q_configs=ref["q_configs"] + np.array([[2e-5, 0, 0, 0]]))
-    off = dict(ref, q_configs=ref["q_configs"] + np.array([[0, 2e-5, 0, 0]]))
+    ref = {"q_configs": np.array([[40.0, 0.5, 1.0, 2.0], [0.2, 0.5, 0.1, 0.3]]), "gate": np.array([0.3, 0.3]),
+           "q_cells": np.zeros((2, 25)), "probe_mask": np.zeros((2, 25), bool), "action": np.array([0, 1])}
+    near = dict(ref, q_configs=ref["q_configs"] + np.array([[0, 2e-5, 0, 0], [0, 0, 0, 0]]))
+    off = dict(ref, q_configs=ref["q_configs"] + np.array([[0, 0, 0, 0], [0, 2e-5, 0, 0]]))
     assert _compare(near, ref)["max_rel_err"] <= PARITY_TOL < _compare(near, ref)["max_abs_err"]
     assert _compare(off, ref)["max_rel_err"] > PARITY_TOL
-    assert not _compare(dict(ref, action=np.array([1])), ref)["same_actions"]
+    assert not _compare(dict(ref, action=np.array([0, 2])), ref)["same_actions"]

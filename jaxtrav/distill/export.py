@@ -528,17 +528,19 @@ def check_parity(out: Path, x: np.ndarray, ref: dict) -> dict:
     return res
 
 
-PARITY_TOL = 1e-5   # the largest output error a runtime may show, relative to max(1, |the JAX student's output|)
+PARITY_TOL = 1e-5   # the largest output error a runtime may show, relative to the outputs' scale (_compare)
 
 
 def _compare(got: dict, ref: dict) -> dict:
     """A runtime's outputs against the JAX student's: the largest absolute error, and the largest relative to
-    max(1, |output|) (what PARITY_TOL bounds: float32 sums of Q values in the tens differ by a few ulps, 1e-5 or
-    more), over q_configs, gate and q_cells, and whether actions and probe masks are the same."""
+    the outputs' scale in that input, max(1, max |q_configs|, |gate|, |q_cells| there) (what PARITY_TOL bounds:
+    all three come out of one last layer, whose float32 sums, once they reach values in the tens, differ by a few
+    of their ulps, 1e-5 or more, in every output), and whether actions and probe masks are the same."""
     keys = ("q_configs", "gate", "q_cells")
-    diff = {k: np.abs(np.asarray(got[k], np.float64) - ref[k]) for k in keys}
-    err = max(float(np.max(diff[k])) for k in keys)
-    rel = max(float(np.max(diff[k] / np.maximum(1.0, np.abs(ref[k])))) for k in keys)
+    flat = lambda d: np.concatenate([np.asarray(d[k], np.float64).reshape(len(d[k]), -1) for k in keys], axis=1)
+    diff, out = np.abs(flat(got) - flat(ref)), np.abs(flat(ref))              # [N, 30]
+    err = float(np.max(diff))
+    rel = float(np.max(diff / np.maximum(1.0, out.max(axis=1, keepdims=True))))
     return {"max_abs_err": err, "max_rel_err": rel,
             "same_actions": bool(np.array_equal(np.asarray(got["action"]), ref["action"])),
             "same_probe_mask": bool(np.array_equal(np.asarray(got["probe_mask"]), ref["probe_mask"])),
