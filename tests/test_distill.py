@@ -320,6 +320,21 @@ def test_evaluate_stall_flag_sets_teacher_and_student_alike():
         with_stall_flag(t, Student(LAY, (8,)), "maybe")
 
 
+def student_acts_as_agent(teacher, x: np.ndarray, seed: int):
+    """The student of ``teacher``'s rule (:func:`jaxtrav.distill.dagger.student_of`) on the raw inputs x [N, n] and
+    the teacher's agent on their observations, both from the same random heads: asserts they act alike and returns
+    (heads, obs, the actions [N])."""
+    from jaxtrav.distill.dagger import student_of
+    rng = np.random.default_rng(seed)
+    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
+             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
+             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
+    obs = to_observation(SIM, jnp.asarray(x))
+    on_x = np.asarray(student_of(teacher, (8,)).acting(*heads, jnp.asarray(x)))
+    np.testing.assert_array_equal(on_x, np.asarray(teacher.agent.acting(*heads, obs)))
+    return heads, obs, on_x
+
+
 def test_the_teacher_with_the_acting_rule_and_its_student_act_alike():
     """Teacher.with_acting gives the agent the acting configurations as indices and the lowest contact of its
     robot, its config in step (names and plane), and a bad value fails naming the key; the student built from
@@ -339,17 +354,9 @@ def test_the_teacher_with_the_acting_rule_and_its_student_act_alike():
         with pytest.raises(ConfigError, match=key):
             t.with_acting(*bad)
     a = s.agent
-    st = Student(LAY, (8,), a.eps, a.veto_drop, a.shield, a.shield_line, a.shield_probe, a.v_veto_drop,
-                 a.v_veto_rise, acting_configs=a.acting_configs, contact=a.contact)
     x = np.concatenate([synthetic_inputs(LAY, 256, seed=31), posed_inputs(LAY, 192, seed=33,
                                                                            steps=(-0.05, -0.30, -0.50))])
-    rng = np.random.default_rng(3)
-    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
-             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
-             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
-    obs = to_observation(SIM, jnp.asarray(x))
-    on_x = np.asarray(st.acting(*heads, jnp.asarray(x)))
-    np.testing.assert_array_equal(on_x, np.asarray(a.acting(*heads, obs)))
+    heads, obs, on_x = student_acts_as_agent(s, x, seed=3)
     for off in (t.agent, dataclasses.replace(a, acting_configs=None), dataclasses.replace(a, contact=None)):
         assert (np.asarray(off.acting(*heads, obs)) != on_x).sum() >= 8
 
@@ -398,18 +405,8 @@ def test_the_teacher_with_the_stall_escape_and_its_student_act_alike():
                           (_teacher(), (["I", "L", "U"], "tracks", "U"))):
         with pytest.raises(ConfigError, match="agent.stall_escape"):
             teacher.with_acting(*args)
-    a = s.agent
-    st = Student(LAY, (8,), a.eps, a.veto_drop, a.shield, a.shield_line, a.shield_probe, a.v_veto_drop,
-                 a.v_veto_rise, a.stall_speed, float(s.cfg.agent.stall_current), a.acting_configs, a.contact,
-                 a.stall_escape)
     x = np.concatenate([stalled_inputs(LAY, 128, seed=35), synthetic_inputs(LAY, 128, seed=37)])
-    rng = np.random.default_rng(5)
-    heads = (jnp.asarray(rng.normal(0.3, 1.0, (len(x), 4)), jnp.float32),
-             jnp.asarray(rng.normal(0.0, 0.5, len(x)), jnp.float32),
-             jnp.asarray(rng.normal(size=(len(x), LAY.n_arm)), jnp.float32), LAY.input_probe_mask(jnp.asarray(x)))
-    obs = to_observation(SIM, jnp.asarray(x))
-    on_x = np.asarray(st.acting(*heads, jnp.asarray(x)))
-    np.testing.assert_array_equal(on_x, np.asarray(a.acting(*heads, obs)))
+    heads, obs, on_x = student_acts_as_agent(s, x, seed=5)
     assert (np.asarray(back.agent.acting(*heads, obs)) != on_x).sum() >= 8
 
 

@@ -174,6 +174,17 @@ def stall_escape_to(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(go[..., None], only, q_configs)
 
 
+def check_escape(escape, acting_configs: tuple | None, stall_speed) -> None:
+    """ValueError unless ``escape`` (an Agent's or Student's ``stall_escape``) is None, or a configuration index
+    among ``acting_configs`` (None: all) under a stall rule (``stall_speed`` set), as policy.json's
+    rule.stall.escape must be."""
+    a = acting_configs
+    if escape is not None and not (type(escape) is int and 0 <= escape < N_CONFIGS and (a is None or escape in a)
+                                   and stall_speed is not None):
+        raise ValueError(f"stall_escape must be a configuration index below {N_CONFIGS} among acting_configs "
+                         f"{a!r}, with the stall rule (stall_speed), got {escape!r}")
+
+
 def acting_mask(configs: tuple | None) -> jax.Array:
     """[4] bool: True for the configurations in ``configs`` (indices into CONFIG_NAMES; None: all four)."""
     return jnp.asarray([configs is None or c in configs for c in range(N_CONFIGS)])
@@ -227,10 +238,7 @@ class Agent:
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
             raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
-        e, a = self.stall_escape, self.acting_configs
-        if e is not None and not (0 <= e < N_CONFIGS and (a is None or e in a) and self.stall_speed is not None):
-            raise ValueError(f"stall_escape must be a configuration index below {N_CONFIGS} among acting_configs "
-                             f"{a!r}, with the stall rule (stall_speed), got {e!r}")
+        check_escape(self.stall_escape, self.acting_configs, self.stall_speed)
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,

@@ -507,6 +507,15 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
     return st, net, norm, rec
 
 
+def student_of(teacher: Teacher, hidden) -> Student:
+    """A student of ``hidden`` layer widths acting by the teacher's rule: its eps, vetoes, shield, stall rule (the
+    current in N m: the agent reads it in observation units), acting configurations, contact and stall escape."""
+    a = teacher.agent
+    return Student(ObsSpec.of(teacher.cfg.sim.sensing), tuple(hidden), a.eps, a.veto_drop, a.shield, a.shield_line,
+                   a.shield_probe, a.v_veto_drop, a.v_veto_rise, a.stall_speed, float(teacher.cfg.agent.stall_current),
+                   a.acting_configs, a.contact, a.stall_escape)
+
+
 def acting_record(student: Student) -> dict:
     """The student record's acting configurations (names), vetoes' plane, with the lowest contact's
     geometry (m) when the vetoes read heights from it, and where a stall drives (a name, or ``best``)."""
@@ -580,11 +589,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
-    student = Student(ObsSpec.of(sim.sensing), tuple(cfg.hidden), teacher.agent.eps, teacher.agent.veto_drop,
-                      teacher.agent.shield, teacher.agent.shield_line, teacher.agent.shield_probe,
-                      teacher.agent.v_veto_drop, teacher.agent.v_veto_rise, teacher.agent.stall_speed,
-                      float(teacher.cfg.agent.stall_current),    # N m: the agent reads it in observation units
-                      teacher.agent.acting_configs, teacher.agent.contact, teacher.agent.stall_escape)
+    student = student_of(teacher, cfg.hidden)
     if student.n_params() > cfg.max_params:
         raise ConfigError(f"config key 'hidden': {student.n_params()} parameters > max_params {cfg.max_params}")
     if env is None:

@@ -40,8 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import (decide, only_configs, shield_drives, stall_escape_to, veto_drives, without_stalled,
-                                without_v)
+from jaxtrav.agents.qat import (check_escape, decide, only_configs, shield_drives, stall_escape_to, veto_drives,
+                                without_stalled, without_v)
 from jaxtrav.config import EPS
 from jaxtrav.robot.mjcf import LowestContact
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
@@ -79,12 +79,7 @@ class Student:
                                   and len(set(a)) == len(a)):
             raise ValueError(f"acting_configs must be distinct configuration indices below {N_CONFIGS}, at least "
                              f"one, got {a!r}")
-        e = self.stall_escape
-        # as policy.json's rule.stall.escape must be: a configuration the rule chooses among, under the stall rule
-        if e is not None and not (type(e) is int and 0 <= e < N_CONFIGS and (a is None or e in a)
-                                  and self.stall_speed is not None):
-            raise ValueError(f"stall_escape must be a configuration index below {N_CONFIGS} among acting_configs "
-                             f"{a!r}, with the stall rule (stall_speed), got {e!r}")
+        check_escape(self.stall_escape, a, self.stall_speed)
 
     @property
     def v_veto(self) -> bool:
