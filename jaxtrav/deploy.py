@@ -59,6 +59,11 @@ FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, 
            FORMAT_STALL_ESCAPE)
 
 
+def formats_from(fmt: str) -> tuple:
+    """``fmt`` and every later format: those that may carry the part ``fmt`` added."""
+    return FORMATS[FORMATS.index(fmt):]
+
+
 class PolicyFormatError(ValueError):
     """policy.npz / policy.json missing, inconsistent or of another format."""
 
@@ -104,22 +109,20 @@ class Policy:
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
         if (meta["format"] == FORMAT_SHIELD and shield is None) or (
-                shield is not None and meta["format"] not in (FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE,
-                                                              FORMAT_STALL, FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
+                shield is not None and meta["format"] not in formats_from(FORMAT_SHIELD)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
         if (meta["format"] in (FORMAT_V_VETO, FORMAT_V_RISE) and v_veto is None) or (
-                v_veto is not None and meta["format"] not in (FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL,
-                                                              FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
+                v_veto is not None and meta["format"] not in formats_from(FORMAT_V_VETO)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.v_veto {v_veto!r} disagree")
         # (config, dem slice, drop or None, rise or None)
         self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"], source)
         stall = meta["rule"].get("stall")            # absent or null: no stall rule
         if (meta["format"] in (FORMAT_STALL, FORMAT_STALL_ESCAPE) and stall is None) or (
-                stall is not None and meta["format"] not in (FORMAT_STALL, FORMAT_ACTING, FORMAT_STALL_ESCAPE)):
+                stall is not None and meta["format"] not in formats_from(FORMAT_STALL)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.stall {stall!r} disagree")
         # (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices, config indices,
         # dem slice)
@@ -184,16 +187,13 @@ class Policy:
         conf, cells, drop, rise = (v_veto.get(k) for k in keys) if ok else (None,) * 4
         height = lambda h: isinstance(h, (int, float)) and not isinstance(h, bool) and h > 0
         either = (drop is not None or rise is not None) and all(h is None or height(h) for h in (drop, rise))
-        bounded = {FORMAT_V_VETO: height(drop) and rise is None,
-                   FORMAT_V_RISE: height(rise) and (drop is None or height(drop)),
-                   FORMAT_STALL: either, FORMAT_ACTING: either, FORMAT_STALL_ESCAPE: either}[fmt]
+        bounded = {FORMAT_V_VETO: height(drop) and rise is None,     # from /6 on: either bound, or both
+                   FORMAT_V_RISE: height(rise) and (drop is None or height(drop))}.get(fmt, either)
         ok = (conf in self.configurations and isinstance(cells, list) and len(cells) == 2
               and all(type(k) is int for k in cells) and 0 <= cells[0] < cells[1] <= self.n_dem and bounded)
         if not ok:
-            bounds = {FORMAT_V_VETO: "drop: m > 0, no rise", FORMAT_V_RISE: "rise: m > 0, drop: m > 0 or null",
-                      FORMAT_STALL: "drop and rise: m > 0 or null, not both null",
-                      FORMAT_ACTING: "drop and rise: m > 0 or null, not both null",
-                      FORMAT_STALL_ESCAPE: "drop and rise: m > 0 or null, not both null"}[fmt]
+            bounds = {FORMAT_V_VETO: "drop: m > 0, no rise", FORMAT_V_RISE: "rise: m > 0, drop: m > 0 or null"}.get(
+                fmt, "drop and rise: m > 0 or null, not both null")
             raise PolicyFormatError(f"{source}: rule.v_veto must be {{configuration: one of {self.configurations}, "
                                     f"dem_index: [start, stop] inside the {self.n_dem} DEM heights, {bounds}}}, "
                                     f"got {v_veto!r}")
@@ -352,10 +352,7 @@ class Policy:
         lift = self._lift(x)
         qd = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
         qd = qd if self.v_veto is None else self._without_v(qd, x, lift)
-        if self.stall is not None:
-            stalled = self._stalled(x)
-            qd = self._without_stalled(qd, x, stalled)
-            qd = qd if self.stall_escape is None else self._stall_escape_to(qd, x, stalled)
+        qd = qd if self.stall is None else self._stall_rule(qd, x)
         drive = np.where(qd.max(axis=1) > 0, np.argmax(qd, axis=1), nc)
         if self.veto_drop is not None:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed], lift), nc, drive)
@@ -397,6 +394,13 @@ class Policy:
         q = q.copy()
         q[..., conf] = np.where(deep, np.float32(-np.inf), q[..., conf])
         return q
+
+    def _stall_rule(self, q, x):
+        """q_configs [..., n_conf] through the stall rule on x [..., n] (:meth:`_without_stalled`), then its escape
+        if rule.stall has one (:meth:`_stall_escape_to`)."""
+        stalled = self._stalled(x)
+        q = self._without_stalled(q, x, stalled)
+        return q if self.stall_escape is None else self._stall_escape_to(q, x, stalled)
 
     def _stalled(self, x):
         """[...] bool: the stall rule's test on x [..., n]: the robot is stalled on sensed ground, slower than the
@@ -452,11 +456,7 @@ class Policy:
         lift = self._lift(x)
         qa = q if self.acting is None else np.where(self.acting, q, np.float32(-np.inf))
         qv = qa if self.v_veto is None else self._without_v(qa, x, lift)
-        qd = qv
-        if self.stall is not None:
-            stuck = self._stalled(x)
-            qd = self._without_stalled(qv, x, stuck)
-            qd = qd if self.stall_escape is None else self._stall_escape_to(qd, x, stuck)
+        qd = qv if self.stall is None else self._stall_rule(qv, x)
         c = int(np.argmax(qd))
         free = int(np.argmax(qa))                          # the rule's drive without the V veto
         v_vetoed = bool(qa[free] > 0 and qv[free] != qa[free])
