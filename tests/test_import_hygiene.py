@@ -128,7 +128,7 @@ def test_entry_points_call_configure_xla_before_jax_starts():
                                   "jaxtrav/distill/__main__.py", "jaxtrav/studies/backend_agreement.py",
                                   "jaxtrav/studies/policy_transfer.py", "jaxtrav/studies/value_trace.py",
                                   "jaxtrav/studies/gate_eps.py", "jaxtrav/studies/probe_budget.py",
-                                  "jaxtrav/studies/crash_draws.py",
+                                  "jaxtrav/studies/crash_draws.py", "jaxtrav/studies/physics_switching.py",
                                   "jaxtrav/compare/__main__.py")]
     for path in scripts:
         src = path.read_text()

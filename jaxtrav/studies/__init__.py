@@ -2,8 +2,10 @@
 ``backend_agreement`` (MJX and native MuJoCo are one simulator), ``policy_transfer`` (a policy trained on
 one backend, evaluated on the other), ``value_trace`` (the values behind a policy's greedy decisions),
 ``gate_eps`` (a trained run's greedy rule at other thresholds eps on its gate), ``probe_budget`` (what the
-time limit leaves for probing: scripted probers from safe by construction to one probe per 0.2 m) and
-``crash_draws`` (every crash of a run's greedy policy, with the dynamics it was drawn under)."""
+time limit leaves for probing: scripted probers from safe by construction to one probe per 0.2 m),
+``crash_draws`` (every crash of a run's greedy policy, with the dynamics it was drawn under) and
+``physics_switching`` (scripted fixed and switching configurations under physics time steps: where a flipper
+switch launches the robot)."""
 from __future__ import annotations
 
 import json
