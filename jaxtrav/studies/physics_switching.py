@@ -34,10 +34,10 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
+from jaxtrav.config import CONFIG_NAMES  # noqa: E402  (action i drives configuration CONFIG_NAMES[i])
 from jaxtrav.studies import run_study  # noqa: E402
 
 LAUNCH_RAD_S = 3.0                                   # rad/s: peak body angular speed of a launch
-LETTERS = ("I", "V", "L", "U")                       # jaxtrav.config.CONFIG_NAMES: action i drives letter i
 DEFAULT_TIMESTEPS = (0.02, 0.01)
 DEFAULT_POLICIES = ("I", "L", "U", "IL", "IILL", "LU")
 
@@ -45,10 +45,10 @@ DEFAULT_POLICIES = ("I", "L", "U", "IL", "IILL", "LU")
 def check_policies(policies) -> tuple:
     """``policies`` as a tuple of strings of the letters I, V, L, U; else ValueError naming --policies."""
     policies = tuple(policies)
-    bad = [p for p in policies if not p or any(c not in LETTERS for c in p)]
+    bad = [p for p in policies if not p or any(c not in CONFIG_NAMES for c in p)]
     if bad or not policies:
         raise ValueError(f"--policies: {bad if bad else 'none'}; a policy is a string of the configuration "
-                         f"letters {', '.join(LETTERS)} (one a decision, cycled), e.g. I or IL")
+                         f"letters {', '.join(CONFIG_NAMES)} (one a decision, cycled), e.g. I or IL")
     return policies
 
 
@@ -98,7 +98,7 @@ def measure(sim, suite: str = "val", per_family: int = 48, episodes_per_terrain:
     width = max(len(p) for p in policies)
     # One ParamPolicyFn for every policy (one compilation a time step): the letters as action ids padded to a
     # common width, and the cycle's length; decision t drives letter t % length.
-    tables = {p: {"seq": jnp.asarray([LETTERS.index(c) for c in p] + [0] * (width - len(p)), jnp.int32),
+    tables = {p: {"seq": jnp.asarray([CONFIG_NAMES.index(c) for c in p] + [0] * (width - len(p)), jnp.int32),
                   "n": jnp.int32(len(p))} for p in policies}
 
     def cycle(params, obs, state, key):
