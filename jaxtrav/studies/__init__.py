@@ -13,6 +13,19 @@ import sys
 from typing import Callable
 
 
+def config_or_run_sim(config: str | None, checkpoint: str | None, overrides: list[str]):
+    """(sim, its source) for a study that runs no learner: a run's saved sim (``checkpoint``; ``--set`` then
+    fails) or an rl config's with its ``overrides`` (``config``)."""
+    if checkpoint:
+        from jaxtrav.agents.trained import load_rl
+        if overrides:
+            raise ValueError("--set applies to --config, not to a run's saved sim (--checkpoint)")
+        return load_rl(checkpoint).sim, checkpoint
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.config import load
+    return load(RLConfig, config, overrides).sim, config
+
+
 def run_study(study: Callable[[], dict], json_path: str | None, text: Callable[[dict], str] | None = None) -> int:
     """An entry point's body: run ``study``; on a bad run directory or argument print the error and return 2;
     else print ``text(result)`` (if given), then the result as the last line (JSON), also written to

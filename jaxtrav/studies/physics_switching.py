@@ -35,7 +35,7 @@ import jaxtrav
 jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
 from jaxtrav.config import CONFIG_NAMES  # noqa: E402  (action i drives configuration CONFIG_NAMES[i])
-from jaxtrav.studies import run_study  # noqa: E402
+from jaxtrav.studies import config_or_run_sim, run_study  # noqa: E402
 
 LAUNCH_RAD_S = 3.0                                   # rad/s: peak body angular speed of a launch
 DEFAULT_TIMESTEPS = (0.02, 0.01)
@@ -155,17 +155,6 @@ def format_switching(res: dict) -> str:
     return "\n".join(lines)
 
 
-def _sim(config: str | None, checkpoint: str | None, overrides: list[str]):
-    if checkpoint:
-        from jaxtrav.agents.trained import load_rl
-        if overrides:
-            raise ValueError("--set applies to --config, not to a run's saved sim (--checkpoint)")
-        return load_rl(checkpoint).sim, checkpoint
-    from jaxtrav.agents.runner import RLConfig
-    from jaxtrav.config import load
-    return load(RLConfig, config, overrides).sim, config
-
-
 def _floats(text: str) -> tuple:
     try:
         return tuple(float(x) for x in text.split(",") if x.strip())
@@ -196,7 +185,7 @@ def main(argv=None) -> int:
     def study():
         timesteps = _floats(args.timesteps)
         check_policies(policies)                                     # before the sim loads
-        sim, source = _sim(args.config, args.checkpoint, args.set)
+        sim, source = config_or_run_sim(args.config, args.checkpoint, args.set)
         return measure(sim, args.suite, args.per_family, args.episodes_per_terrain, args.seed, args.dynamics,
                        timesteps, policies, source=source)
     return run_study(study, args.json, format_switching)

@@ -35,7 +35,7 @@ import jaxtrav
 
 jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and before mjx prints on import
 
-from jaxtrav.studies import run_study  # noqa: E402
+from jaxtrav.studies import config_or_run_sim, run_study  # noqa: E402
 
 # name -> (its kind in jaxtrav.baseline.scripted.hand_written, the 0-based DEM columns it probes given the
 # layout, or None: the centre cells of the first two arm lines)
@@ -116,17 +116,6 @@ def format_budget(res: dict) -> str:
     return "\n".join(lines)
 
 
-def _sim(config: str | None, checkpoint: str | None, overrides: list[str]):
-    if checkpoint:
-        from jaxtrav.agents.trained import load_rl
-        if overrides:
-            raise ValueError("--set applies to --config, not to a run's saved sim (--checkpoint)")
-        return load_rl(checkpoint).sim, checkpoint
-    from jaxtrav.agents.runner import RLConfig
-    from jaxtrav.config import load
-    return load(RLConfig, config, overrides).sim, config
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     src = p.add_mutually_exclusive_group()
@@ -145,7 +134,7 @@ def main(argv=None) -> int:
     jaxtrav.enable_compilation_cache()
 
     def study():
-        sim, source = _sim(args.config, args.checkpoint, args.set)
+        sim, source = config_or_run_sim(args.config, args.checkpoint, args.set)
         return measure(sim, args.suite, args.per_family, args.episodes_per_terrain, args.seed, args.dynamics,
                        probers, source=source)
     return run_study(study, args.json, format_budget)
