@@ -168,6 +168,10 @@ class PhysicsConfig:
     """Simulation settings shared by both physics backends."""
     backend: str = "native"        # "native" (MuJoCo C engine via callback) or "mjx" (MuJoCo XLA)
     timestep: float = 0.02         # s; passes the behaviour matrix in both backends (docs/physics.md, model variants)
+    # s: the step of every evaluation (SimConfig.under); training's rollouts, its selection and its greedy checks
+    # step at ``timestep``. Finer, because at 0.02 s a flipper switch under out-of-range dynamics can launch the
+    # robot off flat ground, a contact artefact (docs/physics.md, the time step and flipper switches).
+    eval_timestep: float = 0.01
     iterations: int = 6            # constraint-solver iterations
     ls_iterations: int = 6
     solver: str = "Newton"
@@ -181,6 +185,7 @@ class PhysicsConfig:
     def validate(self, p: str) -> None:
         check_key(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
         check_key(0 < self.timestep <= 0.02, f"{p}.timestep", "must be in (0, 0.02] s")
+        check_key(0 < self.eval_timestep <= 0.02, f"{p}.eval_timestep", "must be in (0, 0.02] s")
         check_key(self.iterations >= 1, f"{p}.iterations", "must be >= 1")
         check_key(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
         check_key(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
@@ -402,6 +407,8 @@ def _default_shifted() -> DynamicsRanges:
 
 
 DYNAMICS_DRAWS = ("nominal", "train", "shifted")
+# Which physics step a sim runs at (SimConfig.under): an evaluation's (physics.eval_timestep) or training's.
+SIM_STEPS = ("eval", "train")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -465,7 +472,15 @@ class SimConfig:
         self.terrain.validate(f"{p}.terrain")
         self.sensing.validate(f"{p}.sensing")
         self.env.validate(f"{p}.env")
-        self.dynamics.validate(f"{p}.dynamics", self.env.decision_dt, self.physics.timestep)
+        for step in ("timestep", "eval_timestep"):
+            dt = getattr(self.physics, step)
+            n_sub = self.env.decision_dt / dt
+            check_key(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.{step}",
+                      "env.decision_dt must be a whole number of physics time steps")
+            try:
+                self.dynamics.validate(f"{p}.dynamics", self.env.decision_dt, dt)
+            except ConfigError as e:
+                raise ConfigError(f"{e} (at {p}.physics.{step})") from None
         if self.dynamics.randomised:
             # A randomised value's range holds the value the rest of the config sets for it.
             tr = self.dynamics.train
@@ -479,19 +494,20 @@ class SimConfig:
         banked = self.env.reward.progress * (t.obstacle_x + t.obstacle_jitter + 0.5 - t.start_x)
         check_key(self.env.reward.terminal > banked, f"{p}.env.reward.terminal",
                f"must exceed the progress reward banked before an obstacle ({banked:.1f}), or a pit pays")
-        n_sub = self.env.decision_dt / self.physics.timestep
-        check_key(abs(n_sub - round(n_sub)) < 1e-6, f"{p}.physics.timestep",
-               "env.decision_dt must be a whole number of physics time steps")
 
     @property
     def substeps(self) -> int:
         return int(round(self.env.decision_dt / self.physics.timestep))
 
-    def under(self, draw: str) -> "SimConfig":
-        """This config with its dynamics drawn as ``draw`` (``nominal``, ``train`` or ``shifted``): what an
-        evaluation runs in, whatever the run trained with."""
+    def under(self, draw: str, step: str = "eval") -> "SimConfig":
+        """This config with its dynamics drawn as ``draw`` (``nominal``, ``train`` or ``shifted``) and its physics
+        stepped at ``physics.eval_timestep`` (``step="eval"``: what an evaluation runs in, whatever the run
+        trained with) or at ``physics.timestep`` (``"train"``: what training's own checks run in)."""
         check_key(draw in DYNAMICS_DRAWS, "dynamics.draw", f"must be one of {DYNAMICS_DRAWS}, got {draw!r}")
-        return dataclasses.replace(self, dynamics=dataclasses.replace(self.dynamics, draw=draw))
+        check_key(step in SIM_STEPS, "step", f"must be one of {SIM_STEPS}, got {step!r}")
+        physics = self.physics if step == "train" else dataclasses.replace(self.physics,
+                                                                          timestep=self.physics.eval_timestep)
+        return dataclasses.replace(self, physics=physics, dynamics=dataclasses.replace(self.dynamics, draw=draw))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -118,3 +118,30 @@ def test_iterate_selection_errors_name_the_key():
         load(RLConfig, "configs/quick.yaml", ["eval.select=best", "eval.select_terrain_seed=0"])
     with pytest.raises(ConfigError, match="'eval.select_per_family'"):
         load(RLConfig, "configs/quick.yaml", ["eval.select=best", "eval.select_per_family=0"])
+
+
+def test_an_evaluation_steps_at_eval_timestep_and_training_at_timestep():
+    """SimConfig.under: every evaluation (step "eval", the default) runs at physics.eval_timestep, training's own
+    checks (step "train") at physics.timestep; the rest of the config is the same either way."""
+    import dataclasses
+    sim = SimConfig()
+    assert (sim.physics.timestep, sim.physics.eval_timestep) == (0.02, 0.01)
+    ev, tr = sim.under("shifted"), sim.under("shifted", "train")
+    assert ev.physics.timestep == 0.01 and ev.substeps == 50 and ev.dynamics.draw == "shifted"
+    assert tr.physics == sim.physics and tr.substeps == 25 and tr.dynamics.draw == "shifted"
+    assert dataclasses.replace(ev, physics=sim.physics) == tr
+    with pytest.raises(ConfigError, match=r"'step'"):
+        sim.under("nominal", "fine")
+
+
+def test_a_bad_eval_timestep_is_named():
+    with pytest.raises(ConfigError, match=r"sim\.physics\.eval_timestep.*\(0, 0\.02\]"):
+        load(DemoConfig, None, ["sim.physics.eval_timestep=0.04"])
+    with pytest.raises(ConfigError, match=r"sim\.physics\.eval_timestep.*whole number"):
+        load(DemoConfig, None, ["sim.physics.eval_timestep=0.003"])     # 0.5 s is no whole number of them
+    # the delays must be whole steps at both: 0.03 s is at 0.01 s, not at 0.02 s
+    with pytest.raises(ConfigError, match=r"delay.*\(at sim\.physics\.timestep\)"):
+        load(DemoConfig, None, ["sim.dynamics.train.delay=[0.0, 0.03]", "sim.physics.eval_timestep=0.01"])
+    with pytest.raises(ConfigError, match=r"delay.*\(at sim\.physics\.eval_timestep\)"):
+        load(DemoConfig, None, ["sim.physics.timestep=0.01", "sim.physics.eval_timestep=0.02",
+                                "sim.dynamics.train.delay=[0.0, 0.03]"])

@@ -250,6 +250,9 @@ def test_report_builds_with_every_method(built):
     assert set(results["setup"]["test_only_families"]) == set(results["setup"]["families"]) & {
         "two_obstacles", "foil_ramp", "foil_step_up", "hole", "foil_hole"} != set()
     assert results["setup"]["rl_seeds"] == [0, 1]
+    # every method ran at the evaluation's physics step, not at the one the run trained with
+    from jaxtrav.config import SimConfig
+    assert results["setup"]["timestep"] == SimConfig().physics.eval_timestep != SimConfig().physics.timestep
     from jaxtrav.agents.trained import load_rl
     run = load_rl(results["setup"]["checkpoint"])                   # the V veto the RL columns acted with
     assert (results["setup"]["rl_v_veto_drop"], results["setup"]["rl_v_veto_rise"]) == (run.agent.v_veto_drop,

@@ -195,3 +195,19 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2
     assert "not in the val suite" in capsys.readouterr().err
     assert vt.main(["--checkpoint", str(out), "--episodes", "0"]) == 2
+
+
+def test_training_checks_step_as_training_and_the_final_val_read_as_an_evaluation():
+    """The selection suite and the greedy checks are part of training: they step at ``sim.physics.timestep``; the
+    run's final val read is an evaluation and steps at ``sim.physics.eval_timestep``, as eval.py does."""
+    from jaxtrav.agents.runner import RLConfig, greedy_check_env, selection_env
+    from jaxtrav.config import load
+    from jaxtrav.eval.suite import suite_env
+    cfg = load(RLConfig, "configs/tiny.yaml", ["eval.greedy_per_family=1", "eval.select_per_family=1"])
+    assert cfg.sim.physics.timestep != cfg.sim.physics.eval_timestep
+    for env in (selection_env(cfg), greedy_check_env(cfg)):
+        assert env.cfg.physics.timestep == cfg.sim.physics.timestep
+        assert env.physics.substeps == round(cfg.sim.env.decision_dt / cfg.sim.physics.timestep)
+    ev = suite_env(cfg.sim, "val", 1, cfg.eval.terrain_seed)
+    assert ev.cfg.physics.timestep == cfg.sim.physics.eval_timestep
+    assert ev.physics.substeps == round(cfg.sim.env.decision_dt / cfg.sim.physics.eval_timestep)

@@ -324,8 +324,16 @@ def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv, r
 
 
 def selection_env(cfg: RLConfig) -> TraverseEnv:
-    """The suite ``eval.select: best`` scores iterates on: held-out terrains of the training split."""
-    return suite_env(cfg.sim, "train", cfg.eval.select_per_family, cfg.eval.select_terrain_seed)
+    """The suite ``eval.select: best`` scores iterates on: held-out terrains of the training split, stepped at
+    training's ``sim.physics.timestep`` (part of training, not an evaluation)."""
+    return suite_env(cfg.sim, "train", cfg.eval.select_per_family, cfg.eval.select_terrain_seed, step="train")
+
+
+def greedy_check_env(cfg: RLConfig) -> TraverseEnv:
+    """The small val suite training watches its greedy policy on every ``eval.greedy_every`` chunks
+    (``eval.greedy_per_family`` terrains a family), stepped at training's ``sim.physics.timestep``; the run's
+    final val read (:func:`greedy_eval`) steps at ``sim.physics.eval_timestep``, as every evaluation does."""
+    return suite_env(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed, step="train")
 
 
 def initial_kept(params_per_seed) -> dict:
@@ -396,7 +404,7 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
     n_chunks = cfg.agent.iterations // cfg.chunk_iters
     greedy_env = greedy_rollouts = greedy_policy = None
     if cfg.eval.greedy_every:
-        greedy_env = suite_env(cfg.sim, "val", cfg.eval.greedy_per_family, cfg.eval.terrain_seed)
+        greedy_env = greedy_check_env(cfg)
         greedy_rollouts, greedy_policy = Rollouts(greedy_env), agent.policy()   # one compilation for the run
     if select:
         sel_env = selection_env(cfg)

@@ -38,7 +38,7 @@ def run(family: str, heights, terrains: int, dynamics: str = "nominal") -> dict:
 
     if family not in FAMILIES:
         raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
-    sim = SimConfig().under(dynamics)
+    sim = SimConfig().under(dynamics, "train")   # at training's step, as the terrain ranges were set (bench hazards)
     built, height_of = [], []
     for h in heights:
         for i in range(terrains):

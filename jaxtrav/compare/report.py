@@ -381,6 +381,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "suite": rc.suite, "dynamics": rc.dynamics, "per_family": rc.per_family, "terrain_files": list(rc.terrain),
                   "seed": rc.seed, "episode_seed": episode_seed, "episodes_per_terrain": rc.episodes_per_terrain, "episodes": b,
                   "decisions_per_episode": rc.n_steps or sim.env.max_decisions, "backend": env.backend,
+                  "timestep": env.cfg.physics.timestep,
                   "rl_seeds": list(rl.seeds) if rl is not None else None,
                   "rl_hazard_veto_drop": rl.agent.veto_drop if rl is not None else None,
                   "rl_v_veto_drop": rl.agent.v_veto_drop if rl is not None else None,

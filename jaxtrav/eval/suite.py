@@ -72,10 +72,12 @@ def suite_bank(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: in
 
 
 def suite_env(sim: SimConfig, suite: str = "val", per_family: int = 8, seed: int = 12345,
-              files: Sequence[str | Path] = (), dynamics: str = "nominal") -> TraverseEnv:
+              files: Sequence[str | Path] = (), dynamics: str = "nominal", step: str = "eval") -> TraverseEnv:
     """The env every evaluation runs in: the suite's terrains (:func:`suite_bank`) under ``dynamics``
-    (``nominal``, or ``shifted``: :class:`jaxtrav.config.DynamicsConfig`), whatever ``sim`` trained with."""
-    return TraverseEnv(sim.under(dynamics), suite_bank(sim, suite, per_family, seed, files=files))
+    (``nominal``, or ``shifted``: :class:`jaxtrav.config.DynamicsConfig`), stepped at ``sim.physics.eval_timestep``,
+    whatever ``sim`` trained with; ``step="train"``: at ``sim.physics.timestep``, for training's own checks
+    (:meth:`jaxtrav.config.SimConfig.under`)."""
+    return TraverseEnv(sim.under(dynamics, step), suite_bank(sim, suite, per_family, seed, files=files))
 
 
 def terrain_layout(env: TraverseEnv, episodes_per_terrain: int = 1) -> np.ndarray:
@@ -98,7 +100,8 @@ def evaluate_policy(env: TraverseEnv, policy: PolicyFn, key: jax.Array, episodes
     ``(params, obs, state, key)`` (one compilation for every seed's or checkpoint's parameters).
 
     Returns a JSON-able dict: ``overall`` and ``per_family`` (family name -> the same statistics, see
-    :func:`summarise`), ``episodes_per_terrain`` and ``backend``. Deterministic for a fixed key.
+    :func:`summarise`), ``episodes_per_terrain``, ``backend`` and ``timestep`` (the physics step, s). Deterministic
+    for a fixed key.
     """
     tids = terrain_layout(env, episodes_per_terrain)
     b = len(tids)
@@ -111,7 +114,8 @@ def evaluate_policy(env: TraverseEnv, policy: PolicyFn, key: jax.Array, episodes
             raise ValueError(f"start_configs must be in 0..{N_CONFIGS - 1}")
     metrics, alive = run_episodes(env, policy, k_run, tids, configs, n_steps, params=params, rollouts=rollouts)
     res = summarise_episodes(env, dict(metrics, alive=alive), tids)
-    return dict(res, episodes_per_terrain=int(episodes_per_terrain), backend=env.backend)
+    return dict(res, episodes_per_terrain=int(episodes_per_terrain), backend=env.backend,
+                timestep=float(env.cfg.physics.timestep))
 
 
 def summarise_episodes(env: TraverseEnv, log: dict, tids) -> dict:

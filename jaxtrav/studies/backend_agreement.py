@@ -62,8 +62,8 @@ def measure(cfg: SimConfig, n_states: int = 512, batch: int = 64, seed: int = 0,
     the divergence flags of each backend."""
     bank = make_bank(cfg.terrain, "train", per_family, seed)
     # Nominal dynamics: the states are replayed with the MJCF's own model (tests/test_dynamics.py checks the
-    # backends under randomised model values).
-    cfg = cfg.under("nominal")
+    # backends under randomised model values); at training's step, the one both backends train with.
+    cfg = cfg.under("nominal", "train")
     native_cfg = dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, backend="native"))
     env = TraverseEnv(native_cfg, bank)
     sims = record_states(env, n_states, batch, seed, horizon)

@@ -53,11 +53,13 @@ def check_policies(policies) -> tuple:
 
 
 def with_timestep(sim, timestep: float):
-    """``sim`` with ``physics.timestep`` = ``timestep`` (s), validated by the sim's own validation (which names
-    ``sim.physics.timestep``: in (0, 0.02] s, a whole number of steps a decision, whole-step delays)."""
+    """``sim`` with ``physics.timestep`` and ``physics.eval_timestep`` = ``timestep`` (s), so that the suite steps
+    at it, validated by the sim's own validation (which names the key: in (0, 0.02] s, a whole number of steps a
+    decision, whole-step delays)."""
     import dataclasses
     from jaxtrav.config import ConfigError
-    out = dataclasses.replace(sim, physics=dataclasses.replace(sim.physics, timestep=float(timestep)))
+    out = dataclasses.replace(sim, physics=dataclasses.replace(sim.physics, timestep=float(timestep),
+                                                               eval_timestep=float(timestep)))
     try:
         out.validate("sim")
     except ConfigError as e:

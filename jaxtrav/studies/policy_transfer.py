@@ -34,7 +34,9 @@ def transfer(run_dir: str, per_family: int = 4, suite: str = "test", seed: int =
     bank = suite_bank(cfg.sim, suite, per_family, cfg.eval.terrain_seed)
     out = {"checkpoint": str(run_dir), "trained_on": trained_on, "episodes": len(bank), "seeds": seeds}
     for backend in (trained_on, other):
-        sim = dataclasses.replace(cfg.sim, physics=dataclasses.replace(cfg.sim.physics, backend=backend)).under("nominal")
+        # at training's step: the question is the backend the policy trained on, not the evaluation's step
+        sim = dataclasses.replace(cfg.sim, physics=dataclasses.replace(cfg.sim.physics, backend=backend)).under(
+            "nominal", "train")
         env = TraverseEnv(sim, bank)
         t0 = time.time()
         rates = []
