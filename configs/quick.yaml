@@ -84,7 +84,11 @@ sim:
   # No safety cost per drive onto unknown hazardous ground (the shield above does that job), and the
   # operator's time per decision standing still, which the learned STOP value prices (docs/training.md).
   env: {reward: {unsafe: 0.0, stand: 0.5}}
-  physics: {backend: native}   # ~10x faster than MJX on CPU (docs/physics.md, Speed)
+  # The native backend, ~10x faster than MJX on CPU (docs/physics.md, Speed). Training steps 0.02 s and every
+  # evaluation 0.01 s (the defaults of physics.timestep and physics.eval_timestep): at 0.02 s a flipper switch
+  # under out-of-range dynamics can launch the robot, a contact artefact; training at 0.01 s costs 1.74x
+  # (docs/evaluation.md, The physics step of an evaluation; docs/results.md, candidate (uu)).
+  physics: {backend: native}
   # Per-episode domain randomisation of the robot, ground, sensing and operator in the training ranges, with
   # reflective ground fully invisible in three draws of four (docs/training.md, Domain randomisation).
   dynamics: {draw: train, reflect_none: 0.75}
