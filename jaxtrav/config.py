@@ -186,6 +186,8 @@ class PhysicsConfig:
         check_key(self.backend in ("native", "mjx"), f"{p}.backend", f"must be 'native' or 'mjx', got {self.backend!r}")
         check_key(0 < self.timestep <= 0.02, f"{p}.timestep", "must be in (0, 0.02] s")
         check_key(0 < self.eval_timestep <= 0.02, f"{p}.eval_timestep", "must be in (0, 0.02] s")
+        check_key(self.eval_timestep <= self.timestep, f"{p}.eval_timestep",
+                  f"must be at most timestep ({self.timestep} s): an evaluation steps at least as finely as training")
         check_key(self.iterations >= 1, f"{p}.iterations", "must be >= 1")
         check_key(self.ls_iterations >= 1, f"{p}.ls_iterations", "must be >= 1")
         check_key(self.solver in ("Newton", "CG"), f"{p}.solver", "must be 'Newton' or 'CG'")
@@ -502,7 +504,8 @@ class SimConfig:
     def under(self, draw: str, step: str = "eval") -> "SimConfig":
         """This config with its dynamics drawn as ``draw`` (``nominal``, ``train`` or ``shifted``) and its physics
         stepped at ``physics.eval_timestep`` (``step="eval"``: what an evaluation runs in, whatever the run
-        trained with) or at ``physics.timestep`` (``"train"``: what training's own checks run in)."""
+        trained with) or at ``physics.timestep`` (``"train"``: what training's own checks run in). Call it on the
+        run's own config, once: an evaluation's sim has lost the training step."""
         check_key(draw in DYNAMICS_DRAWS, "dynamics.draw", f"must be one of {DYNAMICS_DRAWS}, got {draw!r}")
         check_key(step in SIM_STEPS, "step", f"must be one of {SIM_STEPS}, got {step!r}")
         physics = self.physics if step == "train" else dataclasses.replace(self.physics,

@@ -143,5 +143,7 @@ def test_a_bad_eval_timestep_is_named():
     with pytest.raises(ConfigError, match=r"delay.*\(at sim\.physics\.timestep\)"):
         load(DemoConfig, None, ["sim.dynamics.train.delay=[0.0, 0.03]", "sim.physics.eval_timestep=0.01"])
     with pytest.raises(ConfigError, match=r"delay.*\(at sim\.physics\.eval_timestep\)"):
-        load(DemoConfig, None, ["sim.physics.timestep=0.01", "sim.physics.eval_timestep=0.02",
-                                "sim.dynamics.train.delay=[0.0, 0.03]"])
+        load(DemoConfig, None, ["sim.physics.eval_timestep=0.0125",       # a 0.02 s delay is 1.6 of its steps
+                                "sim.dynamics.train.delay=[0.0, 0.02]"])
+    with pytest.raises(ConfigError, match=r"sim\.physics\.eval_timestep.*at most timestep"):
+        load(DemoConfig, None, ["sim.physics.timestep=0.005"])

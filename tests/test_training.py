@@ -211,3 +211,10 @@ def test_training_checks_step_as_training_and_the_final_val_read_as_an_evaluatio
     ev = suite_env(cfg.sim, "val", 1, cfg.eval.terrain_seed)
     assert ev.cfg.physics.timestep == cfg.sim.physics.eval_timestep
     assert ev.physics.substeps == round(cfg.sim.env.decision_dt / cfg.sim.physics.eval_timestep)
+    # the final read reuses the greedy checks' env only where it is the same suite at the same step
+    from jaxtrav.agents.runner import final_read_is_greedy_check
+    same_suite = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, suite="val", per_family=1))
+    assert not final_read_is_greedy_check(same_suite)
+    same_step = dataclasses.replace(same_suite, sim=dataclasses.replace(cfg.sim, physics=dataclasses.replace(
+        cfg.sim.physics, eval_timestep=cfg.sim.physics.timestep)))
+    assert final_read_is_greedy_check(same_step)

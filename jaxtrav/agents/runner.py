@@ -323,6 +323,13 @@ def greedy_row(cfg: RLConfig, agent: Agent, params_per_seed, env: TraverseEnv, r
     return row
 
 
+def final_read_is_greedy_check(cfg: RLConfig) -> bool:
+    """Whether the run's final val read can reuse the greedy checks' env and compiled rollout: the same suite and
+    terrains, and the same physics step (the checks step as training does, the final read as an evaluation)."""
+    return (cfg.eval.suite == "val" and cfg.eval.per_family == cfg.eval.greedy_per_family
+            and cfg.sim.physics.timestep == cfg.sim.physics.eval_timestep)
+
+
 def selection_env(cfg: RLConfig) -> TraverseEnv:
     """The suite ``eval.select: best`` scores iterates on: held-out terrains of the training split, stepped at
     training's ``sim.physics.timestep`` (part of training, not an evaluation)."""
@@ -462,10 +469,8 @@ def train(cfg: RLConfig, out: Path, seeds=None, resume: bool = False, log=print,
         summary["kept_iteration"] = [int(x) for x in np.asarray(kept["iteration"])]
     if evaluate:
         t1 = time.time()
-        # The small greedy suite is the final one when they coincide: one compiled rollout, not two.
-        same = cfg.eval.suite == "val" and cfg.eval.per_family == cfg.eval.greedy_per_family
-        summary["eval"] = (greedy_eval(cfg, agent, params, greedy_env, greedy_rollouts, greedy_policy) if same
-                           else greedy_eval(cfg, agent, params))
+        summary["eval"] = (greedy_eval(cfg, agent, params, greedy_env, greedy_rollouts, greedy_policy)
+                           if final_read_is_greedy_check(cfg) else greedy_eval(cfg, agent, params))
         summary["eval_time_s"] = round(time.time() - t1, 1)
         runs.write_json(out / "eval.json", summary)
     return summary

@@ -12,8 +12,8 @@ This reruns that measurement on any sim and time step, with no learner.
 
 A policy is a string of configuration letters (I, V, L, U), cycled one letter a decision (0.5 s): ``I`` drives
 I throughout, ``IL`` alternates I and L every decision, ``IILL`` every two decisions. No policy probes or
-stops, so decision t of an episode is at episode time t * decision_dt. Each time step (``sim.physics.timestep``,
-s) rebuilds the env; every policy at one time step shares one compiled rollout on the same episodes
+stops, so decision t of an episode is at episode time t * decision_dt. Each time step (s; it replaces both
+``sim.physics.timestep`` and ``sim.physics.eval_timestep``, so the suite steps at it) rebuilds the env; every policy at one time step shares one compiled rollout on the same episodes
 (eval.py's suite, episode key and start configurations). The sim is the config's ``sim`` (default: the quick
 config, what ``python train.py`` trains) or a run's own (``--checkpoint``), with the default reward scales
 (:func:`jaxtrav.baseline.closed_loop.closed_loop_sim`) and every val-only family in the val split.
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     p.add_argument("--episodes-per-terrain", type=int, default=3)
     p.add_argument("--seed", type=int, default=12345, help="terrain suite and episode key (eval.py's default)")
     p.add_argument("--timesteps", default=",".join(f"{t:g}" for t in DEFAULT_TIMESTEPS),
-                   help="comma-separated physics time steps (s), each a replace of sim.physics.timestep")
+                   help="comma-separated physics time steps (s), each replacing sim.physics.timestep and eval_timestep")
     p.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
                    help="comma-separated strings of I, V, L, U, one letter a decision, cycled (IL: alternate)")
     p.add_argument("--json", default=None)
