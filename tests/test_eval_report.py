@@ -406,6 +406,7 @@ def test_crash_draws_study_lists_gate_eps_crashes_with_their_draws(built, capsys
     speeds = [c["draw"]["speed"] for c in res["crashes"]]
     assert all(olo - 1e-3 <= v <= ohi + 1e-3 and not lo + 1e-3 < v < hi - 1e-3 for v in speeds)
     assert "| drawn value |" in crash_draws.format_crashes(res)
+    assert res["timestep"] == run.sim.physics.eval_timestep                 # the delays count the evaluation's steps
     assert crash_draws.main(["--checkpoint", rc.checkpoint, "--last", "0"]) == 2
     assert "--last" in capsys.readouterr().err
 

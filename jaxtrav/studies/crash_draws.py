@@ -103,7 +103,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     for c in out:
         by_family[c["family"]] = by_family.get(c["family"], 0) + 1
     return {"checkpoint": str(run_dir), "suite": suite, "dynamics": dynamics, "episodes": len(tids),
-            "seeds": list(rl.seeds), "shield": shield,
+            "timestep": float(env.cfg.physics.timestep), "seeds": list(rl.seeds), "shield": shield,
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
@@ -115,7 +115,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
 def format_crashes(res: dict) -> str:
     keys = list(res["draws_mean_all"])
     lines = [f"{res['checkpoint']}: {res['suite']} suite, {res['dynamics']} dynamics, {res['episodes']} episodes a "
-             f"seed, seeds {res['seeds']}: {len(res['crashes'])} crash episodes, {res['halted']} of them while the "
+             f"seed at a {res['timestep']:g} s physics step (delay_steps count its steps), seeds {res['seeds']}: {len(res['crashes'])} crash episodes, {res['halted']} of them while the "
              f"robot stood (STOP or a probe's halt); by family {res['by_family']}"]
     for c in res["crashes"]:
         d = " ".join(f"{k}={c['draw'][k]:g}" for k in keys)
