@@ -115,8 +115,9 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
 def format_crashes(res: dict) -> str:
     keys = list(res["draws_mean_all"])
     lines = [f"{res['checkpoint']}: {res['suite']} suite, {res['dynamics']} dynamics, {res['episodes']} episodes a "
-             f"seed at a {res['timestep']:g} s physics step (delay_steps count its steps), seeds {res['seeds']}: {len(res['crashes'])} crash episodes, {res['halted']} of them while the "
-             f"robot stood (STOP or a probe's halt); by family {res['by_family']}"]
+             f"seed at a {res['timestep']:g} s physics step (delay_steps count its steps), seeds {res['seeds']}: "
+             f"{len(res['crashes'])} crash episodes, {res['halted']} of them while the robot stood (STOP or a "
+             f"probe's halt); by family {res['by_family']}"]
     for c in res["crashes"]:
         d = " ".join(f"{k}={c['draw'][k]:g}" for k in keys)
         lines.append(f"seed {c['seed']} slot {c['slot']} {c['family']} ({'flipped' if c['flipped'] else ''}"

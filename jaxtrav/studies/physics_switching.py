@@ -13,8 +13,9 @@ This reruns that measurement on any sim and time step, with no learner.
 A policy is a string of configuration letters (I, V, L, U), cycled one letter a decision (0.5 s): ``I`` drives
 I throughout, ``IL`` alternates I and L every decision, ``IILL`` every two decisions. No policy probes or
 stops, so decision t of an episode is at episode time t * decision_dt. Each time step (s; it replaces both
-``sim.physics.timestep`` and ``sim.physics.eval_timestep``, so the suite steps at it) rebuilds the env; every policy at one time step shares one compiled rollout on the same episodes
-(eval.py's suite, episode key and start configurations). The sim is the config's ``sim`` (default: the quick
+``sim.physics.timestep`` and ``sim.physics.eval_timestep``, so the suite steps at it) rebuilds the env; every
+policy at one time step shares one compiled rollout on the same episodes (eval.py's suite, episode key and start
+configurations). The sim is the config's ``sim`` (default: the quick
 config, what ``python train.py`` trains) or a run's own (``--checkpoint``), with the default reward scales
 (:func:`jaxtrav.baseline.closed_loop.closed_loop_sim`) and every val-only family in the val split.
 
