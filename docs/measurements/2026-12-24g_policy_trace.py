@@ -1,4 +1,6 @@
-"""Trace one val48-shifted episode of a run's greedy policy (acting flags of the default), per decision."""
+"""Trace one val48-shifted episode of a run's greedy policy (acting flags of the default), per decision.
+Usage: RUN SEED_INDEX SLOT [dem]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
+before each decision (the 2026-12-24h traces)."""
 import sys
 import jaxtrav
 jaxtrav.configure_xla()
@@ -11,6 +13,7 @@ from jaxtrav.eval.suite import suite_env
 from jaxtrav.studies.gate_eps import with_val_families, val_families_arg
 from jaxtrav.sensing.dem import quat_to_rpy
 ckpt, seed_i, slot = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+show_dem = sys.argv[4:] == ["dem"]
 rl = load_rl(ckpt)
 rl = trained.with_acting_flags(trained.with_stall_flag(rl, "on"), "I,L,U", "contact", "U")
 env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families_arg("all")), "val", 48, 12345, dynamics="shifted")
@@ -23,9 +26,13 @@ st = jax.vmap(env.reset)(keys[slot][None], jnp.asarray(tids[slot:slot+1]), jnp.a
 step = jax.jit(jax.vmap(env.step))
 act = jax.jit(pol)
 names = ["I", "V", "L", "U", "STOP"]
+L = rl.agent.layout; nd = L.n_dem; C = L.cols
 for t in range(60):
     key, ka = jax.random.split(key)
     a = act(params, st.obs, st, ka)
+    if show_dem:
+        o = np.asarray(st.obs[0]); h = o[:nd].reshape(-1, C); kn = o[nd:2*nd].reshape(-1, C) > 0.5
+        for li in range(19, 8, -1): print(f"   l{li+1:02d} " + " ".join(f"{h[li,c]:+.2f}" if kn[li,c] else "  ?  " for c in range(C)))
     st = step(st, a)
     ps = st.pipeline_state
     r, p, y = quat_to_rpy(ps.qpos[0, 3:7])
