@@ -35,6 +35,7 @@ STALL_ESCAPES = ("best",) + CONFIG_NAMES
 # Where the hazard veto's drop and the V veto's drop and rise are measured from (agent.veto_reference): the main
 # tracks' plane (the DEM's zero), or the robot's lowest contact (jaxtrav.robot.mjcf.LowestContact: lower in U).
 VETO_REFERENCES = ("tracks", "contact")
+SHIELD_FAST_CHOICES = ("run", "on", "off")   # the --shield-fast flags: as the run was configured, with it, without it
 
 
 def acting_description(configs, reference) -> str:
@@ -48,13 +49,18 @@ def acting_description(configs, reference) -> str:
     return out
 
 
+def shield_fast_description(on) -> str:
+    """The words every table adds to a shield's when its fast window is on ("" off or for a record without it)."""
+    return "; at speed, the shield's window is the arm's last lines, every cell known" if on else ""
+
+
 def stall_escape_description(escape) -> str:
     """The words every table adds to a stall rule's for where it drives ("" for ``best`` or a record without one)."""
     return "" if escape in (None, "best") else f"; a stall drives {escape} (unless stalled in {escape})"
 
 
 def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs``, ``--veto-reference`` and ``--stall-escape`` (read by
+    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape`` and ``--shield-fast`` (read by
     :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
     (eval.py: ``"comparison: the RL columns' "``)."""
     parser.add_argument("--acting-configs", default="run",
@@ -68,6 +74,11 @@ def add_acting_args(parser, scope: str = "") -> None:
                         help=f"{scope}where the stall rule drives: run (as the run was configured, "
                              "agent.stall_escape), best (the best other configuration) or a configuration's name "
                              "(that one, unless it is the one stalled in)")
+    parser.add_argument("--shield-fast", default="run", choices=SHIELD_FAST_CHOICES,
+                        help=f"{scope}the track shield's fast window: run (as the run was configured, "
+                             "agent.shield_fast), on (above the commanded speed at which a decision's travel exceeds "
+                             "the window, 0.4 m/s, the window is the arm's last lines and every cell of a track's "
+                             "column there must be known) or off")
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

@@ -1007,6 +1007,60 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
         load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=13"])
 
 
+def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_decision():
+    """agent.shield_fast: above the commanded speed at which one decision's travel exceeds the window (0.4 m/s at
+    0.1 m cells and 0.5 s decisions), a track column is blind while any cell of the arm's last two lines is
+    probeable, and the shield probes the furthest such cell; at 0.4 m/s (training's top speed) and below, the
+    shield is the usual one, so training is unchanged; the student's shield on the raw input is the agent's; the
+    flag sets it on a loaded run's agent; without the shield it fails naming the key."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.config import ConfigError, load
+    from jaxtrav.sensing.observation import PROPRIO_NAMES, shield_fast_speed
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    fast = make_agent(cfg)
+    usual = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"]))
+    assert shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) == pytest.approx(0.4)
+    assert fast.shield_fast == pytest.approx(0.4) and usual.shield_fast is None
+    left, right = LAY.track_columns
+    v = LAY.proprio_at("v_cmd")
+
+    rows = []
+    for known, speed in [([k for k in range(25) if k != 20 + left], 0.45),      # line 15 unknown, fast
+                         ([k for k in range(25) if k != 15 + right], 0.45),     # line 14 unknown, fast
+                         ([k for k in range(25) if k not in (15 + left, 20 + left)], 0.45),  # 14 and 15: the further
+                         ([k for k in range(25) if k != 20 + left], 0.40),      # line 15 unknown at 0.4 m/s
+                         ([k for k in range(25) if k not in (10 + left, 15 + left)], 0.40),  # 13, 14 unknown
+                         ([k for k in range(25) if k not in (10 + left, 15 + left)], 0.45),  # 13, 14: 14 at speed
+                         ([k for k in range(25) if k != 10 + left], 0.45)]:     # line 13 only: not the fast window
+        o = np.asarray(_obs(known_arm=known)).copy()
+        o[v] = speed
+        rows.append(o)
+    obs = jnp.asarray(np.stack(rows))
+    drives = jnp.zeros(len(rows), jnp.int32)
+    np.testing.assert_array_equal(np.asarray(fast.shielded(drives, obs)),
+                                  [FIRST_PROBE + 20 + left, FIRST_PROBE + 15 + right, FIRST_PROBE + 20 + left, 0,
+                                   FIRST_PROBE + 15 + left, FIRST_PROBE + 15 + left, 0])
+    np.testing.assert_array_equal(np.asarray(usual.shielded(drives, obs)),
+                                  [0, 0, 0, 0, FIRST_PROBE + 15 + left, FIRST_PROBE + 15 + left, 0])
+    assert PROPRIO_NAMES[3] == "v_cmd"
+    x = np.asarray(obs)[:, :LAY.n_inputs].copy()      # the raw input: heights NaN where unknown, the same proprio
+    x[:, :LAY.n_dem] = np.where(np.asarray(obs)[:, LAY.n_dem:2 * LAY.n_dem] > 0.5, 0.0, np.nan)
+    x[:, LAY.failed_slice] = 0.0
+    x[:, LAY.proprio_slice] = np.asarray(LAY.proprio(obs))
+    for a, b in zip(LAY.input_blind_ahead(jnp.asarray(x), 13, "furthest", fast.shield_fast),
+                    LAY.blind_ahead(obs, first_line=13, probe="furthest", fast_speed=fast.shield_fast)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    from jaxtrav.studies.gate_eps import eps_policy       # the study's shield is the agent's
+    params = fast.init(jax.random.PRNGKey(0), N_OBS)
+    p = dict(net=params, eps=jnp.float32(fast.eps), veto=jnp.bool_(fast.veto_drop is not None), shield=jnp.bool_(True))
+    np.testing.assert_array_equal(
+        np.asarray(eps_policy(dataclasses.replace(fast, shield=False), fast.veto_drop, 13, "furthest")(p, obs, None, None)),
+        np.asarray(fast.policy()(params, obs, None, None)))
+    with pytest.raises(ConfigError, match="agent.shield_fast.*track_shield"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+                                             "agent.shield_probe=nearest", "agent.shield_fast=true"])
+
+
 def test_the_shield_can_probe_its_windows_furthest_cell():
     """agent.shield_probe furthest: a blind track's window (lines 13 and 14) is probed at line 14, so that the
     probe keeps the window known for its whole length of driving; where one cell of the window is known the

@@ -122,6 +122,12 @@ class AgentConfig:
                                        # line. Further out, the robot halts further from ground it has not seen
     shield_probe: str = "nearest"      # with track_shield: which of a blind track's window cells it probes,
                                        # "nearest" or "furthest" (one probe a track per window length driven)
+    shield_fast: bool = False          # with track_shield: above the commanded speed at which a decision's
+                                       # travel exceeds the window (observation.shield_fast_speed: 0.4 m/s), the
+                                       # window is the arm's last lines and any probeable cell of a track's
+                                       # column there makes it blind (the furthest is probed): faster, one
+                                       # drive carries the robot past the usual window. It never fires at
+                                       # training's speeds (dynamics.train.speed up to 0.4 m/s)
     v_veto_drop: float | None = None   # m, or None: the V veto (qat.without_v): the acting policy does not
                                        # choose V while a known cell from under the body centre to the arm's
                                        # reach is this far below the tracks (V flips first on steps down;

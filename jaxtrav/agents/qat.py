@@ -234,6 +234,8 @@ class Agent:
     learn_acting: bool = False  # the values themselves read only acting_configs (:meth:`values`): training's
                                 # rule and targets choose among them too
     stall_escape: int | None = None  # the configuration (index) a stall drives, or None: the best other one
+    shield_fast: float | None = None  # m/s: with the shield, the commanded speed above which its fast window
+                                      # applies (ObsSpec.blind_ahead), or None: never
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -248,11 +250,12 @@ class Agent:
              v_veto_rise: float | None = None, stall_speed: float | None = None,
              stall_current: float | None = None, acting_configs: tuple | None = None,
              contact: LowestContact | None = None, learn_acting: bool = False,
-             stall_escape: int | None = None) -> Agent:
+             stall_escape: int | None = None, shield_fast: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
-                     v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape)
+                     v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape,
+                     shield_fast)
 
     @property
     def stop(self) -> str:
@@ -363,8 +366,15 @@ class Agent:
         """action [...] through the track shield when ``shield`` (:func:`shield_drives`), else unchanged."""
         if not self.shield:
             return action
-        return shield_drives(action, *self.layout.blind_ahead(obs, first_line=self.shield_line,
-                                                             probe=self.shield_probe))
+        return shield_drives(action, *self.blind_ahead(obs))
+
+    def blind_ahead(self, obs: jax.Array, first_line: int | None = None, probe: str | None = None):
+        """The shield's (blind [...], cell [...]) on obs [..., n_obs] (:meth:`ObsSpec.blind_ahead`): its window
+        from ``first_line`` (None: ``shield_line``), probing as ``probe`` says (None: ``shield_probe``), and its
+        fast window above ``shield_fast``."""
+        return self.layout.blind_ahead(obs, first_line=self.shield_line if first_line is None else first_line,
+                                       probe=self.shield_probe if probe is None else probe,
+                                       fast_speed=self.shield_fast)
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
         """Greedy action [...] by the rule (and the V veto, the hazard veto and the shield, if set). ``use_gate=False`` is the no-gate ablation

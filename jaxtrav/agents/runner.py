@@ -39,7 +39,7 @@ from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
 from jaxtrav.robot.mjcf import LowestContact, build_mjcf
-from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, current_unit
+from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, current_unit, shield_fast_speed
 from jaxtrav.terrain import make_bank
 
 
@@ -121,6 +121,8 @@ class RLConfig:
                   f"must be one of {SHIELD_PROBES}, got {self.agent.shield_probe!r}")
         check_key(self.agent.shield_probe == "nearest" or self.agent.track_shield, "agent.shield_probe",
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
+        check_key(not self.agent.shield_fast or self.agent.track_shield, "agent.shield_fast",
+                  "is the track shield's window at speed: set agent.track_shield: true, or agent.shield_fast: false")
         check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_stall(self.agent.stall_speed, self.agent.stall_current)
@@ -215,7 +217,8 @@ def make_agent(cfg: RLConfig) -> Agent:
                       None if a.stall_speed is None else float(a.stall_speed),
                       float(a.stall_current) / current_unit(cfg.sim), acting_indices(a.acting_configs),
                       lowest_contact(cfg.sim) if a.veto_reference == "contact" else None,
-                      bool(a.learn_acting_configs), escape_index(a.stall_escape))
+                      bool(a.learn_acting_configs), escape_index(a.stall_escape),
+                      shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) if a.shield_fast else None)
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

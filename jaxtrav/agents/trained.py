@@ -13,8 +13,8 @@ from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_stall_escape, check_v_veto,
                                    check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
-from jaxtrav.config import (CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError,
-                            SimConfig, from_dict)
+from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES,
+                            ConfigError, SimConfig, check_key, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
@@ -85,6 +85,15 @@ class RLRun:
         cfg = dataclasses.replace(self.cfg, agent=agent)
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
+    def with_shield_fast(self, on: bool) -> RLRun:
+        """The same run acting (and, were it trained again, exploring) with the fast shield on or off
+        (``agent.shield_fast``), whatever its config: the networks are unchanged, only the shield differs. Off
+        the shield, on fails naming the key."""
+        check_key(not on or self.cfg.agent.track_shield, "agent.shield_fast",
+                  "is the track shield's window at speed: the run has no shield (agent.track_shield)")
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on)))
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
     def seed_params(self, i: int) -> dict:
         """Seed index i's parameters (no seed axis)."""
         return seed_slice(self.params, i)
@@ -152,14 +161,29 @@ def stall_escape_flag_value(flag: str | None, own: str) -> str:
     return flag
 
 
-def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None) -> RLRun:
-    """The flags ``--acting-configs``, ``--veto-reference`` and ``--stall-escape`` (eval.py, the studies;
-    :func:`acting_flag_values`, :func:`stall_escape_flag_value`): the run ``rl`` acting with only those
-    configurations, the vetoes' heights from that plane and a stall driving there; None or ``run`` keeps the
-    run's own. A bad value fails naming its flag (or, for an escape outside the acting configurations, its key)."""
+def shield_fast_flag_value(flag: str | None, own: bool) -> bool:
+    """Whether the flag ``--shield-fast`` says the fast shield acts: ``on``, ``off``, or ``own`` for None or
+    ``run``. A bad value: ValueError naming the flag."""
+    if flag is None or flag == "run":
+        return bool(own)
+    if flag not in SHIELD_FAST_CHOICES:
+        raise ValueError(f"--shield-fast: {flag!r}; expected one of {SHIELD_FAST_CHOICES}")
+    return flag == "on"
+
+
+def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None,
+                      shield_fast: str | None = None) -> RLRun:
+    """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape`` and ``--shield-fast`` (eval.py, the
+    studies; :func:`acting_flag_values`, :func:`stall_escape_flag_value`, :func:`shield_fast_flag_value`): the run
+    ``rl`` acting with only those configurations, the vetoes' heights from that plane, a stall driving there and
+    the fast shield on or off; None or ``run`` keeps the run's own. A bad value fails naming its flag (or, for an
+    escape outside the acting configurations or a fast shield without a shield, its key)."""
     a = rl.cfg.agent
     names, ref = acting_flag_values(configs, reference, a.acting_configs, a.veto_reference)
     esc = stall_escape_flag_value(escape, a.stall_escape)
+    fast = shield_fast_flag_value(shield_fast, a.shield_fast)
+    if fast != a.shield_fast:
+        rl = rl.with_shield_fast(fast)
     if (names, ref, esc) == (tuple(a.acting_configs), a.veto_reference, a.stall_escape):
         return rl
     return rl.with_acting(names, ref, esc)

@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
-from jaxtrav.config import CONFIG_NAMES, ConfigError, SimConfig, acting_description, stall_escape_description, to_dict
+from jaxtrav.config import (CONFIG_NAMES, ConfigError, SimConfig, acting_description, shield_fast_description,
+                            stall_escape_description, to_dict)
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
@@ -117,6 +118,8 @@ class ReportConfig:
     acting_configs: str = "run"                # the RL columns' acting configurations and vetoes' plane ("run":
     veto_reference: str = "run"                # as the run's config; jaxtrav.agents.trained.with_acting_flags)
     stall_escape: str = "run"                  # the RL columns' stall escape ("run": the run's agent.stall_escape)
+    shield_fast: str = "run"                   # the RL columns' fast shield window: "on", "off" or "run" (as the
+                                               # run's agent.shield_fast)
 
 
 class Missing(Exception):
@@ -276,7 +279,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if rc.hazard_veto is not None:
             rl = rl.with_hazard_veto(rc.hazard_veto)
         rl = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
-            rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape)
+            rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
+            rc.shield_fast)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -327,7 +331,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             if rc.hazard_veto is not None:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
             orc = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
-                orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape)
+                orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
+            rc.shield_fast)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -390,6 +395,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_acting_configs": list(rl.cfg.agent.acting_configs) if rl is not None else None,
                   "rl_veto_reference": rl.cfg.agent.veto_reference if rl is not None else None,
                   "rl_stall_escape": rl.cfg.agent.stall_escape if rl is not None else None,
+                  "rl_shield_fast": rl.cfg.agent.shield_fast if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],
@@ -416,7 +422,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if m in methods and run.agent.shield:
             results["methods"][m]["description"] += SHIELD_DESCRIPTION.format(
                 run.agent.layout.shield_first_line(run.agent.shield_line),
-                "nearer" if run.agent.shield_probe == "nearest" else "further")
+                "nearer" if run.agent.shield_probe == "nearest" else "further") \
+                + shield_fast_description(run.cfg.agent.shield_fast)
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

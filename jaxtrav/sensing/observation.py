@@ -45,6 +45,9 @@ SHIELD_LINES = 2
 # the window longest, so that one probe a track serves the window's whole length of driving (0.2 m) instead of
 # one line of it (0.1 m at speeds under 0.2 m a decision).
 SHIELD_PROBES = ("nearest", "furthest")
+# m/s over the fast shield's speed (:func:`shield_fast_speed`) before it applies: training's top commanded speed
+# is that speed exactly, and float32 rounding must not switch the window there.
+FAST_SPEED_MARGIN = 1e-3
 
 PROPRIO = (("pitch", "rad"), ("roll", "rad"), ("v_real", "m/s"), ("v_cmd", "m/s"),
            ("cur_main_l", "N m"), ("cur_main_r", "N m"), ("cur_fl", "N m"), ("cur_fr", "N m"),
@@ -64,6 +67,13 @@ def known_hazard(heights_arm, known_arm, failed_arm, drop: float) -> jax.Array:
     [..., n_arm] (m; any value where unknown), known_arm, failed_arm [..., n_arm] bool. It reads sensed
     cells only, whatever their shape: a rule of the robot, not of the training terrains."""
     return jnp.any(failed_arm | (known_arm & (heights_arm < -drop)), axis=-1)
+
+
+def shield_fast_speed(sensing: SensingConfig, decision_dt: float) -> float:
+    """m/s: the commanded speed at which one decision (``decision_dt`` s) carries the robot the shield window's
+    length (SHIELD_LINES DEM cells: 0.4 m/s at 0.1 m cells and 0.5 s). Faster, the fast shield's window applies
+    (:meth:`ObsSpec.blind_cells`)."""
+    return SHIELD_LINES * float(sensing.dem_cell) / float(decision_dt)
 
 
 def known_step(heights, known, drop: float | None, rise: float | None = None) -> jax.Array:
@@ -273,27 +283,58 @@ class ObsSpec:
         order = range(lines) if probe == "nearest" else range(lines - 1, -1, -1)
         return tuple(tuple((skip + li) * self.cols + c for li in order) for c in cols)
 
+    def fast_cells(self, columns=None, lines: int = SHIELD_LINES) -> tuple:
+        """The fast shield's arm cells: :meth:`shield_cells` of the arm's last ``lines`` lines, furthest first."""
+        return self.shield_cells(columns, lines, self.arm_last_line - lines + 1, "furthest")
+
     def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES,
-                    first_line: int | None = None, probe: str = "nearest") -> tuple[jax.Array, jax.Array]:
+                    first_line: int | None = None, probe: str = "nearest",
+                    fast: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
-        observation: the form the student reads from its raw input."""
+        observation: the form the student reads from its raw input. ``fast`` [...] bool (None: nowhere): where
+        set, the window is the fast one (:meth:`fast_cells`) and a column is blind while any of its cells is
+        probeable; the cell is then the furthest probeable one."""
         idx = jnp.asarray(self.shield_cells(columns, lines, first_line, probe), jnp.int32)   # [C, lines]
         col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
         first = jnp.argmax(col_blind, axis=-1)
-        return jnp.any(col_blind, axis=-1), idx[first, 0]
+        blind, cell = jnp.any(col_blind, axis=-1), idx[first, 0]
+        if fast is None:
+            return blind, cell
+        far = jnp.asarray(self.fast_cells(columns, lines), jnp.int32)          # [C, lines], furthest first
+        m = can[..., far]                                                      # [..., C, lines]
+        far_blind = jnp.any(m, axis=-1)                                        # [..., C]
+        far_first = jnp.argmax(far_blind, axis=-1)
+        row = jnp.take_along_axis(m, far_first[..., None, None], axis=-2)[..., 0, :]   # [..., lines]
+        far_cell = far[far_first, jnp.argmax(row, axis=-1)]
+        return jnp.where(fast, jnp.any(far_blind, axis=-1), blind), jnp.where(fast, far_cell, cell)
 
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES,
-                    first_line: int | None = None, probe: str = "nearest") -> tuple[jax.Array, jax.Array]:
+                    first_line: int | None = None, probe: str = "nearest",
+                    fast_speed: float | None = None) -> tuple[jax.Array, jax.Array]:
         """Where the ground ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
         default :attr:`track_columns`), are all of its ``lines`` arm cells from DEM line ``first_line`` on
         (default the arm's first line) probeable (unknown, not failed)? obs [..., n_obs] -> (blind [...] bool:
         some column is, cell [...] int32: the arm index of the first such column's cell the shield probes,
-        its nearest or its furthest by ``probe``; meaningless where not blind)."""
-        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe)
+        its nearest or its furthest by ``probe``; meaningless where not blind). With ``fast_speed`` (m/s,
+        :func:`shield_fast_speed`), where the commanded speed is above it (:func:`is_fast`) the fast window
+        applies instead (:meth:`blind_cells`): faster, one drive carries the robot past the usual window."""
+        fast = None if fast_speed is None else is_fast(self.proprio(obs)[..., _V_CMD], fast_speed)
+        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe, fast)
+
+    def input_blind_ahead(self, x, first_line: int | None = None, probe: str = "nearest",
+                          fast_speed: float | None = None) -> tuple[jax.Array, jax.Array]:
+        """:meth:`blind_ahead` of the raw input x [..., n_inputs] (NaN unknown): the student's shield."""
+        fast = None if fast_speed is None else is_fast(x[..., self.proprio_slice][..., _V_CMD], fast_speed)
+        return self.blind_cells(self.input_probe_mask(x), first_line=first_line, probe=probe, fast=fast)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""
         return 2 * self.n_dem + self.n_arm + PROPRIO_NAMES.index(name)
+
+
+def is_fast(v_cmd, fast_speed: float):
+    """[...] bool: the commanded speed v_cmd [...] (m/s) is above ``fast_speed`` by FAST_SPEED_MARGIN."""
+    return v_cmd > fast_speed + FAST_SPEED_MARGIN
 
 
 def raw_input(heights, failed_arm, pitch, roll, v_real, v_cmd, currents, config, angles) -> jax.Array:
