@@ -1059,6 +1059,21 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
     with pytest.raises(ConfigError, match="agent.shield_fast.*track_shield"):
         load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
                                              "agent.shield_probe=nearest", "agent.shield_fast=true"])
+    from jaxtrav.agents.trained import RLRun, with_acting_flags    # --shield-fast on a run trained without it
+    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"])
+    rl = RLRun(path=None, cfg=plain_cfg, seeds=(0,), params={}, agent=usual, versions={}, step=0)
+    assert with_acting_flags(rl, "run", "run", "run", "run") is rl
+    on = with_acting_flags(rl, None, None, None, "on")
+    assert on.cfg.agent.shield_fast and on.agent.shield_fast == fast.shield_fast
+    np.testing.assert_array_equal(np.asarray(on.agent.shielded(drives, obs)), np.asarray(fast.shielded(drives, obs)))
+    assert with_acting_flags(on, None, None, None, "off").agent.shield_fast is None
+    with pytest.raises(ValueError, match="--shield-fast"):
+        with_acting_flags(rl, None, None, None, "fast")
+    bare = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+                                                "agent.shield_probe=nearest"])
+    with pytest.raises(ConfigError, match="agent.shield_fast"):
+        with_acting_flags(RLRun(path=None, cfg=bare, seeds=(0,), params={}, agent=make_agent(bare), versions={},
+                                step=0), None, None, None, "on")
 
 
 def test_the_shield_can_probe_its_windows_furthest_cell():
