@@ -23,17 +23,21 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     while the robot is stalled on sensed ground: ``x[stall.v_real_index] < stall.speed_fraction *
     x[stall.v_cmd_index]``, the larger of ``x[stall.current_indices]`` (the main tracks, N m) above
     ``stall.current`` and every height of ``stall.dem_index`` (the arm cells) known; with ``stall.escape`` (a
-    configuration's name e, required in format /8; formats /6 and /7 have none and drive the best other one), where it fires, the robot is not in e
-    (``x[stall.config_indices[e]] <= 0.5``) and e is still in the choice, every other configuration leaves the
-    choice and e takes the best value left (a drive goes in e; the decision to drive or stop is unchanged); then,
-    if policy.json's rule has a ``veto_drop``, the hazard veto: a drive becomes STOP while an arm cell is flagged
-    failed or known more than veto_drop m below the tracks (a hand-written filter, not learned); then, if it has a
-    ``shield``, the track shield: a drive becomes a probe of a track column's first listed arm cell while all of its
-    cells are probeable (``rule.shield.cells``: per track column, in the order the shield probes them,
-    ``rule.shield.probe``; the first such column's). With ``rule.veto_reference``'s plane "contact" both vetoes
-    compare every known height plus the lowest contact's depth below the tracks' plane, from the input's flipper
-    angles: ``lift = max(0, max over flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] +
-    roller_excess[j])`` m (its plane "tracks", null or absent: lift 0).
+    configuration's name e, required in format /8, optional in /9; formats /6 and /7 have none and drive the best
+    other one), where it fires, the robot is not in e (``x[stall.config_indices[e]] <= 0.5``) and e is still in the
+    choice, every other configuration leaves the choice and e takes the best value left (a drive goes in e; the
+    decision to drive or stop is unchanged); then, if policy.json's rule has a ``veto_drop``, the hazard veto: a
+    drive becomes STOP while an arm cell is flagged failed or known more than veto_drop m below the tracks (a
+    hand-written filter, not learned); then, if it has a ``shield``, the track shield: a drive becomes a probe of a
+    track column's first listed arm cell while all of its cells are probeable (``rule.shield.cells``: per track
+    column, in the order the shield probes them, ``rule.shield.probe``; the first such column's); with
+    ``rule.shield.fast`` (format /9), where the commanded speed ``x[fast.v_cmd_index]`` is above ``fast.speed`` (m/s)
+    the shield reads ``fast.cells`` instead (the arm's last lines, per track column, furthest first): a column is
+    blind while any of its cells is probeable, and the drive becomes a probe of the first probeable cell of the first
+    such column. With ``rule.veto_reference``'s plane "contact" both vetoes compare every known height plus the
+    lowest contact's depth below the tracks' plane, from the input's flipper angles: ``lift = max(0, max over
+    flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] + roller_excess[j])`` m (its plane
+    "tracks", null or absent: lift 0).
 """
 from __future__ import annotations
 
@@ -55,8 +59,10 @@ FORMAT_ACTING = "jaxtrav-policy/7"   # as /6 (the stall rule optional), the rule
                                      # rule.acting_configs first, and the vetoes' heights from rule.veto_reference
 FORMAT_STALL_ESCAPE = "jaxtrav-policy/8"   # as /7 (acting_configs null or not, either plane), with the stall
                                            # rule and where it drives (rule.stall.escape)
+FORMAT_SHIELD_FAST = "jaxtrav-policy/9"    # as /8 (every rule optional but the shield, the stall's escape too),
+                                           # with the shield's fast window at speed (rule.shield.fast)
 FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL, FORMAT_ACTING,
-           FORMAT_STALL_ESCAPE)
+           FORMAT_STALL_ESCAPE, FORMAT_SHIELD_FAST)
 
 
 def formats_from(fmt: str) -> tuple:
@@ -108,10 +114,12 @@ class Policy:
         veto = meta["rule"].get("veto_drop")         # absent or null: no veto
         self.veto_drop = None if veto is None else np.float32(veto)
         shield = meta["rule"].get("shield")          # absent or null: no shield
-        if (meta["format"] == FORMAT_SHIELD and shield is None) or (
+        if (meta["format"] in (FORMAT_SHIELD, FORMAT_SHIELD_FAST) and shield is None) or (
                 shield is not None and meta["format"] not in formats_from(FORMAT_SHIELD)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.shield {shield!r} disagree")
         self.shield_cells = None if shield is None else self._shield_cells(shield, source)   # [C, lines]
+        # (float32 speed, v_cmd index, the fast cells flat [C * lines]: column by column, furthest first), or None
+        self.shield_fast = None if shield is None else self._shield_fast(shield.get("fast"), meta["format"], source)
         self.actions = list(meta["actions"])
         self.configurations = list(meta["configurations"])
         v_veto = meta["rule"].get("v_veto")          # absent or null: no V veto
@@ -132,7 +140,8 @@ class Policy:
         plane = reference.get("plane") if isinstance(reference, dict) else reference
         agree = (reference is not None and (acting is not None or plane != "tracks")   # /7: one of them at least
                  if meta["format"] == FORMAT_ACTING else reference is not None   # /8: its plane, the escape its own
-                 if meta["format"] == FORMAT_STALL_ESCAPE else acting is None and reference is None)
+                 if meta["format"] == FORMAT_STALL_ESCAPE else True             # /9: either, or neither
+                 if meta["format"] == FORMAT_SHIELD_FAST else acting is None and reference is None)
         if not agree:
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.acting_configs {acting!r}, "
                                     f"rule.veto_reference {reference!r} disagree")
@@ -177,6 +186,29 @@ class Policy:
             raise PolicyFormatError(f"{source}: rule.shield.cells must be [columns][lines] integer arm indices "
                                     f"below {self.n_arm}, got {cells!r}")
         return np.asarray(rows, np.int64)
+
+    def _shield_fast(self, fast, fmt: str, source: str) -> tuple | None:
+        """rule.shield.fast as (float32 speed, v_cmd index, the cells flat [C * lines] int64: column by column,
+        furthest first), None where the format has none (it must then be absent or null), or a PolicyFormatError:
+        under /9 a speed in m/s > 0, the input index of the commanded speed in the proprioception and a non-empty
+        rectangle of integer arm indices below n_arm."""
+        if fmt != FORMAT_SHIELD_FAST:
+            if fast is not None:
+                raise PolicyFormatError(f"{source}: rule.shield.fast {fast!r} under format {fmt!r}, which has none "
+                                        f"(format {FORMAT_SHIELD_FAST!r} does)")
+            return None
+        ok = isinstance(fast, dict)
+        speed, v_cmd, cells = (fast.get(k) for k in ("speed", "v_cmd_index", "cells")) if ok else (None,) * 3
+        rows = cells if isinstance(cells, list) and cells and all(isinstance(r, list) and r for r in cells) else None
+        ok = (isinstance(speed, (int, float)) and not isinstance(speed, bool) and speed > 0
+              and type(v_cmd) is int and self.n_dem + self.n_arm <= v_cmd < self.n_inputs
+              and rows is not None and len({len(r) for r in rows}) == 1
+              and all(type(k) is int and 0 <= k < self.n_arm for r in rows for k in r))
+        if not ok:
+            raise PolicyFormatError(f"{source}: rule.shield.fast must be {{speed: m/s > 0, v_cmd_index: the input "
+                                    f"index of the commanded speed in the proprioception, cells: [columns][lines] "
+                                    f"integer arm indices below {self.n_arm}}} under format {fmt!r}, got {fast!r}")
+        return np.float32(speed), v_cmd, np.asarray(rows, np.int64).reshape(-1)
 
     def _v_veto(self, v_veto, fmt: str, source: str) -> tuple:
         """rule.v_veto as (configuration index, DEM slice, float32 drop or None, float32 rise or None), or a
@@ -225,8 +257,11 @@ class Policy:
 
     def _escape(self, escape, fmt: str, source: str) -> int | None:
         """rule.stall.escape as a configuration index (None under the formats before /8, where it must be absent
-        or null), or a PolicyFormatError: under /8 the name of one of the configurations the rule chooses among."""
-        if fmt != FORMAT_STALL_ESCAPE:
+        or null, and under /9 where it is), or a PolicyFormatError: under /8 (and /9, if given) the name of one of
+        the configurations the rule chooses among."""
+        if fmt == FORMAT_SHIELD_FAST and escape is None:    # /9: the stall rule's escape optional
+            return None
+        if fmt not in formats_from(FORMAT_STALL_ESCAPE):
             if escape is not None:
                 raise PolicyFormatError(f"{source}: rule.stall.escape {escape!r} under format {fmt!r}, which has none "
                                         f"(format {FORMAT_STALL_ESCAPE!r} does)")
@@ -358,15 +393,24 @@ class Policy:
             drive = np.where(self._hazard(x[:, self.arm], x[:, self.failed], lift), nc, drive)
         action = np.where(probe, nc + 1 + cell, drive).astype(np.int64)
         if self.shield_cells is not None:
-            blind, shield_cell = self._blind(mask)
+            blind, shield_cell = self._blind(mask, x)
             action = np.where((action < nc) & blind, nc + 1 + shield_cell, action)
         return {"q_configs": q, "gate": gate, "q_cells": qc, "probe_mask": mask, "action": action}
 
-    def _blind(self, mask):
-        """The shield's test on the probe mask [..., n_arm] -> (blind [...]: all of some track column's cells
-        are probeable, cell [...]: the nearest cell of the first such column)."""
+    def _blind(self, mask, x):
+        """The shield's test on the probe mask [..., n_arm] of x [..., n] -> (blind [...]: all of some track
+        column's cells are probeable, cell [...]: the first listed cell of the first such column); with
+        rule.shield.fast, where x's commanded speed is above its speed: any of some column's fast cells is
+        probeable, cell: the first probeable one of them (column by column, furthest first)."""
         col_blind = np.all(mask[..., self.shield_cells], axis=-1)              # [..., C]
-        return col_blind.any(axis=-1), self.shield_cells[np.argmax(col_blind, axis=-1), 0]
+        blind, cell = col_blind.any(axis=-1), self.shield_cells[np.argmax(col_blind, axis=-1), 0]
+        if self.shield_fast is None:
+            return blind, cell
+        speed, v_cmd, flat = self.shield_fast
+        # the first probeable cell in column-by-column order lies in the first column with one
+        far = mask[..., flat]                                                  # [..., C * lines]
+        fast = x[..., v_cmd] > speed
+        return np.where(fast, far.any(axis=-1), blind), np.where(fast, flat[np.argmax(far, axis=-1)], cell)
 
     def _lift(self, x):
         """[...] float32 m >= 0 added to the known heights of x [..., n] before the vetoes compare them: the lowest
@@ -466,7 +510,7 @@ class Policy:
         if qd[c] <= 0 or vetoed:
             return Decision(nc, self.actions[nc], "stop", None, None, None, gate, q, qc, mask, vetoed,
                             v_vetoed=v_vetoed, stalled=stalled)
-        blind, cell = self._blind(mask) if self.shield_cells is not None else (False, 0)
+        blind, cell = self._blind(mask, x) if self.shield_cells is not None else (False, 0)
         if blind:
             return probe(int(cell), shielded=True, v_vetoed=v_vetoed, stalled=stalled)
         return Decision(c, self.actions[c], "drive", self.configurations[c], None, None, gate, q, qc, mask,

@@ -18,9 +18,9 @@ from jaxtrav.deploy import Policy, PolicyFormatError
 from jaxtrav.distill.dagger import acting_record, save_student
 from jaxtrav.distill.export import angle_indices, build_onnx, export, stall_indices
 from jaxtrav.distill.export import main as export_main
-from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec
+from jaxtrav.sensing.observation import FAST_SPEED_MARGIN, PROPRIO_NAMES, ObsSpec, shield_fast_speed
 from jaxtrav.distill.student import Student, to_numpy
-from jaxtrav.distill.testvec import U_ANGLES, posed_inputs, stalled_inputs, synthetic_inputs
+from jaxtrav.distill.testvec import U_ANGLES, fast_inputs, posed_inputs, stalled_inputs, synthetic_inputs
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
@@ -30,6 +30,10 @@ TOL = 1e-5
 # arm lines 11 and 12 (the default), or 13 and 14; in probe order (nearest first, or furthest first)
 TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), (13, 18)),
                (13, "furthest"): ((16, 11), (18, 13))}
+# the fast shield's window (agent.shield_fast): the arm's last two lines (14 and 15) of the same columns, furthest
+# first, above 0.4 m/s commanded (0.1 m cells, 0.5 s decisions)
+FAST_CELLS = ((21, 16), (23, 18))
+FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
 
 
 # the V veto's DEM cells: lines 8 (under the body centre) to 15 (the arm's last), 5 columns a line
@@ -48,12 +52,13 @@ L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
 
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
-                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None):
+                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
+                    shield_fast=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
                  stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
-                 contact=contact, stall_escape=stall_escape)
+                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -93,13 +98,16 @@ def recorded(native_env):
                                          CONTACT),
                                         (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
-                                         CONTACT, U)],
+                                         CONTACT, U),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
+                                         None, FAST)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
-                     "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far"])
+                     "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
+                     "rule+veto+shield@13far+fast"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -108,8 +116,10 @@ def exported(tmp_path_factory, recorded, request):
     and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them;
     and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
     the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
-    driving in L alone, and in U with all of them. A student without the stall rule has a record without its keys,
-    as one distilled before it; likewise without the acting configurations, the contact or the stall escape."""
+    driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s with the veto and the
+    shield from line 13 probing its furthest cell. A student without the stall rule has a record without its keys,
+    as one distilled before it; likewise without the acting configurations, the contact, the stall escape or the
+    fast window."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -120,6 +130,8 @@ def exported(tmp_path_factory, recorded, request):
         rec["student"].update(stall_speed=st.stall_speed, stall_current=st.stall_current)
     if st.acting_configs is not None or st.contact is not None or st.stall_escape is not None:
         rec["student"].update(acting_record(st))
+    if st.shield_fast is not None:
+        rec["student"]["shield_fast"] = st.shield_fast
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -167,7 +179,8 @@ def _inputs(recorded, exported):
     all_nan = x[:8].copy()
     all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
     return {"random": x, "all_unknown": all_nan, "recorded": recorded, "posed": posed_inputs(LAY, 64, seed=31),
-            "stalled_in_each": stalled_inputs(LAY, 64, seed=51), **_stall_inputs(exported)}
+            "stalled_in_each": stalled_inputs(LAY, 64, seed=51), "fast": fast_inputs(LAY, 128, seed=71),
+            **_stall_inputs(exported)}
 
 
 def _lift(st, x):
@@ -265,18 +278,27 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         np.testing.assert_array_equal(a[~(vetoed | shielded)], rule[~(vetoed | shielded)], err_msg=name)
         # the shield, checked by hand: a drive is turned into a probe of a blind track column's nearest cell,
         # or its furthest (the first such column: the left track's, column 2), and a drive that stays has no
-        # blind column
+        # blind column; at speed, with the fast window, a column is blind with any of its last two lines'
+        # cells probeable, and the furthest of them is probed
         cells = TRACK_CELLS[st.shield_line, st.shield_probe]
         blind = np.stack([ref["probe_mask"][:, list(c)].all(1) for c in cells], 1)     # [N, 2]
+        want = np.where(blind[:, 0], cells[0][0], cells[1][0]) + FIRST_PROBE
+        fast = (np.zeros(len(x), bool) if st.shield_fast is None
+                else x[:, V_CMD] > np.float32(st.shield_fast + FAST_SPEED_MARGIN))
+        far = np.stack([ref["probe_mask"][:, list(c)] for c in FAST_CELLS], 1)         # [N, 2 columns, 2 lines]
+        col = far.any(2).argmax(1)
+        blind = np.where(fast[:, None], far.any(2), blind)
+        want = np.where(fast, np.asarray(FAST_CELLS)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
+        kinds |= {"shielded_fast"} if (shielded & fast).any() else set()
         assert st.shield or not shielded.any()
         if st.shield:
-            want = np.where(blind[:, 0], cells[0][0], cells[1][0]) + FIRST_PROBE
             np.testing.assert_array_equal(a[shielded], want[shielded], err_msg=name)
             assert not blind[a < STOP].any() and blind[shielded].any(1).all(), name
     # every branch of the rule (and of the veto and the shield, when on) is exercised
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
                      | ({"shielded"} if st.shield else set()) | ({"v_vetoed"} if st.v_veto else set())
+                     | ({"shielded_fast"} if st.shield_fast is not None else set())
                      | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set())
                      | ({"stalled"} if st.stall_speed is not None else set())
                      | ({"escaped"} if st.stall_escape is not None else set())
@@ -321,11 +343,13 @@ def test_export_files_and_metadata(exported):
     assert meta["rule"]["veto_drop"] == exported["student"].veto_drop
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
     # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6; with
-    # the acting configurations or the vetoes' heights from the lowest contact, /7; with the stall escape, /8
+    # the acting configurations or the vetoes' heights from the lowest contact, /7; with the stall escape, /8;
+    # with the shield's fast window, /9
     st = exported["student"]
     acting = st.acting_configs is not None or st.contact is not None
     escape = st.stall_escape is not None
-    assert meta["format"] == ("jaxtrav-policy/8" if escape else "jaxtrav-policy/7" if acting
+    assert meta["format"] == ("jaxtrav-policy/9" if st.shield_fast is not None
+                              else "jaxtrav-policy/8" if escape else "jaxtrav-policy/7" if acting
                               else "jaxtrav-policy/6" if st.stall_speed is not None
                               else "jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
                               else "jaxtrav-policy/3" if st.shield
@@ -358,6 +382,9 @@ def test_export_files_and_metadata(exported):
     assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
                               and shield["columns"] == [2, 4] and shield["first_line"] == (st.shield_line or 11)
                               and shield["probe"] == st.shield_probe)
+    assert shield is None or (("fast" not in shield) if st.shield_fast is None else (
+        shield["fast"]["speed"] == pytest.approx(0.401, abs=1e-12) and names[shield["fast"]["v_cmd_index"]] == "v_cmd"
+        and shield["fast"]["cells"] == [list(c) for c in FAST_CELLS]))
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -382,16 +409,17 @@ def test_onnx_graph_is_valid_and_small(exported):
     m = build_onnx(exported["student"], exported["net"], exported["norm"])
     onnx.checker.check_model(m, full_check=True)
     st = exported["student"]
-    # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact
-    # and 1 a veto
+    # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact,
+    # 1 a veto and 9 for the shield's fast window
     assert len(m.graph.node) < (70 + 20 * (st.stall_speed is not None) + 12 * (st.stall_escape is not None)
-                                + 15 * (st.acting_configs is not None or st.contact is not None))
+                                + 15 * (st.acting_configs is not None or st.contact is not None)
+                                + 12 * (st.shield_fast is not None))
 
 
 def test_decide_one_sample(exported, recorded):
     pol, st = Policy.load(exported["dir"]), exported["student"]
     xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11), stalled_inputs(LAY, 64, seed=51),
-                         *_stall_inputs(exported).values()])
+                         fast_inputs(LAY, 64, seed=73), *_stall_inputs(exported).values()])
     ref = _jax(exported, xs)
     seen = set()
     for x, a_rule, a_v, a_free in zip(xs, ref["rule_action"], ref["v_action"], ref["free_action"]):
@@ -622,7 +650,7 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     (d / "policy.json").write_text(json.dumps(meta))
     old = Policy.load(d)
     assert old.veto_drop is None and old.shield_cells is None and old.v_veto is None
-    meta["format"] = "jaxtrav-policy/9"
+    meta["format"] = "jaxtrav-policy/10"
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="format"):
         Policy.load(d)
@@ -807,6 +835,102 @@ def test_a_policy_json_of_format_8_names_its_stall_escape(exported, tmp_path):
         assert load(fmt, stall, **rule).stall_escape is None                       # as /6 and /7 always were
 
 
+def test_the_fast_shield_decides_alike_in_every_runtime(exported):
+    """On the same ground at 0.45 m/s commanded (and 0.402, just over the fast window's margin) the JAX student, the
+    numpy runtime (batch and single sample) and onnxruntime (where installed) shield with the fast window (the
+    arm's last lines, any probeable cell): otherwise than the same student without it in some rows, each of them
+    a probe of a fast cell that says it is shielded; at 0.40 m/s (and 0.4005, inside the margin) as that student."""
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.shield_fast is None:
+        pytest.skip("the student has no fast window")
+    import importlib.util
+    pol = Policy.load(exported["dir"])
+    sess = None
+    if importlib.util.find_spec("onnxruntime") is not None:
+        from jaxtrav.distill.export import onnx_session
+        sess = onnx_session(exported["dir"] / "policy.onnx")
+    act = lambda s, x: np.asarray(s.act(net, norm, jnp.asarray(x)))
+    usual = dataclasses.replace(st, shield_fast=None)
+    base = fast_inputs(LAY, 256, seed=79)
+    for speed, at in ((0.45, True), (0.402, True), (0.40, False), (0.4005, False)):
+        x = base.copy()
+        x[:, V_CMD] = speed
+        a, a_usual = act(st, x), act(usual, x)
+        np.testing.assert_array_equal(pol.forward(x)["action"], a, err_msg=speed)
+        decisions = [pol.decide(xi) for xi in x]
+        np.testing.assert_array_equal([d.action for d in decisions], a, err_msg=speed)
+        if sess is not None:
+            np.testing.assert_array_equal(sess.run(["action"], {"sense": x})[0], a, err_msg=speed)
+        changed = a != a_usual
+        if not at:
+            assert not changed.any(), speed
+            continue
+        assert changed.sum() >= 8, speed
+        assert np.isin(a[changed], np.asarray(FAST_CELLS).ravel() + FIRST_PROBE).all(), speed
+        assert all(decisions[i].shielded for i in np.nonzero(changed)[0]), speed
+
+
+def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_path):
+    """Format /9 loads rule.shield.fast (its speed, where v_cmd is, its cells column by column), every other rule
+    optional (the stall rule's escape too); the same policy.json without it, under the format of its other rules
+    (/3: the veto and the shield), loads and acts as the student without the fast window. /9 without the shield or
+    without the fast window, the fast window under /3 or /8, and a malformed one are refused, naming the field."""
+    import copy
+    import shutil
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.shield_fast is None:
+        pytest.skip("the student has no fast window")
+    d = tmp_path / "fast"
+    shutil.copytree(exported["dir"], d)
+    meta = json.loads((d / "policy.json").read_text())
+    assert meta["format"] == "jaxtrav-policy/9"
+    keep, absent = object(), object()
+
+    def load(fmt, fast=keep, **rule):
+        m = copy.deepcopy(meta)
+        m["format"] = fmt
+        m["rule"].update(rule)
+        if fast is absent:
+            m["rule"]["shield"].pop("fast")
+        elif fast is not keep:
+            m["rule"]["shield"]["fast"] = fast
+        (d / "policy.json").write_text(json.dumps(m))
+        return Policy.load(d)
+
+    new = load("jaxtrav-policy/9")
+    speed, v_cmd, cells = new.shield_fast
+    assert (speed, v_cmd, cells.tolist()) == (np.float32(0.401), V_CMD, [21, 16, 23, 18])
+    x = fast_inputs(LAY, 256, seed=83)
+    a_fast = np.asarray(st.act(net, norm, jnp.asarray(x)))
+    a_usual = np.asarray(dataclasses.replace(st, shield_fast=None).act(net, norm, jnp.asarray(x)))
+    assert (a_fast != a_usual).sum() >= 8
+    np.testing.assert_array_equal(new.forward(x)["action"], a_fast)
+    for fast in (absent, None):                          # before the fast window: as the usual shield
+        old = load("jaxtrav-policy/3", fast)
+        assert old.shield_fast is None and old.shield_cells.tolist() == [list(c) for c in TRACK_CELLS[13, "furthest"]]
+        np.testing.assert_array_equal(old.forward(x)["action"], a_usual)
+        np.testing.assert_array_equal([old.decide(xi).action for xi in x[:32]], a_usual[:32])
+    for fmt in ("jaxtrav-policy/3", "jaxtrav-policy/8"):
+        with pytest.raises(PolicyFormatError, match=f"rule.shield.fast .* under format '{fmt}', which has none"):
+            load(fmt)
+    with pytest.raises(PolicyFormatError, match="rule.shield None disagree"):
+        load("jaxtrav-policy/9", shield=None)
+    f = meta["rule"]["shield"]["fast"]
+    for bad in (absent, None, {**f, "speed": 0}, {**f, "speed": True}, {**f, "speed": "0.401"}, {**f, "v_cmd_index": 3},
+                {**f, "v_cmd_index": LAY.n_inputs}, {**f, "v_cmd_index": float(V_CMD)}, {**f, "cells": []},
+                {**f, "cells": [[21], [23, 18]]}, {**f, "cells": [[25, 16], [23, 18]]},
+                {**f, "cells": [[21.0, 16], [23, 18]]}, {k: v for k, v in f.items() if k != "speed"}, [0.401]):
+        with pytest.raises(PolicyFormatError, match="rule.shield.fast must be"):
+            load("jaxtrav-policy/9", bad)
+    stall = {"speed_fraction": STALL_SPEED, "current": STALL_CURRENT, **stall_indices(LAY)}
+    assert load("jaxtrav-policy/9", stall=stall).stall_escape is None         # /9: the escape optional
+    assert load("jaxtrav-policy/9", stall={**stall, "escape": "U"}).stall_escape == U
+    with pytest.raises(PolicyFormatError, match="rule.stall.escape must be"):
+        load("jaxtrav-policy/9", stall={**stall, "escape": "X"})
+    p = load("jaxtrav-policy/9", acting_configs=["I", "L", "U"], veto_reference=None)
+    assert p.acting.tolist() == [True, False, True, True] and p.contact is None
+
+
 def test_the_student_and_the_agent_read_the_same_hazards():
     """The veto's test on the raw input x (student, runtime) and on the observation made from it (agent)."""
     from jaxtrav.agents.qat import Agent, known_hazard
@@ -836,23 +960,30 @@ def test_the_student_and_the_agent_leave_v_out_over_the_same_steps(drop, rise):
     assert 0 < out.sum() < len(x) and not np.isinf(np.delete(on_x, 1, axis=1)).any()
 
 
-@pytest.mark.parametrize("line,probe", [(None, "nearest"), (12, "nearest"), (14, "nearest"), (13, "furthest")])
-def test_the_student_and_the_agent_shield_the_same_drives(line, probe):
+@pytest.mark.parametrize("line,probe,fast", [(None, "nearest", None), (12, "nearest", None), (14, "nearest", None),
+                                             (13, "furthest", None), (None, "nearest", FAST), (13, "furthest", FAST)])
+def test_the_student_and_the_agent_shield_the_same_drives(line, probe, fast):
     """The track shield on the raw input x (student, runtime) and on the observation made from it (agent),
-    after the veto, its window from the arm's first line or further out: the same actions, and some drives
-    are shielded."""
+    after the veto, its window from the arm's first line or further out, with its fast window above 0.4 m/s or
+    without: the same actions, and some drives are shielded; the fast window changes some of them (at 0.45 m/s
+    commanded), none at 0.40 m/s."""
     from jaxtrav.agents.qat import Agent
     from jaxtrav.sensing.observation import to_observation
-    x = synthetic_inputs(LAY, 256, seed=17)
-    x[128:, LAY.failed_slice] = 0.0                                        # half the rows without a hazard:
-    x[128:, LAY.arm_dem_slice] = np.clip(x[128:, LAY.arm_dem_slice], -0.1, 0.1)   # only shallow or unknown
+    x = np.concatenate([synthetic_inputs(LAY, 256, seed=17), fast_inputs(LAY, 128, seed=19)])
+    x[128:256, LAY.failed_slice] = 0.0                                     # half the synthetic rows without a hazard:
+    x[128:256, LAY.arm_dem_slice] = np.clip(x[128:256, LAY.arm_dem_slice], -0.1, 0.1)   # only shallow or unknown
     drives = jnp.asarray(np.arange(len(x)) % 4, jnp.int32)                 # every row a drive
-    agent = Agent.make(SIM.sensing, veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe)
-    student = Student(LAY, (8,), veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe)
+    agent = Agent.make(SIM.sensing, veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe,
+                       shield_fast=fast)
+    student = Student(LAY, (8,), veto_drop=0.45, shield=True, shield_line=line, shield_probe=probe, shield_fast=fast)
     on_x = np.asarray(student.filtered(drives, jnp.asarray(x)))
     on_obs = np.asarray(agent.filtered(drives, to_observation(SIM, jnp.asarray(x))))
     np.testing.assert_array_equal(on_x, on_obs)
     assert (on_x >= FIRST_PROBE).any() and (on_x < STOP).any() and (on_x == STOP).any()
+    usual = np.asarray(dataclasses.replace(student, shield_fast=None).filtered(drives, jnp.asarray(x)))
+    at_speed = x[:, V_CMD] > 0.42
+    assert (usual[~at_speed] == on_x[~at_speed]).all()
+    assert ((usual != on_x).sum() >= 8) == (fast is not None)
 
 
 def test_wrong_inputs_give_clear_errors(exported):

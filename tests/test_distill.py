@@ -24,7 +24,7 @@ from jaxtrav.distill.dagger import (
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, to_numpy
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
-from jaxtrav.sensing.observation import ObsSpec, current_unit, to_observation
+from jaxtrav.sensing.observation import PROPRIO_NAMES, ObsSpec, current_unit, to_observation
 from jaxtrav.terrain import split_families
 
 SIM = SimConfig()
@@ -37,7 +37,8 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
         "stall": True,           # nor the stall rule: likewise, at config.STALL_SPEED and its agent.stall_current
         "acting_configs": ["I", "L", "U"],   # it acts in all four, from the tracks' plane: likewise, V left out
         "veto_reference": "contact",         # and the vetoes' heights from its robot's lowest contact
-        "stall_escape": "U"}                 # and a stall drives the best other configuration: likewise, U
+        "stall_escape": "U",                 # and a stall drives the best other configuration: likewise, U
+        "shield_fast": True}                 # and its shield has no fast window: likewise, above 0.4 m/s
 
 
 def _teacher():
@@ -241,6 +242,10 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["student"]["stall_escape"] == "U" and st.stall_escape == 3
     assert (t.agent.stall_escape, t.cfg.agent.stall_escape) == (3, "U")
     assert tiny_run["teacher"].agent.stall_escape is None
+    # the config's fast window, recorded in m/s, and evaluate's teacher acting with it
+    assert rec["student"]["shield_fast"] == st.shield_fast == pytest.approx(0.4)
+    assert t.agent.shield_fast == pytest.approx(0.4) and t.cfg.agent.shield_fast
+    assert tiny_run["teacher"].agent.shield_fast is None
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield
@@ -481,6 +486,83 @@ def test_evaluate_acting_flags_set_teacher_and_student_alike():
                                      ("", "run", "--acting-configs"), ("run", "ground", "--veto-reference")):
         with pytest.raises(ValueError, match=flag):
             with_acting_flags(t, Student(LAY, (8,)), configs, reference)
+
+
+def test_the_teacher_with_the_fast_shield_and_its_student_act_alike():
+    """Teacher.with_shield_fast gives the agent the fast window's speed (0.4 m/s: two 0.1 m cells a 0.5 s
+    decision), its config in step, and off takes it away; without the shield, on fails naming the key. The student
+    built from that agent (dagger.student_of) acts as the agent on the same raw inputs and heads at 0.45 m/s
+    commanded, otherwise than the teacher without the window in some rows, and as both at 0.40 m/s."""
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.distill.dagger import student_of
+    from jaxtrav.distill.testvec import fast_inputs
+    t = _teacher().with_hazard_veto(True)
+    s = t.with_shield_fast(True)
+    assert t.agent.shield_fast is None and not t.cfg.agent.shield_fast                   # t unchanged
+    assert s.agent.shield_fast == pytest.approx(0.4) and s.cfg.agent.shield_fast
+    assert student_of(s, (8,)).shield_fast == s.agent.shield_fast and student_of(t, (8,)).shield_fast is None
+    off = s.with_shield_fast(False)
+    assert off.agent.shield_fast is None and not off.cfg.agent.shield_fast
+    bare = Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), Agent.make(SIM.sensing, (32,), (16,)), {}, {})
+    with pytest.raises(ConfigError, match="agent.shield_fast"):
+        bare.with_shield_fast(True)
+    assert bare.with_shield_fast(False).agent.shield_fast is None
+    x = fast_inputs(LAY, 256, seed=39, speeds=(0.45,))
+    slow = x.copy()
+    slow[:, LAY.proprio_slice.start + PROPRIO_NAMES.index("v_cmd")] = 0.40
+    heads, obs, on_x = student_acts_as_agent(s, x, seed=7)
+    assert (np.asarray(t.agent.acting(*heads, obs)) != on_x).sum() >= 8
+    heads, obs, on_slow = student_acts_as_agent(s, slow, seed=7)
+    np.testing.assert_array_equal(np.asarray(t.agent.acting(*heads, obs)), on_slow)
+
+
+def test_a_student_record_without_shield_fast_has_no_fast_window(tmp_path):
+    """A record distilled before the fast window loads without it; one with it (m/s) loads it; one with it but no
+    shield, or not a speed, is a DistillError naming it."""
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
+    assert old.shield_fast is None
+    rec["student"].update(shield=True, shield_line=13, shield_probe="furthest", shield_fast=0.4)
+    save_student(tmp_path / "new", net, norm, rec)
+    assert load_student(tmp_path / "new")[0].shield_fast == 0.4
+    rec["student"]["shield_fast"] = None
+    save_student(tmp_path / "null", net, norm, rec)
+    assert load_student(tmp_path / "null")[0].shield_fast is None
+    for bad in ({"shield_fast": 0.4, "shield": False}, {"shield_fast": "fast"}, {"shield_fast": 0.0},
+                {"shield_fast": True}):
+        save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], **bad}})
+        with pytest.raises(DistillError, match="shield_fast"):
+            load_student(tmp_path / "bad")
+    assert load(DistillConfig, None, ["shield_fast=true"]).shield_fast is True
+    with pytest.raises(ConfigError, match="'shield_fast'"):
+        load(DistillConfig, None, ["shield_fast=maybe"])
+
+
+def test_evaluate_shield_fast_flag_sets_teacher_and_student_alike():
+    """``--shield-fast``: run as the student's record, on (at the teacher's speed, 0.4 m/s) or off, the teacher with
+    the student, and the header line says when it is on; on without the shield in either fails naming the key, a
+    bad value names the flag."""
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.distill.evaluate import acting_line, as_distilled, main, with_acting_flags
+    t = _teacher()
+    shielded = Student(LAY, (8,), shield=True, shield_line=12, shield_probe="furthest")
+    fast = dataclasses.replace(shielded, shield_fast=0.4)
+    assert as_distilled(t, fast).agent.shield_fast == pytest.approx(0.4)   # run: as the student was distilled
+    assert as_distilled(t.with_shield_fast(True), shielded).agent.shield_fast is None
+    for st, flag, want in ((shielded, "run", None), (shielded, "on", 0.4), (shielded, "off", None),
+                           (fast, "run", 0.4), (fast, "on", 0.4), (fast, "off", None)):
+        tt, ss = with_acting_flags(as_distilled(t, st), st, "run", "run", "run", flag)
+        assert tt.agent.shield_fast == ss.shield_fast == (None if want is None else pytest.approx(want)), (flag, st)
+        assert tt.cfg.agent.shield_fast == (want is not None)
+        assert ("at speed, the shield's window" in acting_line(ss)) == (want is not None)
+    bare = Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), Agent.make(SIM.sensing, (32,), (16,)), {}, {})
+    for teacher, st in ((t, Student(LAY, (8,))), (bare, shielded)):
+        with pytest.raises(ConfigError, match="agent.shield_fast"):
+            with_acting_flags(teacher, st, "run", "run", "run", "on")
+    assert with_acting_flags(bare, fast, "run", "run", "run", "run")[0].agent.shield_fast is None   # no shield
+    with pytest.raises(ValueError, match="--shield-fast"):
+        with_acting_flags(t, shielded, "run", "run", "run", "maybe")
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "nowhere", "--shield-fast", "maybe"])
 
 
 def test_student_policy_reads_the_pipeline_state_not_the_obs(native_env):

@@ -1,6 +1,6 @@
 """Trace one val48-shifted episode of a run's greedy policy (acting flags of the default), per decision.
-Usage: RUN SEED_INDEX SLOT [dem]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
-before each decision (the 2026-12-24h traces)."""
+Usage: RUN SEED_INDEX SLOT [dem] [fast]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
+before each decision (the 2026-12-24h traces); with ``fast``, acting with --shield-fast on (the 2026-12-24i traces)."""
 import sys
 import jaxtrav
 jaxtrav.configure_xla()
@@ -13,9 +13,13 @@ from jaxtrav.eval.suite import suite_env
 from jaxtrav.studies.gate_eps import with_val_families, val_families_arg
 from jaxtrav.sensing.dem import quat_to_rpy
 ckpt, seed_i, slot = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-show_dem = sys.argv[4:] == ["dem"]
+extra = sys.argv[4:]
+if not set(extra) <= {"dem", "fast"}:
+    raise SystemExit(f"unknown arguments {extra}: expected dem and/or fast")
+show_dem = "dem" in extra
 rl = load_rl(ckpt)
-rl = trained.with_acting_flags(trained.with_stall_flag(rl, "on"), "I,L,U", "contact", "U")
+rl = trained.with_acting_flags(trained.with_stall_flag(rl, "on"), "I,L,U", "contact", "U",
+                               "on" if "fast" in extra else "run")
 env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families_arg("all")), "val", 48, 12345, dynamics="shifted")
 tids, drawn, k_run = episode_draws(env, 3, 12345)
 k0, key = jax.random.split(k_run)

@@ -47,7 +47,7 @@ from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_conf
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
-from jaxtrav.sensing.observation import ObsSpec, current_unit, to_observation
+from jaxtrav.sensing.observation import ObsSpec, current_unit, shield_fast_speed, to_observation
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
 
@@ -107,6 +107,10 @@ class DistillConfig:
                                        # configurations, unless stalled in it; qat.stall_escape_to) or the best
                                        # other one ("best"; STALL_ESCAPES), whatever the teacher run was configured
                                        # with; null: as it was (agent.stall_escape)
+    shield_fast: bool | None = None    # teacher and student act with (true) or without (false) the track shield's
+                                       # fast window (agent.shield_fast: it needs the teacher's shield), whatever
+                                       # the teacher run was configured with; null: as it was. It never fires at
+                                       # training's speeds, so a teacher trained without it distils alike
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -133,6 +137,8 @@ class DistillConfig:
             check_acting_configs(self.acting_configs, "acting_configs")
         check_key(self.veto_reference is None or self.veto_reference in VETO_REFERENCES, "veto_reference",
                   f"must be one of {VETO_REFERENCES} or null (as the teacher acts), got {self.veto_reference!r}")
+        check_key(self.shield_fast is None or isinstance(self.shield_fast, bool), "shield_fast",
+                  f"must be true, false or null (as the teacher acts), got {self.shield_fast!r}")
         if self.stall_escape is not None:   # against the teacher's own acting configurations once it is loaded
             check_stall_escape(self.stall_escape, CONFIG_NAMES if self.acting_configs is None else self.acting_configs,
                                self.stall is not False, "stall_escape", hint="stall_escape: best, or stall: true")
@@ -210,6 +216,18 @@ class Teacher:
                                     stall_escape=escape_index(escape))
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, acting_configs=configs,
                                                                       veto_reference=reference, stall_escape=escape))
+        return dataclasses.replace(self, cfg=cfg, agent=agent)
+
+    def with_shield_fast(self, on: bool) -> Teacher:
+        """The same teacher acting with the shield's fast window on or off (``agent.shield_fast``; the agent's
+        speed :func:`jaxtrav.sensing.observation.shield_fast_speed` of its ``sim``), its config in step; the
+        networks are unchanged. On without the track shield: ConfigError naming the key."""
+        check_key(not on or self.agent.shield, "agent.shield_fast",
+                  "is the track shield's window at speed: the teacher acts without the shield (agent.track_shield)")
+        sim = self.cfg.sim
+        agent = dataclasses.replace(self.agent,
+                                    shield_fast=shield_fast_speed(sim.sensing, sim.env.decision_dt) if on else None)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on)))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
 
@@ -499,7 +517,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                      rec["student"].get("v_veto_drop"),               # absent: distilled before the V veto
                      rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
                      rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
-                     rec["student"].get("stall_current"), *acting_from_record(rec["student"]))
+                     rec["student"].get("stall_current"), *acting_from_record(rec["student"]),
+                     shield_fast=rec["student"].get("shield_fast"))   # absent: distilled before the fast window
     except ValueError as e:
         raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
@@ -508,12 +527,13 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
 
 
 def student_of(teacher: Teacher, hidden) -> Student:
-    """A student of ``hidden`` layer widths acting by the teacher's rule: its eps, vetoes, shield, stall rule (the
-    current in N m: the agent reads it in observation units), acting configurations, contact and stall escape."""
+    """A student of ``hidden`` layer widths acting by the teacher's rule: its eps, vetoes, shield (its fast window
+    too), stall rule (the current in N m: the agent reads it in observation units), acting configurations, contact
+    and stall escape."""
     a = teacher.agent
     return Student(ObsSpec.of(teacher.cfg.sim.sensing), tuple(hidden), a.eps, a.veto_drop, a.shield, a.shield_line,
                    a.shield_probe, a.v_veto_drop, a.v_veto_rise, a.stall_speed, float(teacher.cfg.agent.stall_current),
-                   a.acting_configs, a.contact, a.stall_escape)
+                   a.acting_configs, a.contact, a.stall_escape, a.shield_fast)
 
 
 def acting_record(student: Student) -> dict:
@@ -586,6 +606,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
                                       a.veto_reference if cfg.veto_reference is None else cfg.veto_reference,
                                       cfg.stall_escape, key="stall_escape")
+    if cfg.shield_fast is not None:
+        teacher = teacher.with_shield_fast(cfg.shield_fast)
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")
@@ -664,6 +686,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
               "student": {"hidden": list(student.hidden), "sizes": student.sizes(), "params": student.n_params(),
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
+                          "shield_fast": student.shield_fast,       # m/s, or None: no fast window
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
                           "stall_speed": student.stall_speed, "stall_current": student.stall_current,
                           **acting_record(student), "inputs": lay.input_names()},

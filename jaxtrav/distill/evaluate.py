@@ -5,7 +5,7 @@
                                        [--episodes-per-terrain K] [--dynamics nominal|shifted]
                                        [--hazard-veto on|off] [--stall run|on|off]
                                        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact]
-                                       [--stall-escape run|best|U] [--json OUT.json]
+                                       [--stall-escape run|best|U] [--shield-fast run|on|off] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -28,7 +28,11 @@ robot's lowest contact (``contact``: the record's geometry, or the teacher robot
 record says (``run``); the second header line says which. ``--stall-escape`` makes a stall of both drive in the
 configuration named (one of the acting configurations, unless stalled in it:
 :func:`jaxtrav.agents.qat.stall_escape_to`; it needs the stall rule), the best other one (``best``) or as the record
-says (``run``); the first header line says which.
+says (``run``); the first header line says which. ``--shield-fast`` makes the track shield of both read its fast
+window above the commanded speed at which a decision's travel exceeds the window
+(:func:`jaxtrav.sensing.observation.shield_fast_speed`, 0.4 m/s: the arm's last lines, any probeable cell of a
+track's column there making it blind; ``on``, which needs the shield in both, ``off``, or ``run``: as the record
+says, the teacher with it where it has the shield); the second header line says when it is on.
 """
 from __future__ import annotations
 
@@ -38,16 +42,20 @@ import sys
 import time
 
 import jaxtrav
-from jaxtrav.config import CONFIG_NAMES, STALL_CHOICES, STALL_ESCAPES, VETO_REFERENCES, stall_escape_description
+from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, VETO_REFERENCES,
+                            shield_fast_description, stall_escape_description)
 from jaxtrav.runs import write_json
 
 
 def as_distilled(teacher, student):
     """The teacher acting with the V veto (drop and rise), the stall rule and its escape, the acting
-    configurations and the vetoes' plane of ``student``, as the DAgger labels were made."""
+    configurations, the vetoes' plane and, where the teacher has the track shield, the shield's fast window of
+    ``student``, as the DAgger labels were made."""
     from jaxtrav.distill.dagger import acting_record
     teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
     teacher = teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
+    if teacher.agent.shield:
+        teacher = teacher.with_shield_fast(student.shield_fast is not None)
     rec = acting_record(student)
     return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"])
 
@@ -67,31 +75,47 @@ def with_stall_flag(teacher, student, flag: str):
     return teacher.with_stall(speed, current), student
 
 
-def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run"):
+def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run", shield_fast: str = "run"):
     """(teacher, student) both choosing among the configurations ``--acting-configs`` names, measuring the
-    vetoes' heights from the plane ``--veto-reference`` names and driving a stall where ``--stall-escape`` says
-    (module docstring); the networks are unchanged. A bad value: ValueError naming its flag (or, for an escape
-    outside the acting configurations, ConfigError naming its key)."""
+    vetoes' heights from the plane ``--veto-reference`` names, driving a stall where ``--stall-escape`` says and
+    shielding with the fast window as ``--shield-fast`` says (module docstring); the networks are unchanged. A bad
+    value: ValueError naming its flag (or, for an escape outside the acting configurations or the fast window
+    without the shield, ConfigError naming its key)."""
     from jaxtrav.agents.runner import acting_indices, escape_index
-    from jaxtrav.agents.trained import acting_flag_values, stall_escape_flag_value
+    from jaxtrav.agents.trained import acting_flag_values, shield_fast_flag_value, stall_escape_flag_value
+    from jaxtrav.config import check_key
     from jaxtrav.distill.dagger import acting_record
+    from jaxtrav.sensing.observation import shield_fast_speed
     rec = acting_record(student)
     names, ref = acting_flag_values(configs, reference, rec["acting_configs"], rec["veto_reference"])
     esc = stall_escape_flag_value(escape, rec["stall_escape"])
     if esc != "best" and student.stall_speed is None:
         raise ValueError(f"--stall-escape: {esc!r} is where the stall rule drives, and it is off (--stall on)")
+    fast = shield_fast_flag_value(shield_fast, student.shield_fast is not None)
+    if shield_fast == "on":
+        check_key(student.shield and teacher.agent.shield, "agent.shield_fast",
+                  "is the track shield's window at speed: the teacher or the student acts without the shield "
+                  "(agent.track_shield)")
+    if teacher.agent.shield:                     # run: as the record, where the teacher has the shield
+        teacher = teacher.with_shield_fast(fast)
     teacher = teacher.with_acting(names, ref, esc)
     contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
+    sim = teacher.cfg.sim      # on: the teacher's speed; run: the record's
+    speed = (None if not fast else student.shield_fast if student.shield_fast is not None
+             else shield_fast_speed(sim.sensing, sim.env.decision_dt))
     return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact,
-                                        stall_escape=escape_index(esc))
+                                        stall_escape=escape_index(esc), shield_fast=speed)
 
 
 def acting_line(student) -> str:
-    """The acting configurations and the vetoes' plane: the printed header's second line."""
+    """The acting configurations, the vetoes' plane and, when on, the shield's fast window: the printed header's
+    second line."""
     configs = ("all four configurations" if student.acting_configs is None
                else "only " + ", ".join(CONFIG_NAMES[i] for i in student.acting_configs))
     plane = "the tracks' plane" if student.contact is None else "the lowest contact (the flipper angles')"
-    return f"acting rule: {configs}; the vetoes' heights from {plane} (teacher and student alike)"
+    fast = ("" if student.shield_fast is None
+            else f"{shield_fast_description(True)} (above {student.shield_fast:g} m/s commanded)")
+    return f"acting rule: {configs}; the vetoes' heights from {plane}{fast} (teacher and student alike)"
 
 
 def stall_line(student) -> str:
@@ -131,6 +155,11 @@ def main(argv=None) -> int:
     p.add_argument("--stall-escape", default="run", choices=("run",) + STALL_ESCAPES,
                    help="teacher and student drive a stall as the student's record says (run), in the best other "
                         "configuration (best) or in the one named (unless stalled in it; needs the stall rule)")
+    p.add_argument("--shield-fast", default="run", choices=SHIELD_FAST_CHOICES,
+                   help="teacher and student shield with the fast window (above the commanded speed at which a "
+                        "decision's travel exceeds the window, 0.4 m/s: the arm's last lines, any probeable cell "
+                        "of a track's column there making it blind) as the student's record says (run), with it "
+                        "(on; needs the track shield) or without it (off)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -155,7 +184,7 @@ def main(argv=None) -> int:
     teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
     try:
         teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference,
-                                             args.stall_escape)
+                                             args.stall_escape, args.shield_fast)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -173,6 +202,7 @@ def main(argv=None) -> int:
                     "stall_speed": student.stall_speed,
                     "stall_current_nm": None if student.stall_speed is None else student.stall_current,
                     **{k: v for k, v in acting_record(student).items() if k != "contact"},
+                    "shield_fast": student.shield_fast,
                     "wall_s": round(time.time() - t0, 1)}
     print(stall_line(student))
     print(acting_line(student))

@@ -11,9 +11,10 @@ writes into DIR:
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
                               the rule and eps (and the acting configurations, the V veto, the stall rule and where
-                              it drives, the hazard veto's drop, the track shield's cells and the lowest contact's
-                              geometry the vetoes' heights are measured from, if the teacher acted with them), the
-                              action / configuration / cell names, the jaxtrav version and the source checkpoint
+                              it drives, the hazard veto's drop, the track shield's cells and its fast window's, and
+                              the lowest contact's geometry the vetoes' heights are measured from, if the teacher
+                              acted with them), the action / configuration / cell names, the jaxtrav version and the
+                              source checkpoint
     policy_test_vectors.npz   recorded raw inputs (from the student's own rollouts, NaN-heavy ones included) with
                               the JAX student's outputs: a check for any other runtime (``jaxtrav.deploy`` runs it)
 
@@ -40,6 +41,7 @@ from jaxtrav.deploy import (   # numpy only: the runtime reads what this writes
     FORMAT_ACTING,
     FORMAT_NO_VETO,
     FORMAT_SHIELD,
+    FORMAT_SHIELD_FAST,
     FORMAT_STALL,
     FORMAT_STALL_ESCAPE,
     FORMAT_V_RISE,
@@ -86,6 +88,19 @@ def veto_reference(student) -> dict:
                     "main rollers'); the V veto and the hazard veto compare every known height plus lift"}
 
 
+def shield_fast(student) -> dict:
+    """policy.json's ``rule.shield.fast`` (format /9): the speed the commanded one must exceed (m/s, the margin of
+    :func:`jaxtrav.sensing.observation.is_fast` included), where v_cmd is in the input, and the fast window's arm
+    cells (:meth:`ObsSpec.fast_cells`: per track column, furthest first)."""
+    from jaxtrav.sensing.observation import FAST_SPEED_MARGIN
+    lay = student.layout
+    return {"speed": float(student.shield_fast + FAST_SPEED_MARGIN), "v_cmd_index": lay.input_names().index("v_cmd"),
+            "cells": [list(c) for c in lay.fast_cells()],
+            "what": "where x[v_cmd_index] > speed (m/s), the shield reads these cells instead of its own (the arm's "
+                    "last lines, per track column, furthest first): a column is blind while any of them is "
+                    "probeable, and a drive becomes a probe of the first probeable cell of the first such column"}
+
+
 def _trained_under(record: dict) -> dict:
     """The robot and sensing the policy was trained under: the nominal values and, with domain
     randomisation, the ranges every training episode drew from (a record without dynamics: nominal)."""
@@ -120,7 +135,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     acting = student.acting_configs is not None or student.contact is not None
     escape = None if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]
     return {
-        "format": (FORMAT_STALL_ESCAPE if escape is not None else FORMAT_ACTING if acting
+        "format": (FORMAT_SHIELD_FAST if student.shield_fast is not None
+                   else FORMAT_STALL_ESCAPE if escape is not None else FORMAT_ACTING if acting
                    else FORMAT_STALL if student.stall_speed is not None
                    else FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
                    else FORMAT_SHIELD if student.shield
@@ -187,6 +203,10 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                     + ("" if not student.shield else
                        "; then the track shield: a drive becomes a probe of shield.cells[j][0] for the first "
                        "track column j whose cells shield.cells[j] are all probeable")
+                    + ("" if student.shield_fast is None else
+                       "; but where x[shield.fast.v_cmd_index] > shield.fast.speed, instead: a drive becomes a "
+                       "probe of the first probeable cell of shield.fast.cells[j] (in its order) for the first track "
+                       "column j with one")
                     + ("" if student.contact is None else
                        "; the V veto and the hazard veto compare every known height plus veto_reference's lift "
                        "(the heights from the robot's lowest contact)"),
@@ -212,6 +232,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                 "columns": [int(c) + 1 for c in lay.track_columns],
                 "first_line": lay.shield_first_line(student.shield_line),
                 "probe": student.shield_probe,
+                **({} if student.shield_fast is None else {"fast": shield_fast(student)}),
                 "what": "arm cell indices per track column (DEM columns, 1-based) of the DEM lines from first_line "
                         "on, the one probed first (the nearest line, or the furthest: probe)"},
             "arm_cells_dem_index": [arm.start, arm.stop],
@@ -414,14 +435,35 @@ def build_onnx(student, net: dict, norm: dict):
         cells = np.asarray(lay.shield_cells(first_line=student.shield_line, probe=student.shield_probe),
                            np.int64)                                                         # [C, lines]
         inits["shield_cells"], inits["shield_first"] = i64(cells), i64(cells[:, 0])
+        fast = student.shield_fast is not None
         nodes += [
             N("Gather", ["probe_mask", "shield_cells"], ["col_mask"], axis=1),     # [batch, C, lines]
             N("Cast", ["col_mask"], ["col_mask_f"], to=TensorProto.FLOAT),
             N("ReduceMin", ["col_mask_f"], ["col_blind"], axes=[2], keepdims=0),  # [batch, C]: all probeable
             N("ReduceMax", ["col_blind"], ["blind_f"], axes=[1], keepdims=0),
-            N("Greater", ["blind_f", "zero"], ["blind"]),
             N("ArgMax", ["col_blind"], ["first_col"], axis=1, keepdims=0),        # ties: the first column
-            N("Gather", ["shield_first", "first_col"], ["shield_cell"], axis=0),
+            N("Gather", ["shield_first", "first_col"], ["window_cell" if fast else "shield_cell"], axis=0),
+        ]
+        if fast:
+            # the fast window above the speed: the first probeable of its cells, column by column (furthest
+            # first), lies in the first column with one
+            f = shield_fast(student)
+            inits["fast_cells"] = i64(np.asarray(f["cells"]).reshape(-1))                  # [C * lines]
+            inits["fast_v_cmd_index"], inits["fast_speed"] = i64(f["v_cmd_index"]), f32(f["speed"])
+            nodes += [
+                N("Gather", ["sense", "fast_v_cmd_index"], ["fast_v_cmd"], axis=1),     # [batch]
+                N("Greater", ["fast_v_cmd", "fast_speed"], ["fast"]),
+                N("Gather", ["probe_mask", "fast_cells"], ["fast_mask"], axis=1),       # [batch, C * lines]
+                N("Cast", ["fast_mask"], ["fast_mask_f"], to=TensorProto.FLOAT),
+                N("ReduceMax", ["fast_mask_f"], ["fast_any_f"], axes=[1], keepdims=0),
+                N("ArgMax", ["fast_mask_f"], ["fast_first"], axis=1, keepdims=0),     # ties: the first cell
+                N("Gather", ["fast_cells", "fast_first"], ["fast_cell"], axis=0),
+                # on the floats: onnxruntime has no Where on bool
+                N("Where", ["fast", "fast_any_f", "blind_f"], ["shield_blind_f"]),
+                N("Where", ["fast", "fast_cell", "window_cell"], ["shield_cell"]),
+            ]
+        nodes += [
+            N("Greater", ["shield_blind_f" if fast else "blind_f", "zero"], ["blind"]),
             N("Add", ["shield_cell", "first_probe"], ["shield_action"]),
             N("Less", ["unshielded_action", "stop"], ["drives"]),
             N("And", ["drives", "blind"], ["shielded"]),
@@ -485,8 +527,8 @@ def export(checkpoint, out, log=print, with_onnx: bool = True) -> dict:
 def _test_inputs(student, checkpoint: Path) -> np.ndarray:
     """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown, and
     in U over known steps whose vetoes differ by the plane their heights are measured from; with a stall escape,
-    stalled in every configuration too."""
-    from jaxtrav.distill.testvec import posed_inputs, stalled_inputs, synthetic_inputs
+    stalled in every configuration too; with the shield's fast window, about its speed too."""
+    from jaxtrav.distill.testvec import fast_inputs, posed_inputs, stalled_inputs, synthetic_inputs
     rec = checkpoint / "recorded_inputs.npz"
     parts = []
     if rec.exists():
@@ -495,6 +537,8 @@ def _test_inputs(student, checkpoint: Path) -> np.ndarray:
     parts += [synthetic_inputs(student.layout, 64, seed=0), posed_inputs(student.layout, 32, seed=0)]
     if student.stall_escape is not None:   # the inputs where the escape acts; without one they add nothing
         parts.append(stalled_inputs(student.layout, 32, seed=0))
+    if student.shield_fast is not None:    # the inputs where the fast window acts; the recorded ones are slower
+        parts.append(fast_inputs(student.layout, 64, seed=0))
     return np.concatenate(parts)
 
 

@@ -25,7 +25,10 @@ teacher's, m) the hazard veto follows it (:func:`jaxtrav.agents.qat.veto_drives`
 flag, or a known arm height below -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track
 shield follows that (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in
 the shield's window, from line ``shield_line`` on, are probeable becomes a probe of one of them, the nearest or the
-furthest by ``shield_probe``, read from the input's probe mask). With ``contact`` (the teacher's) the V veto and the
+furthest by ``shield_probe``, read from the input's probe mask; with ``shield_fast`` (the teacher's, m/s), where the
+input's v_cmd is above it (:func:`jaxtrav.sensing.observation.is_fast`) the window is the arm's last lines instead
+and any probeable cell of a track's column there makes it blind, the furthest probed:
+:meth:`ObsSpec.input_blind_ahead`). With ``contact`` (the teacher's) the V veto and the
 hazard veto read every known height raised by the lowest contact's depth below the tracks' plane, from the input's
 flipper angles (:meth:`Student.lift`, :class:`jaxtrav.robot.mjcf.LowestContact`: 0.139 m in U), so that their drop
 and rise are measured from the robot's lowest contact, not its main tracks. ``jaxtrav.deploy`` (numpy) and the
@@ -70,6 +73,8 @@ class Student:
                                           # from the tracks' plane
     stall_escape: int | None = None  # the configuration (index) a stall drives (the teacher's), or None: the best
                                      # other one
+    shield_fast: float | None = None  # m/s: the commanded speed above which the shield's fast window applies (the
+                                      # teacher's agent.shield_fast), or None: never
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -80,6 +85,10 @@ class Student:
             raise ValueError(f"acting_configs must be distinct configuration indices below {N_CONFIGS}, at least "
                              f"one, got {a!r}")
         check_escape(self.stall_escape, a, self.stall_speed)
+        f = self.shield_fast
+        if f is not None and not (self.shield and isinstance(f, (int, float)) and not isinstance(f, bool) and f > 0):
+            raise ValueError(f"shield_fast must be null or a speed in m/s > 0 with the track shield (shield), got "
+                             f"{f!r} with shield {self.shield!r}")
 
     @property
     def v_veto(self) -> bool:
@@ -190,7 +199,7 @@ class Student:
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:
         """action [...] through the hazard veto (its known heights raised by :meth:`lift`) and then the track
-        shield, each read from the raw input x [..., n] (each only if set)."""
+        shield (its fast window above ``shield_fast``), each read from the raw input x [..., n] (each only if set)."""
         lay = self.layout
         if self.veto_drop is not None:
             h = x[..., lay.arm_dem_slice]
@@ -198,8 +207,8 @@ class Student:
                                   self.veto_drop)
             action = veto_drives(action, hazard)
         if self.shield:
-            action = shield_drives(action, *lay.blind_cells(lay.input_probe_mask(x), first_line=self.shield_line,
-                                                            probe=self.shield_probe))
+            action = shield_drives(action, *lay.input_blind_ahead(x, self.shield_line, self.shield_probe,
+                                                                  self.shield_fast))
         return action
 
     def policy(self, env):

@@ -1,7 +1,8 @@
 """Synthetic raw inputs for parity checks and benchmarks (numpy only): plausible values, with every amount
 of unknown DEM (none, some, most, all), heights beyond the clip, failed probes and every configuration; and
 posed ones (:func:`posed_inputs`: in U over known steps) on which the vetoes differ by the plane their heights are
-measured from; and stalled ones (:func:`stalled_inputs`) on which the stall rule fires in every configuration."""
+measured from; and stalled ones (:func:`stalled_inputs`) on which the stall rule fires in every configuration; and
+fast ones (:func:`fast_inputs`) about the speed above which the track shield reads its fast window."""
 from __future__ import annotations
 
 import numpy as np
@@ -70,4 +71,29 @@ def stalled_inputs(layout, n: int, seed: int = 0, current: float = 2.0) -> np.nd
     p = layout.proprio_slice.start
     x[:, p + 2], x[:, p + 3], x[:, p + 4] = 0.0, 0.3, current
     x[:, p + 10:p + 14] = np.eye(len(CONFIG_NAMES), dtype=np.float32)[np.arange(n) % len(CONFIG_NAMES)]
+    return x
+
+
+# m/s commanded: above the fast shield's speed (0.4 m/s at 0.1 m cells and 0.5 s decisions, plus its margin), and
+# at it, where the usual shield applies
+FAST_SPEEDS = (0.45, 0.40)
+
+
+def fast_inputs(layout, n: int, seed: int = 0, speeds=FAST_SPEEDS, unknown: float = 0.35,
+                failed: float = 0.25) -> np.ndarray:
+    """[n, layout.n_inputs] float32: :func:`posed_inputs` with the flippers level and no step (every cell from under
+    the body centre to the arm's reach known and level to +-0.02 m: no known height fires either veto) but each arm
+    cell unknown with probability ``unknown``, commanded at speeds[i % len(speeds)] m/s (sample i's). In every other
+    pair of samples (i // 2 odd) an unknown cell is failed, so not probeable (and a hazard to the veto), with
+    probability ``failed``; the others have no failed probe. Both shield windows, the usual one and the fast one (the
+    arm's last lines), are blind in some samples, either alone in others and neither in the rest."""
+    x = posed_inputs(layout, n, seed, angles=(0.0, 0.0, 0.0, 0.0), steps=(0.0,))
+    rng = np.random.default_rng(seed + 2)
+    na = layout.n_arm
+    hide = rng.random((n, na)) < unknown
+    arm = x[:, layout.arm_dem_slice]           # a view: the arm cells' heights
+    arm[hide] = np.nan
+    x[:, layout.failed_slice] = hide & (rng.random((n, na)) < failed) & ((np.arange(n) // 2) % 2 == 1)[:, None]
+    p = layout.proprio_slice.start
+    x[:, p + 3] = np.asarray(speeds, np.float32)[np.arange(n) % len(speeds)]
     return x
