@@ -140,7 +140,8 @@ def comparison(args) -> int:
                              hazard_veto=None if args.hazard_veto is None else args.hazard_veto == "on",
                              v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
                              acting_configs=args.acting_configs, veto_reference=args.veto_reference,
-                             stall_escape=args.stall_escape, shield_fast=args.shield_fast)
+                             stall_escape=args.stall_escape, shield_fast=args.shield_fast,
+                             shield_columns=args.shield_columns)
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)

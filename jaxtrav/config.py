@@ -60,7 +60,7 @@ def stall_escape_description(escape) -> str:
 
 
 def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape`` and ``--shield-fast`` (read by
+    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast`` and ``--shield-columns`` (read by
     :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
     (eval.py: ``"comparison: the RL columns' "``)."""
     parser.add_argument("--acting-configs", default="run",
@@ -79,6 +79,10 @@ def add_acting_args(parser, scope: str = "") -> None:
                              "agent.shield_fast), on (above the commanded speed at which a decision's travel exceeds "
                              "the window, 0.4 m/s, the window is the arm's last lines and every cell of a track's "
                              "column there must be known) or off")
+    parser.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
+                        help=f"{scope}the DEM columns the track shield reads: run (as the run was configured, "
+                             "agent.shield_columns), inner (beside the centre line) or outer (the outermost, under the "
+                             "flippers' contact lines)")
 
 
 def check_key(cond: bool, key: str, msg: str) -> None:

@@ -1076,6 +1076,50 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
                                 step=0), None, None, None, "on")
 
 
+def test_the_shield_reads_the_outer_columns_with_agent_shield_columns_outer():
+    """agent.shield_columns outer: the shield (and its fast window) reads DEM columns 1 and 5 instead of 2 and 4,
+    under the flippers' contact lines; the study's shield and the flag are the agent's; a bad name, or outer
+    without the shield, fails naming the key."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.agents.trained import RLRun, with_acting_flags
+    from jaxtrav.config import ConfigError, load
+    inner_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    outer = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
+                                                            "agent.shield_columns=outer"]))
+    inner = make_agent(inner_cfg)
+    assert outer.shield_columns == LAY.outer_columns == (0, 4) and inner.shield_columns is None
+    v = LAY.proprio_at("v_cmd")
+    rows = []
+    for unknown, speed in [((10 + 4, 15 + 4), 0.3),       # column 5's lines 13, 14: the outer window blind
+                           ((10 + 3, 15 + 3), 0.3),       # column 4's: the inner one
+                           ((20 + 0,), 0.45)]:            # column 1's line 15 at speed: the outer fast window
+        o = np.asarray(_obs(known_arm=[k for k in range(25) if k not in unknown])).copy()
+        o[v] = speed
+        rows.append(o)
+    obs = jnp.asarray(np.stack(rows))
+    drives = jnp.zeros(len(rows), jnp.int32)
+    np.testing.assert_array_equal(np.asarray(outer.shielded(drives, obs)), [FIRST_PROBE + 19, 0, FIRST_PROBE + 20])
+    np.testing.assert_array_equal(np.asarray(inner.shielded(drives, obs)), [0, FIRST_PROBE + 18, 0])
+    from jaxtrav.studies.gate_eps import acting_shield, eps_policy
+    params = outer.init(jax.random.PRNGKey(0), N_OBS)
+    p = dict(net=params, eps=jnp.float32(outer.eps), veto=jnp.bool_(True), shield=jnp.bool_(True))
+    np.testing.assert_array_equal(
+        np.asarray(eps_policy(dataclasses.replace(outer, shield=False), outer.veto_drop, 13, "furthest")(p, obs, None, None)),
+        np.asarray(outer.policy()(params, obs, None, None)))
+    assert acting_shield(outer, None, None)[3] == [[15, 10], [19, 14]]
+    rl = RLRun(path=None, cfg=inner_cfg, seeds=(0,), params={}, agent=inner, versions={}, step=0)
+    moved = with_acting_flags(rl, None, None, None, None, "outer")
+    assert moved.agent.shield_columns == (0, 4) and moved.cfg.agent.shield_columns == "outer"
+    assert with_acting_flags(moved, None, None, None, None, "inner").agent.shield_columns is None
+    with pytest.raises(ValueError, match="--shield-columns"):
+        with_acting_flags(rl, None, None, None, None, "middle")
+    with pytest.raises(ConfigError, match="agent.shield_columns"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.shield_columns=middle"])
+    with pytest.raises(ConfigError, match="agent.shield_columns.*track_shield"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+                                             "agent.shield_probe=nearest", "agent.shield_columns=outer"])
+
+
 def test_the_shield_can_probe_its_windows_furthest_cell():
     """agent.shield_probe furthest: a blind track's window (lines 13 and 14) is probed at line 14, so that the
     probe keeps the window known for its whole length of driving; where one cell of the window is known the

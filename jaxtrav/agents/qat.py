@@ -236,6 +236,7 @@ class Agent:
     stall_escape: int | None = None  # the configuration (index) a stall drives, or None: the best other one
     shield_fast: float | None = None  # m/s: with the shield, the commanded speed above which its fast window
                                       # applies (ObsSpec.blind_ahead), or None: never
+    shield_columns: tuple | None = None  # the DEM columns (0-based) the shield reads, or None: the track columns
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -250,12 +251,13 @@ class Agent:
              v_veto_rise: float | None = None, stall_speed: float | None = None,
              stall_current: float | None = None, acting_configs: tuple | None = None,
              contact: LowestContact | None = None, learn_acting: bool = False,
-             stall_escape: int | None = None, shield_fast: float | None = None) -> Agent:
+             stall_escape: int | None = None, shield_fast: float | None = None,
+             shield_columns: tuple | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
                      v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape,
-                     shield_fast)
+                     shield_fast, shield_columns)
 
     @property
     def stop(self) -> str:
@@ -371,8 +373,9 @@ class Agent:
     def blind_ahead(self, obs: jax.Array, first_line: int | None = None, probe: str | None = None):
         """The shield's (blind [...], cell [...]) on obs [..., n_obs] (:meth:`ObsSpec.blind_ahead`): its window
         from ``first_line`` (None: ``shield_line``), probing as ``probe`` says (None: ``shield_probe``), and its
-        fast window above ``shield_fast``."""
-        return self.layout.blind_ahead(obs, first_line=self.shield_line if first_line is None else first_line,
+        fast window above ``shield_fast``, on its ``shield_columns``."""
+        return self.layout.blind_ahead(obs, self.shield_columns,
+                                       first_line=self.shield_line if first_line is None else first_line,
                                        probe=self.shield_probe if probe is None else probe,
                                        fast_speed=self.shield_fast)
 

@@ -39,7 +39,8 @@ from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
 from jaxtrav.robot.mjcf import LowestContact, build_mjcf
-from jaxtrav.sensing.observation import HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, current_unit, shield_fast_speed
+from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_COLUMNS, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
+                                         current_unit, shield_fast_speed)
 from jaxtrav.terrain import make_bank
 
 
@@ -123,6 +124,7 @@ class RLConfig:
                   "chooses the track shield's probe: set agent.track_shield: true, or agent.shield_probe: nearest")
         check_key(not self.agent.shield_fast or self.agent.track_shield, "agent.shield_fast",
                   "is the track shield's window at speed: set agent.track_shield: true, or agent.shield_fast: false")
+        check_shield_columns(self.agent.shield_columns, self.agent.track_shield)
         check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_stall(self.agent.stall_speed, self.agent.stall_current)
@@ -159,6 +161,13 @@ def check_acting_configs(configs, key: str = "agent.acting_configs") -> None:
     ok = (isinstance(configs, (list, tuple)) and len(configs) >= 1
           and all(isinstance(c, str) and c in CONFIG_NAMES for c in configs) and len(set(configs)) == len(configs))
     check_key(ok, key, f"must be distinct configurations of {list(CONFIG_NAMES)}, at least one, got {configs!r}")
+
+
+def check_shield_columns(columns, shield: bool, key: str = "agent.shield_columns") -> None:
+    """ConfigError naming ``key`` unless ``columns`` is one of SHIELD_COLUMNS, and "inner" without the shield."""
+    check_key(columns in SHIELD_COLUMNS, key, f"must be one of {SHIELD_COLUMNS}, got {columns!r}")
+    check_key(columns == "inner" or shield, key,
+              "chooses the track shield's columns: set agent.track_shield: true, or agent.shield_columns: inner")
 
 
 def check_veto_reference(reference, key: str = "agent.veto_reference") -> None:
@@ -218,7 +227,8 @@ def make_agent(cfg: RLConfig) -> Agent:
                       float(a.stall_current) / current_unit(cfg.sim), acting_indices(a.acting_configs),
                       lowest_contact(cfg.sim) if a.veto_reference == "contact" else None,
                       bool(a.learn_acting_configs), escape_index(a.stall_escape),
-                      shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) if a.shield_fast else None)
+                      shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) if a.shield_fast else None,
+                      None if a.shield_columns == "inner" else ObsSpec.of(cfg.sim.sensing).shield_columns(a.shield_columns))
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

@@ -11,11 +11,11 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_stall, check_stall_escape, check_v_veto,
+from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_columns, check_stall, check_stall_escape, check_v_veto,
                                    check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES,
                             ConfigError, SimConfig, check_key, from_dict)
-from jaxtrav.sensing.observation import ObsSpec
+from jaxtrav.sensing.observation import SHIELD_COLUMNS, ObsSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +92,14 @@ class RLRun:
         check_key(not on or self.cfg.agent.track_shield, "agent.shield_fast",
                   "is the track shield's window at speed: the run has no shield (agent.track_shield)")
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on)))
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
+    def with_shield_columns(self, columns: str) -> RLRun:
+        """The same run acting with the shield on the DEM columns ``columns`` names (SHIELD_COLUMNS), whatever
+        its ``agent.shield_columns``: the networks are unchanged, only the shield differs. A bad name, or outer
+        without the shield, fails naming the key."""
+        check_shield_columns(columns, self.cfg.agent.track_shield)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_columns=columns))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def seed_params(self, i: int) -> dict:
@@ -172,13 +180,19 @@ def shield_fast_flag_value(flag: str | None, own: bool) -> bool:
 
 
 def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None,
-                      shield_fast: str | None = None) -> RLRun:
-    """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape`` and ``--shield-fast`` (eval.py, the
-    studies; :func:`acting_flag_values`, :func:`stall_escape_flag_value`, :func:`shield_fast_flag_value`): the run
-    ``rl`` acting with only those configurations, the vetoes' heights from that plane, a stall driving there and
-    the fast shield on or off; None or ``run`` keeps the run's own. A bad value fails naming its flag (or, for an
-    escape outside the acting configurations or a fast shield without a shield, its key)."""
+                      shield_fast: str | None = None, shield_columns: str | None = None) -> RLRun:
+    """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast`` and
+    ``--shield-columns`` (eval.py, the studies; :func:`acting_flag_values`, :func:`stall_escape_flag_value`,
+    :func:`shield_fast_flag_value`): the run ``rl`` acting with only those configurations, the vetoes' heights from
+    that plane, a stall driving there, the fast shield on or off and the shield on those columns; None or ``run``
+    keeps the run's own. A bad value fails naming its flag (or, for an escape outside the acting configurations or
+    a fast shield or outer columns without a shield, its key)."""
     a = rl.cfg.agent
+    if shield_columns not in (None, "run"):
+        if shield_columns not in SHIELD_COLUMNS:
+            raise ValueError(f"--shield-columns: {shield_columns!r}; expected run or one of {SHIELD_COLUMNS}")
+        if shield_columns != a.shield_columns:
+            rl = rl.with_shield_columns(shield_columns)
     names, ref = acting_flag_values(configs, reference, a.acting_configs, a.veto_reference)
     esc = stall_escape_flag_value(escape, a.stall_escape)
     fast = shield_fast_flag_value(shield_fast, a.shield_fast)

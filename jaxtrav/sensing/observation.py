@@ -45,6 +45,10 @@ SHIELD_LINES = 2
 # the window longest, so that one probe a track serves the window's whole length of driving (0.2 m) instead of
 # one line of it (0.1 m at speeds under 0.2 m a decision).
 SHIELD_PROBES = ("nearest", "furthest")
+# Which DEM columns the shield reads: those beside the centre line ("inner", :attr:`ObsSpec.track_columns`), or the
+# outermost ones ("outer", :attr:`ObsSpec.outer_columns`), under the flippers' contact line (y = +-0.23 m) and the
+# main tracks' outer edge (+-0.15 m, the columns' boundary at 0.1 m cells).
+SHIELD_COLUMNS = ("inner", "outer")
 # m/s over the fast shield's speed (:func:`shield_fast_speed`) before it applies: training's top commanded speed
 # is that speed exactly, and float32 rounding must not switch the window there.
 FAST_SPEED_MARGIN = 1e-3
@@ -260,6 +264,17 @@ class ObsSpec:
         """The DEM columns (0-based) beside the centre line: under the tracks (0.15 m either side of it)."""
         return (self.cols // 2 - 1, self.cols // 2 + 1)
 
+    @property
+    def outer_columns(self) -> tuple:
+        """The DEM's outermost columns (0-based): under the flippers' contact lines."""
+        return (0, self.cols - 1)
+
+    def shield_columns(self, which: str = "inner") -> tuple:
+        """The DEM columns (0-based) the shield reads, by name (SHIELD_COLUMNS)."""
+        if which not in SHIELD_COLUMNS:
+            raise ValueError(f"track shield: columns {which!r} is not one of {SHIELD_COLUMNS}")
+        return self.track_columns if which == "inner" else self.outer_columns
+
     def shield_first_line(self, first_line: int | None = None) -> int:
         """The shield window's first DEM line (1-based): ``first_line``, or the arm's first line if None."""
         return self.arm_first_line if first_line is None else int(first_line)
@@ -322,10 +337,10 @@ class ObsSpec:
         return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe, fast)
 
     def input_blind_ahead(self, x, first_line: int | None = None, probe: str = "nearest",
-                          fast_speed: float | None = None) -> tuple[jax.Array, jax.Array]:
+                          fast_speed: float | None = None, columns=None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` of the raw input x [..., n_inputs] (NaN unknown): the student's shield."""
         fast = None if fast_speed is None else is_fast(x[..., self.proprio_slice][..., _V_CMD], fast_speed)
-        return self.blind_cells(self.input_probe_mask(x), first_line=first_line, probe=probe, fast=fast)
+        return self.blind_cells(self.input_probe_mask(x), columns, first_line=first_line, probe=probe, fast=fast)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""

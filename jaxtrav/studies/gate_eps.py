@@ -58,7 +58,8 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
     []: then the track shield (:func:`jaxtrav.agents.qat.shield_drives`) with its window from DEM line
     ``shield_line`` (None: the arm's first line), probing the window cell ``shield_probe`` says}; with
     ``eps == agent.eps``, no veto and no shield it acts as the rule of ``agent.policy()``. The shield's fast
-    window is the agent's (``agent.shield_fast``: :func:`jaxtrav.agents.trained.with_acting_flags` sets it). The V veto and the
+    window and its columns are the agent's (``agent.shield_fast``, ``agent.shield_columns``:
+    :func:`jaxtrav.agents.trained.with_acting_flags` sets them). The V veto and the
     stall rule are the agent's own (``agent.v_veto_drop``, ``agent.v_veto_rise``, ``agent.stall_speed``:
     :func:`jaxtrav.agents.trained.with_v_veto_flags` and :func:`~jaxtrav.agents.trained.with_stall_flag` set them)."""
     from jaxtrav.agents.qat import decide, shield_drives, veto_drives
@@ -68,7 +69,8 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
         q, g, qc, m = agent.heads(p["net"], obs)
         act = decide(agent.choosable(q, obs), g, qc, m, p["eps"])
         act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
-        blind, cell = lay.blind_ahead(obs, first_line=shield_line, probe=shield_probe, fast_speed=agent.shield_fast)
+        blind, cell = lay.blind_ahead(obs, agent.shield_columns, first_line=shield_line, probe=shield_probe,
+                                      fast_speed=agent.shield_fast)
         return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
     return pol
 
@@ -82,7 +84,7 @@ def acting_shield(agent, shield: bool | None, shield_line: int | None,
     on = agent.shield if shield is None else bool(shield)
     line = agent.shield_line if shield_line is None else int(shield_line)
     probe = agent.shield_probe if shield_probe is None else shield_probe
-    cells = [list(c) for c in agent.layout.shield_cells(first_line=line, probe=probe)]
+    cells = [list(c) for c in agent.layout.shield_cells(agent.shield_columns, first_line=line, probe=probe)]
     return on, line, probe, cells if on else None
 
 
@@ -113,7 +115,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           max_decisions: int | None = None, shield: bool | None = None, shield_line: int | None = None,
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
           v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
-          veto_reference: str | None = None, stall_escape: str | None = None, shield_fast: str | None = None) -> dict:
+          veto_reference: str | None = None, stall_escape: str | None = None, shield_fast: str | None = None,
+          shield_columns: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -123,8 +126,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
     ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's); the
     stall rule as ``stall`` says (:func:`jaxtrav.agents.trained.with_stall_flag`; None: the run's); the acting
-    configurations, the vetoes' plane, the stall's escape and the shield's fast window as ``acting_configs``,
-    ``veto_reference``, ``stall_escape`` and ``shield_fast`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
+    configurations, the vetoes' plane, the stall's escape, the shield's fast window and its columns as
+    ``acting_configs``, ``veto_reference``, ``stall_escape``, ``shield_fast`` and ``shield_columns`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
     None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
@@ -139,7 +142,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
-                           acting_configs, veto_reference, stall_escape, shield_fast)
+                           acting_configs, veto_reference, stall_escape, shield_fast, shield_columns)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -175,7 +178,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "stall_current_nm": None if rl.agent.stall_speed is None else rl.cfg.agent.stall_current,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
-            "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast}
+            "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
+            "shield_columns": rl.cfg.agent.shield_columns}
 
 
 def format_sweep(res: dict) -> str:
@@ -184,6 +188,8 @@ def format_sweep(res: dict) -> str:
              f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below; "
              f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else "")
              + shield_fast_description(res.get("shield_fast"))
+             + ("; the shield reads the outermost DEM columns" if res["shield"] and res.get("shield_columns") == "outer"
+                else "")
              + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
                 f"{res['v_veto_drop']:g} m")
              + ("" if res.get("v_veto_rise") is None else f"; V not chosen before a known rise of "
@@ -264,7 +270,8 @@ def main(argv=None) -> int:
                                    val_families=val_families, v_veto=args.v_veto_drop,
                                    v_veto_rise=args.v_veto_rise, stall=args.stall,
                                    acting_configs=args.acting_configs, veto_reference=args.veto_reference,
-                                   stall_escape=args.stall_escape, shield_fast=args.shield_fast),
+                                   stall_escape=args.stall_escape, shield_fast=args.shield_fast,
+                                   shield_columns=args.shield_columns),
                      args.json, format_sweep)
 
 
