@@ -516,6 +516,38 @@ def test_the_teacher_with_the_fast_shield_and_its_student_act_alike():
     np.testing.assert_array_equal(np.asarray(t.agent.acting(*heads, obs)), on_slow)
 
 
+def test_the_teacher_with_the_outer_shield_columns_and_its_student_act_alike(tmp_path):
+    """Teacher.with_shield_columns moves the agent's shield to the DEM's outermost columns, its config in step, and
+    back; other columns, or outer without the shield, fail naming the key. The student built from that agent acts
+    as the agent on the same raw inputs, otherwise than the inner shield in some rows; its record keeps the columns
+    and one without them loads the track columns."""
+    from jaxtrav.agents.runner import RLConfig
+    from jaxtrav.distill.dagger import student_of
+    from jaxtrav.distill.testvec import fast_inputs
+    t = _teacher().with_hazard_veto(True)
+    o = t.with_shield_columns(LAY.outer_columns)
+    assert t.agent.shield_columns is None and t.cfg.agent.shield_columns == "inner"
+    assert o.agent.shield_columns == (0, 4) and o.cfg.agent.shield_columns == "outer"
+    assert o.with_shield_columns(None).agent.shield_columns is None
+    assert student_of(o, (8,)).shield_columns == (0, 4) and student_of(t, (8,)).shield_columns is None
+    with pytest.raises(ConfigError, match="agent.shield_columns"):
+        t.with_shield_columns((0, 3))
+    bare = Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), Agent.make(SIM.sensing, (32,), (16,)), {}, {})
+    with pytest.raises(ConfigError, match="agent.shield_columns"):
+        bare.with_shield_columns((0, 4))
+    x = fast_inputs(LAY, 256, seed=41, speeds=(0.3,))
+    heads, obs, on_x = student_acts_as_agent(o, x, seed=7)
+    assert (np.asarray(t.agent.acting(*heads, obs)) != on_x).sum() >= 8
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
+    assert old.shield_columns is None
+    rec["student"].update(shield=True, shield_line=13, shield_probe="furthest", shield_columns=[0, 4])
+    save_student(tmp_path / "outer", net, norm, rec)
+    assert load_student(tmp_path / "outer")[0].shield_columns == (0, 4)
+    save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], "shield_columns": [7]}})
+    with pytest.raises(DistillError, match="shield_columns"):
+        load_student(tmp_path / "bad")
+
+
 def test_a_student_record_without_shield_fast_has_no_fast_window(tmp_path):
     """A record distilled before the fast window loads without it; one with it (m/s) loads it; one with it but no
     shield, or not a speed, is a DistillError naming it."""

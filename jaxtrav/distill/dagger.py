@@ -218,6 +218,21 @@ class Teacher:
                                                                       veto_reference=reference, stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
+    def with_shield_columns(self, columns: tuple | None) -> Teacher:
+        """The same teacher's shield on the DEM columns ``columns`` (0-based; None: the track columns), its config
+        in step (``agent.shield_columns``: inner, or outer for the DEM's outermost); the networks are unchanged.
+        Other columns than the track ones without the track shield: ConfigError naming the key."""
+        lay = ObsSpec.of(self.cfg.sim.sensing)
+        name = "inner" if columns is None or tuple(columns) == lay.track_columns else "outer"
+        check_key(name == "inner" or tuple(columns) == lay.outer_columns, "agent.shield_columns",
+                  f"the shield reads the track columns {lay.track_columns} or the outer ones {lay.outer_columns}, "
+                  f"got {columns!r}")
+        check_key(name == "inner" or self.agent.shield, "agent.shield_columns",
+                  "chooses the track shield's columns: the teacher acts without the shield (agent.track_shield)")
+        agent = dataclasses.replace(self.agent, shield_columns=None if name == "inner" else lay.outer_columns)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_columns=name))
+        return dataclasses.replace(self, cfg=cfg, agent=agent)
+
     def with_shield_fast(self, on: bool) -> Teacher:
         """The same teacher acting with the shield's fast window on or off (``agent.shield_fast``; the agent's
         speed :func:`jaxtrav.sensing.observation.shield_fast_speed` of its ``sim``), its config in step; the
@@ -518,12 +533,18 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                      rec["student"].get("v_veto_rise"),               # absent: distilled before its rise
                      rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
                      rec["student"].get("stall_current"), *acting_from_record(rec["student"]),
-                     shield_fast=rec["student"].get("shield_fast"))   # absent: distilled before the fast window
+                     shield_fast=rec["student"].get("shield_fast"),   # absent: distilled before the fast window
+                     shield_columns=columns_of(rec["student"].get("shield_columns")))   # absent: the track columns
     except ValueError as e:
         raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
         net, norm = from_flat({k: z[k] for k in z.files})
     return st, net, norm, rec
+
+
+def columns_of(record) -> tuple | None:
+    """A student record's ``shield_columns`` (a list of 0-based DEM columns, or None) as the Student's field."""
+    return None if record is None else tuple(int(c) for c in record)
 
 
 def student_of(teacher: Teacher, hidden) -> Student:
@@ -533,7 +554,7 @@ def student_of(teacher: Teacher, hidden) -> Student:
     a = teacher.agent
     return Student(ObsSpec.of(teacher.cfg.sim.sensing), tuple(hidden), a.eps, a.veto_drop, a.shield, a.shield_line,
                    a.shield_probe, a.v_veto_drop, a.v_veto_rise, a.stall_speed, float(teacher.cfg.agent.stall_current),
-                   a.acting_configs, a.contact, a.stall_escape, a.shield_fast)
+                   a.acting_configs, a.contact, a.stall_escape, a.shield_fast, a.shield_columns)
 
 
 def acting_record(student: Student) -> dict:
@@ -687,6 +708,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                           "eps": student.eps, "veto_drop": student.veto_drop, "shield": student.shield,
                           "shield_line": student.shield_line, "shield_probe": student.shield_probe,
                           "shield_fast": student.shield_fast,       # m/s, or None: no fast window
+                          "shield_columns": (None if student.shield_columns is None    # None: the track columns
+                                             else list(student.shield_columns)),
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
                           "stall_speed": student.stall_speed, "stall_current": student.stall_current,
                           **acting_record(student), "inputs": lay.input_names()},

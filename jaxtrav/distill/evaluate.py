@@ -55,7 +55,7 @@ def as_distilled(teacher, student):
     teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
     teacher = teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
     if teacher.agent.shield:
-        teacher = teacher.with_shield_fast(student.shield_fast is not None)
+        teacher = teacher.with_shield_fast(student.shield_fast is not None).with_shield_columns(student.shield_columns)
     rec = acting_record(student)
     return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"])
 
@@ -75,7 +75,8 @@ def with_stall_flag(teacher, student, flag: str):
     return teacher.with_stall(speed, current), student
 
 
-def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run", shield_fast: str = "run"):
+def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run", shield_fast: str = "run",
+                      shield_columns: str = "run"):
     """(teacher, student) both choosing among the configurations ``--acting-configs`` names, measuring the
     vetoes' heights from the plane ``--veto-reference`` names, driving a stall where ``--stall-escape`` says and
     shielding with the fast window as ``--shield-fast`` says (module docstring); the networks are unchanged. A bad
@@ -98,13 +99,23 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
                   "(agent.track_shield)")
     if teacher.agent.shield:                     # run: as the record, where the teacher has the shield
         teacher = teacher.with_shield_fast(fast)
+    if shield_columns not in ("run", "inner", "outer"):
+        raise ValueError(f"--shield-columns: {shield_columns!r}; expected run, inner or outer")
+    lay = student.layout
+    columns = (student.shield_columns if shield_columns == "run" else None if shield_columns == "inner"
+               else lay.outer_columns)
+    if columns is not None:
+        check_key(student.shield and teacher.agent.shield, "agent.shield_columns",
+                  "chooses the track shield's columns: the teacher or the student acts without the shield")
+    if teacher.agent.shield:
+        teacher = teacher.with_shield_columns(columns)
     teacher = teacher.with_acting(names, ref, esc)
     contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
     sim = teacher.cfg.sim      # on: the teacher's speed; run: the record's
     speed = (None if not fast else student.shield_fast if student.shield_fast is not None
              else shield_fast_speed(sim.sensing, sim.env.decision_dt))
     return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact,
-                                        stall_escape=escape_index(esc), shield_fast=speed)
+                                        stall_escape=escape_index(esc), shield_fast=speed, shield_columns=columns)
 
 
 def acting_line(student) -> str:
@@ -115,7 +126,8 @@ def acting_line(student) -> str:
     plane = "the tracks' plane" if student.contact is None else "the lowest contact (the flipper angles')"
     fast = ("" if student.shield_fast is None
             else f"{shield_fast_description(True)} (above {student.shield_fast:g} m/s commanded)")
-    return f"acting rule: {configs}; the vetoes' heights from {plane}{fast} (teacher and student alike)"
+    outer = "" if student.shield_columns is None else "; the shield reads the outermost DEM columns"
+    return f"acting rule: {configs}; the vetoes' heights from {plane}{fast}{outer} (teacher and student alike)"
 
 
 def stall_line(student) -> str:
@@ -160,6 +172,10 @@ def main(argv=None) -> int:
                         "decision's travel exceeds the window, 0.4 m/s: the arm's last lines, any probeable cell "
                         "of a track's column there making it blind) as the student's record says (run), with it "
                         "(on; needs the track shield) or without it (off)")
+    p.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
+                   help="teacher and student shield on the DEM columns the student's record says (run), beside the "
+                        "centre line (inner) or the outermost, under the flippers' contact lines (outer; needs the "
+                        "track shield)")
     p.add_argument("--json", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else list(argv))
     from jaxtrav.agents.runner import EvalConfig
@@ -184,7 +200,7 @@ def main(argv=None) -> int:
     teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
     try:
         teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference,
-                                             args.stall_escape, args.shield_fast)
+                                             args.stall_escape, args.shield_fast, args.shield_columns)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -203,6 +219,7 @@ def main(argv=None) -> int:
                     "stall_current_nm": None if student.stall_speed is None else student.stall_current,
                     **{k: v for k, v in acting_record(student).items() if k != "contact"},
                     "shield_fast": student.shield_fast,
+                    "shield_columns": None if student.shield_columns is None else list(student.shield_columns),
                     "wall_s": round(time.time() - t0, 1)}
     print(stall_line(student))
     print(acting_line(student))

@@ -95,7 +95,7 @@ def shield_fast(student) -> dict:
     from jaxtrav.sensing.observation import FAST_SPEED_MARGIN
     lay = student.layout
     return {"speed": float(student.shield_fast + FAST_SPEED_MARGIN), "v_cmd_index": lay.input_names().index("v_cmd"),
-            "cells": [list(c) for c in lay.fast_cells()],
+            "cells": [list(c) for c in lay.fast_cells(student.shield_columns)],
             "what": "where x[v_cmd_index] > speed (m/s), the shield reads these cells instead of its own (the arm's "
                     "last lines, per track column, furthest first): a column is blind while any of them is "
                     "probeable, and a drive becomes a probe of the first probeable cell of the first such column"}
@@ -227,9 +227,10 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                         "and the arm cells' heights (dem_index: DEM slice), all of which must be known"},
             "veto_drop": None if student.veto_drop is None else float(student.veto_drop),
             "shield": None if not student.shield else {
-                "cells": [list(c) for c in lay.shield_cells(first_line=student.shield_line,
+                "cells": [list(c) for c in lay.shield_cells(student.shield_columns, first_line=student.shield_line,
                                                             probe=student.shield_probe)],
-                "columns": [int(c) + 1 for c in lay.track_columns],
+                "columns": [int(c) + 1 for c in (lay.track_columns if student.shield_columns is None
+                                                 else student.shield_columns)],
                 "first_line": lay.shield_first_line(student.shield_line),
                 "probe": student.shield_probe,
                 **({} if student.shield_fast is None else {"fast": shield_fast(student)}),
@@ -432,8 +433,8 @@ def build_onnx(student, net: dict, norm: dict):
         ]
     if student.shield:
         # the track shield: a drive becomes a probe of the first blind track column's first cell (probe order)
-        cells = np.asarray(lay.shield_cells(first_line=student.shield_line, probe=student.shield_probe),
-                           np.int64)                                                         # [C, lines]
+        cells = np.asarray(lay.shield_cells(student.shield_columns, first_line=student.shield_line,
+                                            probe=student.shield_probe), np.int64)          # [C, lines]
         inits["shield_cells"], inits["shield_first"] = i64(cells), i64(cells[:, 0])
         fast = student.shield_fast is not None
         nodes += [
