@@ -33,6 +33,9 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
 # the fast shield's window (agent.shield_fast): the arm's last two lines (14 and 15) of the same columns, furthest
 # first, above 0.4 m/s commanded (0.1 m cells, 0.5 s decisions)
 FAST_CELLS = ((21, 16), (23, 18))
+# the shield on the outer columns (agent.shield_columns outer: 1 and 5, 1-based), its window from line 13 probing
+# the furthest, and its fast window
+OUTER_CELLS, OUTER_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (24, 19))
 FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
 
 
@@ -53,12 +56,12 @@ L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
                     v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
-                    shield_fast=None):
+                    shield_fast=None, shield_columns=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
                  stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
-                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast)
+                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -100,14 +103,16 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
                                          CONTACT, U),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST)],
+                                         None, FAST),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
+                                         None, FAST, LAY.outer_columns)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
                      "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast"])
+                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast+outer"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -117,7 +122,7 @@ def exported(tmp_path_factory, recorded, request):
     and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
     the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
     driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s with the veto and the
-    shield from line 13 probing its furthest cell. A student without the stall rule has a record without its keys,
+    shield from line 13 probing its furthest cell, on the track columns or the outer ones. A student without the stall rule has a record without its keys,
     as one distilled before it; likewise without the acting configurations, the contact, the stall escape or the
     fast window."""
     st, net, norm = _student_params(*request.param)
@@ -132,6 +137,8 @@ def exported(tmp_path_factory, recorded, request):
         rec["student"].update(acting_record(st))
     if st.shield_fast is not None:
         rec["student"]["shield_fast"] = st.shield_fast
+    if st.shield_columns is not None:
+        rec["student"]["shield_columns"] = list(st.shield_columns)
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -280,15 +287,16 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         # or its furthest (the first such column: the left track's, column 2), and a drive that stays has no
         # blind column; at speed, with the fast window, a column is blind with any of its last two lines'
         # cells probeable, and the furthest of them is probed
-        cells = TRACK_CELLS[st.shield_line, st.shield_probe]
+        cells = TRACK_CELLS[st.shield_line, st.shield_probe] if st.shield_columns is None else OUTER_CELLS
+        fast_cells = FAST_CELLS if st.shield_columns is None else OUTER_FAST_CELLS
         blind = np.stack([ref["probe_mask"][:, list(c)].all(1) for c in cells], 1)     # [N, 2]
         want = np.where(blind[:, 0], cells[0][0], cells[1][0]) + FIRST_PROBE
         fast = (np.zeros(len(x), bool) if st.shield_fast is None
                 else x[:, V_CMD] > np.float32(st.shield_fast + FAST_SPEED_MARGIN))
-        far = np.stack([ref["probe_mask"][:, list(c)] for c in FAST_CELLS], 1)         # [N, 2 columns, 2 lines]
+        far = np.stack([ref["probe_mask"][:, list(c)] for c in fast_cells], 1)         # [N, 2 columns, 2 lines]
         col = far.any(2).argmax(1)
         blind = np.where(fast[:, None], far.any(2), blind)
-        want = np.where(fast, np.asarray(FAST_CELLS)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
+        want = np.where(fast, np.asarray(fast_cells)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
         kinds |= {"shielded_fast"} if (shielded & fast).any() else set()
         assert st.shield or not shielded.any()
         if st.shield:
@@ -379,12 +387,15 @@ def test_export_files_and_metadata(exported):
                                                      "angle_rear_right"]
     shield = meta["rule"]["shield"]
     assert (shield is None) == (not st.shield)
-    assert shield is None or (shield["cells"] == [list(c) for c in TRACK_CELLS[st.shield_line, st.shield_probe]]
-                              and shield["columns"] == [2, 4] and shield["first_line"] == (st.shield_line or 11)
+    outer = st.shield_columns is not None
+    assert shield is None or (shield["cells"] == [list(c) for c in (OUTER_CELLS if outer else
+                                                                    TRACK_CELLS[st.shield_line, st.shield_probe])]
+                              and shield["columns"] == ([1, 5] if outer else [2, 4])
+                              and shield["first_line"] == (st.shield_line or 11)
                               and shield["probe"] == st.shield_probe)
     assert shield is None or (("fast" not in shield) if st.shield_fast is None else (
         shield["fast"]["speed"] == pytest.approx(0.401, abs=1e-12) and names[shield["fast"]["v_cmd_index"]] == "v_cmd"
-        and shield["fast"]["cells"] == [list(c) for c in FAST_CELLS]))
+        and shield["fast"]["cells"] == [list(c) for c in (OUTER_FAST_CELLS if outer else FAST_CELLS)]))
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -866,7 +877,8 @@ def test_the_fast_shield_decides_alike_in_every_runtime(exported):
             assert not changed.any(), speed
             continue
         assert changed.sum() >= 8, speed
-        assert np.isin(a[changed], np.asarray(FAST_CELLS).ravel() + FIRST_PROBE).all(), speed
+        fast_cells = FAST_CELLS if st.shield_columns is None else OUTER_FAST_CELLS
+        assert np.isin(a[changed], np.asarray(fast_cells).ravel() + FIRST_PROBE).all(), speed
         assert all(decisions[i].shielded for i in np.nonzero(changed)[0]), speed
 
 
@@ -878,8 +890,8 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
     import copy
     import shutil
     st, net, norm = exported["student"], exported["net"], exported["norm"]
-    if st.shield_fast is None:
-        pytest.skip("the student has no fast window")
+    if st.shield_fast is None or st.shield_columns is not None:
+        pytest.skip("the student has no fast window, or it is on the outer columns (its cells are checked elsewhere)")
     d = tmp_path / "fast"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())
