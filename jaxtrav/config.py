@@ -79,6 +79,10 @@ def add_acting_args(parser, scope: str = "") -> None:
                              "agent.shield_fast), on (above the commanded speed at which a decision's travel exceeds "
                              "the window, 0.4 m/s, the window is the arm's last lines and every cell of a track's "
                              "column there must be known) or off")
+    parser.add_argument("--shield-fast-columns", default="run", choices=("run", "shield", "wide"),
+                        help=f"{scope}the DEM columns the track shield's fast window reads: run (as the run was "
+                             "configured, agent.shield_fast_columns), shield (the shield's own) or wide (every column "
+                             "but the centre line's)")
     parser.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
                         help=f"{scope}the DEM columns the track shield reads: run (as the run was configured, "
                              "agent.shield_columns), inner (beside the centre line) or outer (the outermost, under the "

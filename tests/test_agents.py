@@ -1120,6 +1120,52 @@ def test_the_shield_reads_the_outer_columns_with_agent_shield_columns_outer():
                                              "agent.shield_probe=nearest", "agent.shield_columns=outer"])
 
 
+def test_the_fast_window_reads_every_column_but_the_centre_with_shield_fast_columns_wide():
+    """agent.shield_fast_columns wide: above 0.4 m/s the fast window reads DEM columns 1, 2, 4 and 5 (line 15's
+    furthest probeable cell of the first blind column), the shield's own window below it is unchanged; the flag
+    sets it, and off takes it with the fast window; without the fast window, or a bad name, fails naming the key."""
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.agents.trained import RLRun, with_acting_flags
+    from jaxtrav.config import ConfigError, load
+    fast_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    wide = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
+                                                           "agent.shield_fast_columns=wide"]))
+    fast = make_agent(fast_cfg)
+    assert wide.shield_fast_columns == LAY.wide_columns == (0, 1, 3, 4) and fast.shield_fast_columns is None
+    v = LAY.proprio_at("v_cmd")
+    rows = []
+    for unknown, speed in [((20 + 4,), 0.45),             # column 5's line 15 at speed: only the wide window
+                           ((20 + 4,), 0.40),             # and below the speed: neither
+                           ((20 + 1,), 0.45),             # column 2's: both
+                           ((10 + 1, 15 + 1), 0.30)]:     # column 2's lines 13, 14 slowly: the shield's own
+        o = np.asarray(_obs(known_arm=[k for k in range(25) if k not in unknown])).copy()
+        o[v] = speed
+        rows.append(o)
+    obs = jnp.asarray(np.stack(rows))
+    drives = jnp.zeros(len(rows), jnp.int32)
+    np.testing.assert_array_equal(np.asarray(wide.shielded(drives, obs)),
+                                  [FIRST_PROBE + 24, 0, FIRST_PROBE + 21, FIRST_PROBE + 16])
+    np.testing.assert_array_equal(np.asarray(fast.shielded(drives, obs)), [0, 0, FIRST_PROBE + 21, FIRST_PROBE + 16])
+    from jaxtrav.studies.gate_eps import eps_policy
+    params = wide.init(jax.random.PRNGKey(0), N_OBS)
+    p = dict(net=params, eps=jnp.float32(wide.eps), veto=jnp.bool_(True), shield=jnp.bool_(True))
+    np.testing.assert_array_equal(
+        np.asarray(eps_policy(dataclasses.replace(wide, shield=False), wide.veto_drop, 13, "furthest")(p, obs, None, None)),
+        np.asarray(wide.policy()(params, obs, None, None)))
+    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"])
+    rl = RLRun(path=None, cfg=plain_cfg, seeds=(0,), params={}, agent=make_agent(plain_cfg), versions={}, step=0)
+    on = with_acting_flags(rl, None, None, None, "on", None, "wide")
+    assert on.agent.shield_fast_columns == (0, 1, 3, 4) and on.cfg.agent.shield_fast_columns == "wide"
+    off = with_acting_flags(on, None, None, None, "off")
+    assert off.agent.shield_fast is None and off.cfg.agent.shield_fast_columns == "shield"
+    with pytest.raises(ConfigError, match="agent.shield_fast_columns"):
+        with_acting_flags(rl, None, None, None, None, None, "wide")          # no fast window
+    with pytest.raises(ValueError, match="--shield-fast-columns"):
+        with_acting_flags(rl, None, None, None, "on", None, "all")
+    with pytest.raises(ConfigError, match="agent.shield_fast_columns"):
+        load(RLConfig, "configs/tiny.yaml", ["agent.shield_fast_columns=wide"])
+
+
 def test_the_shield_can_probe_its_windows_furthest_cell():
     """agent.shield_probe furthest: a blind track's window (lines 13 and 14) is probed at line 14, so that the
     probe keeps the window known for its whole length of driving; where one cell of the window is known the

@@ -131,6 +131,9 @@ class AgentConfig:
     shield_columns: str = "inner"      # with track_shield: the DEM columns it reads (observation.SHIELD_COLUMNS):
                                        # "inner", beside the centre line, or "outer", the outermost, under the
                                        # flippers' contact line and the main tracks' outer edge
+    shield_fast_columns: str = "shield"  # with shield_fast: the DEM columns its window reads
+                                       # (observation.SHIELD_FAST_COLUMNS): "shield", the shield's own, or "wide",
+                                       # every column but the centre line's
     v_veto_drop: float | None = None   # m, or None: the V veto (qat.without_v): the acting policy does not
                                        # choose V while a known cell from under the body centre to the arm's
                                        # reach is this far below the tracks (V flips first on steps down;

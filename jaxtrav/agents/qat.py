@@ -237,6 +237,7 @@ class Agent:
     shield_fast: float | None = None  # m/s: with the shield, the commanded speed above which its fast window
                                       # applies (ObsSpec.blind_ahead), or None: never
     shield_columns: tuple | None = None  # the DEM columns (0-based) the shield reads, or None: the track columns
+    shield_fast_columns: tuple | None = None  # the DEM columns its fast window reads, or None: shield_columns
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -252,12 +253,12 @@ class Agent:
              stall_current: float | None = None, acting_configs: tuple | None = None,
              contact: LowestContact | None = None, learn_acting: bool = False,
              stall_escape: int | None = None, shield_fast: float | None = None,
-             shield_columns: tuple | None = None) -> Agent:
+             shield_columns: tuple | None = None, shield_fast_columns: tuple | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
                      v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape,
-                     shield_fast, shield_columns)
+                     shield_fast, shield_columns, shield_fast_columns)
 
     @property
     def stop(self) -> str:
@@ -377,7 +378,7 @@ class Agent:
         return self.layout.blind_ahead(obs, self.shield_columns,
                                        first_line=self.shield_line if first_line is None else first_line,
                                        probe=self.shield_probe if probe is None else probe,
-                                       fast_speed=self.shield_fast)
+                                       fast_speed=self.shield_fast, fast_columns=self.shield_fast_columns)
 
     def act(self, params: dict, obs: jax.Array, use_gate: bool = True) -> jax.Array:
         """Greedy action [...] by the rule (and the V veto, the hazard veto and the shield, if set). ``use_gate=False`` is the no-gate ablation

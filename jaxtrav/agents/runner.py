@@ -39,7 +39,7 @@ from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
 from jaxtrav.robot.mjcf import LowestContact, build_mjcf
-from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_COLUMNS, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
+from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
                                          current_unit, shield_fast_speed)
 from jaxtrav.terrain import make_bank
 
@@ -125,6 +125,7 @@ class RLConfig:
         check_key(not self.agent.shield_fast or self.agent.track_shield, "agent.shield_fast",
                   "is the track shield's window at speed: set agent.track_shield: true, or agent.shield_fast: false")
         check_shield_columns(self.agent.shield_columns, self.agent.track_shield)
+        check_shield_fast_columns(self.agent.shield_fast_columns, self.agent.shield_fast)
         check_v_veto(self.agent.v_veto_drop, "agent.v_veto_drop")
         check_v_veto(self.agent.v_veto_rise, "agent.v_veto_rise")
         check_stall(self.agent.stall_speed, self.agent.stall_current)
@@ -168,6 +169,14 @@ def check_shield_columns(columns, shield: bool, key: str = "agent.shield_columns
     check_key(columns in SHIELD_COLUMNS, key, f"must be one of {SHIELD_COLUMNS}, got {columns!r}")
     check_key(columns == "inner" or shield, key,
               "chooses the track shield's columns: set agent.track_shield: true, or agent.shield_columns: inner")
+
+
+def check_shield_fast_columns(columns, fast: bool, key: str = "agent.shield_fast_columns") -> None:
+    """ConfigError naming ``key`` unless ``columns`` is one of SHIELD_FAST_COLUMNS, and "shield" without the fast
+    window."""
+    check_key(columns in SHIELD_FAST_COLUMNS, key, f"must be one of {SHIELD_FAST_COLUMNS}, got {columns!r}")
+    check_key(columns == "shield" or fast, key,
+              "chooses the fast window's columns: set agent.shield_fast: true, or agent.shield_fast_columns: shield")
 
 
 def check_veto_reference(reference, key: str = "agent.veto_reference") -> None:
@@ -228,7 +237,8 @@ def make_agent(cfg: RLConfig) -> Agent:
                       lowest_contact(cfg.sim) if a.veto_reference == "contact" else None,
                       bool(a.learn_acting_configs), escape_index(a.stall_escape),
                       shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) if a.shield_fast else None,
-                      None if a.shield_columns == "inner" else ObsSpec.of(cfg.sim.sensing).shield_columns(a.shield_columns))
+                      None if a.shield_columns == "inner" else ObsSpec.of(cfg.sim.sensing).shield_columns(a.shield_columns),
+                      ObsSpec.of(cfg.sim.sensing).wide_columns if a.shield_fast_columns == "wide" else None)
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

@@ -11,11 +11,12 @@ import jax.numpy as jnp
 
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
-from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_columns, check_stall, check_stall_escape, check_v_veto,
+from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_columns, check_shield_fast_columns,
+                                   check_stall, check_stall_escape, check_v_veto,
                                    check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES,
                             ConfigError, SimConfig, check_key, from_dict)
-from jaxtrav.sensing.observation import SHIELD_COLUMNS, ObsSpec
+from jaxtrav.sensing.observation import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, ObsSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +92,17 @@ class RLRun:
         the shield, on fails naming the key."""
         check_key(not on or self.cfg.agent.track_shield, "agent.shield_fast",
                   "is the track shield's window at speed: the run has no shield (agent.track_shield)")
-        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on)))
+        columns = self.cfg.agent.shield_fast_columns if on else "shield"    # off: no window to place
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on),
+                                                                      shield_fast_columns=columns))
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
+    def with_shield_fast_columns(self, columns: str) -> RLRun:
+        """The same run's fast window on the DEM columns ``columns`` names (SHIELD_FAST_COLUMNS), whatever its
+        ``agent.shield_fast_columns``: the networks are unchanged. A bad name, or wide without the fast window,
+        fails naming the key."""
+        check_shield_fast_columns(columns, self.cfg.agent.shield_fast)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast_columns=columns))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def with_shield_columns(self, columns: str) -> RLRun:
@@ -180,13 +191,15 @@ def shield_fast_flag_value(flag: str | None, own: bool) -> bool:
 
 
 def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None,
-                      shield_fast: str | None = None, shield_columns: str | None = None) -> RLRun:
+                      shield_fast: str | None = None, shield_columns: str | None = None,
+                      shield_fast_columns: str | None = None) -> RLRun:
     """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast`` and
     ``--shield-columns`` (eval.py, the studies; :func:`acting_flag_values`, :func:`stall_escape_flag_value`,
     :func:`shield_fast_flag_value`): the run ``rl`` acting with only those configurations, the vetoes' heights from
     that plane, a stall driving there, the fast shield on or off and the shield on those columns; None or ``run``
     keeps the run's own. A bad value fails naming its flag (or, for an escape outside the acting configurations or
-    a fast shield or outer columns without a shield, its key)."""
+    a fast shield or outer columns without a shield, its key). ``--shield-fast-columns`` places the fast window
+    (after ``--shield-fast``)."""
     a = rl.cfg.agent
     if shield_columns not in (None, "run"):
         if shield_columns not in SHIELD_COLUMNS:
@@ -198,6 +211,12 @@ def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, esc
     fast = shield_fast_flag_value(shield_fast, a.shield_fast)
     if fast != a.shield_fast:
         rl = rl.with_shield_fast(fast)
+    if shield_fast_columns not in (None, "run"):
+        if shield_fast_columns not in SHIELD_FAST_COLUMNS:
+            raise ValueError(f"--shield-fast-columns: {shield_fast_columns!r}; expected run or one of "
+                             f"{SHIELD_FAST_COLUMNS}")
+        if shield_fast_columns != rl.cfg.agent.shield_fast_columns:
+            rl = rl.with_shield_fast_columns(shield_fast_columns)
     if (names, ref, esc) == (tuple(a.acting_configs), a.veto_reference, a.stall_escape):
         return rl
     return rl.with_acting(names, ref, esc)

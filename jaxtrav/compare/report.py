@@ -122,6 +122,8 @@ class ReportConfig:
                                                # run's agent.shield_fast)
     shield_columns: str = "run"                # the RL columns' shield columns: "inner", "outer" or "run" (as the
                                                # run's agent.shield_columns)
+    shield_fast_columns: str = "run"           # the RL columns' fast window columns: "shield", "wide" or "run" (as
+                                               # the run's agent.shield_fast_columns)
 
 
 class Missing(Exception):
@@ -282,7 +284,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             rl = rl.with_hazard_veto(rc.hazard_veto)
         rl = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
             rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
-            rc.shield_fast, rc.shield_columns)
+            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -334,7 +336,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
             orc = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
                 orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
-            rc.shield_fast, rc.shield_columns)
+            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -399,6 +401,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_stall_escape": rl.cfg.agent.stall_escape if rl is not None else None,
                   "rl_shield_fast": rl.cfg.agent.shield_fast if rl is not None else None,
                   "rl_shield_columns": rl.cfg.agent.shield_columns if rl is not None else None,
+                  "rl_shield_fast_columns": rl.cfg.agent.shield_fast_columns if rl is not None else None,
                   "families": list(bank.families),
                   "test_only_families": [f for f in bank.families if f in TEST_ONLY],
                   "val_only_families": [f for f in bank.families if f in VAL_ONLY],
@@ -427,7 +430,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 run.agent.layout.shield_first_line(run.agent.shield_line),
                 "nearer" if run.agent.shield_probe == "nearest" else "further") \
                 + shield_fast_description(run.cfg.agent.shield_fast) \
-                + ("; the shield reads the outermost DEM columns" if run.cfg.agent.shield_columns == "outer" else "")
+                + ("; the shield reads the outermost DEM columns" if run.cfg.agent.shield_columns == "outer" else "") \
+                + ("; the fast window reads every column but the centre line's"
+                   if run.cfg.agent.shield_fast and run.cfg.agent.shield_fast_columns == "wide" else "")
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

@@ -49,6 +49,9 @@ SHIELD_PROBES = ("nearest", "furthest")
 # outermost ones ("outer", :attr:`ObsSpec.outer_columns`), under the flippers' contact line (y = +-0.23 m) and the
 # main tracks' outer edge (+-0.15 m, the columns' boundary at 0.1 m cells).
 SHIELD_COLUMNS = ("inner", "outer")
+# Which DEM columns the fast window reads: the shield's own ("shield"), or every column but the centre line's
+# ("wide", :attr:`ObsSpec.wide_columns`): faster, the robot's outer contacts reach unseen ground within a drive too.
+SHIELD_FAST_COLUMNS = ("shield", "wide")
 # m/s over the fast shield's speed (:func:`shield_fast_speed`) before it applies: training's top commanded speed
 # is that speed exactly, and float32 rounding must not switch the window there.
 FAST_SPEED_MARGIN = 1e-3
@@ -269,6 +272,11 @@ class ObsSpec:
         """The DEM's outermost columns (0-based): under the flippers' contact lines."""
         return (0, self.cols - 1)
 
+    @property
+    def wide_columns(self) -> tuple:
+        """Every DEM column (0-based) but the centre line's: under both contact lines of both sides."""
+        return tuple(c for c in range(self.cols) if c != self.cols // 2)
+
     def shield_columns(self, which: str = "inner") -> tuple:
         """The DEM columns (0-based) the shield reads, by name (SHIELD_COLUMNS)."""
         if which not in SHIELD_COLUMNS:
@@ -304,18 +312,19 @@ class ObsSpec:
 
     def blind_cells(self, can: jax.Array, columns=None, lines: int = SHIELD_LINES,
                     first_line: int | None = None, probe: str = "nearest",
-                    fast: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+                    fast: jax.Array | None = None, fast_columns=None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
         observation: the form the student reads from its raw input. ``fast`` [...] bool (None: nowhere): where
-        set, the window is the fast one (:meth:`fast_cells`) and a column is blind while any of its cells is
-        probeable; the cell is then the furthest probeable one."""
+        set, the window is the fast one (:meth:`fast_cells` of ``fast_columns``, default ``columns``) and a column
+        is blind while any of its cells is probeable; the cell is then the furthest probeable one."""
         idx = jnp.asarray(self.shield_cells(columns, lines, first_line, probe), jnp.int32)   # [C, lines]
         col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
         first = jnp.argmax(col_blind, axis=-1)
         blind, cell = jnp.any(col_blind, axis=-1), idx[first, 0]
         if fast is None:
             return blind, cell
-        far = jnp.asarray(self.fast_cells(columns, lines), jnp.int32)          # [C, lines], furthest first
+        far = jnp.asarray(self.fast_cells(columns if fast_columns is None else fast_columns, lines),
+                          jnp.int32)                                           # [C', lines], furthest first
         m = can[..., far]                                                      # [..., C, lines]
         far_blind = jnp.any(m, axis=-1)                                        # [..., C]
         far_first = jnp.argmax(far_blind, axis=-1)
@@ -325,22 +334,25 @@ class ObsSpec:
 
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES,
                     first_line: int | None = None, probe: str = "nearest",
-                    fast_speed: float | None = None) -> tuple[jax.Array, jax.Array]:
+                    fast_speed: float | None = None, fast_columns=None) -> tuple[jax.Array, jax.Array]:
         """Where the ground ahead of a track is unknown: of each DEM column in ``columns`` (0-based;
         default :attr:`track_columns`), are all of its ``lines`` arm cells from DEM line ``first_line`` on
         (default the arm's first line) probeable (unknown, not failed)? obs [..., n_obs] -> (blind [...] bool:
         some column is, cell [...] int32: the arm index of the first such column's cell the shield probes,
         its nearest or its furthest by ``probe``; meaningless where not blind). With ``fast_speed`` (m/s,
         :func:`shield_fast_speed`), where the commanded speed is above it (:func:`is_fast`) the fast window
-        applies instead (:meth:`blind_cells`): faster, one drive carries the robot past the usual window."""
+        applies instead, on ``fast_columns`` (default ``columns``; :meth:`blind_cells`): faster, one drive carries
+        the robot past the usual window."""
         fast = None if fast_speed is None else is_fast(self.proprio(obs)[..., _V_CMD], fast_speed)
-        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe, fast)
+        return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe, fast, fast_columns)
 
     def input_blind_ahead(self, x, first_line: int | None = None, probe: str = "nearest",
-                          fast_speed: float | None = None, columns=None) -> tuple[jax.Array, jax.Array]:
+                          fast_speed: float | None = None, columns=None,
+                          fast_columns=None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` of the raw input x [..., n_inputs] (NaN unknown): the student's shield."""
         fast = None if fast_speed is None else is_fast(x[..., self.proprio_slice][..., _V_CMD], fast_speed)
-        return self.blind_cells(self.input_probe_mask(x), columns, first_line=first_line, probe=probe, fast=fast)
+        return self.blind_cells(self.input_probe_mask(x), columns, first_line=first_line, probe=probe, fast=fast,
+                                fast_columns=fast_columns)
 
     def proprio_at(self, name: str) -> int:
         """Index of proprioceptive entry ``name`` (PROPRIO_NAMES) inside the observation."""

@@ -58,7 +58,8 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
             v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
             veto_reference: str | None = None, stall_escape: str | None = None,
-            shield_fast: str | None = None, shield_columns: str | None = None) -> dict:
+            shield_fast: str | None = None, shield_columns: str | None = None,
+            shield_fast_columns: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl, with_acting_flags, with_stall_flag, with_v_veto_flags
@@ -72,7 +73,8 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
     if last < 1:
         raise ValueError(f"--last: {last}; need at least 1")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
-                           acting_configs, veto_reference, stall_escape, shield_fast, shield_columns)
+                           acting_configs, veto_reference, stall_escape, shield_fast, shield_columns,
+                           shield_fast_columns)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -110,6 +112,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
             "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
             "shield_columns": rl.cfg.agent.shield_columns,
+            "shield_fast_columns": rl.cfg.agent.shield_fast_columns,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
             "draws_mean_all": {k: float(v.mean()) for k, v in draws.items()}, "draws_mean_crashes": mean_crash}
 
@@ -169,7 +172,8 @@ def main(argv=None) -> int:
                                      v_veto=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
                                      acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                      stall_escape=args.stall_escape, shield_fast=args.shield_fast,
-                                     shield_columns=args.shield_columns),
+                                     shield_columns=args.shield_columns,
+                                     shield_fast_columns=args.shield_fast_columns),
                      args.json, format_crashes)
 
 

@@ -70,7 +70,7 @@ def eps_policy(agent, drop: float, shield_line: int | None = None, shield_probe:
         act = decide(agent.choosable(q, obs), g, qc, m, p["eps"])
         act = jnp.where(p["veto"], veto_drives(act, agent.hazard(obs, drop)), act)
         blind, cell = lay.blind_ahead(obs, agent.shield_columns, first_line=shield_line, probe=shield_probe,
-                                      fast_speed=agent.shield_fast)
+                                      fast_speed=agent.shield_fast, fast_columns=agent.shield_fast_columns)
         return jnp.where(p["shield"], shield_drives(act, blind, cell), act)
     return pol
 
@@ -116,7 +116,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
           v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
           veto_reference: str | None = None, stall_escape: str | None = None, shield_fast: str | None = None,
-          shield_columns: str | None = None) -> dict:
+          shield_columns: str | None = None, shield_fast_columns: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -142,7 +142,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     if veto not in VETO_CHOICES:
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
-                           acting_configs, veto_reference, stall_escape, shield_fast, shield_columns)
+                           acting_configs, veto_reference, stall_escape, shield_fast, shield_columns,
+                           shield_fast_columns)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -179,7 +180,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
             "stall_current_nm": None if rl.agent.stall_speed is None else rl.cfg.agent.stall_current,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
             "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
-            "shield_columns": rl.cfg.agent.shield_columns}
+            "shield_columns": rl.cfg.agent.shield_columns,
+            "shield_fast_columns": rl.cfg.agent.shield_fast_columns}
 
 
 def format_sweep(res: dict) -> str:
@@ -190,6 +192,8 @@ def format_sweep(res: dict) -> str:
              + shield_fast_description(res.get("shield_fast"))
              + ("; the shield reads the outermost DEM columns" if res["shield"] and res.get("shield_columns") == "outer"
                 else "")
+             + ("; the fast window reads every column but the centre line's"
+                if res.get("shield_fast") and res.get("shield_fast_columns") == "wide" else "")
              + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
                 f"{res['v_veto_drop']:g} m")
              + ("" if res.get("v_veto_rise") is None else f"; V not chosen before a known rise of "
@@ -271,7 +275,8 @@ def main(argv=None) -> int:
                                    v_veto_rise=args.v_veto_rise, stall=args.stall,
                                    acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                    stall_escape=args.stall_escape, shield_fast=args.shield_fast,
-                                   shield_columns=args.shield_columns),
+                                   shield_columns=args.shield_columns,
+                                   shield_fast_columns=args.shield_fast_columns),
                      args.json, format_sweep)
 
 

@@ -41,7 +41,8 @@ def action_name(a: int) -> str:
 def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", terrains: int = 2,
           episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None,
           acting_configs: str | None = None, veto_reference: str | None = None,
-          stall_escape: str | None = None, shield_fast: str | None = None, shield_columns: str | None = None) -> dict:
+          stall_escape: str | None = None, shield_fast: str | None = None, shield_columns: str | None = None,
+          shield_fast_columns: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
@@ -62,7 +63,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     # the stall rule, the acting configurations, the vetoes' plane, the stall's escape and the shield's fast window
     # and columns as the flags say (None: the run's)
     rl = with_acting_flags(with_stall_flag(load_rl(run_dir), stall), acting_configs, veto_reference, stall_escape,
-                           shield_fast, shield_columns)
+                           shield_fast, shield_columns, shield_fast_columns)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
     spec = ObsSpec.of(rl.sim.sensing)
@@ -164,7 +165,8 @@ def main(argv=None) -> int:
                                    per_family=args.per_family, episodes=args.episodes, stall=args.stall,
                                    acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                    stall_escape=args.stall_escape, shield_fast=args.shield_fast,
-                                   shield_columns=args.shield_columns),
+                                   shield_columns=args.shield_columns,
+                                   shield_fast_columns=args.shield_fast_columns),
                      args.json, format_trace)
 
 
