@@ -34,8 +34,8 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
 # first, above 0.4 m/s commanded (0.1 m cells, 0.5 s decisions)
 FAST_CELLS = ((21, 16), (23, 18))
 # the shield on the outer columns (agent.shield_columns outer: 1 and 5, 1-based), its window from line 13 probing
-# the furthest, and its fast window
-OUTER_CELLS, OUTER_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (24, 19))
+# the furthest, and its fast window on every column but the centre's (agent.shield_fast_columns wide: 1, 2, 4, 5)
+OUTER_CELLS, OUTER_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (21, 16), (23, 18), (24, 19))
 FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
 
 
@@ -56,12 +56,13 @@ L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
                     v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
-                    shield_fast=None, shield_columns=None):
+                    shield_fast=None, shield_columns=None, shield_fast_columns=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
                  stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
-                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns)
+                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns,
+                 shield_fast_columns=shield_fast_columns)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -105,14 +106,14 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST, LAY.outer_columns)],
+                                         None, FAST, LAY.outer_columns, LAY.wide_columns)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
                      "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast+outer"])
+                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast-wide+outer"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -122,7 +123,7 @@ def exported(tmp_path_factory, recorded, request):
     and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
     the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
     driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s with the veto and the
-    shield from line 13 probing its furthest cell, on the track columns or the outer ones. A student without the stall rule has a record without its keys,
+    shield from line 13 probing its furthest cell, on the track columns, or on the outer ones with the fast window on every column but the centre's. A student without the stall rule has a record without its keys,
     as one distilled before it; likewise without the acting configurations, the contact, the stall escape or the
     fast window."""
     st, net, norm = _student_params(*request.param)
@@ -139,6 +140,8 @@ def exported(tmp_path_factory, recorded, request):
         rec["student"]["shield_fast"] = st.shield_fast
     if st.shield_columns is not None:
         rec["student"]["shield_columns"] = list(st.shield_columns)
+    if st.shield_fast_columns is not None:
+        rec["student"]["shield_fast_columns"] = list(st.shield_fast_columns)
     save_student(ck, net, norm, rec)
     np.savez(ck / "recorded_inputs.npz", x=recorded)
     out = tmp_path_factory.mktemp("export")
@@ -293,15 +296,15 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         want = np.where(blind[:, 0], cells[0][0], cells[1][0]) + FIRST_PROBE
         fast = (np.zeros(len(x), bool) if st.shield_fast is None
                 else x[:, V_CMD] > np.float32(st.shield_fast + FAST_SPEED_MARGIN))
-        far = np.stack([ref["probe_mask"][:, list(c)] for c in fast_cells], 1)         # [N, 2 columns, 2 lines]
+        far = np.stack([ref["probe_mask"][:, list(c)] for c in fast_cells], 1)         # [N, columns, 2 lines]
         col = far.any(2).argmax(1)
-        blind = np.where(fast[:, None], far.any(2), blind)
+        blind = np.where(fast, far.any(2).any(1), blind.any(1))                       # [N]: some column blind
         want = np.where(fast, np.asarray(fast_cells)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
         kinds |= {"shielded_fast"} if (shielded & fast).any() else set()
         assert st.shield or not shielded.any()
         if st.shield:
             np.testing.assert_array_equal(a[shielded], want[shielded], err_msg=name)
-            assert not blind[a < STOP].any() and blind[shielded].any(1).all(), name
+            assert not blind[a < STOP].any() and blind[shielded].all(), name
     # every branch of the rule (and of the veto and the shield, when on) is exercised
     st = exported["student"]
     assert kinds == ({"drive", "stop", "probe"} | ({"vetoed"} if st.veto_drop is not None else set())
@@ -861,7 +864,7 @@ def test_the_fast_shield_decides_alike_in_every_runtime(exported):
         from jaxtrav.distill.export import onnx_session
         sess = onnx_session(exported["dir"] / "policy.onnx")
     act = lambda s, x: np.asarray(s.act(net, norm, jnp.asarray(x)))
-    usual = dataclasses.replace(st, shield_fast=None)
+    usual = dataclasses.replace(st, shield_fast=None, shield_fast_columns=None)
     base = fast_inputs(LAY, 256, seed=79)
     for speed, at in ((0.45, True), (0.402, True), (0.40, False), (0.4005, False)):
         x = base.copy()

@@ -538,11 +538,22 @@ def test_the_teacher_with_the_outer_shield_columns_and_its_student_act_alike(tmp
     x = fast_inputs(LAY, 256, seed=41, speeds=(0.3,))
     heads, obs, on_x = student_acts_as_agent(o, x, seed=7)
     assert (np.asarray(t.agent.acting(*heads, obs)) != on_x).sum() >= 8
+    w = t.with_shield_fast(True).with_shield_fast_columns(LAY.wide_columns)     # and the fast window on all four
+    assert w.agent.shield_fast_columns == (0, 1, 3, 4) and w.cfg.agent.shield_fast_columns == "wide"
+    assert w.with_shield_fast(False).agent.shield_fast_columns is None
+    with pytest.raises(ConfigError, match="agent.shield_fast_columns"):
+        t.with_shield_fast_columns(LAY.wide_columns)                               # no fast window
+    assert student_of(w, (8,)).shield_fast_columns == (0, 1, 3, 4)
+    fast_x = fast_inputs(LAY, 256, seed=43, speeds=(0.45,))
+    heads, obs, on_w = student_acts_as_agent(w, fast_x, seed=7)
+    assert (np.asarray(t.with_shield_fast(True).agent.acting(*heads, obs)) != on_w).sum() >= 4
     st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
-    assert old.shield_columns is None
-    rec["student"].update(shield=True, shield_line=13, shield_probe="furthest", shield_columns=[0, 4])
+    assert old.shield_columns is None and old.shield_fast_columns is None
+    rec["student"].update(shield=True, shield_line=13, shield_probe="furthest", shield_columns=[0, 4],
+                          shield_fast=0.4, shield_fast_columns=[0, 1, 3, 4])
     save_student(tmp_path / "outer", net, norm, rec)
     assert load_student(tmp_path / "outer")[0].shield_columns == (0, 4)
+    assert load_student(tmp_path / "outer")[0].shield_fast_columns == (0, 1, 3, 4)
     save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], "shield_columns": [7]}})
     with pytest.raises(DistillError, match="shield_columns"):
         load_student(tmp_path / "bad")

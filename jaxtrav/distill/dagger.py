@@ -233,6 +233,21 @@ class Teacher:
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_columns=name))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
+    def with_shield_fast_columns(self, columns: tuple | None) -> Teacher:
+        """The same teacher's fast window on the DEM columns ``columns`` (0-based; None: the shield's own), its
+        config in step (``agent.shield_fast_columns``: shield, or wide for every column but the centre line's); the
+        networks are unchanged. Other columns, or wide without the fast window: ConfigError naming the key."""
+        wide = ObsSpec.of(self.cfg.sim.sensing).wide_columns
+        check_key(columns is None or tuple(columns) == wide, "agent.shield_fast_columns",
+                  f"the fast window reads the shield's columns (null) or every column but the centre line's {wide}, "
+                  f"got {columns!r}")
+        check_key(columns is None or self.agent.shield_fast is not None, "agent.shield_fast_columns",
+                  "chooses the fast window's columns: the teacher acts without it (agent.shield_fast)")
+        agent = dataclasses.replace(self.agent, shield_fast_columns=None if columns is None else wide)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(
+            self.cfg.agent, shield_fast_columns="shield" if columns is None else "wide"))
+        return dataclasses.replace(self, cfg=cfg, agent=agent)
+
     def with_shield_fast(self, on: bool) -> Teacher:
         """The same teacher acting with the shield's fast window on or off (``agent.shield_fast``; the agent's
         speed :func:`jaxtrav.sensing.observation.shield_fast_speed` of its ``sim``), its config in step; the
@@ -241,8 +256,11 @@ class Teacher:
                   "is the track shield's window at speed: the teacher acts without the shield (agent.track_shield)")
         sim = self.cfg.sim
         agent = dataclasses.replace(self.agent,
-                                    shield_fast=shield_fast_speed(sim.sensing, sim.env.decision_dt) if on else None)
-        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_fast=bool(on)))
+                                    shield_fast=shield_fast_speed(sim.sensing, sim.env.decision_dt) if on else None,
+                                    shield_fast_columns=self.agent.shield_fast_columns if on else None)
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(
+            self.cfg.agent, shield_fast=bool(on),
+            shield_fast_columns=self.cfg.agent.shield_fast_columns if on else "shield"))   # off: no window to place
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
 
@@ -534,7 +552,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                      rec["student"].get("stall_speed"),               # absent: distilled before the stall rule
                      rec["student"].get("stall_current"), *acting_from_record(rec["student"]),
                      shield_fast=rec["student"].get("shield_fast"),   # absent: distilled before the fast window
-                     shield_columns=columns_of(rec["student"].get("shield_columns")))   # absent: the track columns
+                     shield_columns=columns_of(rec["student"].get("shield_columns")),   # absent: the track columns
+                     shield_fast_columns=columns_of(rec["student"].get("shield_fast_columns")))  # absent: the shield's
     except ValueError as e:
         raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
@@ -554,7 +573,8 @@ def student_of(teacher: Teacher, hidden) -> Student:
     a = teacher.agent
     return Student(ObsSpec.of(teacher.cfg.sim.sensing), tuple(hidden), a.eps, a.veto_drop, a.shield, a.shield_line,
                    a.shield_probe, a.v_veto_drop, a.v_veto_rise, a.stall_speed, float(teacher.cfg.agent.stall_current),
-                   a.acting_configs, a.contact, a.stall_escape, a.shield_fast, a.shield_columns)
+                   a.acting_configs, a.contact, a.stall_escape, a.shield_fast, a.shield_columns,
+                   a.shield_fast_columns)
 
 
 def acting_record(student: Student) -> dict:
@@ -710,6 +730,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                           "shield_fast": student.shield_fast,       # m/s, or None: no fast window
                           "shield_columns": (None if student.shield_columns is None    # None: the track columns
                                              else list(student.shield_columns)),
+                          "shield_fast_columns": (None if student.shield_fast_columns is None   # None: the shield's
+                                                  else list(student.shield_fast_columns)),
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
                           "stall_speed": student.stall_speed, "stall_current": student.stall_current,
                           **acting_record(student), "inputs": lay.input_names()},

@@ -56,6 +56,7 @@ def as_distilled(teacher, student):
     teacher = teacher.with_stall(student.stall_speed, None if student.stall_speed is None else student.stall_current)
     if teacher.agent.shield:
         teacher = teacher.with_shield_fast(student.shield_fast is not None).with_shield_columns(student.shield_columns)
+        teacher = teacher.with_shield_fast_columns(student.shield_fast_columns)
     rec = acting_record(student)
     return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"])
 
@@ -76,7 +77,7 @@ def with_stall_flag(teacher, student, flag: str):
 
 
 def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run", shield_fast: str = "run",
-                      shield_columns: str = "run"):
+                      shield_columns: str = "run", shield_fast_columns: str = "run"):
     """(teacher, student) both choosing among the configurations ``--acting-configs`` names, measuring the
     vetoes' heights from the plane ``--veto-reference`` names, driving a stall where ``--stall-escape`` says and
     shielding with the fast window as ``--shield-fast`` says (module docstring); the networks are unchanged. A bad
@@ -109,13 +110,22 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
                   "chooses the track shield's columns: the teacher or the student acts without the shield")
     if teacher.agent.shield:
         teacher = teacher.with_shield_columns(columns)
+    if shield_fast_columns not in ("run", "shield", "wide"):
+        raise ValueError(f"--shield-fast-columns: {shield_fast_columns!r}; expected run, shield or wide")
+    fast_columns = (None if not fast else student.shield_fast_columns if shield_fast_columns == "run"
+                    else None if shield_fast_columns == "shield" else lay.wide_columns)
+    if shield_fast_columns == "wide":
+        check_key(fast, "agent.shield_fast_columns", "chooses the fast window's columns: it is off (--shield-fast on)")
+    if teacher.agent.shield:
+        teacher = teacher.with_shield_fast_columns(fast_columns)
     teacher = teacher.with_acting(names, ref, esc)
     contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
     sim = teacher.cfg.sim      # on: the teacher's speed; run: the record's
     speed = (None if not fast else student.shield_fast if student.shield_fast is not None
              else shield_fast_speed(sim.sensing, sim.env.decision_dt))
     return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact,
-                                        stall_escape=escape_index(esc), shield_fast=speed, shield_columns=columns)
+                                        stall_escape=escape_index(esc), shield_fast=speed, shield_columns=columns,
+                                        shield_fast_columns=fast_columns)
 
 
 def acting_line(student) -> str:
@@ -126,7 +136,8 @@ def acting_line(student) -> str:
     plane = "the tracks' plane" if student.contact is None else "the lowest contact (the flipper angles')"
     fast = ("" if student.shield_fast is None
             else f"{shield_fast_description(True)} (above {student.shield_fast:g} m/s commanded)")
-    outer = "" if student.shield_columns is None else "; the shield reads the outermost DEM columns"
+    outer = ("" if student.shield_columns is None else "; the shield reads the outermost DEM columns") + (
+        "" if student.shield_fast_columns is None else "; the fast window reads every column but the centre line's")
     return f"acting rule: {configs}; the vetoes' heights from {plane}{fast}{outer} (teacher and student alike)"
 
 
@@ -172,6 +183,10 @@ def main(argv=None) -> int:
                         "decision's travel exceeds the window, 0.4 m/s: the arm's last lines, any probeable cell "
                         "of a track's column there making it blind) as the student's record says (run), with it "
                         "(on; needs the track shield) or without it (off)")
+    p.add_argument("--shield-fast-columns", default="run", choices=("run", "shield", "wide"),
+                   help="teacher and student read the fast window on the DEM columns the student's record says "
+                        "(run), the shield's own (shield) or every column but the centre line's (wide; needs the "
+                        "fast window)")
     p.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
                    help="teacher and student shield on the DEM columns the student's record says (run), beside the "
                         "centre line (inner) or the outermost, under the flippers' contact lines (outer; needs the "
@@ -200,7 +215,8 @@ def main(argv=None) -> int:
     teacher, student = with_stall_flag(as_distilled(teacher, student), student, args.stall)
     try:
         teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference,
-                                             args.stall_escape, args.shield_fast, args.shield_columns)
+                                             args.stall_escape, args.shield_fast, args.shield_columns,
+                                             args.shield_fast_columns)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -220,6 +236,8 @@ def main(argv=None) -> int:
                     **{k: v for k, v in acting_record(student).items() if k != "contact"},
                     "shield_fast": student.shield_fast,
                     "shield_columns": None if student.shield_columns is None else list(student.shield_columns),
+                    "shield_fast_columns": (None if student.shield_fast_columns is None
+                                            else list(student.shield_fast_columns)),
                     "wall_s": round(time.time() - t0, 1)}
     print(stall_line(student))
     print(acting_line(student))

@@ -95,7 +95,8 @@ def shield_fast(student) -> dict:
     from jaxtrav.sensing.observation import FAST_SPEED_MARGIN
     lay = student.layout
     return {"speed": float(student.shield_fast + FAST_SPEED_MARGIN), "v_cmd_index": lay.input_names().index("v_cmd"),
-            "cells": [list(c) for c in lay.fast_cells(student.shield_columns)],
+            "cells": [list(c) for c in lay.fast_cells(student.shield_columns if student.shield_fast_columns is None
+                                                      else student.shield_fast_columns)],
             "what": "where x[v_cmd_index] > speed (m/s), the shield reads these cells instead of its own (the arm's "
                     "last lines, per track column, furthest first): a column is blind while any of them is "
                     "probeable, and a drive becomes a probe of the first probeable cell of the first such column"}

@@ -77,6 +77,8 @@ class Student:
                                       # teacher's agent.shield_fast), or None: never
     shield_columns: tuple | None = None  # the DEM columns (0-based) the shield reads (the teacher's), or None: the
                                          # track columns
+    shield_fast_columns: tuple | None = None  # the DEM columns its fast window reads (the teacher's), or None:
+                                              # shield_columns
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -91,11 +93,13 @@ class Student:
         if f is not None and not (self.shield and isinstance(f, (int, float)) and not isinstance(f, bool) and f > 0):
             raise ValueError(f"shield_fast must be null or a speed in m/s > 0 with the track shield (shield), got "
                              f"{f!r} with shield {self.shield!r}")
-        c = self.shield_columns
-        if c is not None and not (self.shield and len(c) >= 1
-                                  and all(isinstance(k, int) and 0 <= k < self.layout.cols for k in c)):
-            raise ValueError(f"shield_columns must be null or DEM columns (0-based, below {self.layout.cols}) with the "
-                             f"track shield (shield), got {c!r} with shield {self.shield!r}")
+        for name, c, needs in (("shield_columns", self.shield_columns, self.shield),
+                               ("shield_fast_columns", self.shield_fast_columns, self.shield_fast is not None)):
+            if c is not None and not (needs and len(c) >= 1
+                                      and all(isinstance(k, int) and 0 <= k < self.layout.cols for k in c)):
+                raise ValueError(f"{name} must be null or DEM columns (0-based, below {self.layout.cols}) with the "
+                                 f"track shield{' and its fast window' if name == 'shield_fast_columns' else ''}, "
+                                 f"got {c!r}")
 
     @property
     def v_veto(self) -> bool:
@@ -215,7 +219,8 @@ class Student:
             action = veto_drives(action, hazard)
         if self.shield:
             action = shield_drives(action, *lay.input_blind_ahead(x, self.shield_line, self.shield_probe,
-                                                                  self.shield_fast, self.shield_columns))
+                                                                  self.shield_fast, self.shield_columns,
+                                                                  self.shield_fast_columns))
         return action
 
     def policy(self, env):
