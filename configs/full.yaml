@@ -32,6 +32,8 @@ agent:
   track_shield: true          # as quick.yaml: the track shield, its window on DEM lines 13-14 (run (hh))
   shield_line: 13
   shield_probe: furthest      # as quick.yaml (run (ii))
+  shield_fast: true           # as quick.yaml (candidate (xx))
+  shield_fast_columns: wide
   v_veto_drop: 0.08           # as quick.yaml (candidate (ll))
   v_veto_rise: 0.08
   stall_speed: 0.1            # as quick.yaml (candidate (oo))

@@ -54,6 +54,12 @@ agent:
   track_shield: true
   shield_line: 13
   shield_probe: furthest
+  # Above 0.4 m/s commanded, where one decision carries the robot past that window, the window is the arm's last
+  # lines (14-15) on every column but the centre line's, and any unknown cell there is probed first. Hand-written;
+  # training's speeds never reach it, so training is unchanged; selected on val over 5 seeds under shifted dynamics
+  # (docs/results.md, candidate (xx)).
+  shield_fast: true
+  shield_fast_columns: wide
   # And the acting policy chooses V (flippers folded up, for flat ground) only where the known ground ahead
   # is level within 0.08 m either way: V is the configuration that flips on steps, down from 0.25-0.30 m and
   # up from 0.11-0.14 m, where I, L and U take every one (python -m jaxtrav.bench steps). Hand-written,

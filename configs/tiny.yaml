@@ -39,6 +39,8 @@ agent:
   track_shield: true
   shield_line: 13
   shield_probe: furthest
+  shield_fast: true
+  shield_fast_columns: wide
   v_veto_drop: 0.08
   v_veto_rise: 0.08
   stall_speed: 0.1

@@ -17,6 +17,7 @@ from jaxtrav.sensing.observation import ObsSpec
 SENS = SimConfig().sensing
 LAY = ObsSpec.of(SENS)
 N_OBS = LAY.n_obs
+NO_FAST = ("agent.shield_fast=false", "agent.shield_fast_columns=shield")   # tiny acts with the default's fast window
 
 
 def test_rule_drives_best_configuration_when_gate_low():
@@ -950,7 +951,7 @@ def test_the_track_shield_filters_the_acting_and_the_behaviour_policy():
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", "agent.shield_line=null",
                                                "agent.shield_probe=nearest"])
     agent = make_agent(cfg)
-    off = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+    off = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                                "agent.shield_probe=nearest"])
     assert agent.shield and not make_agent(off).shield
     left = LAY.track_columns[0]
@@ -1004,7 +1005,7 @@ def test_the_shield_window_moves_out_with_agent_shield_line():
         with pytest.raises(ConfigError, match="agent.shield_line"):
             load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=true", bad])
     with pytest.raises(ConfigError, match="agent.shield_line.*track_shield"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=13"])
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=13"])
 
 
 def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_decision():
@@ -1016,9 +1017,10 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.config import ConfigError, load
     from jaxtrav.sensing.observation import PROPRIO_NAMES, shield_fast_speed
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
+                                               "agent.shield_fast_columns=shield"])
     fast = make_agent(cfg)
-    usual = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"]))
+    usual = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", *NO_FAST]))
     assert shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) == pytest.approx(0.4)
     assert fast.shield_fast == pytest.approx(0.4) and usual.shield_fast is None
     left, right = LAY.track_columns
@@ -1057,10 +1059,10 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
         np.asarray(eps_policy(dataclasses.replace(fast, shield=False), fast.veto_drop, 13, "furthest")(p, obs, None, None)),
         np.asarray(fast.policy()(params, obs, None, None)))
     with pytest.raises(ConfigError, match="agent.shield_fast.*track_shield"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                              "agent.shield_probe=nearest", "agent.shield_fast=true"])
     from jaxtrav.agents.trained import RLRun, with_acting_flags    # --shield-fast on a run trained without it
-    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"])
+    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", *NO_FAST])
     rl = RLRun(path=None, cfg=plain_cfg, seeds=(0,), params={}, agent=usual, versions={}, step=0)
     assert with_acting_flags(rl, "run", "run", "run", "run") is rl
     on = with_acting_flags(rl, None, None, None, "on")
@@ -1069,7 +1071,7 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
     assert with_acting_flags(on, None, None, None, "off").agent.shield_fast is None
     with pytest.raises(ValueError, match="--shield-fast"):
         with_acting_flags(rl, None, None, None, "fast")
-    bare = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+    bare = load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                                 "agent.shield_probe=nearest"])
     with pytest.raises(ConfigError, match="agent.shield_fast"):
         with_acting_flags(RLRun(path=None, cfg=bare, seeds=(0,), params={}, agent=make_agent(bare), versions={},
@@ -1083,9 +1085,10 @@ def test_the_shield_reads_the_outer_columns_with_agent_shield_columns_outer():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.agents.trained import RLRun, with_acting_flags
     from jaxtrav.config import ConfigError, load
-    inner_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    inner_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
+                                                     "agent.shield_fast_columns=shield"])
     outer = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
-                                                            "agent.shield_columns=outer"]))
+                                                            "agent.shield_fast_columns=shield", "agent.shield_columns=outer"]))
     inner = make_agent(inner_cfg)
     assert outer.shield_columns == LAY.outer_columns == (0, 4) and inner.shield_columns is None
     v = LAY.proprio_at("v_cmd")
@@ -1116,7 +1119,7 @@ def test_the_shield_reads_the_outer_columns_with_agent_shield_columns_outer():
     with pytest.raises(ConfigError, match="agent.shield_columns"):
         load(RLConfig, "configs/tiny.yaml", ["agent.shield_columns=middle"])
     with pytest.raises(ConfigError, match="agent.shield_columns.*track_shield"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                              "agent.shield_probe=nearest", "agent.shield_columns=outer"])
 
 
@@ -1127,7 +1130,8 @@ def test_the_fast_window_reads_every_column_but_the_centre_with_shield_fast_colu
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.agents.trained import RLRun, with_acting_flags
     from jaxtrav.config import ConfigError, load
-    fast_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true"])
+    fast_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
+                                                    "agent.shield_fast_columns=shield"])
     wide = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", "agent.shield_fast=true",
                                                            "agent.shield_fast_columns=wide"]))
     fast = make_agent(fast_cfg)
@@ -1152,7 +1156,7 @@ def test_the_fast_window_reads_every_column_but_the_centre_with_shield_fast_colu
     np.testing.assert_array_equal(
         np.asarray(eps_policy(dataclasses.replace(wide, shield=False), wide.veto_drop, 13, "furthest")(p, obs, None, None)),
         np.asarray(wide.policy()(params, obs, None, None)))
-    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest"])
+    plain_cfg = load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=furthest", *NO_FAST])
     rl = RLRun(path=None, cfg=plain_cfg, seeds=(0,), params={}, agent=make_agent(plain_cfg), versions={}, step=0)
     on = with_acting_flags(rl, None, None, None, "on", None, "wide")
     assert on.agent.shield_fast_columns == (0, 1, 3, 4) and on.cfg.agent.shield_fast_columns == "wide"
@@ -1163,7 +1167,7 @@ def test_the_fast_window_reads_every_column_but_the_centre_with_shield_fast_colu
     with pytest.raises(ValueError, match="--shield-fast-columns"):
         with_acting_flags(rl, None, None, None, "on", None, "all")
     with pytest.raises(ConfigError, match="agent.shield_fast_columns"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.shield_fast_columns=wide"])
+        load(RLConfig, "configs/tiny.yaml", ["agent.shield_fast=false", "agent.shield_fast_columns=wide"])
 
 
 def test_the_shield_can_probe_its_windows_furthest_cell():
@@ -1198,7 +1202,7 @@ def test_the_shield_can_probe_its_windows_furthest_cell():
     with pytest.raises(ConfigError, match="agent.shield_probe"):
         load(RLConfig, "configs/tiny.yaml", ["agent.shield_probe=middle"])
     with pytest.raises(ConfigError, match="agent.shield_probe.*track_shield"):
-        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", "agent.shield_line=null",
+        load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                              "agent.shield_probe=furthest"])
     with pytest.raises(ValueError, match="probe"):
         LAY.shield_cells(probe="middle")
