@@ -51,7 +51,7 @@ def acting_description(configs, reference) -> str:
 
 def shield_fast_description(on) -> str:
     """The words every table adds to a shield's when its fast window is on ("" off or for a record without it)."""
-    return "; at speed, the shield's window is the arm's last lines, every cell known" if on else ""
+    return "; at speed, the shield also reads the arm's last lines, no cell probeable" if on else ""
 
 
 def stall_escape_description(escape) -> str:

@@ -32,9 +32,9 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     track column's first listed arm cell while all of its cells are probeable (``rule.shield.cells``: per track
     column, in the order the shield probes them, ``rule.shield.probe``; the first such column's); with
     ``rule.shield.fast`` (format /9), where the commanded speed ``x[fast.v_cmd_index]`` is above ``fast.speed`` (m/s)
-    the shield reads ``fast.cells`` instead (the arm's last lines, per track column, furthest first): a column is
-    blind while any of its cells is probeable, and the drive becomes a probe of the first probeable cell of the first
-    such column. With ``rule.veto_reference``'s plane "contact" both vetoes compare every known height plus the
+    the shield reads ``fast.cells`` as well (the arm's last lines, per column it reads, furthest first): a column of
+    them is blind while any of its cells is probeable, and where one is, the drive becomes a probe of the first
+    probeable cell of the first such column (else as above). With ``rule.veto_reference``'s plane "contact" both vetoes compare every known height plus the
     lowest contact's depth below the tracks' plane, from the input's flipper angles: ``lift = max(0, max over
     flippers k and rollers j of signs[k] * sin(x[angle_indices[k]]) * roller_s[j] + roller_excess[j])`` m (its plane
     "tracks", null or absent: lift 0).
@@ -409,8 +409,8 @@ class Policy:
         speed, v_cmd, flat = self.shield_fast
         # the first probeable cell in column-by-column order lies in the first column with one
         far = mask[..., flat]                                                  # [..., C * lines]
-        fast = x[..., v_cmd] > speed
-        return np.where(fast, far.any(axis=-1), blind), np.where(fast, flat[np.argmax(far, axis=-1)], cell)
+        use = (x[..., v_cmd] > speed) & far.any(axis=-1)
+        return blind | use, np.where(use, flat[np.argmax(far, axis=-1)], cell)
 
     def _lift(self, x):
         """[...] float32 m >= 0 added to the known heights of x [..., n] before the vetoes compare them: the lowest

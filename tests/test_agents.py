@@ -1058,6 +1058,12 @@ def test_the_fast_shield_reads_the_arms_last_lines_above_a_windows_travel_a_deci
     np.testing.assert_array_equal(
         np.asarray(eps_policy(dataclasses.replace(fast, shield=False), fast.veto_drop, 13, "furthest")(p, obs, None, None)),
         np.asarray(fast.policy()(params, obs, None, None)))
+    # at speed the fast window is read as well as the usual one: from line 11, a column blind on lines 11-12 and
+    # known on 14-15 is still blind (its nearest cell probed)
+    near = np.asarray(_obs(known_arm=[k for k in range(25) if k not in (left, 5 + left)])).copy()
+    near[v] = 0.45
+    blind, cell = LAY.blind_ahead(jnp.asarray(near)[None], probe="nearest", fast_speed=fast.shield_fast)
+    assert bool(blind[0]) and int(cell[0]) == left
     with pytest.raises(ConfigError, match="agent.shield_fast.*track_shield"):
         load(RLConfig, "configs/tiny.yaml", ["agent.track_shield=false", *NO_FAST, "agent.shield_line=null",
                                              "agent.shield_probe=nearest", "agent.shield_fast=true"])

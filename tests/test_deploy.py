@@ -35,7 +35,7 @@ TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), 
 FAST_CELLS = ((21, 16), (23, 18))
 # the shield on the outer columns (agent.shield_columns outer: 1 and 5, 1-based), its window from line 13 probing
 # the furthest, and its fast window on every column but the centre's (agent.shield_fast_columns wide: 1, 2, 4, 5)
-OUTER_CELLS, OUTER_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (21, 16), (23, 18), (24, 19))
+OUTER_CELLS, WIDE_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (21, 16), (23, 18), (24, 19))
 FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
 
 
@@ -106,6 +106,8 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
+                                         None, FAST, None, LAY.wide_columns),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST, LAY.outer_columns, LAY.wide_columns)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
@@ -113,7 +115,7 @@ def recorded(native_env):
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
                      "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast-wide+outer"])
+                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -291,15 +293,16 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         # blind column; at speed, with the fast window, a column is blind with any of its last two lines'
         # cells probeable, and the furthest of them is probed
         cells = TRACK_CELLS[st.shield_line, st.shield_probe] if st.shield_columns is None else OUTER_CELLS
-        fast_cells = FAST_CELLS if st.shield_columns is None else OUTER_FAST_CELLS
+        fast_cells = FAST_CELLS if st.shield_fast_columns is None else WIDE_FAST_CELLS
         blind = np.stack([ref["probe_mask"][:, list(c)].all(1) for c in cells], 1)     # [N, 2]
         want = np.where(blind[:, 0], cells[0][0], cells[1][0]) + FIRST_PROBE
         fast = (np.zeros(len(x), bool) if st.shield_fast is None
                 else x[:, V_CMD] > np.float32(st.shield_fast + FAST_SPEED_MARGIN))
         far = np.stack([ref["probe_mask"][:, list(c)] for c in fast_cells], 1)         # [N, columns, 2 lines]
         col = far.any(2).argmax(1)
-        blind = np.where(fast, far.any(2).any(1), blind.any(1))                       # [N]: some column blind
-        want = np.where(fast, np.asarray(fast_cells)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
+        use = fast & far.any(2).any(1)                                                 # the fast window as well
+        blind = blind.any(1) | use                                                      # [N]: some column blind
+        want = np.where(use, np.asarray(fast_cells)[col, far[np.arange(len(x)), col].argmax(1)] + FIRST_PROBE, want)
         kinds |= {"shielded_fast"} if (shielded & fast).any() else set()
         assert st.shield or not shielded.any()
         if st.shield:
@@ -398,7 +401,8 @@ def test_export_files_and_metadata(exported):
                               and shield["probe"] == st.shield_probe)
     assert shield is None or (("fast" not in shield) if st.shield_fast is None else (
         shield["fast"]["speed"] == pytest.approx(0.401, abs=1e-12) and names[shield["fast"]["v_cmd_index"]] == "v_cmd"
-        and shield["fast"]["cells"] == [list(c) for c in (OUTER_FAST_CELLS if outer else FAST_CELLS)]))
+        and shield["fast"]["cells"] == [list(c) for c in (FAST_CELLS if st.shield_fast_columns is None
+                                                          else WIDE_FAST_CELLS)]))
     assert meta["configurations"] == ["I", "V", "L", "U"]
     assert meta["actions"][:5] == ["drive_I", "drive_V", "drive_L", "drive_U", "STOP"]
     assert meta["actions"][FIRST_PROBE] == "probe_l11_c1" and len(meta["cells"]) == 25
@@ -424,10 +428,10 @@ def test_onnx_graph_is_valid_and_small(exported):
     onnx.checker.check_model(m, full_check=True)
     st = exported["student"]
     # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact,
-    # 1 a veto and 9 for the shield's fast window
+    # 1 a veto and 12 for the shield's fast window
     assert len(m.graph.node) < (70 + 20 * (st.stall_speed is not None) + 12 * (st.stall_escape is not None)
                                 + 15 * (st.acting_configs is not None or st.contact is not None)
-                                + 12 * (st.shield_fast is not None))
+                                + 15 * (st.shield_fast is not None))
 
 
 def test_decide_one_sample(exported, recorded):
@@ -880,7 +884,7 @@ def test_the_fast_shield_decides_alike_in_every_runtime(exported):
             assert not changed.any(), speed
             continue
         assert changed.sum() >= 8, speed
-        fast_cells = FAST_CELLS if st.shield_columns is None else OUTER_FAST_CELLS
+        fast_cells = FAST_CELLS if st.shield_fast_columns is None else WIDE_FAST_CELLS
         assert np.isin(a[changed], np.asarray(fast_cells).ravel() + FIRST_PROBE).all(), speed
         assert all(decisions[i].shielded for i in np.nonzero(changed)[0]), speed
 
@@ -893,8 +897,8 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
     import copy
     import shutil
     st, net, norm = exported["student"], exported["net"], exported["norm"]
-    if st.shield_fast is None or st.shield_columns is not None:
-        pytest.skip("the student has no fast window, or it is on the outer columns (its cells are checked elsewhere)")
+    if st.shield_fast is None or st.shield_columns is not None or st.shield_fast_columns is not None:
+        pytest.skip("the student has no fast window, or not on the track columns (its cells are checked elsewhere)")
     d = tmp_path / "fast"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())

@@ -38,7 +38,8 @@ TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "be
         "acting_configs": ["I", "L", "U"],   # it acts in all four, from the tracks' plane: likewise, V left out
         "veto_reference": "contact",         # and the vetoes' heights from its robot's lowest contact
         "stall_escape": "U",                 # and a stall drives the best other configuration: likewise, U
-        "shield_fast": True}                 # and its shield has no fast window: likewise, above 0.4 m/s
+        "shield_fast": True,                 # and its shield has no fast window: likewise, above 0.4 m/s
+        "shield_fast_columns": "wide"}       # on every column but the centre line's, as the default
 
 
 def _teacher():
@@ -246,6 +247,8 @@ def test_run_directory_and_side_by_side_eval(tiny_run):
     assert rec["student"]["shield_fast"] == st.shield_fast == pytest.approx(0.4)
     assert t.agent.shield_fast == pytest.approx(0.4) and t.cfg.agent.shield_fast
     assert tiny_run["teacher"].agent.shield_fast is None
+    assert rec["student"]["shield_fast_columns"] == [0, 1, 3, 4] and st.shield_fast_columns == (0, 1, 3, 4)
+    assert t.agent.shield_fast_columns == (0, 1, 3, 4) and t.cfg.agent.shield_fast_columns == "wide"
     z = np.load(out / "recorded_inputs.npz")
     np.testing.assert_allclose(np.asarray(st.heads(net, norm, jnp.asarray(z["x"]))[0]), z["q_configs"], atol=1e-6)
     np.testing.assert_array_equal(np.asarray(st.act(net, norm, jnp.asarray(z["x"]))), z["action"])   # veto, shield
@@ -578,6 +581,12 @@ def test_a_student_record_without_shield_fast_has_no_fast_window(tmp_path):
     assert load(DistillConfig, None, ["shield_fast=true"]).shield_fast is True
     with pytest.raises(ConfigError, match="'shield_fast'"):
         load(DistillConfig, None, ["shield_fast=maybe"])
+    got = load(DistillConfig, None, ["shield_fast=true", "shield_columns=inner", "shield_fast_columns=wide"])
+    assert (got.shield_columns, got.shield_fast_columns) == ("inner", "wide")
+    for bad, key in ((["shield_columns=middle"], "'shield_columns'"), (["shield_fast_columns=all"], "'shield_fast_columns'"),
+                     (["shield_fast=false", "shield_fast_columns=wide"], "'shield_fast_columns'")):
+        with pytest.raises(ConfigError, match=key):
+            load(DistillConfig, None, bad)
 
 
 def test_evaluate_shield_fast_flag_sets_teacher_and_student_alike():
@@ -596,7 +605,7 @@ def test_evaluate_shield_fast_flag_sets_teacher_and_student_alike():
         tt, ss = with_acting_flags(as_distilled(t, st), st, "run", "run", "run", flag)
         assert tt.agent.shield_fast == ss.shield_fast == (None if want is None else pytest.approx(want)), (flag, st)
         assert tt.cfg.agent.shield_fast == (want is not None)
-        assert ("at speed, the shield's window" in acting_line(ss)) == (want is not None)
+        assert ("at speed, the shield also reads" in acting_line(ss)) == (want is not None)
     bare = Teacher("tests/random_teacher", 0, RLConfig(sim=SIM), Agent.make(SIM.sensing, (32,), (16,)), {}, {})
     for teacher, st in ((t, Student(LAY, (8,))), (bare, shielded)):
         with pytest.raises(ConfigError, match="agent.shield_fast"):

@@ -47,7 +47,8 @@ from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_conf
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
-from jaxtrav.sensing.observation import ObsSpec, current_unit, shield_fast_speed, to_observation
+from jaxtrav.sensing.observation import (SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, ObsSpec, current_unit,
+                                         shield_fast_speed, to_observation)
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
 
@@ -111,6 +112,11 @@ class DistillConfig:
                                        # fast window (agent.shield_fast: it needs the teacher's shield), whatever
                                        # the teacher run was configured with; null: as it was. It never fires at
                                        # training's speeds, so a teacher trained without it distils alike
+    shield_columns: str | None = None  # teacher and student shield on these DEM columns ("inner" or "outer";
+                                       # agent.shield_columns), whatever the teacher run was configured with;
+                                       # null: as it was
+    shield_fast_columns: str | None = None  # the fast window on these ("shield" or "wide"; agent.shield_fast_columns:
+                                       # it needs the fast window); null: as the teacher was configured
 
     def validate(self, p: str = "") -> None:
         check_key(self.job == "distill", "job", "must be 'distill' for this config")
@@ -139,6 +145,12 @@ class DistillConfig:
                   f"must be one of {VETO_REFERENCES} or null (as the teacher acts), got {self.veto_reference!r}")
         check_key(self.shield_fast is None or isinstance(self.shield_fast, bool), "shield_fast",
                   f"must be true, false or null (as the teacher acts), got {self.shield_fast!r}")
+        check_key(self.shield_columns in (None,) + SHIELD_COLUMNS, "shield_columns",
+                  f"must be one of {SHIELD_COLUMNS} or null (as the teacher acts), got {self.shield_columns!r}")
+        check_key(self.shield_fast_columns in (None,) + SHIELD_FAST_COLUMNS, "shield_fast_columns",
+                  f"must be one of {SHIELD_FAST_COLUMNS} or null (as the teacher acts), got {self.shield_fast_columns!r}")
+        check_key(self.shield_fast_columns != "wide" or self.shield_fast is not False, "shield_fast_columns",
+                  "places the fast window: it is off (shield_fast: false)")
         if self.stall_escape is not None:   # against the teacher's own acting configurations once it is loaded
             check_stall_escape(self.stall_escape, CONFIG_NAMES if self.acting_configs is None else self.acting_configs,
                                self.stall is not False, "stall_escape", hint="stall_escape: best, or stall: true")
@@ -218,41 +230,41 @@ class Teacher:
                                                                       veto_reference=reference, stall_escape=escape))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
-    def with_shield_columns(self, columns: tuple | None) -> Teacher:
+    def with_shield_columns(self, columns: tuple | None, key: str = "agent.shield_columns") -> Teacher:
         """The same teacher's shield on the DEM columns ``columns`` (0-based; None: the track columns), its config
         in step (``agent.shield_columns``: inner, or outer for the DEM's outermost); the networks are unchanged.
-        Other columns than the track ones without the track shield: ConfigError naming the key."""
+        Other columns than the track ones without the track shield: ConfigError naming ``key``."""
         lay = ObsSpec.of(self.cfg.sim.sensing)
         name = "inner" if columns is None or tuple(columns) == lay.track_columns else "outer"
-        check_key(name == "inner" or tuple(columns) == lay.outer_columns, "agent.shield_columns",
+        check_key(name == "inner" or tuple(columns) == lay.outer_columns, key,
                   f"the shield reads the track columns {lay.track_columns} or the outer ones {lay.outer_columns}, "
                   f"got {columns!r}")
-        check_key(name == "inner" or self.agent.shield, "agent.shield_columns",
+        check_key(name == "inner" or self.agent.shield, key,
                   "chooses the track shield's columns: the teacher acts without the shield (agent.track_shield)")
         agent = dataclasses.replace(self.agent, shield_columns=None if name == "inner" else lay.outer_columns)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, shield_columns=name))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
-    def with_shield_fast_columns(self, columns: tuple | None) -> Teacher:
+    def with_shield_fast_columns(self, columns: tuple | None, key: str = "agent.shield_fast_columns") -> Teacher:
         """The same teacher's fast window on the DEM columns ``columns`` (0-based; None: the shield's own), its
         config in step (``agent.shield_fast_columns``: shield, or wide for every column but the centre line's); the
-        networks are unchanged. Other columns, or wide without the fast window: ConfigError naming the key."""
+        networks are unchanged. Other columns, or wide without the fast window: ConfigError naming ``key``."""
         wide = ObsSpec.of(self.cfg.sim.sensing).wide_columns
-        check_key(columns is None or tuple(columns) == wide, "agent.shield_fast_columns",
+        check_key(columns is None or tuple(columns) == wide, key,
                   f"the fast window reads the shield's columns (null) or every column but the centre line's {wide}, "
                   f"got {columns!r}")
-        check_key(columns is None or self.agent.shield_fast is not None, "agent.shield_fast_columns",
+        check_key(columns is None or self.agent.shield_fast is not None, key,
                   "chooses the fast window's columns: the teacher acts without it (agent.shield_fast)")
         agent = dataclasses.replace(self.agent, shield_fast_columns=None if columns is None else wide)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(
             self.cfg.agent, shield_fast_columns="shield" if columns is None else "wide"))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
-    def with_shield_fast(self, on: bool) -> Teacher:
+    def with_shield_fast(self, on: bool, key: str = "agent.shield_fast") -> Teacher:
         """The same teacher acting with the shield's fast window on or off (``agent.shield_fast``; the agent's
         speed :func:`jaxtrav.sensing.observation.shield_fast_speed` of its ``sim``), its config in step; the
-        networks are unchanged. On without the track shield: ConfigError naming the key."""
-        check_key(not on or self.agent.shield, "agent.shield_fast",
+        networks are unchanged. On without the track shield: ConfigError naming ``key``."""
+        check_key(not on or self.agent.shield, key,
                   "is the track shield's window at speed: the teacher acts without the shield (agent.track_shield)")
         sim = self.cfg.sim
         agent = dataclasses.replace(self.agent,
@@ -647,8 +659,15 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
                                       a.veto_reference if cfg.veto_reference is None else cfg.veto_reference,
                                       cfg.stall_escape, key="stall_escape")
+    lay = ObsSpec.of(teacher.cfg.sim.sensing)
     if cfg.shield_fast is not None:
-        teacher = teacher.with_shield_fast(cfg.shield_fast)
+        teacher = teacher.with_shield_fast(cfg.shield_fast, key="shield_fast")
+    if cfg.shield_columns is not None:
+        teacher = teacher.with_shield_columns(None if cfg.shield_columns == "inner" else lay.outer_columns,
+                                              key="shield_columns")
+    if cfg.shield_fast_columns is not None:
+        teacher = teacher.with_shield_fast_columns(None if cfg.shield_fast_columns == "shield" else lay.wide_columns,
+                                                   key="shield_fast_columns")
     sim = teacher.cfg.sim
     for w in runs.version_warnings(teacher.versions):
         log(f"warning: version differs from the teacher run's: {w}")

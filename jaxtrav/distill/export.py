@@ -97,9 +97,10 @@ def shield_fast(student) -> dict:
     return {"speed": float(student.shield_fast + FAST_SPEED_MARGIN), "v_cmd_index": lay.input_names().index("v_cmd"),
             "cells": [list(c) for c in lay.fast_cells(student.shield_columns if student.shield_fast_columns is None
                                                       else student.shield_fast_columns)],
-            "what": "where x[v_cmd_index] > speed (m/s), the shield reads these cells instead of its own (the arm's "
-                    "last lines, per track column, furthest first): a column is blind while any of them is "
-                    "probeable, and a drive becomes a probe of the first probeable cell of the first such column"}
+            "what": "where x[v_cmd_index] > speed (m/s), the shield reads these cells as well as its own (the arm's "
+                    "last lines, per column it reads, furthest first): a column of them is blind while any of its "
+                    "cells is probeable, and where one is, a drive becomes a probe of the first probeable cell of "
+                    "the first such column"}
 
 
 def _trained_under(record: dict) -> dict:
@@ -460,9 +461,12 @@ def build_onnx(student, net: dict, norm: dict):
                 N("ReduceMax", ["fast_mask_f"], ["fast_any_f"], axes=[1], keepdims=0),
                 N("ArgMax", ["fast_mask_f"], ["fast_first"], axis=1, keepdims=0),     # ties: the first cell
                 N("Gather", ["fast_cells", "fast_first"], ["fast_cell"], axis=0),
+                N("Greater", ["fast_any_f", "zero"], ["fast_any"]),
+                N("And", ["fast", "fast_any"], ["fast_use"]),                           # as well as the window
                 # on the floats: onnxruntime has no Where on bool
-                N("Where", ["fast", "fast_any_f", "blind_f"], ["shield_blind_f"]),
-                N("Where", ["fast", "fast_cell", "window_cell"], ["shield_cell"]),
+                N("Where", ["fast_use", "fast_any_f", "blind_f"], ["fast_blind_f"]),
+                N("Max", ["fast_blind_f", "blind_f"], ["shield_blind_f"]),
+                N("Where", ["fast_use", "fast_cell", "window_cell"], ["shield_cell"]),
             ]
         nodes += [
             N("Greater", ["shield_blind_f" if fast else "blind_f", "zero"], ["blind"]),

@@ -315,8 +315,9 @@ class ObsSpec:
                     fast: jax.Array | None = None, fast_columns=None) -> tuple[jax.Array, jax.Array]:
         """:meth:`blind_ahead` on a probe mask ``can`` [..., n_arm] (unknown and not failed) instead of an
         observation: the form the student reads from its raw input. ``fast`` [...] bool (None: nowhere): where
-        set, the window is the fast one (:meth:`fast_cells` of ``fast_columns``, default ``columns``) and a column
-        is blind while any of its cells is probeable; the cell is then the furthest probeable one."""
+        set, the fast window (:meth:`fast_cells` of ``fast_columns``, default ``columns``) is read as well: a column
+        of it is blind while any of its cells is probeable, and where one is, the cell is the furthest probeable
+        one of the first such column (else the usual window's)."""
         idx = jnp.asarray(self.shield_cells(columns, lines, first_line, probe), jnp.int32)   # [C, lines]
         col_blind = jnp.all(can[..., idx], axis=-1)                            # [..., C]
         first = jnp.argmax(col_blind, axis=-1)
@@ -325,12 +326,13 @@ class ObsSpec:
             return blind, cell
         far = jnp.asarray(self.fast_cells(columns if fast_columns is None else fast_columns, lines),
                           jnp.int32)                                           # [C', lines], furthest first
-        m = can[..., far]                                                      # [..., C, lines]
+        m = can[..., far]                                                      # [..., C', lines]
         far_blind = jnp.any(m, axis=-1)                                        # [..., C]
         far_first = jnp.argmax(far_blind, axis=-1)
         row = jnp.take_along_axis(m, far_first[..., None, None], axis=-2)[..., 0, :]   # [..., lines]
         far_cell = far[far_first, jnp.argmax(row, axis=-1)]
-        return jnp.where(fast, jnp.any(far_blind, axis=-1), blind), jnp.where(fast, far_cell, cell)
+        use = fast & jnp.any(far_blind, axis=-1)
+        return blind | use, jnp.where(use, far_cell, cell)
 
     def blind_ahead(self, obs: jax.Array, columns=None, lines: int = SHIELD_LINES,
                     first_line: int | None = None, probe: str = "nearest",
@@ -340,8 +342,8 @@ class ObsSpec:
         (default the arm's first line) probeable (unknown, not failed)? obs [..., n_obs] -> (blind [...] bool:
         some column is, cell [...] int32: the arm index of the first such column's cell the shield probes,
         its nearest or its furthest by ``probe``; meaningless where not blind). With ``fast_speed`` (m/s,
-        :func:`shield_fast_speed`), where the commanded speed is above it (:func:`is_fast`) the fast window
-        applies instead, on ``fast_columns`` (default ``columns``; :meth:`blind_cells`): faster, one drive carries
+        :func:`shield_fast_speed`), where the commanded speed is above it (:func:`is_fast`) the fast window is
+        read as well, on ``fast_columns`` (default ``columns``; :meth:`blind_cells`): faster, one drive carries
         the robot past the usual window."""
         fast = None if fast_speed is None else is_fast(self.proprio(obs)[..., _V_CMD], fast_speed)
         return self.blind_cells(self.probe_mask(obs), columns, lines, first_line, probe, fast, fast_columns)
