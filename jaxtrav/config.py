@@ -54,13 +54,21 @@ def shield_fast_description(on) -> str:
     return "; at speed, the shield also reads the arm's last lines, no cell probeable" if on else ""
 
 
+def shield_columns_description(outer: bool, wide: bool) -> str:
+    """The words every table adds to a shield's when it reads the outermost DEM columns (``outer``) or its fast window
+    every column but the centre line's (``wide``); "" for neither."""
+    return (("; the shield reads the outermost DEM columns" if outer else "")
+            + ("; the fast window reads every column but the centre line's" if wide else ""))
+
+
 def stall_escape_description(escape) -> str:
     """The words every table adds to a stall rule's for where it drives ("" for ``best`` or a record without one)."""
     return "" if escape in (None, "best") else f"; a stall drives {escape} (unless stalled in {escape})"
 
 
 def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast`` and ``--shield-columns`` (read by
+    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast``, ``--shield-fast-columns``
+    and ``--shield-columns`` (read by
     :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
     (eval.py: ``"comparison: the RL columns' "``)."""
     parser.add_argument("--acting-configs", default="run",

@@ -374,7 +374,8 @@ class Agent:
     def blind_ahead(self, obs: jax.Array, first_line: int | None = None, probe: str | None = None):
         """The shield's (blind [...], cell [...]) on obs [..., n_obs] (:meth:`ObsSpec.blind_ahead`): its window
         from ``first_line`` (None: ``shield_line``), probing as ``probe`` says (None: ``shield_probe``), and its
-        fast window above ``shield_fast``, on its ``shield_columns``."""
+        fast window above ``shield_fast`` as well; the shield on ``shield_columns``, its fast window on
+        ``shield_fast_columns`` (None: the shield's)."""
         return self.layout.blind_ahead(obs, self.shield_columns,
                                        first_line=self.shield_line if first_line is None else first_line,
                                        probe=self.shield_probe if probe is None else probe,

@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.runner import seed_slice
-from jaxtrav.config import (CONFIG_NAMES, ConfigError, SimConfig, acting_description, shield_fast_description,
+from jaxtrav.config import (CONFIG_NAMES, ConfigError, SimConfig, acting_description, shield_columns_description,
+                            shield_fast_description,
                             stall_escape_description, to_dict)
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
@@ -430,9 +431,8 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 run.agent.layout.shield_first_line(run.agent.shield_line),
                 "nearer" if run.agent.shield_probe == "nearest" else "further") \
                 + shield_fast_description(run.cfg.agent.shield_fast) \
-                + ("; the shield reads the outermost DEM columns" if run.cfg.agent.shield_columns == "outer" else "") \
-                + ("; the fast window reads every column but the centre line's"
-                   if run.cfg.agent.shield_fast and run.cfg.agent.shield_fast_columns == "wide" else "")
+                + shield_columns_description(run.agent.shield_columns is not None,
+                                             run.agent.shield_fast_columns is not None)
     results["goals"] = goals(results)
     timing["evaluation_s"] = round(time.time() - t_start, 1)
     results["timing"] = timing

@@ -43,7 +43,7 @@ import time
 
 import jaxtrav
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, VETO_REFERENCES,
-                            shield_fast_description, stall_escape_description)
+                            shield_columns_description, shield_fast_description, stall_escape_description)
 from jaxtrav.runs import write_json
 
 
@@ -136,8 +136,7 @@ def acting_line(student) -> str:
     plane = "the tracks' plane" if student.contact is None else "the lowest contact (the flipper angles')"
     fast = ("" if student.shield_fast is None
             else f"{shield_fast_description(True)} (above {student.shield_fast:g} m/s commanded)")
-    outer = ("" if student.shield_columns is None else "; the shield reads the outermost DEM columns") + (
-        "" if student.shield_fast_columns is None else "; the fast window reads every column but the centre line's")
+    outer = shield_columns_description(student.shield_columns is not None, student.shield_fast_columns is not None)
     return f"acting rule: {configs}; the vetoes' heights from {plane}{fast}{outer} (teacher and student alike)"
 
 

@@ -47,7 +47,8 @@ jaxtrav.configure_xla()  # an entry point (python -m): before jax starts, and be
 
 import jax.numpy as jnp  # noqa: E402
 
-from jaxtrav.config import (STALL_CHOICES, acting_description, add_acting_args, shield_fast_description,  # noqa: E402
+from jaxtrav.config import (STALL_CHOICES, acting_description, add_acting_args, shield_columns_description,  # noqa: E402
+                            shield_fast_description,
                             stall_escape_description)
 from jaxtrav.studies import run_study  # noqa: E402
 
@@ -126,8 +127,9 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
     ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's); the
     stall rule as ``stall`` says (:func:`jaxtrav.agents.trained.with_stall_flag`; None: the run's); the acting
-    configurations, the vetoes' plane, the stall's escape, the shield's fast window and its columns as
-    ``acting_configs``, ``veto_reference``, ``stall_escape``, ``shield_fast`` and ``shield_columns`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
+    configurations, the vetoes' plane, the stall's escape, the shield's fast window, its columns and the fast
+    window's as ``acting_configs``, ``veto_reference``, ``stall_escape``, ``shield_fast``, ``shield_columns`` and
+    ``shield_fast_columns`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
     None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
@@ -190,10 +192,8 @@ def format_sweep(res: dict) -> str:
              f"veto: drives stopped at a failed probe or a known cell {res['veto_drop']:g} m below; "
              f"time limit {res['time_limit_s']:g} s" + ("; with the track shield" if res["shield"] else "")
              + shield_fast_description(res.get("shield_fast"))
-             + ("; the shield reads the outermost DEM columns" if res["shield"] and res.get("shield_columns") == "outer"
-                else "")
-             + ("; the fast window reads every column but the centre line's"
-                if res.get("shield_fast") and res.get("shield_fast_columns") == "wide" else "")
+             + shield_columns_description(res["shield"] and res.get("shield_columns") == "outer",
+                                          bool(res.get("shield_fast")) and res.get("shield_fast_columns") == "wide")
              + ("" if res.get("v_veto_drop") is None else f"; V not chosen over a known drop of "
                 f"{res['v_veto_drop']:g} m")
              + ("" if res.get("v_veto_rise") is None else f"; V not chosen before a known rise of "
