@@ -37,6 +37,8 @@ FAST_CELLS = ((21, 16), (23, 18))
 # the furthest, and its fast window on every column but the centre's (agent.shield_fast_columns wide: 1, 2, 4, 5)
 OUTER_CELLS, WIDE_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (21, 16), (23, 18), (24, 19))
 FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
+# the export cases `bench deploy` runs on (a subprocess each): the rule alone, and every rule the default acts with
+BENCH_CASES = ("rule", "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far", "rule+veto+shield@13far+fast-wide")
 
 
 # the V veto's DEM cells: lines 8 (under the body centre) to 15 (the arm's last), 5 columns a line
@@ -104,8 +106,6 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
                                          CONTACT, U),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST, None, LAY.wide_columns),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST, LAY.outer_columns, LAY.wide_columns)],
@@ -115,7 +115,7 @@ def recorded(native_env):
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
                      "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast", "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer"])
+                     "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -124,8 +124,9 @@ def exported(tmp_path_factory, recorded, request):
     and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them;
     and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
     the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
-    driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s with the veto and the
-    shield from line 13 probing its furthest cell, on the track columns, or on the outer ones with the fast window on every column but the centre's. A student without the stall rule has a record without its keys,
+    driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s on every column but
+    the centre's, with the veto and the shield from line 13 probing its furthest cell on the track columns (the
+    default's) or on the outer ones. A student without the stall rule has a record without its keys,
     as one distilled before it; likewise without the acting configurations, the contact, the stall escape or the
     fast window."""
     st, net, norm = _student_params(*request.param)
@@ -897,8 +898,8 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
     import copy
     import shutil
     st, net, norm = exported["student"], exported["net"], exported["norm"]
-    if st.shield_fast is None or st.shield_columns is not None or st.shield_fast_columns is not None:
-        pytest.skip("the student has no fast window, or not on the track columns (its cells are checked elsewhere)")
+    if st.shield_fast is None or st.shield_columns is not None:
+        pytest.skip("the student has no fast window, or its shield is on the outer columns (checked elsewhere)")
     d = tmp_path / "fast"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())
@@ -918,10 +919,11 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
 
     new = load("jaxtrav-policy/9")
     speed, v_cmd, cells = new.shield_fast
-    assert (speed, v_cmd, cells.tolist()) == (np.float32(0.401), V_CMD, [21, 16, 23, 18])
+    want = FAST_CELLS if st.shield_fast_columns is None else WIDE_FAST_CELLS
+    assert (speed, v_cmd, cells.tolist()) == (np.float32(0.401), V_CMD, [k for c in want for k in c])
     x = fast_inputs(LAY, 256, seed=83)
     a_fast = np.asarray(st.act(net, norm, jnp.asarray(x)))
-    a_usual = np.asarray(dataclasses.replace(st, shield_fast=None).act(net, norm, jnp.asarray(x)))
+    a_usual = np.asarray(dataclasses.replace(st, shield_fast=None, shield_fast_columns=None).act(net, norm, jnp.asarray(x)))
     assert (a_fast != a_usual).sum() >= 8
     np.testing.assert_array_equal(new.forward(x)["action"], a_fast)
     for fast in (absent, None):                          # before the fast window: as the usual shield
@@ -1042,8 +1044,10 @@ def test_runtime_imports_neither_jax_nor_flax(exported):
     assert out.returncode == 0, out.stderr + out.stdout
 
 
-def test_bench_deploy_prints_one_json_line(exported):
+def test_bench_deploy_prints_one_json_line(exported, request):
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
+    if request.node.callspec.id not in BENCH_CASES:     # a subprocess each; the parity tests cover every rule
+        pytest.skip("bench deploy runs on the rule alone and the default's rules")
     out = subprocess.run([sys.executable, "-m", "jaxtrav.bench", "deploy", "--policy", str(exported["dir"]),
                           "--calls", "20", "--repeats", "1"], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr
