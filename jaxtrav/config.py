@@ -35,6 +35,13 @@ STALL_ESCAPES = ("best",) + CONFIG_NAMES
 # Where the hazard veto's drop and the V veto's drop and rise are measured from (agent.veto_reference): the main
 # tracks' plane (the DEM's zero), or the robot's lowest contact (jaxtrav.robot.mjcf.LowestContact: lower in U).
 VETO_REFERENCES = ("tracks", "contact")
+# Which DEM columns the track shield reads: those beside the centre line ("inner", ObsSpec.track_columns in
+# jaxtrav.sensing.observation), or the outermost ones ("outer", ObsSpec.outer_columns), under the flippers' contact
+# line (y = +-0.23 m) and the main tracks' outer edge (+-0.15 m, the columns' boundary at 0.1 m cells).
+SHIELD_COLUMNS = ("inner", "outer")
+# Which DEM columns the fast window reads: the shield's own ("shield"), or every column but the centre line's
+# ("wide", ObsSpec.wide_columns): faster, the robot's outer contacts reach unseen ground within a drive too.
+SHIELD_FAST_COLUMNS = ("shield", "wide")
 SHIELD_FAST_CHOICES = ("run", "on", "off")   # the --shield-fast flags: as the run was configured, with it, without it
 
 
@@ -87,11 +94,11 @@ def add_acting_args(parser, scope: str = "") -> None:
                              "agent.shield_fast), on (above the commanded speed at which a decision's travel exceeds "
                              "the window, 0.4 m/s, the window is the arm's last lines and every cell of a track's "
                              "column there must be known) or off")
-    parser.add_argument("--shield-fast-columns", default="run", choices=("run", "shield", "wide"),
+    parser.add_argument("--shield-fast-columns", default="run", choices=("run",) + SHIELD_FAST_COLUMNS,
                         help=f"{scope}the DEM columns the track shield's fast window reads: run (as the run was "
                              "configured, agent.shield_fast_columns), shield (the shield's own) or wide (every column "
                              "but the centre line's)")
-    parser.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
+    parser.add_argument("--shield-columns", default="run", choices=("run",) + SHIELD_COLUMNS,
                         help=f"{scope}the DEM columns the track shield reads: run (as the run was configured, "
                              "agent.shield_columns), inner (beside the centre line) or outer (the outermost, under the "
                              "flippers' contact lines)")

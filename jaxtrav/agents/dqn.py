@@ -128,11 +128,11 @@ class AgentConfig:
                                        # column there makes it blind (the furthest is probed): faster, one
                                        # drive carries the robot past the usual window. It never fires at
                                        # training's speeds (dynamics.train.speed up to 0.4 m/s)
-    shield_columns: str = "inner"      # with track_shield: the DEM columns it reads (observation.SHIELD_COLUMNS):
+    shield_columns: str = "inner"      # with track_shield: the DEM columns it reads (config.SHIELD_COLUMNS):
                                        # "inner", beside the centre line, or "outer", the outermost, under the
                                        # flippers' contact line and the main tracks' outer edge
     shield_fast_columns: str = "shield"  # with shield_fast: the DEM columns its window reads
-                                       # (observation.SHIELD_FAST_COLUMNS): "shield", the shield's own, or "wide",
+                                       # (config.SHIELD_FAST_COLUMNS): "shield", the shield's own, or "wide",
                                        # every column but the centre line's
     v_veto_drop: float | None = None   # m, or None: the V veto (qat.without_v): the acting policy does not
                                        # choose V while a known cell from under the body centre to the arm's

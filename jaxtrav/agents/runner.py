@@ -39,7 +39,8 @@ from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
 from jaxtrav.robot.mjcf import LowestContact, build_mjcf
-from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
+from jaxtrav.config import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS
+from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
                                          current_unit, shield_fast_speed)
 from jaxtrav.terrain import make_bank
 

@@ -16,7 +16,8 @@ from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_
                                    check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES,
                             ConfigError, SimConfig, check_key, from_dict)
-from jaxtrav.sensing.observation import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, ObsSpec
+from jaxtrav.config import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS
+from jaxtrav.sensing.observation import ObsSpec
 
 
 @dataclasses.dataclass(frozen=True)

@@ -47,8 +47,8 @@ from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_conf
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
-from jaxtrav.sensing.observation import (SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, ObsSpec, current_unit,
-                                         shield_fast_speed, to_observation)
+from jaxtrav.config import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS
+from jaxtrav.sensing.observation import ObsSpec, current_unit, shield_fast_speed, to_observation
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, STOP, AutoReset, TraverseEnv
 from jaxtrav.terrain import make_bank
 

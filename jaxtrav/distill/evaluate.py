@@ -42,8 +42,8 @@ import sys
 import time
 
 import jaxtrav
-from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, VETO_REFERENCES,
-                            shield_columns_description, shield_fast_description, stall_escape_description)
+from jaxtrav.config import (CONFIG_NAMES, SHIELD_COLUMNS, SHIELD_FAST_CHOICES, SHIELD_FAST_COLUMNS, STALL_CHOICES,
+                            STALL_ESCAPES, VETO_REFERENCES, shield_columns_description, shield_fast_description, stall_escape_description)
 from jaxtrav.runs import write_json
 
 
@@ -100,7 +100,7 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
                   "(agent.track_shield)")
     if teacher.agent.shield:                     # run: as the record, where the teacher has the shield
         teacher = teacher.with_shield_fast(fast)
-    if shield_columns not in ("run", "inner", "outer"):
+    if shield_columns not in ("run",) + SHIELD_COLUMNS:
         raise ValueError(f"--shield-columns: {shield_columns!r}; expected run, inner or outer")
     lay = student.layout
     columns = (student.shield_columns if shield_columns == "run" else None if shield_columns == "inner"
@@ -110,7 +110,7 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
                   "chooses the track shield's columns: the teacher or the student acts without the shield")
     if teacher.agent.shield:
         teacher = teacher.with_shield_columns(columns)
-    if shield_fast_columns not in ("run", "shield", "wide"):
+    if shield_fast_columns not in ("run",) + SHIELD_FAST_COLUMNS:
         raise ValueError(f"--shield-fast-columns: {shield_fast_columns!r}; expected run, shield or wide")
     fast_columns = (None if not fast else student.shield_fast_columns if shield_fast_columns == "run"
                     else None if shield_fast_columns == "shield" else lay.wide_columns)
@@ -182,11 +182,11 @@ def main(argv=None) -> int:
                         "decision's travel exceeds the window, 0.4 m/s: the arm's last lines, any probeable cell "
                         "of a track's column there making it blind) as the student's record says (run), with it "
                         "(on; needs the track shield) or without it (off)")
-    p.add_argument("--shield-fast-columns", default="run", choices=("run", "shield", "wide"),
+    p.add_argument("--shield-fast-columns", default="run", choices=("run",) + SHIELD_FAST_COLUMNS,
                    help="teacher and student read the fast window on the DEM columns the student's record says "
                         "(run), the shield's own (shield) or every column but the centre line's (wide; needs the "
                         "fast window)")
-    p.add_argument("--shield-columns", default="run", choices=("run", "inner", "outer"),
+    p.add_argument("--shield-columns", default="run", choices=("run",) + SHIELD_COLUMNS,
                    help="teacher and student shield on the DEM columns the student's record says (run), beside the "
                         "centre line (inner) or the outermost, under the flippers' contact lines (outer; needs the "
                         "track shield)")

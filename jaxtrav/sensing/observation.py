@@ -31,7 +31,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxtrav.config import CONFIG_NAMES, SensingConfig, SimConfig
+from jaxtrav.config import CONFIG_NAMES, SHIELD_COLUMNS, SensingConfig, SimConfig
 from jaxtrav.robot.mjcf import FLIPPERS
 from jaxtrav.sensing.dem import DEM_X0
 
@@ -45,13 +45,6 @@ SHIELD_LINES = 2
 # the window longest, so that one probe a track serves the window's whole length of driving (0.2 m) instead of
 # one line of it (0.1 m at speeds under 0.2 m a decision).
 SHIELD_PROBES = ("nearest", "furthest")
-# Which DEM columns the shield reads: those beside the centre line ("inner", :attr:`ObsSpec.track_columns`), or the
-# outermost ones ("outer", :attr:`ObsSpec.outer_columns`), under the flippers' contact line (y = +-0.23 m) and the
-# main tracks' outer edge (+-0.15 m, the columns' boundary at 0.1 m cells).
-SHIELD_COLUMNS = ("inner", "outer")
-# Which DEM columns the fast window reads: the shield's own ("shield"), or every column but the centre line's
-# ("wide", :attr:`ObsSpec.wide_columns`): faster, the robot's outer contacts reach unseen ground within a drive too.
-SHIELD_FAST_COLUMNS = ("shield", "wide")
 # m/s over the fast shield's speed (:func:`shield_fast_speed`) before it applies: training's top commanded speed
 # is that speed exactly, and float32 rounding must not switch the window there.
 FAST_SPEED_MARGIN = 1e-3
