@@ -1,0 +1,47 @@
+"""Trace one val48-shifted episode of a run's greedy policy (acting flags of the default), per decision.
+Usage: RUN SEED_INDEX SLOT [dem] [fast]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
+before each decision (the 2026-12-24h traces); with ``fast``, acting with --shield-fast on --shield-fast-columns wide (the default since (xx); the
+2026-12-25 traces)."""
+import sys
+import jaxtrav
+jaxtrav.configure_xla()
+import jax, jax.numpy as jnp, numpy as np
+from jaxtrav.agents import trained
+from jaxtrav.agents.trained import load_rl
+from jaxtrav.baseline.closed_loop import closed_loop_sim
+from jaxtrav.compare.report import episode_draws, rl_policy, seed_slice
+from jaxtrav.eval.suite import suite_env
+from jaxtrav.studies.gate_eps import with_val_families, val_families_arg
+from jaxtrav.sensing.dem import quat_to_rpy
+ckpt, seed_i, slot = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+extra = sys.argv[4:]
+if not set(extra) <= {"dem", "fast"}:
+    raise SystemExit(f"unknown arguments {extra}: expected dem and/or fast")
+show_dem = "dem" in extra
+rl = load_rl(ckpt)
+rl = trained.with_acting_flags(trained.with_stall_flag(rl, "on"), "I,L,U", "contact", "U",
+                               "on" if "fast" in extra else "run", "run", "wide" if "fast" in extra else "run")
+env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families_arg("all")), "val", 48, 12345, dynamics="shifted")
+tids, drawn, k_run = episode_draws(env, 3, 12345)
+k0, key = jax.random.split(k_run)
+keys = jax.random.split(k0, len(tids))
+pol = rl_policy(rl.agent)
+params = {"net": seed_slice(rl.params, seed_i), "mode": jnp.int32(0)}
+st = jax.vmap(env.reset)(keys[slot][None], jnp.asarray(tids[slot:slot+1]), jnp.asarray(drawn[slot:slot+1]))
+step = jax.jit(jax.vmap(env.step))
+act = jax.jit(pol)
+names = ["I", "V", "L", "U", "STOP"]
+L = rl.agent.layout; nd = L.n_dem; C = L.cols
+for t in range(60):
+    key, ka = jax.random.split(key)
+    a = act(params, st.obs, st, ka)
+    if show_dem:
+        o = np.asarray(st.obs[0]); h = o[:nd].reshape(-1, C); kn = o[nd:2*nd].reshape(-1, C) > 0.5
+        for li in range(19, 8, -1): print(f"   l{li+1:02d} " + " ".join(f"{h[li,c]:+.2f}" if kn[li,c] else "  ?  " for c in range(C)))
+    st = step(st, a)
+    ps = st.pipeline_state
+    r, p, y = quat_to_rpy(ps.qpos[0, 3:7])
+    ai = int(a[0]); an = names[ai] if ai < 5 else f"probe{ai-5}"
+    fl = np.asarray(jax.vmap(env.flipper_angles)(ps))[0]
+    print(f"t={t:2d} {an:8s} x={float(ps.qpos[0,0]):.3f} z={float(ps.qpos[0,2]):.3f} pitch={float(p):+.3f} roll={float(r):+.3f} v={float(ps.v_real[0]):+.3f} flip={np.round(fl,2)} done={float(st.done[0])}")
+    if float(st.done[0]): break

@@ -1,0 +1,43 @@
+"""Prototype (val only) of candidate (zz), the switch shield: the default's acting rule, and where its action drives a
+configuration other than the one being driven (a flipper switch) while a DEM column under a flipper contact line
+(the outer columns, 0-based 0 and 4) has both cells of the shield's window (lines 13-14, where the front flippers'
+tips land) probeable, the drive becomes a probe of that column's furthest cell. Acting only; the networks are
+unchanged. It patches ``jaxtrav.studies.gate_eps.eps_policy`` (the policy both studies act with) and runs the
+studies as their command lines do, so its numbers are read exactly as the default's.
+
+    python 2026-12-25_zz_switch_shield_prototype.py gate_eps|crash_draws STUDY_ARGS...
+
+e.g. ``gate_eps --checkpoint checkpoints/rl_quick_s5_mm --eps 0.25 --suite val --val-families all --per-family 16
+--dynamics nominal`` plus the default's acting flags."""
+import sys
+
+import jaxtrav
+jaxtrav.configure_xla()
+import jax.numpy as jnp
+
+from jaxtrav.agents.qat import N_CONFIGS
+from jaxtrav.env.traverse import FIRST_PROBE
+from jaxtrav.studies import crash_draws, gate_eps
+
+default_policy = gate_eps.eps_policy
+
+
+def switch_shield_policy(agent, drop, shield_line=None, shield_probe="nearest"):
+    pol = default_policy(agent, drop, shield_line, shield_probe)
+    lay = agent.layout
+
+    def switch_pol(p, obs, state, key):
+        act = pol(p, obs, state, key)
+        current = jnp.argmax(lay.config_onehot(obs), axis=-1)
+        switch = (act < N_CONFIGS) & (act != current)
+        blind, cell = lay.blind_cells(lay.probe_mask(obs), lay.outer_columns, first_line=shield_line,
+                                      probe=shield_probe)
+        return jnp.where(p["shield"] & switch & blind, FIRST_PROBE + cell, act).astype(jnp.int32)
+    return switch_pol
+
+
+gate_eps.eps_policy = switch_shield_policy
+study = {"gate_eps": gate_eps, "crash_draws": crash_draws}[sys.argv[1]]
+print("candidate (zz): the switch shield on the outer columns (prototype, docs/measurements/"
+      "2026-12-25_zz_switch_shield_prototype.py)", flush=True)
+sys.exit(study.main(sys.argv[2:]))
