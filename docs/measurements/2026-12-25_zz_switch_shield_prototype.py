@@ -5,7 +5,10 @@ tips land) probeable, the drive becomes a probe of that column's furthest cell. 
 unchanged. It patches ``jaxtrav.studies.gate_eps.eps_policy`` (the policy both studies act with) and runs the
 studies as their command lines do, so its numbers are read exactly as the default's.
 
-    python 2026-12-25_zz_switch_shield_prototype.py gate_eps|crash_draws STUDY_ARGS...
+    python 2026-12-25_zz_switch_shield_prototype.py [--into-u] gate_eps|crash_draws STUDY_ARGS...
+
+With ``--into-u`` (candidate (zz2)) only a switch into U, the configuration that lowers the front flippers onto the
+ground ahead and lifts the body onto them, is shielded; without it (candidate (zz)) every switch is.
 
 e.g. ``gate_eps --checkpoint checkpoints/rl_quick_s5_mm --eps 0.25 --suite val --val-families all --per-family 16
 --dynamics nominal`` plus the default's acting flags."""
@@ -16,10 +19,14 @@ jaxtrav.configure_xla()
 import jax.numpy as jnp
 
 from jaxtrav.agents.qat import N_CONFIGS
+from jaxtrav.config import CONFIG_NAMES
 from jaxtrav.env.traverse import FIRST_PROBE
 from jaxtrav.studies import crash_draws, gate_eps
 
 default_policy = gate_eps.eps_policy
+into_u = sys.argv[1] == "--into-u"
+args = sys.argv[2:] if into_u else sys.argv[1:]
+U = CONFIG_NAMES.index("U")
 
 
 def switch_shield_policy(agent, drop, shield_line=None, shield_probe="nearest"):
@@ -30,6 +37,8 @@ def switch_shield_policy(agent, drop, shield_line=None, shield_probe="nearest"):
         act = pol(p, obs, state, key)
         current = jnp.argmax(lay.config_onehot(obs), axis=-1)
         switch = (act < N_CONFIGS) & (act != current)
+        if into_u:
+            switch = switch & (act == U)
         blind, cell = lay.blind_cells(lay.probe_mask(obs), lay.outer_columns, first_line=shield_line,
                                       probe=shield_probe)
         return jnp.where(p["shield"] & switch & blind, FIRST_PROBE + cell, act).astype(jnp.int32)
@@ -37,7 +46,8 @@ def switch_shield_policy(agent, drop, shield_line=None, shield_probe="nearest"):
 
 
 gate_eps.eps_policy = switch_shield_policy
-study = {"gate_eps": gate_eps, "crash_draws": crash_draws}[sys.argv[1]]
-print("candidate (zz): the switch shield on the outer columns (prototype, docs/measurements/"
+study = {"gate_eps": gate_eps, "crash_draws": crash_draws}[args[0]]
+print(f"candidate {'(zz2)' if into_u else '(zz)'}: the switch shield on the outer columns"
+      f"{', switches into U only' if into_u else ''} (prototype, docs/measurements/"
       "2026-12-25_zz_switch_shield_prototype.py)", flush=True)
-sys.exit(study.main(sys.argv[2:]))
+sys.exit(study.main(args[1:]))
