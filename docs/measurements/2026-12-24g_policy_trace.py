@@ -1,6 +1,8 @@
 """Trace one val48-shifted episode of a run's greedy policy (acting flags of the default), per decision.
-Usage: RUN SEED_INDEX SLOT [dem] [fast]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
-before each decision (the 2026-12-24h traces); with ``fast``, acting with --shield-fast on (the 2026-12-24i traces)."""
+Usage: RUN SEED_INDEX SLOT [dem] [fast [wide]]; with ``dem``, also the observed DEM lines 20..10 (height, or ? where unknown)
+before each decision (the 2026-12-24h traces); with ``fast``, acting with --shield-fast on (the 2026-12-24i traces);
+with ``wide`` as well, its window on every column but the centre line's, --shield-fast-columns wide (the default since
+(xx); the 2026-12-25 traces)."""
 import sys
 import jaxtrav
 jaxtrav.configure_xla()
@@ -14,12 +16,13 @@ from jaxtrav.studies.gate_eps import with_val_families, val_families_arg
 from jaxtrav.sensing.dem import quat_to_rpy
 ckpt, seed_i, slot = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 extra = sys.argv[4:]
-if not set(extra) <= {"dem", "fast"}:
-    raise SystemExit(f"unknown arguments {extra}: expected dem and/or fast")
+if not set(extra) <= {"dem", "fast", "wide"} or ("wide" in extra and "fast" not in extra):
+    raise SystemExit(f"unknown arguments {extra}: expected dem, fast and fast wide")
 show_dem = "dem" in extra
 rl = load_rl(ckpt)
 rl = trained.with_acting_flags(trained.with_stall_flag(rl, "on"), "I,L,U", "contact", "U",
-                               "on" if "fast" in extra else "run")
+                               "on" if "fast" in extra else "run", "run",
+                               "wide" if "wide" in extra else "run")
 env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families_arg("all")), "val", 48, 12345, dynamics="shifted")
 tids, drawn, k_run = episode_draws(env, 3, 12345)
 k0, key = jax.random.split(k_run)

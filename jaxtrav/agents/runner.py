@@ -33,13 +33,13 @@ import numpy as np
 from jaxtrav import runs
 from jaxtrav.agents.dqn import AgentConfig, make_train
 from jaxtrav.agents.qat import Agent
-from jaxtrav.config import CONFIG_NAMES, STALL_ESCAPES, VETO_REFERENCES, SimConfig, check_at_least, check_key, to_dict
+from jaxtrav.config import (CONFIG_NAMES, SHIELD_COLUMNS, SHIELD_FAST_COLUMNS, STALL_ESCAPES, VETO_REFERENCES, SimConfig,
+                            check_at_least, check_key, to_dict)
 from jaxtrav.env.traverse import TraverseEnv
 from jaxtrav.eval import plots
 from jaxtrav.eval.rollout import Rollouts
 from jaxtrav.eval.suite import suite_env
 from jaxtrav.robot.mjcf import LowestContact, build_mjcf
-from jaxtrav.config import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS
 from jaxtrav.sensing.observation import (HEIGHT_CLIP, SHIELD_LINES, SHIELD_PROBES, ObsSpec,
                                          current_unit, shield_fast_speed)
 from jaxtrav.terrain import make_bank

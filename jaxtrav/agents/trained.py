@@ -14,9 +14,8 @@ from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_columns, check_shield_fast_columns,
                                    check_stall, check_stall_escape, check_v_veto,
                                    check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
-from jaxtrav.config import (CONFIG_NAMES, SHIELD_FAST_CHOICES, STALL_CHOICES, STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES,
-                            ConfigError, SimConfig, check_key, from_dict)
-from jaxtrav.config import SHIELD_COLUMNS, SHIELD_FAST_COLUMNS
+from jaxtrav.config import (CONFIG_NAMES, SHIELD_COLUMNS, SHIELD_FAST_CHOICES, SHIELD_FAST_COLUMNS, STALL_CHOICES,
+                            STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig, check_key, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
 
 
