@@ -243,8 +243,10 @@ TEST_ONLY_FAMILIES = ("two_obstacles", "foil_ramp", "foil_step_up", "hole", "foi
 TRAIN_ONLY_FAMILIES = ("pothole", "foil_pothole", "foil_dip", "foil_drop", "foil_skew_pit", "foil_skew_dip")
 # Val-only shapes of a hidden hazard and its harmless twin, unlike every training and test shape: in the val
 # split only, so that selection sees hidden ground the learner never met, without reading test; and the
-# training families' hidden ground beyond both the training and the test ranges (longer patches, deeper ground).
-VAL_ONLY_FAMILIES = ("foil_notch", "foil_shelf", "foil_long_flat", "foil_long_step_down", "foil_long_pit")
+# training families' hidden ground beyond both the training and the test ranges (longer patches, deeper ground),
+# and rubble rougher than both.
+VAL_ONLY_FAMILIES = ("foil_notch", "foil_shelf", "foil_long_flat", "foil_long_step_down", "foil_long_pit",
+                     "rubble_rough")
 
 
 @dataclasses.dataclass(frozen=True)

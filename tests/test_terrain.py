@@ -154,7 +154,7 @@ def test_val_only_families_are_in_val_only_and_their_twins_look_alike():
 
 
 def test_long_val_only_families_lie_beyond_train_and_test():
-    """foil_long_*: a training family's hidden ground in val only, every parameter drawn from a range disjoint
+    """foil_long_*, rubble_rough: a training family's ground in val only, every parameter drawn from a range disjoint
     from that family's train and test ranges and beyond the train range on test's side; the patch ends before
     the goal, the pit lies wholly under it, and nothing the laser sees gives the ground away."""
     from jaxtrav.terrain import VAL_BEYOND
@@ -171,6 +171,9 @@ def test_long_val_only_families_lie_beyond_train_and_test():
         for seed in range(10):
             t = generate(CFG, fam, "val", seed)
             assert t.passable == (fam != "foil_long_pit") == (base != "foil_pit"), (fam, seed)
+            if fam == "rubble_rough":   # visible ground, rougher than test's
+                assert not t.reflective.any() and not t.hazard.any()
+                continue
             if fam == "foil_long_flat":
                 assert np.allclose(t.heights, 0.0) and t.reflective.any()
             assert X_GRID[t.reflective.any(1)].max() < t.goal_x - 0.3, (fam, seed)

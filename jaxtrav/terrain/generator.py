@@ -176,6 +176,9 @@ TRAIN_ONLY: dict[str, dict[str, tuple]] = {
 #   foil_long_flat       foil_flat's flat ground under a patch of 1.35-1.55 m (train 0.75-1.05, test 1.05-1.35)
 #   foil_long_step_down  foil_step_down's step, 0.30-0.34 m (train 0.10-0.25, test 0.25-0.30), under such a patch
 #   foil_long_pit        foil_pit's pit, 1.3-1.5 m deep (train 0.6-1.0, test 1.0-1.3), under such a patch
+# and rubble rougher than either, so that selection sees the stalls test's rougher rubble brings:
+#   rubble_rough         rubble of amplitude 0.09-0.11 m (train 0.02-0.06, test 0.06-0.09); every fixed
+#                        configuration still crosses most of it (docs/measurements/2026-12-25b_rubble_amplitude_fixed.*)
 VAL_ONLY: dict[str, dict[str, tuple]] = {
     # ``inner``: where the notch begins across (m from the centre line towards its side); the track at
     # 0.15 m and its flippers are over it throughout.
@@ -185,10 +188,12 @@ VAL_ONLY: dict[str, dict[str, tuple]] = {
     "foil_long_step_down": {"patch": (1.35, 1.55), "height": (0.30, 0.34)},
     # The pit is cut to end inside its patch, as foil_pit's is (test's pits are 0.85-1.15 m long).
     "foil_long_pit": {"patch": (1.35, 1.55), "depth": (1.3, 1.5), "length": (1.15, 1.3)},
+    "rubble_rough": {"amplitude": (0.09, 0.11)},
 }
 # The training family each long val-only family draws beyond (tests/test_terrain.py: every parameter's range
 # is disjoint from that family's train and test ranges).
-VAL_BEYOND = {"foil_long_flat": "foil_flat", "foil_long_step_down": "foil_step_down", "foil_long_pit": "foil_pit"}
+VAL_BEYOND = {"foil_long_flat": "foil_flat", "foil_long_step_down": "foil_step_down", "foil_long_pit": "foil_pit",
+              "rubble_rough": "rubble"}
 IMPASSABLE = ("pit", "foil_pit", "hole", "foil_hole", "pothole", "foil_pothole", "foil_drop", "foil_notch",
               "foil_skew_pit", "foil_long_pit")
 TWO_FIRST = ("step_up", "step_down", "ramp", "pallet")   # two_obstacles: the first obstacle ...
