@@ -261,6 +261,93 @@ def test_stall_escape_config_names_its_key():
         with_acting_flags(rl, "I,L", None)                               # the run's escape U left out
 
 
+def test_the_stall_hold_keeps_a_drive_in_the_escape_on_slow_known_ground():
+    """stall_hold_to on hand-made values (escape U, hold 0.5 of a commanded 0.3 m/s): in U, every arm cell known
+    and slower than 0.15 m/s, U alone keeps a value, the best of the choosable ones and U's own even where the
+    stall rule put U at -inf (so a stop stays a stop only where U is not worth driving either); out of U, an arm
+    cell unknown, or at 0.15 m/s and over, the values are unchanged."""
+    from jaxtrav.agents.qat import stall_hold_to
+    inf = np.inf
+    q = jnp.array([[0.3, -inf, 0.6, -inf],       # held: the stall rule left U out, L best
+                   [0.3, -inf, 0.6, -inf],       # held: U's own value beats L's
+                   [-0.1, -inf, -0.2, -inf],     # held: nothing choosable worth driving, U is
+                   [-0.1, -inf, -0.2, -inf],     # held: U not worth driving either
+                   [0.3, -inf, 0.6, 0.1],        # held, not stalled: U choosable, L best
+                   [0.3, -inf, 0.6, 0.1],        # in L
+                   [0.3, -inf, 0.6, 0.1],        # an arm cell unknown
+                   [0.3, -inf, 0.6, 0.1],        # at half the commanded speed
+                   [0.3, -inf, 0.6, 0.1]])       # at the commanded speed
+    own = jnp.array([[0.3, 0.9, 0.6, 0.1], [0.3, 0.9, 0.6, 0.8], [-0.1, 0.9, -0.2, 0.4], [-0.1, 0.9, -0.2, -0.3]]
+                    + [[0.3, 0.9, 0.6, 0.1]] * 5)
+    onehot = jnp.asarray(np.eye(4, dtype=np.float32)[[3, 3, 3, 3, 3, 2, 3, 3, 3]])
+    known = jnp.ones((9, LAY.n_arm), bool).at[6, 7].set(False)
+    v_real = jnp.array([0.0, 0.0, 0.1, 0.0, 0.14, 0.0, 0.0, 0.15, 0.3])
+    v_cmd = jnp.full(9, 0.3)
+    held = np.asarray(stall_hold_to(q, own, onehot, known, v_real, v_cmd, 3, 0.5))
+    only_u = lambda v: [-inf, -inf, -inf, v]
+    np.testing.assert_allclose(held[:5], [only_u(0.6), only_u(0.8), only_u(0.4), only_u(-0.1), only_u(0.6)],
+                               rtol=1e-6)
+    np.testing.assert_array_equal(held[5:], np.asarray(q)[5:])
+    act = decide(jnp.asarray(held), jnp.full(9, -9.0), jnp.zeros((9, 25)), jnp.zeros((9, 25), bool))
+    np.testing.assert_array_equal(np.asarray(act), [3, 3, 3, STOP, 3, 2, 2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(stall_hold_to(q, own, onehot, known, v_real, v_cmd, 3, 0.4))[4],
+                                  np.asarray(q)[4])        # 0.14 m/s is not under 0.4 of 0.3 m/s: unheld
+
+
+def test_the_agent_holds_its_stall_escape():
+    """Agent.choosable with stall_escape U and stall_hold 0.5 (commanded 0.3 m/s): stalled in U, or slow in U and
+    not stalled, the rule drives U where without the hold it drives L (the best acting one), and drives U where the
+    stall rule alone would stop; moving, with an arm cell unknown, or slow in L, as without the hold. A hold out of
+    (0, 1], or without an escape or a stall rule, fails naming stall_hold."""
+    obs = jnp.asarray(np.stack([stalled_obs(0.0, 0.05, 3), stalled_obs(0.1, 0.01, 3), stalled_obs(0.2, 0.05, 3),
+                                stalled_obs(0.0, 0.05, 3, known=False), stalled_obs(0.1, 0.01, 2)]))
+    q = jnp.tile(jnp.array([[0.3, 0.9, 0.6, 0.1]]), (5, 1))     # V best (left out), L, I, then U
+    agent = dataclasses.replace(Agent.make(SENS), stall_speed=0.1, stall_current=0.02, acting_configs=(0, 2, 3),
+                                stall_escape=3, stall_hold=0.5)
+    unheld = dataclasses.replace(agent, stall_hold=None)
+    g, qc, m = jnp.full(5, -9.0), jnp.zeros((5, 25)), jnp.zeros((5, 25), bool)
+    np.testing.assert_array_equal(np.asarray(agent.acting(q, g, qc, m, obs)), [3, 3, 2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(unheld.acting(q, g, qc, m, obs)), [2, 2, 2, 2, 2])
+    only_u = jnp.tile(jnp.array([[-0.3, 0.9, -0.6, 0.2]]), (5, 1))   # U alone worth driving
+    np.testing.assert_array_equal(np.asarray(agent.acting(only_u, g, qc, m, obs))[:1], [3])
+    np.testing.assert_array_equal(np.asarray(unheld.acting(only_u, g, qc, m, obs))[:1], [STOP])
+    assert Agent.make(SENS, stall_speed=0.1, stall_current=0.02, stall_escape=3, stall_hold=0.5).stall_hold == 0.5
+    for bad in (dict(stall_hold=0.0), dict(stall_hold=1.5), dict(stall_hold=True), dict(stall_hold="0.5"),
+                dict(stall_escape=None), dict(stall_speed=None, stall_escape=None)):
+        with pytest.raises(ValueError, match="stall_hold"):
+            dataclasses.replace(agent, **bad)
+
+
+def test_stall_hold_config_names_its_key():
+    from jaxtrav.agents.runner import RLConfig, make_agent
+    from jaxtrav.agents.trained import RLRun, with_acting_flags, with_stall_flag
+    from jaxtrav.config import load
+    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # off by default
+        assert make_agent(load(RLConfig, default)).stall_hold is None, default
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=0.5"])
+    assert make_agent(cfg).stall_hold == 0.5 and make_agent(cfg).stall_escape == 3
+    for bad in (["agent.stall_hold=0"], ["agent.stall_hold=1.5"], ["agent.stall_hold=true"], ["agent.stall_hold=x"],
+                ["agent.stall_hold=0.5", "agent.stall_escape=best"],
+                ["agent.stall_hold=0.5", "agent.stall_escape=best", "agent.stall_speed=null"]):
+        with pytest.raises(ConfigError, match="agent.stall_hold"):
+            load(RLConfig, "configs/tiny.yaml", bad)
+    plain = load(RLConfig, "configs/tiny.yaml")
+    rl = RLRun(path=None, cfg=plain, seeds=(0,), params={}, agent=make_agent(plain), versions={}, step=0)
+    assert with_acting_flags(rl, "run", "run", "run") is rl                       # the positional flags as before
+    assert with_acting_flags(rl, "run", "run", "run", stall_hold="run") is rl
+    held = with_acting_flags(rl, None, None, stall_hold="0.5")
+    assert held.agent.stall_hold == held.cfg.agent.stall_hold == 0.5
+    assert with_acting_flags(held, None, None, stall_hold="off").agent.stall_hold is None
+    assert with_acting_flags(held, None, None, "L").agent.stall_hold == 0.5            # the hold holds the new escape
+    assert with_acting_flags(held, None, None, "best").cfg.agent.stall_hold is None    # no escape, nothing to hold
+    assert with_stall_flag(held, "off").cfg.agent.stall_hold is None                   # nor without the stall rule
+    with pytest.raises(ValueError, match="--stall-hold"):
+        with_acting_flags(rl, None, None, stall_hold="half")
+    for args in (dict(stall_hold="1.5"), dict(escape="best", stall_hold="0.5")):
+        with pytest.raises(ConfigError, match="agent.stall_hold"):
+            with_acting_flags(rl, None, None, **args)
+
+
 def in_configuration(o: np.ndarray, angles) -> np.ndarray:
     """o [N_OBS] with the flipper encoders reading ``angles`` (rad, FLIPPERS order)."""
     from jaxtrav.sensing.observation import ANGLE_SCALE

@@ -149,6 +149,11 @@ class AgentConfig:
     stall_escape: str = "best"         # where the stall rule drives (qat.stall_escape_to): "best" (the best other
                                        # configuration) or a name of acting_configs (that one, unless it is the one
                                        # stalled in; the decision to drive or stop is unchanged); acting-only
+    stall_hold: float | None = None    # a fraction in (0, 1], or None: the stall escape holds (qat.stall_hold_to):
+                                       # while the robot is in stall_escape's configuration, every arm cell known
+                                       # and the last decision's speed under this fraction of the commanded one, a
+                                       # drive goes there (the decision to drive or stop as with it choosable);
+                                       # needs stall_escape; acting-only, off by default
     acting_configs: tuple = CONFIG_NAMES  # the configurations the acting policy chooses among (qat.only_configs:
                                        # the others' values at -inf before the rule); acting-only, like the V
                                        # veto: training's rule, targets and behaviour policy keep all four. Off

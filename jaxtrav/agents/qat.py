@@ -51,7 +51,10 @@ while the robot is stalled on sensed ground (:meth:`ObsSpec.stalled`: the last d
 ``stall_speed`` times the commanded one, a main track's current above ``stall_current``, in the observation's
 units, and every arm cell known): the rule drives in the best other configuration, or stops; with
 ``Agent.stall_escape`` set (an index), in that configuration, unless it is the one stalled in
-(:func:`stall_escape_to`: the decision to drive or stop is unchanged). The networks were
+(:func:`stall_escape_to`: the decision to drive or stop is unchanged). With ``Agent.stall_hold`` set too (a speed
+fraction), the escape holds (:func:`stall_hold_to`): while the robot is in the escape configuration, every arm cell
+known and the last decision's speed under ``stall_hold`` times the commanded one, a drive goes in it, the decision to
+drive or stop being the one the rule makes with it choosable (even where the stall rule left it out). The networks were
 never taught to: training's terrain and dynamics rarely stall a configuration that another one gets past (a step
 up under weak servos, a pallet, stairs, rubble rougher than training's). Hand-written and acting-only like the
 V veto, applied with it; it never adds a drive, and off hidden ground only.
@@ -174,6 +177,34 @@ def stall_escape_to(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(go[..., None], only, q_configs)
 
 
+def stall_hold_to(q_configs: jax.Array, q_own: jax.Array, config_onehot: jax.Array, known_arm: jax.Array,
+                  v_real: jax.Array, v_cmd: jax.Array, escape: int, hold: float) -> jax.Array:
+    """The stall escape's hold on the stall rule's output: q_configs [..., 4] (after :func:`without_stalled` and
+    :func:`stall_escape_to`) with configuration ``escape`` (an index into CONFIG_NAMES) at the best of their values
+    and its own value in q_own [..., 4] (the values the stall rule started from) and the
+    others at -inf, where the robot is in ``escape`` (config_onehot [..., 4]), every arm cell is known (known_arm
+    [..., n_arm] bool) and the last decision's speed v_real [...] is under ``hold`` times the commanded v_cmd [...]:
+    a drive goes in ``escape``, and the decision to drive or stop is the one the rule makes with ``escape``
+    choosable, even where the stall rule left it out."""
+    q_configs = jnp.asarray(q_configs)
+    held = ((jnp.asarray(config_onehot)[..., escape] > 0.5) & jnp.all(known_arm, axis=-1)
+            & (jnp.asarray(v_real) < hold * jnp.asarray(v_cmd)))
+    best = jnp.maximum(jnp.max(q_configs, axis=-1, keepdims=True), jnp.asarray(q_own)[..., escape:escape + 1])
+    only = jnp.where(jnp.arange(q_configs.shape[-1]) == escape, best, -jnp.inf)
+    return jnp.where(held[..., None], only, q_configs)
+
+
+def check_hold(hold, escape, stall_speed) -> None:
+    """ValueError unless ``hold`` (an Agent's or Student's ``stall_hold``) is None, or a fraction of the commanded
+    speed in (0, 1] with a stall escape (``escape`` set) under a stall rule (``stall_speed`` set), as policy.json's
+    rule.stall.hold must be."""
+    number = isinstance(hold, (int, float)) and not isinstance(hold, bool)
+    if hold is not None and not (number and 0 < hold <= 1 and escape is not None and stall_speed is not None):
+        raise ValueError(f"stall_hold must be a fraction of the commanded speed in (0, 1], with the stall rule "
+                         f"(stall_speed) and its escape (stall_escape), got {hold!r} with stall_escape {escape!r} "
+                         f"and stall_speed {stall_speed!r}")
+
+
 def check_escape(escape, acting_configs: tuple | None, stall_speed) -> None:
     """ValueError unless ``escape`` (an Agent's or Student's ``stall_escape``) is None, or a configuration index
     among ``acting_configs`` (None: all) under a stall rule (``stall_speed`` set), as policy.json's
@@ -238,11 +269,14 @@ class Agent:
                                       # applies (ObsSpec.blind_ahead), or None: never
     shield_columns: tuple | None = None  # the DEM columns (0-based) the shield reads, or None: the track columns
     shield_fast_columns: tuple | None = None  # the DEM columns its fast window reads, or None: shield_columns
+    stall_hold: float | None = None  # the speed fraction under which a drive in the escape holds (stall_hold_to),
+                                     # or None: no hold
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
             raise ValueError("the stall rule (stall_speed) needs its main-track current (stall_current)")
         check_escape(self.stall_escape, self.acting_configs, self.stall_speed)
+        check_hold(self.stall_hold, self.stall_escape, self.stall_speed)
 
     @staticmethod
     def make(sensing: SensingConfig, qat_hidden=(256, 256), probe_hidden=(128, 128), eps: float = EPS,
@@ -253,12 +287,13 @@ class Agent:
              stall_current: float | None = None, acting_configs: tuple | None = None,
              contact: LowestContact | None = None, learn_acting: bool = False,
              stall_escape: int | None = None, shield_fast: float | None = None,
-             shield_columns: tuple | None = None, shield_fast_columns: tuple | None = None) -> Agent:
+             shield_columns: tuple | None = None, shield_fast_columns: tuple | None = None,
+             stall_hold: float | None = None) -> Agent:
         lay = ObsSpec.of(sensing)
         return Agent(lay, QAT(tuple(qat_hidden), stop_head=stop == "learned"), ProbeNet(lay.n_arm, tuple(probe_hidden)),
                      eps, gate, stop_bound, veto_drop, shield, shield_line, shield_probe, v_veto_drop,
                      v_veto_rise, stall_speed, stall_current, acting_configs, contact, learn_acting, stall_escape,
-                     shield_fast, shield_columns, shield_fast_columns)
+                     shield_fast, shield_columns, shield_fast_columns, stall_hold)
 
     @property
     def stop(self) -> str:
@@ -327,14 +362,19 @@ class Agent:
         """q_configs [..., 4] the acting rule chooses among: only ``acting_configs`` when set
         (:func:`only_configs`), through the V veto when ``v_veto_drop`` or ``v_veto_rise`` is set
         (:func:`without_v`) and the stall rule when ``stall_speed`` is (:func:`without_stalled`, then
-        :func:`stall_escape_to` when ``stall_escape`` is set), else unchanged."""
+        :func:`stall_escape_to` when ``stall_escape`` is set and :func:`stall_hold_to` when ``stall_hold`` is),
+        else unchanged."""
         q_configs = self.without_v_veto(self.restricted(q_configs), obs)
+        q = q_configs
         if self.stall_speed is not None:
             stalled, onehot = self.stalled(obs), self.layout.config_onehot(obs)
-            q_configs = without_stalled(q_configs, stalled, onehot)
+            q = without_stalled(q, stalled, onehot)
             if self.stall_escape is not None:
-                q_configs = stall_escape_to(q_configs, stalled, onehot, self.stall_escape)
-        return q_configs
+                q = stall_escape_to(q, stalled, onehot, self.stall_escape)
+            if self.stall_hold is not None:
+                q = stall_hold_to(q, q_configs, onehot, self.layout.known_arm(obs), *self.layout.speeds(obs),
+                                  self.stall_escape, self.stall_hold)
+        return q
 
     def restricted(self, q_configs: jax.Array) -> jax.Array:
         """q_configs [..., 4] with only ``acting_configs`` choosable (:func:`only_configs`; unchanged without it)."""

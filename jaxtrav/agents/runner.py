@@ -134,6 +134,8 @@ class RLConfig:
         check_veto_reference(self.agent.veto_reference)
         check_stall_escape(self.agent.stall_escape, self.agent.acting_configs, self.agent.stall_speed is not None,
                            hint="set agent.stall_speed, or agent.stall_escape: best")
+        check_stall_hold(self.agent.stall_hold, self.agent.stall_escape, self.agent.stall_speed is not None,
+                         hint="set agent.stall_escape (and agent.stall_speed), or agent.stall_hold: null")
         check_key(self.eval.select == "last" or self.eval.select_terrain_seed != self.seed,
                   "eval.select_terrain_seed", f"must differ from the training bank's seed ({self.seed})")
 
@@ -197,6 +199,24 @@ def check_stall_escape(escape, configs, stall: bool = True, key: str = "agent.st
     check_key(escape == "best" or stall, key, f"is where the stall rule drives, and there is none: {hint}")
 
 
+def check_stall_hold(hold, escape: str, stall: bool = True, key: str = "agent.stall_hold",
+                     hint: str = "act with the stall rule and an escape, or no hold") -> None:
+    """``agent.stall_hold`` (or the config key ``key``): null, or a fraction of the commanded speed in (0, 1] where a
+    stall drives an escape (``escape`` not ``best``) under a stall rule (``stall``), so that the key never stands
+    where it does nothing (ConfigError naming the key; ``hint`` says how to mend the second)."""
+    number = isinstance(hold, (int, float)) and not isinstance(hold, bool)
+    check_key(hold is None or (number and 0 < hold <= 1), key,
+              f"must be null or a fraction of the commanded speed in (0, 1], got {hold!r}")
+    check_key(hold is None or (escape != "best" and stall), key,
+              f"holds the stall rule's escape (agent.stall_escape, under agent.stall_speed), and there is none: "
+              f"{hint}")
+
+
+def hold_under(hold, escape: str, stall_speed) -> float | None:
+    """``hold`` where a stall drives ``escape`` under a stall rule at ``stall_speed``, else None (nothing to hold)."""
+    return hold if escape != "best" and stall_speed is not None else None
+
+
 def escape_index(escape: str) -> int | None:
     """``agent.stall_escape`` as the Agent's index into CONFIG_NAMES (None: ``best``)."""
     return None if escape == "best" else CONFIG_NAMES.index(escape)
@@ -239,7 +259,8 @@ def make_agent(cfg: RLConfig) -> Agent:
                       bool(a.learn_acting_configs), escape_index(a.stall_escape),
                       shield_fast_speed(cfg.sim.sensing, cfg.sim.env.decision_dt) if a.shield_fast else None,
                       None if a.shield_columns == "inner" else ObsSpec.of(cfg.sim.sensing).shield_columns(a.shield_columns),
-                      ObsSpec.of(cfg.sim.sensing).wide_columns if a.shield_fast_columns == "wide" else None)
+                      ObsSpec.of(cfg.sim.sensing).wide_columns if a.shield_fast_columns == "wide" else None,
+                      None if a.stall_hold is None else float(a.stall_hold))
 
 
 def lowest_contact(sim: SimConfig) -> LowestContact:

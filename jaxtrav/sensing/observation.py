@@ -214,6 +214,11 @@ class ObsSpec:
         """[..., 4] the one-hot of the configuration being driven, in obs [..., n_obs]."""
         return self.proprio(obs)[..., _CONFIG]
 
+    def speeds(self, obs):
+        """(v_real [...], v_cmd [...]): the last decision's speed and the commanded one, in obs [..., n_obs]."""
+        p = self.proprio(obs)
+        return p[..., _V_REAL], p[..., _V_CMD]
+
     def stalled(self, obs: jax.Array, speed: float, current: float) -> jax.Array:
         """[...] bool: :func:`stalled` of obs [..., n_obs], ``current`` in the observation's units
         (:func:`current_unit`)."""
@@ -223,6 +228,12 @@ class ObsSpec:
     def input_config_onehot(self, x):
         """[..., 4] the one-hot of the configuration being driven, in the raw input x [..., n_inputs]."""
         return x[..., self.proprio_slice][..., _CONFIG]
+
+    def input_speeds(self, x):
+        """(v_real [...], v_cmd [...]) m/s: the last decision's speed and the commanded one, in the raw input
+        x [..., n_inputs]."""
+        p = x[..., self.proprio_slice]
+        return p[..., _V_REAL], p[..., _V_CMD]
 
     def input_stalled(self, x, speed: float, current: float):
         """[...] bool: :func:`stalled` of the raw input x [..., n_inputs] (NaN unknown), ``current`` in N m."""
