@@ -141,7 +141,8 @@ def comparison(args) -> int:
                              v_veto_drop=args.v_veto_drop, v_veto_rise=args.v_veto_rise, stall=args.stall,
                              acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                              stall_escape=args.stall_escape, shield_fast=args.shield_fast,
-                             shield_columns=args.shield_columns, shield_fast_columns=args.shield_fast_columns)
+                             shield_columns=args.shield_columns, shield_fast_columns=args.shield_fast_columns,
+                             stall_hold=args.stall_hold)
     log = lambda m: print(m, file=sys.stderr)
     try:
         results, _ = report.compare(rc, log=log)

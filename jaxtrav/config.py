@@ -73,9 +73,17 @@ def stall_escape_description(escape) -> str:
     return "" if escape in (None, "best") else f"; a stall drives {escape} (unless stalled in {escape})"
 
 
+def stall_hold_description(hold, escape) -> str:
+    """The words every table adds to a stall rule's escape when it holds ("" without a hold or for a record without
+    one)."""
+    return ("" if hold is None or escape in (None, "best") else
+            f"; in {escape}, every arm cell known and slower than {hold:g} of the commanded speed, a drive goes in "
+            f"{escape}")
+
+
 def add_acting_args(parser, scope: str = "") -> None:
-    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast``, ``--shield-fast-columns``
-    and ``--shield-columns`` (read by
+    """Add ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--stall-hold``, ``--shield-fast``,
+    ``--shield-fast-columns`` and ``--shield-columns`` (read by
     :func:`jaxtrav.agents.trained.with_acting_flags`) to an argparse parser; ``scope`` prefixes their help
     (eval.py: ``"comparison: the RL columns' "``)."""
     parser.add_argument("--acting-configs", default="run",
@@ -89,6 +97,11 @@ def add_acting_args(parser, scope: str = "") -> None:
                         help=f"{scope}where the stall rule drives: run (as the run was configured, "
                              "agent.stall_escape), best (the best other configuration) or a configuration's name "
                              "(that one, unless it is the one stalled in)")
+    parser.add_argument("--stall-hold", default="run",
+                        help=f"{scope}the stall escape's hold: run (as the run was configured, agent.stall_hold), off, "
+                             "or a fraction of the commanded speed (in the escape's configuration, every arm cell "
+                             "known and the last decision slower than that, a drive goes in the escape; needs an "
+                             "escape)")
     parser.add_argument("--shield-fast", default="run", choices=SHIELD_FAST_CHOICES,
                         help=f"{scope}the track shield's fast window: run (as the run was configured, "
                              "agent.shield_fast), on (above the commanded speed at which a decision's travel exceeds "

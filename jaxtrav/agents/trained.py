@@ -12,8 +12,9 @@ import jax.numpy as jnp
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent
 from jaxtrav.agents.runner import (RLConfig, check_acting_configs, check_shield_columns, check_shield_fast_columns,
-                                   check_stall, check_stall_escape, check_v_veto,
-                                   check_veto_reference, escape_under, make_agent, seed_keys, seed_slice)
+                                   check_stall, check_stall_escape, check_stall_hold, check_v_veto,
+                                   check_veto_reference, escape_under, hold_under, make_agent, seed_keys,
+                                   seed_slice)
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_COLUMNS, SHIELD_FAST_CHOICES, SHIELD_FAST_COLUMNS, STALL_CHOICES,
                             STALL_ESCAPES, STALL_SPEED, VETO_REFERENCES, ConfigError, SimConfig, check_key, from_dict)
 from jaxtrav.sensing.observation import ObsSpec
@@ -61,20 +62,22 @@ class RLRun:
     def with_stall(self, speed: float | None) -> RLRun:
         """The same run acting with the stall rule at the speed fraction ``speed`` (None: without it) and its
         ``agent.stall_current``, whatever its ``agent.stall_speed``: the networks are unchanged, only the acting
-        rule differs. A fraction out of range fails naming its key."""
+        rule differs. A fraction out of range fails naming its key. Without the stall rule a stall drives nowhere:
+        its escape becomes ``best`` and its hold none."""
         speed = None if speed is None else float(speed)
         check_stall(speed, self.cfg.agent.stall_current)
         escape = escape_under(self.cfg.agent.stall_escape, speed)
+        hold = hold_under(self.cfg.agent.stall_hold, escape, speed)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
-                                                                      stall_escape=escape))
+                                                                      stall_escape=escape, stall_hold=hold))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def with_acting(self, configs: tuple, reference: str, escape: str | None = None) -> RLRun:
         """The same run acting with only ``configs`` (names of CONFIG_NAMES), the vetoes' heights measured
         from ``reference`` (VETO_REFERENCES) and a stall driving ``escape`` (STALL_ESCAPES; None: the run's
         ``agent.stall_escape``), whatever its ``agent.acting_configs``, ``agent.veto_reference`` and
-        ``agent.stall_escape``: the networks are unchanged, only the acting rule differs. A bad value fails
-        naming its key."""
+        ``agent.stall_escape``: the networks are unchanged, only the acting rule differs (the run's
+        ``agent.stall_hold`` holds the new escape, and is none with ``best``). A bad value fails naming its key."""
         configs = tuple(configs)
         escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
@@ -82,8 +85,21 @@ class RLRun:
         check_stall_escape(escape, configs, self.cfg.agent.stall_speed is not None,
                            hint="act with the stall rule (--stall on), or --stall-escape best")
         agent = dataclasses.replace(self.cfg.agent, acting_configs=configs, veto_reference=reference,
-                                    stall_escape=escape)
+                                    stall_escape=escape,
+                                    stall_hold=hold_under(self.cfg.agent.stall_hold, escape,
+                                                          self.cfg.agent.stall_speed))
         cfg = dataclasses.replace(self.cfg, agent=agent)
+        return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
+
+    def with_stall_hold(self, hold: float | None) -> RLRun:
+        """The same run acting with its stall escape held under the speed fraction ``hold`` (None: no hold),
+        whatever its ``agent.stall_hold``: the networks are unchanged, only the acting rule differs. A fraction out
+        of range, or a hold without a stall escape, fails naming the key."""
+        hold = None if hold is None else float(hold)
+        a = self.cfg.agent
+        check_stall_hold(hold, a.stall_escape, a.stall_speed is not None,
+                         hint="act with the stall rule and an escape (--stall on, --stall-escape U), or --stall-hold off")
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(a, stall_hold=hold))
         return dataclasses.replace(self, cfg=cfg, agent=make_agent(cfg))
 
     def with_shield_fast(self, on: bool) -> RLRun:
@@ -180,6 +196,20 @@ def stall_escape_flag_value(flag: str | None, own: str) -> str:
     return flag
 
 
+def stall_hold_flag_value(flag: str | None, own: float | None) -> float | None:
+    """The speed fraction the flag ``--stall-hold`` says the stall escape holds under: a number as text, None for
+    ``off``, or ``own`` for None or ``run``. A value that is not a number: ValueError naming the flag (a number out of
+    range fails where it is applied, naming its key)."""
+    if flag is None or flag == "run":
+        return own
+    if flag == "off":
+        return None
+    try:
+        return float(flag)
+    except ValueError:
+        raise ValueError(f"--stall-hold: {flag!r}; expected run, off or a fraction of the commanded speed") from None
+
+
 def shield_fast_flag_value(flag: str | None, own: bool) -> bool:
     """Whether the flag ``--shield-fast`` says the fast shield acts: ``on``, ``off``, or ``own`` for None or
     ``run``. A bad value: ValueError naming the flag."""
@@ -192,13 +222,15 @@ def shield_fast_flag_value(flag: str | None, own: bool) -> bool:
 
 def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, escape: str | None = None,
                       shield_fast: str | None = None, shield_columns: str | None = None,
-                      shield_fast_columns: str | None = None) -> RLRun:
-    """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast`` and
-    ``--shield-columns`` (eval.py, the studies; :func:`acting_flag_values`, :func:`stall_escape_flag_value`,
-    :func:`shield_fast_flag_value`): the run ``rl`` acting with only those configurations, the vetoes' heights from
-    that plane, a stall driving there, the fast shield on or off and the shield on those columns; None or ``run``
-    keeps the run's own. A bad value fails naming its flag (or, for an escape outside the acting configurations or
-    a fast shield or outer columns without a shield, its key). ``--shield-fast-columns`` places the fast window
+                      shield_fast_columns: str | None = None, stall_hold: str | None = "run") -> RLRun:
+    """The flags ``--acting-configs``, ``--veto-reference``, ``--stall-escape``, ``--shield-fast``,
+    ``--shield-columns`` and ``--stall-hold`` (eval.py, the studies; :func:`acting_flag_values`,
+    :func:`stall_escape_flag_value`, :func:`shield_fast_flag_value`, :func:`stall_hold_flag_value`): the run ``rl``
+    acting with only those configurations, the vetoes' heights from that plane, a stall driving there, the fast
+    shield on or off, the shield on those columns and the escape held under that speed fraction (or not); None or
+    ``run`` keeps the run's own (the run's hold under the escape acted with: none for ``best``). A bad value fails
+    naming its flag (or, for an escape outside the acting configurations, a fast shield or outer columns without a
+    shield, or a hold out of range or without an escape, its key). ``--shield-fast-columns`` places the fast window
     (after ``--shield-fast``)."""
     a = rl.cfg.agent
     if shield_columns not in (None, "run"):
@@ -217,9 +249,12 @@ def with_acting_flags(rl: RLRun, configs: str | None, reference: str | None, esc
                              f"{SHIELD_FAST_COLUMNS}")
         if shield_fast_columns != rl.cfg.agent.shield_fast_columns:
             rl = rl.with_shield_fast_columns(shield_fast_columns)
-    if (names, ref, esc) == (tuple(a.acting_configs), a.veto_reference, a.stall_escape):
-        return rl
-    return rl.with_acting(names, ref, esc)
+    if (names, ref, esc) != (tuple(a.acting_configs), a.veto_reference, a.stall_escape):
+        rl = rl.with_acting(names, ref, esc)
+    hold = stall_hold_flag_value(stall_hold, rl.cfg.agent.stall_hold)
+    if hold != rl.cfg.agent.stall_hold:
+        rl = rl.with_stall_hold(hold)
+    return rl
 
 
 def load_rl(run_dir: str | Path) -> RLRun:

@@ -37,7 +37,7 @@ import numpy as np
 from jaxtrav.agents.runner import seed_slice
 from jaxtrav.config import (CONFIG_NAMES, ConfigError, SimConfig, acting_description, shield_columns_description,
                             shield_fast_description,
-                            stall_escape_description, to_dict)
+                            stall_escape_description, stall_hold_description, to_dict)
 from jaxtrav.env.traverse import FIRST_PROBE, N_CONFIGS, TraverseEnv
 from jaxtrav.eval import metrics as M
 from jaxtrav.eval.rollout import Rollouts, drive_policy
@@ -119,6 +119,8 @@ class ReportConfig:
     acting_configs: str = "run"                # the RL columns' acting configurations and vetoes' plane ("run":
     veto_reference: str = "run"                # as the run's config; jaxtrav.agents.trained.with_acting_flags)
     stall_escape: str = "run"                  # the RL columns' stall escape ("run": the run's agent.stall_escape)
+    stall_hold: str = "run"                    # the RL columns' stall escape's hold: a fraction as text, "off" or
+                                               # "run" (the run's agent.stall_hold)
     shield_fast: str = "run"                   # the RL columns' fast shield window: "on", "off" or "run" (as the
                                                # run's agent.shield_fast)
     shield_columns: str = "run"                # the RL columns' shield columns: "inner", "outer" or "run" (as the
@@ -285,7 +287,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
             rl = rl.with_hazard_veto(rc.hazard_veto)
         rl = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
             rl, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
-            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns)
+            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns, stall_hold=rc.stall_hold)
     except Missing as e:
         for m in RL_MODES:
             missing[m] = str(e)
@@ -337,7 +339,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                 orc = orc.with_hazard_veto(rc.hazard_veto)
             orc = trained.with_acting_flags(trained.with_stall_flag(trained.with_v_veto_flags(
                 orc, rc.v_veto_drop, rc.v_veto_rise), rc.stall), rc.acting_configs, rc.veto_reference, rc.stall_escape,
-            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns)
+            rc.shield_fast, rc.shield_columns, rc.shield_fast_columns, stall_hold=rc.stall_hold)
             if not orc.sim.sensing.oracle:
                 raise Missing(f"{rc.oracle_checkpoint}: not an oracle run (train it with --set sim.sensing.oracle=true)")
         except Missing as e:
@@ -400,6 +402,7 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
                   "rl_acting_configs": list(rl.cfg.agent.acting_configs) if rl is not None else None,
                   "rl_veto_reference": rl.cfg.agent.veto_reference if rl is not None else None,
                   "rl_stall_escape": rl.cfg.agent.stall_escape if rl is not None else None,
+                  "rl_stall_hold": rl.cfg.agent.stall_hold if rl is not None else None,
                   "rl_shield_fast": rl.cfg.agent.shield_fast if rl is not None else None,
                   "rl_shield_columns": rl.cfg.agent.shield_columns if rl is not None else None,
                   "rl_shield_fast_columns": rl.cfg.agent.shield_fast_columns if rl is not None else None,
@@ -423,7 +426,9 @@ def compare(rc: ReportConfig, log=print) -> tuple[dict, dict]:
         if m in methods and run.agent.stall_speed is not None:
             results["methods"][m]["description"] += (STALL_DESCRIPTION.format(run.agent.stall_speed,
                                                                                run.cfg.agent.stall_current)
-                                                     + stall_escape_description(run.cfg.agent.stall_escape))
+                                                     + stall_escape_description(run.cfg.agent.stall_escape)
+                                                     + stall_hold_description(run.cfg.agent.stall_hold,
+                                                                              run.cfg.agent.stall_escape))
         if m in methods and run.agent.veto_drop is not None:
             results["methods"][m]["description"] += VETO_DESCRIPTION.format(run.agent.veto_drop)
         if m in methods and run.agent.shield:

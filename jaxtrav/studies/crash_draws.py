@@ -5,7 +5,8 @@ dynamics draw and the decisions that led to it.
         [--per-family 8] [--episodes-per-terrain 3] [--seed 12345] [--shield run|on|off] [--shield-line L]
         [--shield-probe run|nearest|furthest] [--val-families all|F,G] [--v-veto-drop run|off|M]
         [--v-veto-rise run|off|M] [--stall run|on|off] [--acting-configs run|all|I,L,U]
-        [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--last 8]
+        [--veto-reference run|tracks|contact] [--stall-escape run|best|U]
+        [--stall-hold run|off|FRACTION] [--last 8]
         [--json OUT]
 
 The episodes are ``gate_eps``'s (eval.py's terrains, episode key and start configurations for the same
@@ -59,7 +60,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
             veto_reference: str | None = None, stall_escape: str | None = None,
             shield_fast: str | None = None, shield_columns: str | None = None,
-            shield_fast_columns: str | None = None) -> dict:
+            shield_fast_columns: str | None = None, stall_hold: str | None = None) -> dict:
     """The module docstring's JSON, as a dict (``n_steps``: decisions a rollout, default the time limit's)."""
     from jaxtrav.agents.runner import seed_slice
     from jaxtrav.agents.trained import load_rl, with_acting_flags, with_stall_flag, with_v_veto_flags
@@ -74,7 +75,7 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
         raise ValueError(f"--last: {last}; need at least 1")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
                            acting_configs, veto_reference, stall_escape, shield_fast, shield_columns,
-                           shield_fast_columns)
+                           shield_fast_columns, stall_hold=stall_hold)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     lay = rl.agent.layout
     env = suite_env(with_val_families(closed_loop_sim(rl.sim), val_families), suite, per_family, seed,
@@ -110,7 +111,8 @@ def crashes(run_dir: str, suite: str = "val", dynamics: str = "shifted", per_fam
             "shield_cells": shield_cells, "shield_probe": shield_probe, "v_veto_drop": rl.agent.v_veto_drop,
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
-            "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
+            "stall_escape": rl.cfg.agent.stall_escape, "stall_hold": rl.cfg.agent.stall_hold,
+            "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
             "shield_columns": rl.cfg.agent.shield_columns,
             "shield_fast_columns": rl.cfg.agent.shield_fast_columns,
             "crashes": out, "halted": sum(c["halted"] for c in out), "by_family": by_family,
@@ -173,7 +175,8 @@ def main(argv=None) -> int:
                                      acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                      stall_escape=args.stall_escape, shield_fast=args.shield_fast,
                                      shield_columns=args.shield_columns,
-                                     shield_fast_columns=args.shield_fast_columns),
+                                     shield_fast_columns=args.shield_fast_columns,
+                                     stall_hold=args.stall_hold),
                      args.json, format_crashes)
 
 

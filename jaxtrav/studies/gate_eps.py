@@ -5,7 +5,8 @@
         [--shield run|on|off] [--shield-line L] [--shield-probe run|nearest|furthest] [--max-decisions N]
         [--val-families all|F,G] [--v-veto-drop run|off|M]
         [--v-veto-rise run|off|M] [--stall run|on|off] [--acting-configs run|all|I,L,U]
-        [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--json OUT]
+        [--veto-reference run|tracks|contact] [--stall-escape run|best|U]
+        [--stall-hold run|off|FRACTION] [--json OUT]
 
 eps is the rule's threshold on the gate: probe while the gate is at or above eps and a cell is probeable
 (:func:`jaxtrav.agents.qat.decide`); a run trains and is evaluated with its own (``agent.eps``). A lower eps
@@ -49,7 +50,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from jaxtrav.config import (STALL_CHOICES, acting_description, add_acting_args, shield_columns_description,  # noqa: E402
                             shield_fast_description,
-                            stall_escape_description)
+                            stall_escape_description, stall_hold_description)
 from jaxtrav.studies import run_study  # noqa: E402
 
 
@@ -117,7 +118,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
           shield_probe: str | None = None, val_families: tuple | None = None, v_veto: str | None = None,
           v_veto_rise: str | None = None, stall: str | None = None, acting_configs: str | None = None,
           veto_reference: str | None = None, stall_escape: str | None = None, shield_fast: str | None = None,
-          shield_columns: str | None = None, shield_fast_columns: str | None = None) -> dict:
+          shield_columns: str | None = None, shield_fast_columns: str | None = None,
+          stall_hold: str | None = None) -> dict:
     """{"checkpoint", "suite", "dynamics", "episodes", "seeds", "trained_eps", "veto_drop", "per_eps": [{"eps", "veto",
     "success_rate", "success_ci", "success_worst", "per_seed", "crashes", "unsafe_moves", "needless_stops",
     "probes_per_episode", "outcomes", "per_family"}], "time_limit_s", "shield"}: counts are means over the run's
@@ -127,9 +129,9 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
     with the val-only families ``val_families`` (None: the run's ``terrain.val_families``); the V veto as
     ``v_veto`` and ``v_veto_rise`` say (:func:`jaxtrav.agents.trained.with_v_veto_flags`; None: the run's); the
     stall rule as ``stall`` says (:func:`jaxtrav.agents.trained.with_stall_flag`; None: the run's); the acting
-    configurations, the vetoes' plane, the stall's escape, the shield's fast window, its columns and the fast
-    window's as ``acting_configs``, ``veto_reference``, ``stall_escape``, ``shield_fast``, ``shield_columns`` and
-    ``shield_fast_columns`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
+    configurations, the vetoes' plane, the stall's escape, the shield's fast window, its columns, the fast
+    window's and the escape's hold as ``acting_configs``, ``veto_reference``, ``stall_escape``, ``shield_fast``,
+    ``shield_columns``, ``shield_fast_columns`` and ``stall_hold`` say (:func:`jaxtrav.agents.trained.with_acting_flags`;
     None: the run's)."""
     import dataclasses
     from jaxtrav.agents.runner import seed_slice
@@ -145,7 +147,7 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
         raise ValueError(f"--veto: {veto!r} is not one of {sorted(VETO_CHOICES)}")
     rl = with_acting_flags(with_stall_flag(with_v_veto_flags(load_rl(run_dir), v_veto, v_veto_rise), stall),
                            acting_configs, veto_reference, stall_escape, shield_fast, shield_columns,
-                           shield_fast_columns)
+                           shield_fast_columns, stall_hold=stall_hold)
     shield, shield_line, shield_probe, shield_cells = acting_shield(rl.agent, shield, shield_line, shield_probe)
     sim = with_val_families(closed_loop_sim(rl.sim), val_families)
     if max_decisions is not None:
@@ -181,7 +183,8 @@ def sweep(run_dir: str, eps_values, suite: str = "val", per_family: int = 8, epi
             "v_veto_rise": rl.agent.v_veto_rise, "stall_speed": rl.agent.stall_speed,
             "stall_current_nm": None if rl.agent.stall_speed is None else rl.cfg.agent.stall_current,
             "acting_configs": list(rl.cfg.agent.acting_configs), "veto_reference": rl.cfg.agent.veto_reference,
-            "stall_escape": rl.cfg.agent.stall_escape, "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
+            "stall_escape": rl.cfg.agent.stall_escape, "stall_hold": rl.cfg.agent.stall_hold,
+            "shield_fast": bool(shield) and rl.cfg.agent.shield_fast,
             "shield_columns": rl.cfg.agent.shield_columns,
             "shield_fast_columns": rl.cfg.agent.shield_fast_columns}
 
@@ -201,7 +204,8 @@ def format_sweep(res: dict) -> str:
              + ("" if res.get("stall_speed") is None else f"; the configuration it is stalled in not chosen "
                 f"(speed under {res['stall_speed']:g} of the commanded, a main track over "
                 f"{res['stall_current_nm']:g} N m, the arm's cells known)"
-                + stall_escape_description(res.get("stall_escape")))
+                + stall_escape_description(res.get("stall_escape"))
+                + stall_hold_description(res.get("stall_hold"), res.get("stall_escape")))
              + acting_description(res.get("acting_configs"), res.get("veto_reference")),
              "| eps | veto | success % [95 % CI] | worst seed | crashes | unsafe moves | needless stops | probes / episode |",
              "|---|---|---|---|---|---|---|---|"]
@@ -276,7 +280,7 @@ def main(argv=None) -> int:
                                    acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                    stall_escape=args.stall_escape, shield_fast=args.shield_fast,
                                    shield_columns=args.shield_columns,
-                                   shield_fast_columns=args.shield_fast_columns),
+                                   shield_fast_columns=args.shield_fast_columns, stall_hold=args.stall_hold),
                      args.json, format_sweep)
 
 

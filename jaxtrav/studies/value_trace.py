@@ -2,7 +2,8 @@
 
     python -m jaxtrav.studies.value_trace --checkpoint checkpoints/rl_quick --family pit [--seed-index 0]
         [--suite val] [--per-family 4] [--terrains 2] [--episodes 1] [--stall run|on|off]
-        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact] [--stall-escape run|best|U] [--json OUT]
+        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact] [--stall-escape run|best|U]
+        [--stall-hold run|off|FRACTION] [--json OUT]
 
 For the first ``--terrains`` terrains of ``--family`` in the suite (``--per-family`` terrains a family, the
 run's terrain seed; eval.py's val suite has 8), ``--episodes`` greedy episodes each (nominal dynamics),
@@ -42,7 +43,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
           episode_seed: int = 0, per_family: int = 4, episodes: int = 1, stall: str | None = None,
           acting_configs: str | None = None, veto_reference: str | None = None,
           stall_escape: str | None = None, shield_fast: str | None = None, shield_columns: str | None = None,
-          shield_fast_columns: str | None = None) -> dict:
+          shield_fast_columns: str | None = None, stall_hold: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
     "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
@@ -60,10 +61,10 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
     from jaxtrav.sensing.observation import ObsSpec
     if per_family < 1 or episodes < 1:
         raise ValueError(f"--per-family and --episodes must be >= 1, got {per_family} and {episodes}")
-    # the stall rule, the acting configurations, the vetoes' plane, the stall's escape and the shield's fast window
-    # and columns as the flags say (None: the run's)
+    # the stall rule, the acting configurations, the vetoes' plane, the stall's escape (and its hold) and the shield's
+    # fast window and columns as the flags say (None: the run's)
     rl = with_acting_flags(with_stall_flag(load_rl(run_dir), stall), acting_configs, veto_reference, stall_escape,
-                           shield_fast, shield_columns, shield_fast_columns)
+                           shield_fast, shield_columns, shield_fast_columns, stall_hold=stall_hold)
     if not 0 <= seed_index < len(rl.seeds):
         raise ValueError(f"--seed-index {seed_index}: the run has {len(rl.seeds)} seeds")
     spec = ObsSpec.of(rl.sim.sensing)
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
                                    acting_configs=args.acting_configs, veto_reference=args.veto_reference,
                                    stall_escape=args.stall_escape, shield_fast=args.shield_fast,
                                    shield_columns=args.shield_columns,
-                                   shield_fast_columns=args.shield_fast_columns),
+                                   shield_fast_columns=args.shield_fast_columns, stall_hold=args.stall_hold),
                      args.json, format_trace)
 
 
