@@ -29,6 +29,7 @@ from jaxtrav.terrain import split_families
 
 SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
+CONFIG_U = LAY.proprio_slice.start + PROPRIO_NAMES.index("config_U")   # U's one-hot in the raw input
 TINY = {"num_envs": 4, "steps_per_round": 3, "rounds": 2, "beta_start": 1.0, "beta_decay": 0.0,
         "updates_per_round": 20, "batch_size": 16, "augment": 0.5, "eval_steps": 3, "recorded": 16,
         "save_dataset": True, "eval": {"per_family": 1, "suite": "val", "episodes_per_terrain": 1},
@@ -462,6 +463,100 @@ def test_evaluate_stall_escape_flag_sets_teacher_and_student_alike():
             with_acting_flags(as_distilled(t, st), st, "run", "run", flag)
     with pytest.raises(ConfigError, match="agent.stall_escape"):
         with_acting_flags(as_distilled(t, escaping), escaping, "I,L", "run")      # the recorded U left out
+
+
+def test_distill_config_stall_hold_names_its_key():
+    """``stall_hold``: null (as the teacher acts), false (no hold) or a fraction in (0, 1], not where the escape is
+    best or the stall rule off; anything else is a ConfigError naming the key."""
+    assert load(DistillConfig, None, []).stall_hold is None
+    for ok, want in ((["stall_hold=0.5"], 0.5), (["stall_hold=false"], False), (["stall_hold=1", "stall_escape=U"], 1),
+                     (["stall_hold=false", "stall_escape=best"], False)):
+        assert load(DistillConfig, None, ok).stall_hold == want
+    for bad in (["stall_hold=0"], ["stall_hold=1.5"], ["stall_hold=true"], ["stall_hold=U"],
+                ["stall_hold=0.5", "stall_escape=best"], ["stall_hold=0.5", "stall=false"]):
+        with pytest.raises(ConfigError, match="'stall_hold'"):
+            load(DistillConfig, None, bad)
+
+
+def test_the_teacher_holding_its_stall_escape_and_its_student_act_alike():
+    """Teacher.with_stall_hold gives the agent the hold, its config in step; with the escape best or the stall rule
+    off it is none in both, and a hold without an escape, or out of (0, 1], fails naming the key. The student built
+    from that agent's fields (:func:`jaxtrav.distill.dagger.student_of`) acts as the agent on the same states and
+    heads, and otherwise than without the hold in some rows; on values ranking V, L, I, U (V left out) both drive U
+    in U while slower than the hold, stalled or not, and L at speed, where the student without the hold drives L."""
+    from jaxtrav.distill.dagger import student_of
+    from jaxtrav.distill.testvec import held_inputs, synthetic_inputs
+    t = _teacher().with_stall(STALL_SPEED).with_acting(["I", "L", "U"], "tracks", "U")
+    h = t.with_stall_hold(0.5)
+    assert t.agent.stall_hold is t.cfg.agent.stall_hold is None                      # t unchanged
+    assert (h.agent.stall_hold, h.cfg.agent.stall_hold, student_of(h, (8,)).stall_hold) == (0.5, 0.5, 0.5)
+    assert h.with_acting(["I", "L", "U"], "tracks", "L").agent.stall_hold == 0.5      # it holds the new escape
+    back = h.with_acting(["I", "L", "U"], "tracks", "best")
+    assert back.agent.stall_hold is back.cfg.agent.stall_hold is None                # nothing to hold
+    off = h.with_stall(None)
+    assert off.agent.stall_hold is off.cfg.agent.stall_hold is None
+    assert h.with_stall_hold(None).agent.stall_hold is None
+    for teacher, hold in ((back, 0.5), (t, 1.5), (t, 0.0)):
+        with pytest.raises(ConfigError, match="agent.stall_hold"):
+            teacher.with_stall_hold(hold)
+    x = np.concatenate([held_inputs(LAY, 160, seed=71), synthetic_inputs(LAY, 128, seed=73)])
+    heads, obs, on_x = student_acts_as_agent(h, x, seed=7)
+    assert (np.asarray(t.agent.acting(*heads, obs)) != on_x).sum() >= 8
+    xs = held_inputs(LAY, 40, seed=75)
+    q = jnp.tile(jnp.asarray([[0.5, 0.9, 0.8, 0.1]], jnp.float32), (40, 1))
+    fixed = (q, jnp.full(40, -9.0), jnp.zeros((40, LAY.n_arm)), jnp.zeros((40, LAY.n_arm), bool))
+    i = np.arange(40)                                  # held_inputs: slow at its first three speeds, stalled at
+    in_u, slow, stalled = xs[:, CONFIG_U] > 0.5, (i // 4) % 5 < 3, ((i // 4) % 5 == 0) & ((i // 20) % 2 == 0)  # 0
+    student = student_of(h, (8,))
+    a = np.asarray(student.acting(*fixed, jnp.asarray(xs)))
+    np.testing.assert_array_equal(a, np.where((in_u & slow) | stalled, 3, 2))   # stalled elsewhere: the escape
+    np.testing.assert_array_equal(a, np.asarray(h.agent.acting(*fixed, to_observation(SIM, jnp.asarray(xs)))))
+    unheld = np.asarray(dataclasses.replace(student, stall_hold=None).acting(*fixed, jnp.asarray(xs)))
+    np.testing.assert_array_equal(unheld, np.where(stalled & ~in_u, 3, 2))
+    assert (in_u & slow).sum() >= 4 and (in_u & stalled).sum() >= 1
+
+
+def test_a_student_record_without_the_stall_hold_has_none(tmp_path):
+    """A record distilled before the hold loads with none; one with it loads it; a malformed one (out of (0, 1], or
+    without an escape) is a DistillError naming it."""
+    st, net, norm, rec, old = saved_pre_rule_student(tmp_path)
+    assert old.stall_hold is None
+    rec["student"].update(stall_speed=0.2, stall_current=2.5, stall_escape="U")
+    save_student(tmp_path / "escape", net, norm, rec)
+    assert load_student(tmp_path / "escape")[0].stall_hold is None
+    rec["student"].update(stall_hold=0.5)
+    save_student(tmp_path / "new", net, norm, rec)
+    assert load_student(tmp_path / "new")[0].stall_hold == 0.5
+    for bad in ({"stall_hold": 0.0}, {"stall_hold": 2.0}, {"stall_hold": True}, {"stall_escape": "best"}):
+        save_student(tmp_path / "bad", net, norm, {**rec, "student": {**rec["student"], **bad}})
+        with pytest.raises(DistillError, match="stall_hold"):
+            load_student(tmp_path / "bad")
+
+
+def test_evaluate_stall_hold_flag_sets_teacher_and_student_alike():
+    """``--stall-hold``: run as the student's record (none where the escape acted with is best), off or a fraction,
+    the teacher with the student; ``--stall off`` leaves no hold; a value that is not a number, or a hold without an
+    escape, names its flag, and one out of range its key."""
+    from jaxtrav.distill.evaluate import as_distilled, stall_line, with_acting_flags, with_stall_flag
+    t = _teacher()
+    holding = Student(LAY, (8,), stall_speed=0.2, stall_current=2.0, acting_configs=(0, 2, 3), stall_escape=3,
+                      stall_hold=0.5)
+    escaping = dataclasses.replace(holding, stall_hold=None)
+    assert as_distilled(t, holding).agent.stall_hold == 0.5            # run: as the student was distilled
+    for st, escape, flag, want in ((holding, "run", "run", 0.5), (holding, "run", "off", None),
+                                   (holding, "run", "0.25", 0.25), (holding, "L", "run", 0.5),
+                                   (holding, "best", "run", None), (escaping, "run", "run", None),
+                                   (escaping, "run", "0.5", 0.5)):
+        tt, ss = with_acting_flags(as_distilled(t, st), st, "run", "run", escape, stall_hold=flag)
+        assert tt.agent.stall_hold == tt.cfg.agent.stall_hold == ss.stall_hold == want, (escape, flag)
+        assert ("a drive goes in" in stall_line(ss)) == (want is not None)
+    tt, ss = with_stall_flag(as_distilled(t, holding), holding, "off")
+    assert tt.agent.stall_hold is ss.stall_hold is None
+    for st, escape, flag in ((holding, "run", "half"), (holding, "best", "0.5"), (ss, "run", "0.5")):
+        with pytest.raises(ValueError, match="--stall"):
+            with_acting_flags(as_distilled(t, st), st, "run", "run", escape, stall_hold=flag)
+    with pytest.raises(ConfigError, match="agent.stall_hold"):
+        with_acting_flags(as_distilled(t, holding), holding, "run", "run", "run", stall_hold="1.5")
 
 
 def test_evaluate_acting_flags_set_teacher_and_student_alike():

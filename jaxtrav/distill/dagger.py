@@ -42,8 +42,8 @@ import jaxtrav
 from jaxtrav import runs
 from jaxtrav.agents.qat import Agent, acting_mask, masked_argmax
 from jaxtrav.agents.runner import (EvalConfig, acting_indices, check_acting_configs, check_stall, check_stall_escape,
-                                   check_v_veto, check_veto_reference, escape_index, escape_name, escape_under,
-                                   lowest_contact)
+                                   check_stall_hold, check_v_veto, check_veto_reference, escape_index, escape_name,
+                                   escape_under, hold_under, lowest_contact)
 from jaxtrav.config import CONFIG_NAMES, STALL_SPEED, VETO_REFERENCES, ConfigError, check_key, from_dict, to_dict
 from jaxtrav.distill.sense import hide_cells
 from jaxtrav.distill.student import Student, flat_arrays, from_flat, to_numpy
@@ -108,6 +108,11 @@ class DistillConfig:
                                        # configurations, unless stalled in it; qat.stall_escape_to) or the best
                                        # other one ("best"; STALL_ESCAPES), whatever the teacher run was configured
                                        # with; null: as it was (agent.stall_escape)
+    stall_hold: float | bool | None = None  # teacher and student hold the stall escape under this fraction of the
+                                       # commanded speed (qat.stall_hold_to: in the escape's configuration, every
+                                       # arm cell known and slower than that, a drive goes there; it needs an
+                                       # escape) or not (false), whatever the teacher run was configured with;
+                                       # null: as it was (agent.stall_hold)
     shield_fast: bool | None = None    # teacher and student act with (true) or without (false) the track shield's
                                        # fast window (agent.shield_fast: it needs the teacher's shield), whatever
                                        # the teacher run was configured with; null: as it was. It never fires at
@@ -151,6 +156,12 @@ class DistillConfig:
                   f"must be one of {SHIELD_FAST_COLUMNS} or null (as the teacher acts), got {self.shield_fast_columns!r}")
         check_key(self.shield_fast_columns != "wide" or self.shield_fast is not False, "shield_fast_columns",
                   "places the fast window: it is off (shield_fast: false)")
+        h = self.stall_hold
+        check_key(h is None or h is False or (isinstance(h, (int, float)) and not isinstance(h, bool) and 0 < h <= 1),
+                  "stall_hold", f"must be a fraction of the commanded speed in (0, 1], false (no hold) or null (as "
+                  f"the teacher acts), got {h!r}")
+        check_key(h in (None, False) or (self.stall_escape != "best" and self.stall is not False), "stall_hold",
+                  "holds the stall rule's escape, and there is none (stall_escape: best, or stall: false)")
         if self.stall_escape is not None:   # against the teacher's own acting configurations once it is loaded
             check_stall_escape(self.stall_escape, CONFIG_NAMES if self.acting_configs is None else self.acting_configs,
                                self.stall is not False, "stall_escape", hint="stall_escape: best, or stall: true")
@@ -198,15 +209,17 @@ class Teacher:
         """The same teacher acting with the stall rule at the speed fraction ``speed`` (None: without it) and
         the main-track current ``current`` N m (None: its ``agent.stall_current``), which its agent reads in
         the observation's units (:func:`jaxtrav.sensing.observation.current_unit`). Out of range: ConfigError
-        naming the key. Without the stall rule a stall drives nowhere: its escape becomes ``best``."""
+        naming the key. Without the stall rule a stall drives nowhere: its escape becomes ``best``, its hold none."""
         speed = None if speed is None else float(speed)
         current = float(self.cfg.agent.stall_current if current is None else current)
         check_stall(speed, current)
         escape = escape_under(self.cfg.agent.stall_escape, speed)
+        hold = hold_under(self.cfg.agent.stall_hold, escape, speed)
         agent = dataclasses.replace(self.agent, stall_speed=speed, stall_current=current / current_unit(self.cfg.sim),
-                                    stall_escape=escape_index(escape))
+                                    stall_escape=escape_index(escape), stall_hold=hold)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_speed=speed,
-                                                                      stall_current=current, stall_escape=escape))
+                                                                      stall_current=current, stall_escape=escape,
+                                                                      stall_hold=hold))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
 
     def with_acting(self, configs, reference: str, escape: str | None = None,
@@ -215,20 +228,32 @@ class Teacher:
         measured from ``reference`` (VETO_REFERENCES: the lowest contact of its ``sim``'s robot for
         "contact") and a stall driving ``escape`` (STALL_ESCAPES; None: its ``agent.stall_escape``), its config
         in step (``agent.acting_configs``, ``agent.veto_reference``, ``agent.stall_escape``); the networks are
-        unchanged. A bad value, or an escape other than ``best`` without the stall rule: ConfigError naming the
-        key (the escape's: ``key``)."""
+        unchanged; its ``agent.stall_hold`` holds the new escape (none with ``best``). A bad value, or an escape other
+        than ``best`` without the stall rule: ConfigError naming the key (the escape's: ``key``)."""
         configs = tuple(configs)
         escape = self.cfg.agent.stall_escape if escape is None else escape
         check_acting_configs(configs)
         check_veto_reference(reference)
         check_stall_escape(escape, configs, self.agent.stall_speed is not None, key,
                            hint=f"{key}: best, or a teacher acting with the stall rule")
+        hold = hold_under(self.cfg.agent.stall_hold, escape, self.agent.stall_speed)
         agent = dataclasses.replace(self.agent, acting_configs=acting_indices(configs),
                                     contact=lowest_contact(self.cfg.sim) if reference == "contact" else None,
-                                    stall_escape=escape_index(escape))
+                                    stall_escape=escape_index(escape), stall_hold=hold)
         cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, acting_configs=configs,
-                                                                      veto_reference=reference, stall_escape=escape))
+                                                                      veto_reference=reference, stall_escape=escape,
+                                                                      stall_hold=hold))
         return dataclasses.replace(self, cfg=cfg, agent=agent)
+
+    def with_stall_hold(self, hold: float | None, key: str = "agent.stall_hold") -> Teacher:
+        """The same teacher holding its stall escape under the speed fraction ``hold`` (None: no hold), its config
+        in step (``agent.stall_hold``); the networks are unchanged. Out of range, or a hold without a stall escape:
+        ConfigError naming ``key``."""
+        hold = None if hold is None else float(hold)
+        check_stall_hold(hold, self.cfg.agent.stall_escape, self.agent.stall_speed is not None, key,
+                         hint=f"{key}: null, or a teacher acting with the stall rule and an escape")
+        cfg = dataclasses.replace(self.cfg, agent=dataclasses.replace(self.cfg.agent, stall_hold=hold))
+        return dataclasses.replace(self, cfg=cfg, agent=dataclasses.replace(self.agent, stall_hold=hold))
 
     def with_shield_columns(self, columns: tuple | None, key: str = "agent.shield_columns") -> Teacher:
         """The same teacher's shield on the DEM columns ``columns`` (0-based; None: the track columns), its config
@@ -565,7 +590,8 @@ def load_student(path) -> tuple[Student, dict, dict, dict]:
                      rec["student"].get("stall_current"), *acting_from_record(rec["student"]),
                      shield_fast=rec["student"].get("shield_fast"),   # absent: distilled before the fast window
                      shield_columns=columns_of(rec["student"].get("shield_columns")),   # absent: the track columns
-                     shield_fast_columns=columns_of(rec["student"].get("shield_fast_columns")))  # absent: the shield's
+                     shield_fast_columns=columns_of(rec["student"].get("shield_fast_columns")),  # absent: the shield's
+                     stall_hold=rec["student"].get("stall_hold"))   # absent: distilled before the hold
     except ValueError as e:
         raise DistillError(f"{path / runs.RECORD}: {e}") from None
     with np.load(path / "student.npz") as z:
@@ -580,13 +606,13 @@ def columns_of(record) -> tuple | None:
 
 def student_of(teacher: Teacher, hidden) -> Student:
     """A student of ``hidden`` layer widths acting by the teacher's rule: its eps, vetoes, shield (its fast window
-    too), stall rule (the current in N m: the agent reads it in observation units), acting configurations, contact
-    and stall escape."""
+    too), stall rule (the current in N m: the agent reads it in observation units), acting configurations, contact,
+    stall escape and its hold."""
     a = teacher.agent
     return Student(ObsSpec.of(teacher.cfg.sim.sensing), tuple(hidden), a.eps, a.veto_drop, a.shield, a.shield_line,
                    a.shield_probe, a.v_veto_drop, a.v_veto_rise, a.stall_speed, float(teacher.cfg.agent.stall_current),
                    a.acting_configs, a.contact, a.stall_escape, a.shield_fast, a.shield_columns,
-                   a.shield_fast_columns)
+                   a.shield_fast_columns, a.stall_hold)
 
 
 def acting_record(student: Student) -> dict:
@@ -659,6 +685,8 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
         teacher = teacher.with_acting(a.acting_configs if cfg.acting_configs is None else cfg.acting_configs,
                                       a.veto_reference if cfg.veto_reference is None else cfg.veto_reference,
                                       cfg.stall_escape, key="stall_escape")
+    if cfg.stall_hold is not None:
+        teacher = teacher.with_stall_hold(None if cfg.stall_hold is False else cfg.stall_hold, key="stall_hold")
     lay = ObsSpec.of(teacher.cfg.sim.sensing)
     if cfg.shield_fast is not None:
         teacher = teacher.with_shield_fast(cfg.shield_fast, key="shield_fast")
@@ -753,6 +781,7 @@ def distill(cfg: DistillConfig, teacher: Teacher | None = None, out: Path | None
                                                   else list(student.shield_fast_columns)),
                           "v_veto_drop": student.v_veto_drop, "v_veto_rise": student.v_veto_rise,
                           "stall_speed": student.stall_speed, "stall_current": student.stall_current,
+                          "stall_hold": student.stall_hold,      # a speed fraction, or None: no hold
                           **acting_record(student), "inputs": lay.input_names()},
               "versions": runs.installed_versions(), "jaxtrav": jaxtrav.__version__, "summary": summary}
     if out.exists() and cfg.overwrite:

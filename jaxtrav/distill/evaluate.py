@@ -5,7 +5,8 @@
                                        [--episodes-per-terrain K] [--dynamics nominal|shifted]
                                        [--hazard-veto on|off] [--stall run|on|off]
                                        [--acting-configs run|all|I,L,U] [--veto-reference run|tracks|contact]
-                                       [--stall-escape run|best|U] [--shield-fast run|on|off] [--json OUT.json]
+                                       [--stall-escape run|best|U] [--stall-hold run|off|FRACTION]
+                                       [--shield-fast run|on|off] [--json OUT.json]
 
 The teacher is the run the student was distilled from (its ``config.json`` names it) unless ``--teacher``
 says otherwise; both run on the same terrains with the same key (start configurations, operator speeds,
@@ -28,7 +29,10 @@ robot's lowest contact (``contact``: the record's geometry, or the teacher robot
 record says (``run``); the second header line says which. ``--stall-escape`` makes a stall of both drive in the
 configuration named (one of the acting configurations, unless stalled in it:
 :func:`jaxtrav.agents.qat.stall_escape_to`; it needs the stall rule), the best other one (``best``) or as the record
-says (``run``); the first header line says which. ``--shield-fast`` makes the track shield of both read its fast
+says (``run``); the first header line says which. ``--stall-hold`` makes both hold that escape under a fraction of
+the commanded speed (:func:`jaxtrav.agents.qat.stall_hold_to`: in the escape's configuration, every arm cell known
+and slower than that, a drive goes in the escape; it needs an escape), not at all (``off``) or as the record says
+(``run``: none where the escape is ``best``); the first header line says which. ``--shield-fast`` makes the track shield of both read its fast
 window above the commanded speed at which a decision's travel exceeds the window
 (:func:`jaxtrav.sensing.observation.shield_fast_speed`, 0.4 m/s: the arm's last lines, any probeable cell of a
 track's column there making it blind; ``on``, which needs the shield in both, ``off``, or ``run``: as the record
@@ -43,13 +47,14 @@ import time
 
 import jaxtrav
 from jaxtrav.config import (CONFIG_NAMES, SHIELD_COLUMNS, SHIELD_FAST_CHOICES, SHIELD_FAST_COLUMNS, STALL_CHOICES,
-                            STALL_ESCAPES, VETO_REFERENCES, shield_columns_description, shield_fast_description, stall_escape_description)
+                            STALL_ESCAPES, VETO_REFERENCES, shield_columns_description, shield_fast_description,
+                            stall_escape_description, stall_hold_description)
 from jaxtrav.runs import write_json
 
 
 def as_distilled(teacher, student):
-    """The teacher acting with the V veto (drop and rise), the stall rule and its escape, the acting
-    configurations, the vetoes' plane and, where the teacher has the track shield, the shield's fast window of
+    """The teacher acting with the V veto (drop and rise), the stall rule, its escape and the escape's hold, the
+    acting configurations, the vetoes' plane and, where the teacher has the track shield, the shield's fast window of
     ``student``, as the DAgger labels were made."""
     from jaxtrav.distill.dagger import acting_record
     teacher = teacher.with_v_veto(student.v_veto_drop, student.v_veto_rise)
@@ -58,33 +63,37 @@ def as_distilled(teacher, student):
         teacher = teacher.with_shield_fast(student.shield_fast is not None).with_shield_columns(student.shield_columns)
         teacher = teacher.with_shield_fast_columns(student.shield_fast_columns)
     rec = acting_record(student)
-    return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"])
+    return teacher.with_acting(rec["acting_configs"], rec["veto_reference"], rec["stall_escape"]).with_stall_hold(
+        student.stall_hold)
 
 
 def with_stall_flag(teacher, student, flag: str):
     """(teacher, student) both acting with the stall rule as ``--stall`` says (module docstring): ``run`` as
-    the student's record, ``on`` with it, ``off`` without (a stall then drives nowhere: no escape); the networks
-    are unchanged."""
+    the student's record, ``on`` with it, ``off`` without (a stall then drives nowhere: no escape, no hold); the
+    networks are unchanged."""
     from jaxtrav.config import STALL_SPEED
     if flag not in STALL_CHOICES:
         raise ValueError(f"--stall: {flag!r}; expected one of {STALL_CHOICES}")
     recorded = student.stall_speed is not None
     speed = None if flag == "off" else student.stall_speed if flag == "run" or recorded else STALL_SPEED
     current = student.stall_current if recorded else float(teacher.cfg.agent.stall_current)   # N m
-    student = dataclasses.replace(student, stall_speed=speed, stall_current=current,
-                                  stall_escape=None if speed is None else student.stall_escape)   # none without it
+    student = dataclasses.replace(student, stall_speed=speed, stall_current=current,   # none without it:
+                                  stall_escape=None if speed is None else student.stall_escape,
+                                  stall_hold=None if speed is None else student.stall_hold)
     return teacher.with_stall(speed, current), student
 
 
 def with_acting_flags(teacher, student, configs: str, reference: str, escape: str = "run", shield_fast: str = "run",
-                      shield_columns: str = "run", shield_fast_columns: str = "run"):
+                      shield_columns: str = "run", shield_fast_columns: str = "run", stall_hold: str = "run"):
     """(teacher, student) both choosing among the configurations ``--acting-configs`` names, measuring the
-    vetoes' heights from the plane ``--veto-reference`` names, driving a stall where ``--stall-escape`` says and
-    shielding with the fast window as ``--shield-fast`` says (module docstring); the networks are unchanged. A bad
-    value: ValueError naming its flag (or, for an escape outside the acting configurations or the fast window
-    without the shield, ConfigError naming its key)."""
+    vetoes' heights from the plane ``--veto-reference`` names, driving a stall where ``--stall-escape`` says,
+    holding that escape as ``--stall-hold`` says and shielding with the fast window as ``--shield-fast`` says
+    (module docstring); the networks are unchanged. A bad value: ValueError naming its flag (or, for an escape
+    outside the acting configurations, a hold out of range or the fast window without the shield, ConfigError
+    naming its key)."""
     from jaxtrav.agents.runner import acting_indices, escape_index
-    from jaxtrav.agents.trained import acting_flag_values, shield_fast_flag_value, stall_escape_flag_value
+    from jaxtrav.agents.trained import (acting_flag_values, shield_fast_flag_value, stall_escape_flag_value,
+                                        stall_hold_flag_value)
     from jaxtrav.config import check_key
     from jaxtrav.distill.dagger import acting_record
     from jaxtrav.sensing.observation import shield_fast_speed
@@ -93,6 +102,10 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
     esc = stall_escape_flag_value(escape, rec["stall_escape"])
     if esc != "best" and student.stall_speed is None:
         raise ValueError(f"--stall-escape: {esc!r} is where the stall rule drives, and it is off (--stall on)")
+    hold = stall_hold_flag_value(stall_hold, None if esc == "best" else student.stall_hold)   # run: under the escape
+    if hold is not None and esc == "best":
+        raise ValueError(f"--stall-hold: {stall_hold!r} holds the stall rule's escape, and there is none "
+                         f"(--stall-escape U, with --stall on)")
     fast = shield_fast_flag_value(shield_fast, student.shield_fast is not None)
     if shield_fast == "on":
         check_key(student.shield and teacher.agent.shield, "agent.shield_fast",
@@ -118,14 +131,14 @@ def with_acting_flags(teacher, student, configs: str, reference: str, escape: st
         check_key(fast, "agent.shield_fast_columns", "chooses the fast window's columns: it is off (--shield-fast on)")
     if teacher.agent.shield:
         teacher = teacher.with_shield_fast_columns(fast_columns)
-    teacher = teacher.with_acting(names, ref, esc)
+    teacher = teacher.with_acting(names, ref, esc).with_stall_hold(hold)
     contact = None if ref == "tracks" else student.contact if student.contact is not None else teacher.agent.contact
     sim = teacher.cfg.sim      # on: the teacher's speed; run: the record's
     speed = (None if not fast else student.shield_fast if student.shield_fast is not None
              else shield_fast_speed(sim.sensing, sim.env.decision_dt))
     return teacher, dataclasses.replace(student, acting_configs=acting_indices(names), contact=contact,
                                         stall_escape=escape_index(esc), shield_fast=speed, shield_columns=columns,
-                                        shield_fast_columns=fast_columns)
+                                        shield_fast_columns=fast_columns, stall_hold=hold)
 
 
 def acting_line(student) -> str:
@@ -148,7 +161,8 @@ def stall_line(student) -> str:
     escape = escape_name(student.stall_escape)
     return (f"stall rule: on (the configuration being driven left out while the speed is under "
             f"{student.stall_speed:g} of the commanded, a main track's current over {student.stall_current:g} N m "
-            f"and every arm cell known{stall_escape_description(escape)}; teacher and student alike)")
+            f"and every arm cell known{stall_escape_description(escape)}"
+            f"{stall_hold_description(student.stall_hold, escape)}; teacher and student alike)")
 
 
 def main(argv=None) -> int:
@@ -177,6 +191,10 @@ def main(argv=None) -> int:
     p.add_argument("--stall-escape", default="run", choices=("run",) + STALL_ESCAPES,
                    help="teacher and student drive a stall as the student's record says (run), in the best other "
                         "configuration (best) or in the one named (unless stalled in it; needs the stall rule)")
+    p.add_argument("--stall-hold", default="run",
+                   help="teacher and student hold the stall escape as the student's record says (run), not at all "
+                        "(off) or under a fraction of the commanded speed (in the escape's configuration, every arm "
+                        "cell known and slower than that, a drive goes in the escape; needs an escape)")
     p.add_argument("--shield-fast", default="run", choices=SHIELD_FAST_CHOICES,
                    help="teacher and student shield with the fast window (above the commanded speed at which a "
                         "decision's travel exceeds the window, 0.4 m/s: the arm's last lines, any probeable cell "
@@ -215,7 +233,7 @@ def main(argv=None) -> int:
     try:
         teacher, student = with_acting_flags(teacher, student, args.acting_configs, args.veto_reference,
                                              args.stall_escape, args.shield_fast, args.shield_columns,
-                                             args.shield_fast_columns)
+                                             args.shield_fast_columns, args.stall_hold)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -233,6 +251,7 @@ def main(argv=None) -> int:
                     "stall_speed": student.stall_speed,
                     "stall_current_nm": None if student.stall_speed is None else student.stall_current,
                     **{k: v for k, v in acting_record(student).items() if k != "contact"},
+                    "stall_hold": student.stall_hold,
                     "shield_fast": student.shield_fast,
                     "shield_columns": None if student.shield_columns is None else list(student.shield_columns),
                     "shield_fast_columns": (None if student.shield_fast_columns is None

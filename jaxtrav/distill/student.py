@@ -20,7 +20,10 @@ the stall rule then leaves out the configuration being driven while the robot is
 (:meth:`ObsSpec.input_stalled`: the input's v_real under stall_speed times its v_cmd, a main track's current above
 ``stall_current`` N m, every arm cell known; :func:`jaxtrav.agents.qat.without_stalled`) and, with ``stall_escape``
 (the teacher's, an index), a drive it leaves goes in that configuration unless the robot is in it
-(:func:`jaxtrav.agents.qat.stall_escape_to`: the decision to drive or stop unchanged); with ``veto_drop`` (the
+(:func:`jaxtrav.agents.qat.stall_escape_to`: the decision to drive or stop unchanged), and with ``stall_hold`` (the
+teacher's, a speed fraction) a drive goes there while the robot is in it, every arm cell known and the input's v_real
+under stall_hold times its v_cmd, the decision to drive or stop the one with it choosable
+(:func:`jaxtrav.agents.qat.stall_hold_to`); with ``veto_drop`` (the
 teacher's, m) the hazard veto follows it (:func:`jaxtrav.agents.qat.veto_drives`, read from the input: a failed
 flag, or a known arm height below -veto_drop); with ``shield`` (the teacher's ``agent.track_shield``) the track
 shield follows that (:func:`jaxtrav.agents.qat.shield_drives`: a drive while both arm cells of a track's column in
@@ -43,8 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrav.agents.qat import (check_escape, decide, only_configs, shield_drives, stall_escape_to, veto_drives,
-                                without_stalled, without_v)
+from jaxtrav.agents.qat import (check_escape, check_hold, decide, only_configs, shield_drives, stall_escape_to,
+                                stall_hold_to, veto_drives, without_stalled, without_v)
 from jaxtrav.config import EPS
 from jaxtrav.robot.mjcf import LowestContact
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
@@ -79,6 +82,8 @@ class Student:
                                          # track columns
     shield_fast_columns: tuple | None = None  # the DEM columns its fast window reads (the teacher's), or None:
                                               # shield_columns
+    stall_hold: float | None = None  # the speed fraction under which a drive in the escape holds (the teacher's), or
+                                     # None: no hold
 
     def __post_init__(self):
         if self.stall_speed is not None and self.stall_current is None:
@@ -89,6 +94,7 @@ class Student:
             raise ValueError(f"acting_configs must be distinct configuration indices below {N_CONFIGS}, at least "
                              f"one, got {a!r}")
         check_escape(self.stall_escape, a, self.stall_speed)
+        check_hold(self.stall_hold, self.stall_escape, self.stall_speed)
         f = self.shield_fast
         if f is not None and not (self.shield and isinstance(f, (int, float)) and not isinstance(f, bool) and f > 0):
             raise ValueError(f"shield_fast must be null or a speed in m/s > 0 with the track shield (shield), got "
@@ -181,7 +187,8 @@ class Student:
     def act(self, params: dict, norm: dict, x: jax.Array) -> jax.Array:
         """x [..., n] -> the action [...] by the rule over the choosable configurations (only
         ``acting_configs``, if set, then the V veto, if ``v_veto_drop`` or ``v_veto_rise``, then the stall
-        rule, if ``stall_speed``, and its escape, if ``stall_escape``), then the veto (if ``veto_drop``), then the
+        rule, if ``stall_speed``, its escape, if ``stall_escape``, and the escape's hold, if ``stall_hold``), then
+        the veto (if ``veto_drop``), then the
         shield (if ``shield``)."""
         return self.acting(*self.heads(params, norm, x), x)
 
@@ -203,9 +210,13 @@ class Student:
         if self.stall_speed is not None:
             stalled = self.layout.input_stalled(x, self.stall_speed, self.stall_current)
             onehot = self.layout.input_config_onehot(x)
-            q_configs = without_stalled(q_configs, stalled, onehot)
+            q = without_stalled(q_configs, stalled, onehot)
             if self.stall_escape is not None:
-                q_configs = stall_escape_to(q_configs, stalled, onehot, self.stall_escape)
+                q = stall_escape_to(q, stalled, onehot, self.stall_escape)
+            if self.stall_hold is not None:   # the escape's own value as the stall rule found it
+                q = stall_hold_to(q, q_configs, onehot, ~jnp.isnan(x[..., self.layout.arm_dem_slice]),
+                                  *self.layout.input_speeds(x), self.stall_escape, self.stall_hold)
+            q_configs = q
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 
     def filtered(self, action: jax.Array, x: jax.Array) -> jax.Array:

@@ -2,7 +2,7 @@
 of unknown DEM (none, some, most, all), heights beyond the clip, failed probes and every configuration; and
 posed ones (:func:`posed_inputs`: in U over known steps) on which the vetoes differ by the plane their heights are
 measured from; and stalled ones (:func:`stalled_inputs`) on which the stall rule fires in every configuration; and
-fast ones (:func:`fast_inputs`) about the speed above which the track shield reads its fast window."""
+slow ones (:func:`held_inputs`) about the speed under which the stall escape holds; and fast ones (:func:`fast_inputs`) about the speed above which the track shield reads its fast window."""
 from __future__ import annotations
 
 import numpy as np
@@ -71,6 +71,26 @@ def stalled_inputs(layout, n: int, seed: int = 0, current: float = 2.0) -> np.nd
     p = layout.proprio_slice.start
     x[:, p + 2], x[:, p + 3], x[:, p + 4] = 0.0, 0.3, current
     x[:, p + 10:p + 14] = np.eye(len(CONFIG_NAMES), dtype=np.float32)[np.arange(n) % len(CONFIG_NAMES)]
+    return x
+
+
+# the last decision's speed in held_inputs, as fractions of the hold's speed (the hold times the commanded one)
+HOLD_SPEEDS = (0.0, 0.5, 0.9, 1.1, 2.0)
+
+
+def held_inputs(layout, n: int, seed: int = 0, hold: float = 0.5, current: float = 2.0) -> np.ndarray:
+    """[n, layout.n_inputs] float32: :func:`stalled_inputs` (level known ground, nothing probeable, in configuration
+    i % 4) with the last decision's speed at HOLD_SPEEDS[(i // 4) % 5] times ``hold`` times the commanded 0.3 m/s, and
+    in every other twenty samples ((i // 20) % 2 == 1) both main tracks' currents at 0.5 N m (under
+    config.STALL_CURRENT: not stalled). The stall escape's hold at ``hold`` fires in the escape's configuration at the
+    first three speeds, stalled or not, and never at the last two; the stall rule fires at speed 0 only, and only with
+    the currents up."""
+    x = stalled_inputs(layout, n, seed, current)
+    p = layout.proprio_slice.start
+    i = np.arange(n)
+    x[:, p + 2] = np.float32(hold * 0.3) * np.asarray(HOLD_SPEEDS, np.float32)[(i // 4) % len(HOLD_SPEEDS)]
+    idle = (i // 20) % 2 == 1
+    x[idle, p + 4:p + 6] = 0.5
     return x
 
 
