@@ -26,7 +26,11 @@ The computation is ``jaxtrav.distill.student`` (and the ONNX graph) step by step
     configuration's name e, required in format /8, optional in /9; formats /6 and /7 have none and drive the best
     other one), where it fires, the robot is not in e (``x[stall.config_indices[e]] <= 0.5``) and e is still in the
     choice, every other configuration leaves the choice and e takes the best value left (a drive goes in e; the
-    decision to drive or stop is unchanged); then, if policy.json's rule has a ``veto_drop``, the hazard veto: a
+    decision to drive or stop is unchanged); with ``stall.hold`` too (a fraction of the commanded speed, format /10),
+    where the robot is in e (``x[stall.config_indices[e]] > 0.5``), every height of ``stall.dem_index`` is known and
+    ``x[stall.v_real_index] < stall.hold * x[stall.v_cmd_index]``, every other configuration leaves the choice and e
+    takes the larger of the best value left and its own value before the stall rule (a drive goes in e; the decision
+    to drive or stop is the one with e in the choice); then, if policy.json's rule has a ``veto_drop``, the hazard veto: a
     drive becomes STOP while an arm cell is flagged failed or known more than veto_drop m below the tracks (a
     hand-written filter, not learned); then, if it has a ``shield``, the track shield: a drive becomes a probe of a
     track column's first listed arm cell while all of its cells are probeable (``rule.shield.cells``: per track
@@ -61,8 +65,10 @@ FORMAT_STALL_ESCAPE = "jaxtrav-policy/8"   # as /7 (acting_configs null or not, 
                                            # rule and where it drives (rule.stall.escape)
 FORMAT_SHIELD_FAST = "jaxtrav-policy/9"    # as /8 (every rule optional but the shield, the stall's escape too),
                                            # with the shield's fast window at speed (rule.shield.fast)
+FORMAT_STALL_HOLD = "jaxtrav-policy/10"    # as /9 (every rule optional, the shield and its fast window too), with
+                                           # the stall rule, its escape and the escape's hold (rule.stall.hold)
 FORMATS = (FORMAT_NO_VETO, FORMAT, FORMAT_SHIELD, FORMAT_V_VETO, FORMAT_V_RISE, FORMAT_STALL, FORMAT_ACTING,
-           FORMAT_STALL_ESCAPE, FORMAT_SHIELD_FAST)
+           FORMAT_STALL_ESCAPE, FORMAT_SHIELD_FAST, FORMAT_STALL_HOLD)
 
 
 def formats_from(fmt: str) -> tuple:
@@ -91,7 +97,7 @@ class Decision(NamedTuple):
     shielded: bool = False       # the rule would have driven; the track shield made it this probe
     v_vetoed: bool = False       # the rule would have driven in V; the V veto left it out of the choice
     stalled: bool = False        # the rule would have driven otherwise: the stall rule left the configuration it
-                                 # is stalled in out of the choice, or drove in its escape
+                                 # is stalled in out of the choice, or drove in its escape (or held it)
 
 
 class Policy:
@@ -129,7 +135,7 @@ class Policy:
         # (config, dem slice, drop or None, rise or None)
         self.v_veto = None if v_veto is None else self._v_veto(v_veto, meta["format"], source)
         stall = meta["rule"].get("stall")            # absent or null: no stall rule
-        if (meta["format"] in (FORMAT_STALL, FORMAT_STALL_ESCAPE) and stall is None) or (
+        if (meta["format"] in (FORMAT_STALL, FORMAT_STALL_ESCAPE, FORMAT_STALL_HOLD) and stall is None) or (
                 stall is not None and meta["format"] not in formats_from(FORMAT_STALL)):
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.stall {stall!r} disagree")
         # (float32 speed fraction, float32 current, v_real index, v_cmd index, current indices, config indices,
@@ -140,14 +146,16 @@ class Policy:
         plane = reference.get("plane") if isinstance(reference, dict) else reference
         agree = (reference is not None and (acting is not None or plane != "tracks")   # /7: one of them at least
                  if meta["format"] == FORMAT_ACTING else reference is not None   # /8: its plane, the escape its own
-                 if meta["format"] == FORMAT_STALL_ESCAPE else True             # /9: either, or neither
-                 if meta["format"] == FORMAT_SHIELD_FAST else acting is None and reference is None)
+                 if meta["format"] == FORMAT_STALL_ESCAPE else True             # /9, /10: either, or neither
+                 if meta["format"] in (FORMAT_SHIELD_FAST, FORMAT_STALL_HOLD) else acting is None and reference is None)
         if not agree:
             raise PolicyFormatError(f"{source}: format {meta['format']!r} and rule.acting_configs {acting!r}, "
                                     f"rule.veto_reference {reference!r} disagree")
         self.acting = None if acting is None else self._acting(acting, source)     # bool [n_conf]
         # the configuration index a stall drives, or None: the best other one
         self.stall_escape = None if stall is None else self._escape(stall.get("escape"), meta["format"], source)
+        # the float32 speed fraction under which a drive in the escape holds, or None: no hold
+        self.stall_hold = None if stall is None else self._hold(stall.get("hold"), meta["format"], source)
         # (angle indices [4], float32 signs [4], roller_s [rollers], roller_excess [rollers]), or None: lift 0
         self.contact = None if reference is None else self._contact(reference, source)
         self.cell_names = [c["name"] for c in meta["cells"]]
@@ -189,10 +197,12 @@ class Policy:
 
     def _shield_fast(self, fast, fmt: str, source: str) -> tuple | None:
         """rule.shield.fast as (float32 speed, v_cmd index, the cells flat [C * lines] int64: column by column,
-        furthest first), None where the format has none (it must then be absent or null), or a PolicyFormatError:
-        under /9 a speed in m/s > 0, the input index of the commanded speed in the proprioception and a non-empty
-        rectangle of integer arm indices below n_arm."""
-        if fmt != FORMAT_SHIELD_FAST:
+        furthest first), None where the format has none (it must then be absent or null) or, under /10, where it is,
+        or a PolicyFormatError: under /9 (and /10, if given) a speed in m/s > 0, the input index of the commanded
+        speed in the proprioception and a non-empty rectangle of integer arm indices below n_arm."""
+        if fmt == FORMAT_STALL_HOLD and fast is None:     # /10: the fast window optional
+            return None
+        if fmt not in formats_from(FORMAT_SHIELD_FAST):
             if fast is not None:
                 raise PolicyFormatError(f"{source}: rule.shield.fast {fast!r} under format {fmt!r}, which has none "
                                         f"(format {FORMAT_SHIELD_FAST!r} does)")
@@ -257,8 +267,8 @@ class Policy:
 
     def _escape(self, escape, fmt: str, source: str) -> int | None:
         """rule.stall.escape as a configuration index (None under the formats before /8, where it must be absent
-        or null, and under /9 where it is), or a PolicyFormatError: under /8 (and /9, if given) the name of one of
-        the configurations the rule chooses among."""
+        or null, and under /9 where it is), or a PolicyFormatError: under /8 and /10 (and /9, if given) the name of
+        one of the configurations the rule chooses among."""
         if fmt == FORMAT_SHIELD_FAST and escape is None:    # /9: the stall rule's escape optional
             return None
         if fmt not in formats_from(FORMAT_STALL_ESCAPE):
@@ -271,6 +281,20 @@ class Policy:
             raise PolicyFormatError(f"{source}: rule.stall.escape must be one of the acting configurations "
                                     f"{choosable} under format {fmt!r}, got {escape!r}")
         return self.configurations.index(escape)
+
+    def _hold(self, hold, fmt: str, source: str):
+        """rule.stall.hold as a float32 fraction of the commanded speed (None under the formats before /10, where it
+        must be absent or null), or a PolicyFormatError: under /10 a fraction in (0, 1] (the escape is there, as
+        :meth:`_escape` requires)."""
+        if fmt != FORMAT_STALL_HOLD:
+            if hold is not None:
+                raise PolicyFormatError(f"{source}: rule.stall.hold {hold!r} under format {fmt!r}, which has none "
+                                        f"(format {FORMAT_STALL_HOLD!r} does)")
+            return None
+        if not (isinstance(hold, (int, float)) and not isinstance(hold, bool) and 0 < hold <= 1):
+            raise PolicyFormatError(f"{source}: rule.stall.hold must be a fraction of the commanded speed in (0, 1] "
+                                    f"under format {fmt!r}, got {hold!r}")
+        return np.float32(hold)
 
     def _acting(self, acting, source: str) -> np.ndarray:
         """rule.acting_configs as bool [n_conf] (which configurations the rule chooses among), or a
@@ -441,10 +465,12 @@ class Policy:
 
     def _stall_rule(self, q, x):
         """q_configs [..., n_conf] through the stall rule on x [..., n] (:meth:`_without_stalled`), then its escape
-        if rule.stall has one (:meth:`_stall_escape_to`)."""
+        if rule.stall has one (:meth:`_stall_escape_to`), then the escape's hold if it has one (:meth:`_stall_hold_to`,
+        reading the escape's value in ``q`` as the stall rule found it)."""
         stalled = self._stalled(x)
-        q = self._without_stalled(q, x, stalled)
-        return q if self.stall_escape is None else self._stall_escape_to(q, x, stalled)
+        out = self._without_stalled(q, x, stalled)
+        out = out if self.stall_escape is None else self._stall_escape_to(out, x, stalled)
+        return out if self.stall_hold is None else self._stall_hold_to(out, q, x)
 
     def _stalled(self, x):
         """[...] bool: the stall rule's test on x [..., n]: the robot is stalled on sensed ground, slower than the
@@ -469,6 +495,20 @@ class Policy:
         go = stalled & (x[..., self.stall[5][e]] <= 0.5) & np.isfinite(q[..., e])
         only = np.where(np.arange(self.n_conf) == e, np.max(q, axis=-1, keepdims=True), np.float32(-np.inf))
         return np.where(go[..., None], only, q)
+
+    def _stall_hold_to(self, q, q_own, x):
+        """q_configs [..., n_conf] (after :meth:`_stall_escape_to`) with the escape configuration at the larger of
+        their best value and its own in q_own [..., n_conf] (before the stall rule) and the others at -inf where the
+        robot is in the escape (its one-hot in x [..., n] above 0.5), every height of the stall rule's DEM cells is
+        known and the last decision's speed is under the hold times the commanded one: a drive goes there, the
+        decision to drive or stop the one with the escape in the choice."""
+        e = self.stall_escape
+        _, _, v_real, v_cmd, _, conf, cells = self.stall
+        held = ((x[..., conf[e]] > 0.5) & ~np.isnan(x[..., cells]).any(axis=-1)
+                & (x[..., v_real] < self.stall_hold * x[..., v_cmd]))
+        best = np.maximum(np.max(q, axis=-1, keepdims=True), q_own[..., e:e + 1])
+        only = np.where(np.arange(self.n_conf) == e, best, np.float32(-np.inf))
+        return np.where(held[..., None], only, q)
 
     def _hazard(self, heights, failed, lift=None):
         """The veto's test on arm heights [..., n_arm] (NaN unknown; plus ``lift`` [...], if any) and failed

@@ -20,7 +20,7 @@ from jaxtrav.distill.export import angle_indices, build_onnx, export, stall_indi
 from jaxtrav.distill.export import main as export_main
 from jaxtrav.sensing.observation import FAST_SPEED_MARGIN, PROPRIO_NAMES, ObsSpec, shield_fast_speed
 from jaxtrav.distill.student import Student, to_numpy
-from jaxtrav.distill.testvec import U_ANGLES, fast_inputs, posed_inputs, stalled_inputs, synthetic_inputs
+from jaxtrav.distill.testvec import U_ANGLES, fast_inputs, held_inputs, posed_inputs, stalled_inputs, synthetic_inputs
 from jaxtrav.env.traverse import FIRST_PROBE, STOP
 
 SIM = SimConfig()
@@ -54,17 +54,18 @@ CONTACT = lowest_contact(SIM)
 ANGLES = slice(LAY.n_dem + LAY.n_arm + 14, LAY.n_dem + LAY.n_arm + 18)
 ILU, IVU = (0, 2, 3), (0, 1, 3)  # acting configurations: V left out, or L (the V veto still has V to leave out)
 L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
+HOLD = 0.5                       # the stall escape's hold: under half the commanded speed
 
 
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
                     v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
-                    shield_fast=None, shield_columns=None, shield_fast_columns=None):
+                    shield_fast=None, shield_columns=None, shield_fast_columns=None, stall_hold=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
     st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
                  shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
                  stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
                  contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns,
-                 shield_fast_columns=shield_fast_columns)
+                 shield_fast_columns=shield_fast_columns, stall_hold=stall_hold)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -108,14 +109,19 @@ def recorded(native_env):
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
                                          None, FAST, None, LAY.wide_columns),
                                         (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST, LAY.outer_columns, LAY.wide_columns)],
+                                         None, FAST, LAY.outer_columns, LAY.wide_columns),
+                                        (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L, None,
+                                         None, None, HOLD),
+                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
+                                         CONTACT, U, None, None, None, HOLD)],
                 ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
                      "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
                      "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
                      "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
                      "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
                      "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer"])
+                     "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer",
+                     "stall-escapeL-hold+rule", "acting+contact+vveto-rise+stall-escapeU-hold+rule+veto+shield@13far"])
 def exported(tmp_path_factory, recorded, request):
     """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
     it, with both (veto, then shield), with both and the shield's window from line 13, with that window
@@ -126,9 +132,9 @@ def exported(tmp_path_factory, recorded, request):
     the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
     driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s on every column but
     the centre's, with the veto and the shield from line 13 probing its furthest cell on the track columns (the
-    default's) or on the outer ones. A student without the stall rule has a record without its keys,
-    as one distilled before it; likewise without the acting configurations, the contact, the stall escape or the
-    fast window."""
+    default's) or on the outer ones; and the stall escape held under half the commanded speed, in L alone and in U
+    with all of them. A student without the stall rule has a record without its keys, as one distilled before it;
+    likewise without the acting configurations, the contact, the stall escape, the fast window or the hold."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -141,6 +147,8 @@ def exported(tmp_path_factory, recorded, request):
         rec["student"].update(acting_record(st))
     if st.shield_fast is not None:
         rec["student"]["shield_fast"] = st.shield_fast
+    if st.stall_hold is not None:
+        rec["student"]["stall_hold"] = st.stall_hold
     if st.shield_columns is not None:
         rec["student"]["shield_columns"] = list(st.shield_columns)
     if st.shield_fast_columns is not None:
@@ -191,9 +199,10 @@ def _inputs(recorded, exported):
     x = synthetic_inputs(LAY, 256, seed=11)
     all_nan = x[:8].copy()
     all_nan[:, :LAY.n_dem] = np.nan                                   # nothing known at all
+    hold = exported["student"].stall_hold or HOLD
     return {"random": x, "all_unknown": all_nan, "recorded": recorded, "posed": posed_inputs(LAY, 64, seed=31),
             "stalled_in_each": stalled_inputs(LAY, 64, seed=51), "fast": fast_inputs(LAY, 128, seed=71),
-            **_stall_inputs(exported)}
+            "held": held_inputs(LAY, 120, seed=57, hold=hold), **_stall_inputs(exported)}
 
 
 def _lift(st, x):
@@ -226,7 +235,9 @@ def _jax(exported, x):
         q = jnp.where(jnp.asarray(deep)[:, None] & (jnp.arange(4) == 1), -jnp.inf, q)
         rule = np.asarray(decide(q, g, qc, m, st.eps))
     v_rule = rule
+    escape_rule, held = rule, np.zeros(len(x), bool)
     if st.stall_speed is not None:   # the stall rule by hand: the configuration being driven out of the choice
+        q_own = np.asarray(q)
         stalled = ((x[:, V_REAL] < np.float32(st.stall_speed) * x[:, V_CMD])
                    & (x[:, MAIN_CURRENTS].max(1) > np.float32(st.stall_current))
                    & ~np.isnan(x[:, slice(*ARM_CELLS)]).any(1))
@@ -236,11 +247,20 @@ def _jax(exported, x):
             go = stalled & (x[:, CONFIG_ONEHOT][:, e] <= 0.5) & np.isfinite(qn[:, e])
             q = jnp.asarray(np.where(go[:, None] & (np.arange(4) != e), -np.inf,
                                      np.where(go[:, None], qn.max(1, keepdims=True), qn)), jnp.float32)
+        escape_rule = np.asarray(decide(q, g, qc, m, st.eps))
+        if st.stall_hold is not None:    # its hold by hand: in the escape, every arm cell known and slow, a drive
+            e, qn = st.stall_escape, np.asarray(q)   # in it at the best of the values left and its own before
+            held = ((x[:, CONFIG_ONEHOT][:, e] > 0.5) & ~np.isnan(x[:, slice(*ARM_CELLS)]).any(1)
+                    & (x[:, V_REAL] < np.float32(st.stall_hold) * x[:, V_CMD]))
+            best = np.maximum(qn.max(1), q_own[:, e])
+            q = jnp.asarray(np.where(held[:, None], np.where(np.arange(4) == e, best[:, None], -np.inf), qn),
+                            jnp.float32)
         rule = np.asarray(decide(q, g, qc, m, st.eps))
     action = np.asarray(st.act(exported["net"], exported["norm"], jnp.asarray(x)))
     return {"q_configs": np.asarray(heads_q), "gate": np.asarray(g), "q_cells": np.asarray(qc),
             "probe_mask": np.asarray(m), "action": action, "raw_action": raw,
-            "rule_action": rule, "v_action": v_rule, "free_action": free, "rise_only": high & ~low}
+            "rule_action": rule, "v_action": v_rule, "free_action": free, "rise_only": high & ~low,
+            "escape_action": escape_rule, "held": held}
 
 
 def _err(a, b):
@@ -279,10 +299,12 @@ def test_numpy_runtime_matches_jax(exported, recorded):
         driven = x[:, CONFIG_ONEHOT].argmax(1)        # into its escape
         escaped = s_out & (rule == (-1 if st.stall_escape is None else st.stall_escape))
         assert (v_rule[s_out & ~escaped] == driven[s_out & ~escaped]).all(), name
-        assert (rule[s_out] != driven[s_out]).all(), name
+        assert (rule[s_out & ~ref["held"]] != driven[s_out & ~ref["held"]]).all(), name   # held: in the escape
         assert st.stall_speed is not None or not s_out.any()
         kinds |= {"stalled"} if s_out.any() else set()
         kinds |= {"escaped"} if (escaped & (v_rule != driven)).any() else set()   # the escape alone changed it
+        kinds |= {"held"} if (rule != ref["escape_action"]).any() else set()       # the hold changed it
+        assert ref["held"][rule != ref["escape_action"]].all(), name                 # only where it holds
         kinds |= {"v_vetoed_by_rise"} if (v_out & ref["rise_only"]).any() else set()   # no deep cell: the rise's
         vetoed = (rule < STOP) & (a == STOP)
         shielded = (rule < STOP) & (a >= FIRST_PROBE)
@@ -317,9 +339,11 @@ def test_numpy_runtime_matches_jax(exported, recorded):
                      | ({"v_vetoed_by_rise"} if st.v_veto_rise is not None else set())
                      | ({"stalled"} if st.stall_speed is not None else set())
                      | ({"escaped"} if st.stall_escape is not None else set())
+                     | ({"held"} if st.stall_hold is not None else set())
                      | ({"restricted"} if st.acting_configs is not None else set()))
     assert pol.veto_drop == st.veto_drop and (pol.shield_cells is not None) == st.shield
     assert (pol.stall is not None) == (st.stall_speed is not None) and pol.stall_escape == st.stall_escape
+    assert pol.stall_hold == (None if st.stall_hold is None else np.float32(st.stall_hold))
     assert (pol.acting is None) == (st.acting_configs is None) and (pol.contact is None) == (st.contact is None)
     assert (pol.v_veto is not None) == st.v_veto
     assert pol.v_veto is None or pol.v_veto[2:] == (st.v_veto_drop, None if st.v_veto_rise is None
@@ -359,11 +383,12 @@ def test_export_files_and_metadata(exported):
     # a policy with the veto is format /2, which a runtime that predates the veto refuses; without it, /1;
     # with the track shield, /3; with the V veto, /4; with the V veto's rise, /5; with the stall rule, /6; with
     # the acting configurations or the vetoes' heights from the lowest contact, /7; with the stall escape, /8;
-    # with the shield's fast window, /9
+    # with the shield's fast window, /9; with the stall escape's hold, /10
     st = exported["student"]
     acting = st.acting_configs is not None or st.contact is not None
     escape = st.stall_escape is not None
-    assert meta["format"] == ("jaxtrav-policy/9" if st.shield_fast is not None
+    assert meta["format"] == ("jaxtrav-policy/10" if st.stall_hold is not None
+                              else "jaxtrav-policy/9" if st.shield_fast is not None
                               else "jaxtrav-policy/8" if escape else "jaxtrav-policy/7" if acting
                               else "jaxtrav-policy/6" if st.stall_speed is not None
                               else "jaxtrav-policy/5" if st.v_veto_rise is not None else "jaxtrav-policy/4" if st.v_veto
@@ -382,8 +407,10 @@ def test_export_files_and_metadata(exported):
                              and [names[k] for k in stall["config_indices"]] == ["config_I", "config_V", "config_L",
                                                                                  "config_U"]
                              and stall["dem_index"] == list(ARM_CELLS)
-                             and stall.get("escape") == (None if not escape else "IVLU"[st.stall_escape]))
+                             and stall.get("escape") == (None if not escape else "IVLU"[st.stall_escape])
+                             and stall.get("hold") == st.stall_hold)
     assert stall is None or escape or "escape" not in stall          # /6 and /7 as they were
+    assert stall is None or st.stall_hold is not None or "hold" not in stall    # /6 to /9 as they were
     assert meta["rule"]["acting_configs"] == (None if st.acting_configs is None
                                               else ["IVLU"[i] for i in st.acting_configs])
     ref = meta["rule"]["veto_reference"]
@@ -429,8 +456,9 @@ def test_onnx_graph_is_valid_and_small(exported):
     onnx.checker.check_model(m, full_check=True)
     st = exported["student"]
     # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact,
-    # 1 a veto and 12 for the shield's fast window
+    # 1 a veto, 12 for the shield's fast window and 10 for the escape's hold
     assert len(m.graph.node) < (70 + 20 * (st.stall_speed is not None) + 12 * (st.stall_escape is not None)
+                                + 12 * (st.stall_hold is not None)
                                 + 15 * (st.acting_configs is not None or st.contact is not None)
                                 + 15 * (st.shield_fast is not None))
 
@@ -438,7 +466,8 @@ def test_onnx_graph_is_valid_and_small(exported):
 def test_decide_one_sample(exported, recorded):
     pol, st = Policy.load(exported["dir"]), exported["student"]
     xs = np.concatenate([recorded, synthetic_inputs(LAY, 256, seed=11), stalled_inputs(LAY, 64, seed=51),
-                         fast_inputs(LAY, 64, seed=73), *_stall_inputs(exported).values()])
+                         fast_inputs(LAY, 64, seed=73), held_inputs(LAY, 80, seed=77, hold=st.stall_hold or HOLD),
+                         *_stall_inputs(exported).values()])
     ref = _jax(exported, xs)
     seen = set()
     for x, a_rule, a_v, a_free in zip(xs, ref["rule_action"], ref["v_action"], ref["free_action"]):
@@ -475,7 +504,7 @@ def test_the_stall_rule_drives_in_the_second_best_configuration_or_its_escape(ex
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install -e '.[test]')")
     from jaxtrav.distill.export import onnx_session
     sess, pol = onnx_session(exported["dir"] / "policy.onnx"), Policy.load(exported["dir"])
-    without = dataclasses.replace(st, stall_speed=None, stall_escape=None)
+    without = dataclasses.replace(st, stall_speed=None, stall_escape=None, stall_hold=None)
     sets = _stall_inputs(exported)
     assert len(sets["stalled"]) >= 8
     for name, x in sets.items():
@@ -492,8 +521,10 @@ def test_the_stall_rule_drives_in_the_second_best_configuration_or_its_escape(ex
             if st.stall_escape is not None:
                 e = st.stall_escape
                 want = np.where(driven != e, e, want)
+            if st.stall_hold is not None:      # stalled in the escape, slow on known ground: it holds the escape
+                want = np.where(driven == e, e, want)
             np.testing.assert_array_equal(a, want)
-            assert all(stalled)
+            assert stalled == list(driven != e) if st.stall_hold is not None else all(stalled)   # held: unchanged
         else:
             np.testing.assert_array_equal(a, a_without, err_msg=name)
             assert not any(stalled), name
@@ -515,8 +546,8 @@ def test_the_stall_escape_decides_alike_in_every_runtime(exported):
     moving = x.copy()
     moving[:, V_REAL] = 0.3                                   # at the commanded speed: not stalled
     act = lambda s, x: np.asarray(s.act(net, norm, jnp.asarray(x)))
-    best, unstalled = dataclasses.replace(st, stall_escape=None), dataclasses.replace(st, stall_speed=None,
-                                                                                      stall_escape=None)
+    best = dataclasses.replace(st, stall_escape=None, stall_hold=None)
+    unstalled = dataclasses.replace(st, stall_speed=None, stall_escape=None, stall_hold=None)
     sess = None
     if importlib.util.find_spec("onnxruntime") is not None:
         from jaxtrav.distill.export import onnx_session
@@ -530,10 +561,15 @@ def test_the_stall_escape_decides_alike_in_every_runtime(exported):
     a, a_best, a_free = act(st, x), act(best, x), act(unstalled, x)
     driven = x[:, CONFIG_ONEHOT].argmax(1)
     assert set(driven) == {0, 1, 2, 3} and not (a >= FIRST_PROBE).any()
-    np.testing.assert_array_equal(a[driven == e], a_best[driven == e])        # stalled in the escape
-    away = (driven != e) & (a_best < STOP)
+    at_e = driven == e
+    if st.stall_hold is None:
+        np.testing.assert_array_equal(a[at_e], a_best[at_e])                  # stalled in the escape
+    else:                         # held there, slow on known ground: a drive in it where the rule without a stall drives
+        np.testing.assert_array_equal(a[at_e], np.where(a_free[at_e] < STOP, e, a_free[at_e]))
+    away = ~at_e & (a_best < STOP)
     assert away.sum() >= 32 and (a[away] == e).all()                          # elsewhere a drive goes there
-    np.testing.assert_array_equal(a[a_best == STOP], a_best[a_best == STOP])  # and a stop stays a stop
+    stop = ~at_e & (a_best == STOP)
+    np.testing.assert_array_equal(a[stop], a_best[stop])                      # and a stop stays a stop
     assert (a != a_best).sum() >= 8                                           # not where the best other one is
     np.testing.assert_array_equal([pol.decide(xi).stalled for xi in x], (a_free < STOP) & (a != a_free))
 
@@ -669,7 +705,7 @@ def test_a_policy_json_without_a_veto_entry_has_no_veto(exported, tmp_path):
     (d / "policy.json").write_text(json.dumps(meta))
     old = Policy.load(d)
     assert old.veto_drop is None and old.shield_cells is None and old.v_veto is None
-    meta["format"] = "jaxtrav-policy/10"
+    meta["format"] = "jaxtrav-policy/11"
     (d / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyFormatError, match="format"):
         Policy.load(d)
@@ -812,8 +848,8 @@ def test_a_policy_json_of_format_8_names_its_stall_escape(exported, tmp_path):
     and an escape under /6 or /7 are refused, naming the field."""
     import copy
     import shutil
-    if exported["student"].stall_escape is None:
-        pytest.skip("the student has no stall escape")
+    if exported["student"].stall_escape is None or exported["student"].stall_hold is not None:
+        pytest.skip("the student has no stall escape, or holds it (format /10, checked elsewhere)")
     d = tmp_path / "escape"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())
@@ -950,6 +986,86 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
         load("jaxtrav-policy/9", stall={**stall, "escape": "X"})
     p = load("jaxtrav-policy/9", acting_configs=["I", "L", "U"], veto_reference=None)
     assert p.acting.tolist() == [True, False, True, True] and p.contact is None
+
+
+def test_the_stall_hold_decides_alike_in_every_runtime(exported):
+    """Slow on level known ground in each configuration, stalled or not (:func:`jaxtrav.distill.testvec.held_inputs`),
+    the JAX student, the numpy runtime (batch and single sample) and onnxruntime (where installed) hold the escape
+    alike: in it and under the hold's speed a drive goes there, where the same student without the hold chooses
+    otherwise in some rows (stalled in it, or slow in it with another configuration ranked first); elsewhere, and
+    at or over the hold's speed, they decide as that student."""
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.stall_hold is None:
+        pytest.skip("the student does not hold its stall escape")
+    import importlib.util
+    pol, e = Policy.load(exported["dir"]), st.stall_escape
+    x = held_inputs(LAY, 400, seed=87, hold=st.stall_hold)
+    act = lambda s: np.asarray(s.act(net, norm, jnp.asarray(x)))
+    a, a_unheld = act(st), act(dataclasses.replace(st, stall_hold=None))
+    np.testing.assert_array_equal(pol.forward(x)["action"], a)
+    np.testing.assert_array_equal([pol.decide(xi).action for xi in x], a)
+    if importlib.util.find_spec("onnxruntime") is not None:
+        from jaxtrav.distill.export import onnx_session
+        np.testing.assert_array_equal(onnx_session(exported["dir"] / "policy.onnx").run(["action"], {"sense": x})[0], a)
+    slow = (np.arange(len(x)) // 4) % 5 < 3                     # held_inputs' first three speeds: under the hold's
+    held = slow & (x[:, CONFIG_ONEHOT].argmax(1) == e)
+    np.testing.assert_array_equal(a[~held], a_unheld[~held])
+    assert np.isin(a[held], (e, STOP)).all() and (a[held] != a_unheld[held]).sum() >= 8
+    np.testing.assert_array_equal(_jax(exported, x)["rule_action"], a)        # the rule by hand, hold and all
+
+
+def test_a_policy_json_of_format_10_reads_the_stall_hold(exported, tmp_path):
+    """Format /10 loads rule.stall.hold (a fraction of the commanded speed) with the stall rule and its escape, every
+    other rule optional (the shield and its fast window too); the same policy.json without it, under format /8, loads
+    and acts as the student without the hold. /10 without the hold, the stall rule or its escape, a malformed hold,
+    and a hold under /8 or /9 are refused, naming the field."""
+    import copy
+    import shutil
+    st, net, norm = exported["student"], exported["net"], exported["norm"]
+    if st.stall_hold is None:
+        pytest.skip("the student does not hold its stall escape")
+    d = tmp_path / "hold"
+    shutil.copytree(exported["dir"], d)
+    meta = json.loads((d / "policy.json").read_text())
+    assert meta["format"] == "jaxtrav-policy/10" and meta["rule"]["stall"]["hold"] == HOLD
+    absent = object()
+
+    def load(fmt, hold=HOLD, **rule):
+        m = copy.deepcopy(meta)
+        m["format"] = fmt
+        m["rule"].update(rule)
+        if hold is absent:
+            m["rule"]["stall"].pop("hold")
+        elif m["rule"]["stall"] is not None:
+            m["rule"]["stall"]["hold"] = hold
+        (d / "policy.json").write_text(json.dumps(m))
+        return Policy.load(d)
+
+    x = held_inputs(LAY, 200, seed=89, hold=HOLD)
+    a_held = np.asarray(st.act(net, norm, jnp.asarray(x)))
+    a_unheld = np.asarray(dataclasses.replace(st, stall_hold=None).act(net, norm, jnp.asarray(x)))
+    assert (a_held != a_unheld).sum() >= 8
+    new = load("jaxtrav-policy/10")
+    assert new.stall_hold == np.float32(HOLD) and new.stall_escape == st.stall_escape
+    np.testing.assert_array_equal(new.forward(x)["action"], a_held)
+    assert load("jaxtrav-policy/10", 1).stall_hold == 1.0
+    for hold in (absent, None):                          # before the hold: as the student without it
+        old = load("jaxtrav-policy/8", hold)
+        assert old.stall_hold is None and old.stall_escape == st.stall_escape
+        np.testing.assert_array_equal(old.forward(x)["action"], a_unheld)
+        np.testing.assert_array_equal([old.decide(xi).action for xi in x[:40]], a_unheld[:40])
+    with pytest.raises(PolicyFormatError, match="rule.stall.hold 0.5 under format 'jaxtrav-policy/8', which has none"):
+        load("jaxtrav-policy/8")
+    for bad in (absent, None, 0, 1.5, -0.5, True, "0.5", [0.5]):
+        with pytest.raises(PolicyFormatError, match="rule.stall.hold must be"):
+            load("jaxtrav-policy/10", bad)
+    with pytest.raises(PolicyFormatError, match="rule.stall None disagree"):
+        load("jaxtrav-policy/10", stall=None)
+    no_escape = {k: v for k, v in meta["rule"]["stall"].items() if k != "escape"}
+    with pytest.raises(PolicyFormatError, match="rule.stall.escape must be"):
+        load("jaxtrav-policy/10", stall=no_escape)
+    p = load("jaxtrav-policy/10", shield=None, acting_configs=None, veto_reference=None, veto_drop=None, v_veto=None)
+    assert p.shield_cells is None and p.acting is None and p.contact is None and p.stall_hold == np.float32(HOLD)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():

@@ -10,8 +10,8 @@ writes into DIR:
     policy.npz                the weights and the normalisation (layer{i}.weight [in, out], layer{i}.bias [out],
                               norm.clip_low / clip_high / shift / scale [n])
     policy.json               input features in order (name, unit, NaN meaning), the normalisation, the network,
-                              the rule and eps (and the acting configurations, the V veto, the stall rule and where
-                              it drives, the hazard veto's drop, the track shield's cells and its fast window's, and
+                              the rule and eps (and the acting configurations, the V veto, the stall rule, where
+                              it drives and the escape's hold, the hazard veto's drop, the track shield's cells and its fast window's, and
                               the lowest contact's geometry the vetoes' heights are measured from, if the teacher
                               acted with them), the action / configuration / cell names, the jaxtrav version and the
                               source checkpoint
@@ -44,6 +44,7 @@ from jaxtrav.deploy import (   # numpy only: the runtime reads what this writes
     FORMAT_SHIELD_FAST,
     FORMAT_STALL,
     FORMAT_STALL_ESCAPE,
+    FORMAT_STALL_HOLD,
     FORMAT_V_RISE,
     FORMAT_V_VETO,
 )
@@ -137,7 +138,8 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
     acting = student.acting_configs is not None or student.contact is not None
     escape = None if student.stall_escape is None else CONFIG_NAMES[student.stall_escape]
     return {
-        "format": (FORMAT_SHIELD_FAST if student.shield_fast is not None
+        "format": (FORMAT_STALL_HOLD if student.stall_hold is not None
+                   else FORMAT_SHIELD_FAST if student.shield_fast is not None
                    else FORMAT_STALL_ESCAPE if escape is not None else FORMAT_ACTING if acting
                    else FORMAT_STALL if student.stall_speed is not None
                    else FORMAT_V_RISE if student.v_veto_rise is not None else FORMAT_V_VETO if student.v_veto
@@ -199,6 +201,11 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
                     + ("" if escape is None else
                        "; there, unless x[stall.config_indices[e]] > 0.5 for e = stall.escape or e is already out, "
                        "every configuration but e is left out too and e takes the largest value left (max unchanged)")
+                    + ("" if student.stall_hold is None else
+                       "; and where x[stall.config_indices[e]] > 0.5, every height of stall.dem_index is known and "
+                       "x[stall.v_real_index] < stall.hold * x[stall.v_cmd_index] (stalled or not), every "
+                       "configuration but e is left out and e takes the larger of the largest value left and its own "
+                       "value before the stall rule")
                     + ("" if student.veto_drop is None else
                        "; then the hazard veto: a drive becomes STOP if some arm cell has x[arm_failed] >= 0.5 or "
                        "a known height below -veto_drop")
@@ -224,6 +231,7 @@ def policy_meta(student, norm: dict, record: dict, source: str) -> dict:
             "stall": None if student.stall_speed is None else {
                 "speed_fraction": float(student.stall_speed), "current": float(student.stall_current),
                 **stall_indices(lay), **({} if escape is None else {"escape": escape}),
+                **({} if student.stall_hold is None else {"hold": float(student.stall_hold)}),
                 "what": "indices into the input: the last decision's speed and the commanded one (m/s), the main "
                         "tracks' currents (N m; current is in N m too), the configuration being driven (one-hot), "
                         "and the arm cells' heights (dem_index: DEM slice), all of which must be known"},
@@ -349,6 +357,7 @@ def build_onnx(student, net: dict, norm: dict):
             N("Where", ["v_out", "neg_inf", choice], ["q_v"]),
         ]
         choice = "q_v"
+    unstalled = choice                 # the choice as the stall rule finds it (the escape's hold reads it)
     if stall:
         # the stall rule: the configuration being driven at -inf while slower than the speed fraction of the
         # commanded speed, a main track's current above the stall current and every arm cell known
@@ -396,6 +405,23 @@ def build_onnx(student, net: dict, norm: dict):
             N("Where", ["escape_out", "q_only_escape", choice], ["q_escape_to"]),
         ]
         choice = "q_escape_to"
+    if stall and student.stall_escape is not None and student.stall_hold is not None:
+        # the escape's hold: in the escape, every arm cell known and slower than the hold's fraction of the commanded
+        # speed, the escape alone keeps a value, the larger of the best left and its own before the stall rule
+        inits["hold_speed"] = f32(student.stall_hold)
+        nodes += [
+            N("Mul", ["hold_speed", "v_cmd"], ["v_hold"]),
+            N("Less", ["v_real", "v_hold"], ["hold_slow"]),                            # [batch, 1]
+            N("Greater", ["in_escape_f", "half"], ["in_escape"]),
+            N("And", ["in_escape", "all_known"], ["in_escape_known"]),
+            N("And", ["in_escape_known", "hold_slow"], ["held"]),
+            N("Gather", [unstalled, "escape_index"], ["q_escape_own"], axis=1),        # [batch, 1]
+            N("ReduceMax", [choice], ["q_hold_max"], axes=[1], keepdims=1),
+            N("Max", ["q_hold_max", "q_escape_own"], ["q_hold_best"]),
+            N("Where", ["escape_column", "q_hold_best", "neg_inf"], ["q_only_held"]),   # [batch, n_conf]
+            N("Where", ["held", "q_only_held", choice], ["q_held"]),
+        ]
+        choice = "q_held"
     nodes += [
         # the rule
         N("Slice", ["nan", "arm_start", "arm_end", "ax1"], ["arm_unknown"]),
@@ -533,8 +559,9 @@ def export(checkpoint, out, log=print, with_onnx: bool = True) -> dict:
 def _test_inputs(student, checkpoint: Path) -> np.ndarray:
     """The checkpoint's recorded inputs, plus synthetic ones: random, all-unknown DEM, nothing unknown, and
     in U over known steps whose vetoes differ by the plane their heights are measured from; with a stall escape,
-    stalled in every configuration too; with the shield's fast window, about its speed too."""
-    from jaxtrav.distill.testvec import fast_inputs, posed_inputs, stalled_inputs, synthetic_inputs
+    stalled in every configuration too; with its hold, slow in every configuration about the hold's speed too; with
+    the shield's fast window, about its speed too."""
+    from jaxtrav.distill.testvec import fast_inputs, held_inputs, posed_inputs, stalled_inputs, synthetic_inputs
     rec = checkpoint / "recorded_inputs.npz"
     parts = []
     if rec.exists():
@@ -543,6 +570,8 @@ def _test_inputs(student, checkpoint: Path) -> np.ndarray:
     parts += [synthetic_inputs(student.layout, 64, seed=0), posed_inputs(student.layout, 32, seed=0)]
     if student.stall_escape is not None:   # the inputs where the escape acts; without one they add nothing
         parts.append(stalled_inputs(student.layout, 32, seed=0))
+    if student.stall_hold is not None:     # the inputs where the hold acts, stalled or not
+        parts.append(held_inputs(student.layout, 40, seed=0, hold=student.stall_hold))
     if student.shield_fast is not None:    # the inputs where the fast window acts; the recorded ones are slower
         parts.append(fast_inputs(student.layout, 64, seed=0))
     return np.concatenate(parts)
