@@ -98,7 +98,7 @@ def add_acting_args(parser, scope: str = "") -> None:
                              "agent.stall_escape), best (the best other configuration) or a configuration's name "
                              "(that one, unless it is the one stalled in)")
     parser.add_argument("--stall-hold", default="run",
-                        help=f"{scope}the stall escape's hold: run (as the run was configured, agent.stall_hold), off, "
+                        help=f"{scope}stall escape's hold: run (as the run was configured, agent.stall_hold), off, "
                              "or a fraction of the commanded speed (in the escape's configuration, every arm cell "
                              "known and the last decision slower than that, a drive goes in the escape; needs an "
                              "escape)")
