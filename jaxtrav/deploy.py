@@ -500,12 +500,13 @@ class Policy:
         """q_configs [..., n_conf] (after :meth:`_stall_escape_to`) with the escape configuration at the larger of
         their best value and its own in q_own [..., n_conf] (before the stall rule) and the others at -inf where the
         robot is in the escape (its one-hot in x [..., n] above 0.5), every height of the stall rule's DEM cells is
-        known and the last decision's speed is under the hold times the commanded one: a drive goes there, the
-        decision to drive or stop the one with the escape in the choice."""
+        known, the last decision's speed is under the hold times the commanded one and the escape was choosable
+        before the stall rule (finite in q_own): a drive goes there, the decision to drive or stop the one with the
+        escape in the choice."""
         e = self.stall_escape
         _, _, v_real, v_cmd, _, conf, cells = self.stall
         held = ((x[..., conf[e]] > 0.5) & ~np.isnan(x[..., cells]).any(axis=-1)
-                & (x[..., v_real] < self.stall_hold * x[..., v_cmd]))
+                & (x[..., v_real] < self.stall_hold * x[..., v_cmd]) & np.isfinite(q_own[..., e]))
         best = np.maximum(np.max(q, axis=-1, keepdims=True), q_own[..., e:e + 1])
         only = np.where(np.arange(self.n_conf) == e, best, np.float32(-np.inf))
         return np.where(held[..., None], only, q)

@@ -194,7 +194,8 @@ def test_stall_config_names_its_key():
     from jaxtrav.sensing.observation import current_unit
     for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
         assert make_agent(load(RLConfig, default)).stall_speed == STALL_SPEED, default
-    off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null", "agent.stall_escape=best"]))
+    off = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=null", "agent.stall_escape=best",
+                                                          "agent.stall_hold=null"]))
     assert off.stall_speed is None
     on = make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_speed=0.2", "agent.stall_current=3.0"]))
     cfg = load(RLConfig, "configs/tiny.yaml")
@@ -241,7 +242,8 @@ def test_stall_escape_config_names_its_key():
     from jaxtrav.config import load
     for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
         assert make_agent(load(RLConfig, default)).stall_escape == 3, default
-    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=best"])).stall_escape is None
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=best", "agent.stall_hold=null"])
+                      ).stall_escape is None
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_escape=U"])
     assert make_agent(cfg).stall_escape == 3
     for bad in (["agent.stall_escape=X"], ["agent.stall_escape=V"],                 # V is not an acting configuration
@@ -265,8 +267,8 @@ def test_the_stall_hold_keeps_a_drive_in_the_escape_on_slow_known_ground():
     """stall_hold_to on hand-made values (escape U, hold 0.5 of a commanded 0.3 m/s): in U, every arm cell known
     and slower than 0.15 m/s, U alone keeps a value, the best of the choosable ones and U's own even where the
     stall rule put U at -inf (so a stop stays a stop only where U is not worth driving either); out of U, an arm
-    cell unknown, or at 0.15 m/s and over, the values are unchanged."""
-    from jaxtrav.agents.qat import stall_hold_to
+    cell unknown, at 0.15 m/s and over, or U out before the stall rule (a veto's), the values are unchanged."""
+    from jaxtrav.agents.qat import stall_held, stall_hold_to
     inf = np.inf
     q = jnp.array([[0.3, -inf, 0.6, -inf],       # held: the stall rule left U out, L best
                    [0.3, -inf, 0.6, -inf],       # held: U's own value beats L's
@@ -276,21 +278,25 @@ def test_the_stall_hold_keeps_a_drive_in_the_escape_on_slow_known_ground():
                    [0.3, -inf, 0.6, 0.1],        # in L
                    [0.3, -inf, 0.6, 0.1],        # an arm cell unknown
                    [0.3, -inf, 0.6, 0.1],        # at half the commanded speed
-                   [0.3, -inf, 0.6, 0.1]])       # at the commanded speed
+                   [0.3, -inf, 0.6, 0.1],        # at the commanded speed
+                   [0.3, -inf, 0.6, -inf]])      # U out before the stall rule
     own = jnp.array([[0.3, 0.9, 0.6, 0.1], [0.3, 0.9, 0.6, 0.8], [-0.1, 0.9, -0.2, 0.4], [-0.1, 0.9, -0.2, -0.3]]
-                    + [[0.3, 0.9, 0.6, 0.1]] * 5)
-    onehot = jnp.asarray(np.eye(4, dtype=np.float32)[[3, 3, 3, 3, 3, 2, 3, 3, 3]])
-    known = jnp.ones((9, LAY.n_arm), bool).at[6, 7].set(False)
-    v_real = jnp.array([0.0, 0.0, 0.1, 0.0, 0.14, 0.0, 0.0, 0.15, 0.3])
-    v_cmd = jnp.full(9, 0.3)
-    held = np.asarray(stall_hold_to(q, own, onehot, known, v_real, v_cmd, 3, 0.5))
+                    + [[0.3, 0.9, 0.6, 0.1]] * 5 + [[0.3, 0.9, 0.6, -inf]])
+    onehot = jnp.asarray(np.eye(4, dtype=np.float32)[[3, 3, 3, 3, 3, 2, 3, 3, 3, 3]])
+    known = jnp.ones((10, LAY.n_arm), bool).at[6, 7].set(False)
+    v_real = jnp.array([0.0, 0.0, 0.1, 0.0, 0.14, 0.0, 0.0, 0.15, 0.3, 0.0])
+    v_cmd = jnp.full(10, 0.3)
+    held = np.asarray(stall_hold_to(q, own, stall_held(own, onehot, known, v_real, v_cmd, 3, 0.5), 3))
     only_u = lambda v: [-inf, -inf, -inf, v]
     np.testing.assert_allclose(held[:5], [only_u(0.6), only_u(0.8), only_u(0.4), only_u(-0.1), only_u(0.6)],
                                rtol=1e-6)
     np.testing.assert_array_equal(held[5:], np.asarray(q)[5:])
-    act = decide(jnp.asarray(held), jnp.full(9, -9.0), jnp.zeros((9, 25)), jnp.zeros((9, 25), bool))
-    np.testing.assert_array_equal(np.asarray(act), [3, 3, 3, STOP, 3, 2, 2, 2, 2])
-    np.testing.assert_array_equal(np.asarray(stall_hold_to(q, own, onehot, known, v_real, v_cmd, 3, 0.4))[4],
+    act = decide(jnp.asarray(held), jnp.full(10, -9.0), jnp.zeros((10, 25)), jnp.zeros((10, 25), bool))
+    np.testing.assert_array_equal(np.asarray(act), [3, 3, 3, STOP, 3, 2, 2, 2, 2, 2])
+    np.testing.assert_array_equal(np.asarray(stall_held(own, onehot, known, v_real, v_cmd, 3, 0.4)),
+                                  [True] * 4 + [False] * 6)     # 0.14 m/s is not under 0.4 of 0.3 m/s
+    np.testing.assert_array_equal(np.asarray(stall_hold_to(q, own, stall_held(own, onehot, known, v_real, v_cmd, 3,
+                                                                              0.4), 3))[4],
                                   np.asarray(q)[4])        # 0.14 m/s is not under 0.4 of 0.3 m/s: unheld
 
 
@@ -322,18 +328,19 @@ def test_stall_hold_config_names_its_key():
     from jaxtrav.agents.runner import RLConfig, make_agent
     from jaxtrav.agents.trained import RLRun, with_acting_flags, with_stall_flag
     from jaxtrav.config import load
-    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # off by default
-        assert make_agent(load(RLConfig, default)).stall_hold is None, default
-    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=0.5"])
-    assert make_agent(cfg).stall_hold == 0.5 and make_agent(cfg).stall_escape == 3
+    for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
+        assert make_agent(load(RLConfig, default)).stall_hold == 0.5, default
+    assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=null"])).stall_hold is None
+    cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=0.25"])
+    assert make_agent(cfg).stall_hold == 0.25 and make_agent(cfg).stall_escape == 3
     for bad in (["agent.stall_hold=0"], ["agent.stall_hold=1.5"], ["agent.stall_hold=true"], ["agent.stall_hold=x"],
                 ["agent.stall_hold=0.5", "agent.stall_escape=best"],
                 ["agent.stall_hold=0.5", "agent.stall_escape=best", "agent.stall_speed=null"]):
         with pytest.raises(ConfigError, match="agent.stall_hold"):
             load(RLConfig, "configs/tiny.yaml", bad)
-    plain = load(RLConfig, "configs/tiny.yaml")
+    plain = load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=null"])
     rl = RLRun(path=None, cfg=plain, seeds=(0,), params={}, agent=make_agent(plain), versions={}, step=0)
-    assert with_acting_flags(rl, "run", "run", "run") is rl                       # the positional flags as before
+    assert with_acting_flags(rl, "run", "run", "run") is rl                       # the positional flags alone
     assert with_acting_flags(rl, "run", "run", "run", stall_hold="run") is rl
     held = with_acting_flags(rl, None, None, stall_hold="0.5")
     assert held.agent.stall_hold == held.cfg.agent.stall_hold == 0.5

@@ -458,7 +458,7 @@ def test_onnx_graph_is_valid_and_small(exported):
     # 17 nodes for the stall rule and 10 for its escape, 1 for the acting configurations, 9 for the lowest contact,
     # 1 a veto, 12 for the shield's fast window and 10 for the escape's hold
     assert len(m.graph.node) < (70 + 20 * (st.stall_speed is not None) + 12 * (st.stall_escape is not None)
-                                + 12 * (st.stall_hold is not None)
+                                + 14 * (st.stall_hold is not None)
                                 + 15 * (st.acting_configs is not None or st.contact is not None)
                                 + 15 * (st.shield_fast is not None))
 

@@ -152,7 +152,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     """python -m jaxtrav.studies.value_trace: greedy episodes a terrain, each decision's values as the
     rule read them (its action is the rule's on them, or the veto's STOP), what each probe found, the
     unknown arm cells, the episode's end named and counted; bad arguments exit 2."""
-    from jaxtrav.agents.qat import decide, only_configs, without_stalled, without_v
+    from jaxtrav.agents.qat import decide, only_configs, stall_escape_to, stall_hold_to, without_stalled, without_v
     from jaxtrav.config import CONFIG_NAMES
     from jaxtrav.env.traverse import STOP
     from jaxtrav.studies import value_trace as vt
@@ -162,7 +162,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
     assert sum(res["outcomes"].values()) == 2
     n_arm = cfg.sim.sensing.arm_cells
     no_cells = jnp.zeros((1, n_arm))
-    stop, stand, checked = vt.action_name(STOP), cfg.sim.env.reward.stand, []
+    stop, stand, checked, held_any = vt.action_name(STOP), cfg.sim.env.reward.stand, [], []
     acting = tuple(CONFIG_NAMES.index(c) for c in cfg.agent.acting_configs)
     assert cfg.agent.stop == "learned" and cfg.agent.stop_bound and cfg.agent.hazard_veto
     for ep in res["episodes"]:
@@ -180,7 +180,15 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
                 free, v_rule = pick(q), pick(q_v)
                 assert not s["v_vetoed"] or (free == vt.action_name(1) and v_rule != free), s   # only V is taken
                 driven = jnp.array([[vt.action_name(c) == s["config"] for c in range(4)]], jnp.float32)
-                rule = pick(without_stalled(q_v, jnp.array([s["stalled"]]), driven))
+                stalled = jnp.array([s["stalled"]])
+                q_rule = without_stalled(q_v, stalled, driven)
+                if cfg.agent.stall_escape != "best":                   # a stall drives the escape
+                    escape = CONFIG_NAMES.index(cfg.agent.stall_escape)
+                    q_rule = stall_escape_to(q_rule, stalled, driven, escape)
+                    if cfg.agent.stall_hold is not None:               # held: a drive goes in the escape
+                        q_rule = stall_hold_to(q_rule, q_v, jnp.array([s["held"]]), escape)
+                held_any.append(s["held"])
+                rule = pick(q_rule)
                 assert s["action"] == (stop if s["vetoed"] else rule) and (rule != stop or not s["vetoed"]), s
                 checked.append(s["action"])
             # q_stop is the head, or the bound below it: stand once, then drive or stand for good
@@ -190,6 +198,7 @@ def test_value_trace_shows_the_values_behind_each_greedy_decision(tiny_rl, capsy
             assert 0 <= s["unknown_arm"] <= n_arm and isinstance(s["unsafe"], bool)
             assert (s["probe"] is None) == (not s["action"].startswith("probe"))
     assert any(a != stop for a in checked) and stop in checked, checked   # drives and STOPs were both checked
+    assert any(held_any) == (cfg.agent.stall_hold is not None)   # the hold was checked where the config has one
     text = vt.format_trace(res)
     assert "episode 1" in text and text.splitlines()[-1].startswith("outcomes: ")
     assert vt.main(["--checkpoint", str(out), "--family", "stairs"]) == 2

@@ -177,21 +177,26 @@ def stall_escape_to(q_configs: jax.Array, stalled: jax.Array, config_onehot: jax
     return jnp.where(go[..., None], only, q_configs)
 
 
-def stall_hold_to(q_configs: jax.Array, q_own: jax.Array, config_onehot: jax.Array, known_arm: jax.Array,
-                  v_real: jax.Array, v_cmd: jax.Array, escape: int, hold: float) -> jax.Array:
+def stall_held(q_own: jax.Array, config_onehot: jax.Array, known_arm: jax.Array, v_real: jax.Array,
+               v_cmd: jax.Array, escape: int, hold: float) -> jax.Array:
+    """[...] bool: the stall escape's hold applies (:func:`stall_hold_to`): the robot is in ``escape``
+    (config_onehot [..., 4]), every arm cell is known (known_arm [..., n_arm] bool), the last decision's speed v_real
+    [...] (m/s) is under ``hold`` times the commanded v_cmd [...], and ``escape`` was choosable before the stall rule
+    (finite in q_own [..., 4]: the hold never brings back what a veto took out)."""
+    return ((jnp.asarray(config_onehot)[..., escape] > 0.5) & jnp.all(known_arm, axis=-1)
+            & (jnp.asarray(v_real) < hold * jnp.asarray(v_cmd)) & jnp.isfinite(jnp.asarray(q_own)[..., escape]))
+
+
+def stall_hold_to(q_configs: jax.Array, q_own: jax.Array, held: jax.Array, escape: int) -> jax.Array:
     """The stall escape's hold on the stall rule's output: q_configs [..., 4] (after :func:`without_stalled` and
     :func:`stall_escape_to`) with configuration ``escape`` (an index into CONFIG_NAMES) at the best of their values
-    and its own value in q_own [..., 4] (the values the stall rule started from) and the
-    others at -inf, where the robot is in ``escape`` (config_onehot [..., 4]), every arm cell is known (known_arm
-    [..., n_arm] bool) and the last decision's speed v_real [...] is under ``hold`` times the commanded v_cmd [...]:
-    a drive goes in ``escape``, and the decision to drive or stop is the one the rule makes with ``escape``
-    choosable, even where the stall rule left it out."""
+    and its own value in q_own [..., 4] (the values the stall rule started from) and the others at -inf, where
+    ``held`` [...] (:func:`stall_held`): a drive goes in ``escape``, and the decision to drive or stop is the one the
+    rule makes with ``escape`` choosable, even where the stall rule left it out."""
     q_configs = jnp.asarray(q_configs)
-    held = ((jnp.asarray(config_onehot)[..., escape] > 0.5) & jnp.all(known_arm, axis=-1)
-            & (jnp.asarray(v_real) < hold * jnp.asarray(v_cmd)))
     best = jnp.maximum(jnp.max(q_configs, axis=-1, keepdims=True), jnp.asarray(q_own)[..., escape:escape + 1])
     only = jnp.where(jnp.arange(q_configs.shape[-1]) == escape, best, -jnp.inf)
-    return jnp.where(held[..., None], only, q_configs)
+    return jnp.where(jnp.asarray(held)[..., None], only, q_configs)
 
 
 def check_hold(hold, escape, stall_speed) -> None:
@@ -372,9 +377,16 @@ class Agent:
             if self.stall_escape is not None:
                 q = stall_escape_to(q, stalled, onehot, self.stall_escape)
             if self.stall_hold is not None:
-                q = stall_hold_to(q, q_configs, onehot, self.layout.known_arm(obs), *self.layout.speeds(obs),
-                                  self.stall_escape, self.stall_hold)
+                q = stall_hold_to(q, q_configs, self.held(q_configs, obs), self.stall_escape)
         return q
+
+    def held(self, q_configs: jax.Array, obs: jax.Array) -> jax.Array:
+        """[...] bool: :func:`stall_held` for obs [..., n_obs], q_configs [..., 4] the values the stall rule starts
+        from (after the acting restriction and the V veto); all False without a hold."""
+        if self.stall_hold is None:
+            return jnp.zeros(obs.shape[:-1], bool)
+        return stall_held(q_configs, self.layout.config_onehot(obs), self.layout.known_arm(obs),
+                          *self.layout.speeds(obs), self.stall_escape, self.stall_hold)
 
     def restricted(self, q_configs: jax.Array) -> jax.Array:
         """q_configs [..., 4] with only ``acting_configs`` choosable (:func:`only_configs`; unchanged without it)."""

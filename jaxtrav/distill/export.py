@@ -414,8 +414,11 @@ def build_onnx(student, net: dict, norm: dict):
             N("Less", ["v_real", "v_hold"], ["hold_slow"]),                            # [batch, 1]
             N("Greater", ["in_escape_f", "half"], ["in_escape"]),
             N("And", ["in_escape", "all_known"], ["in_escape_known"]),
-            N("And", ["in_escape_known", "hold_slow"], ["held"]),
             N("Gather", [unstalled, "escape_index"], ["q_escape_own"], axis=1),        # [batch, 1]
+            N("Sub", ["q_escape_own", "q_escape_own"], ["q_escape_own_0"]),  # 0 where finite, NaN at an infinity
+            N("Equal", ["q_escape_own_0", "zero"], ["escape_own_finite"]),
+            N("And", ["in_escape_known", "hold_slow"], ["held_slow"]),
+            N("And", ["held_slow", "escape_own_finite"], ["held"]),
             N("ReduceMax", [choice], ["q_hold_max"], axes=[1], keepdims=1),
             N("Max", ["q_hold_max", "q_escape_own"], ["q_hold_best"]),
             N("Where", ["escape_column", "q_hold_best", "neg_inf"], ["q_only_held"]),   # [batch, n_conf]

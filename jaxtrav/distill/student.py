@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrav.agents.qat import (check_escape, check_hold, decide, only_configs, shield_drives, stall_escape_to,
-                                stall_hold_to, veto_drives, without_stalled, without_v)
+                                stall_held, stall_hold_to, veto_drives, without_stalled, without_v)
 from jaxtrav.config import EPS
 from jaxtrav.robot.mjcf import LowestContact
 from jaxtrav.sensing.observation import ObsSpec, known_hazard
@@ -214,8 +214,9 @@ class Student:
             if self.stall_escape is not None:
                 q = stall_escape_to(q, stalled, onehot, self.stall_escape)
             if self.stall_hold is not None:   # the escape's own value as the stall rule found it
-                q = stall_hold_to(q, q_configs, onehot, ~jnp.isnan(x[..., self.layout.arm_dem_slice]),
+                held = stall_held(q_configs, onehot, ~jnp.isnan(x[..., self.layout.arm_dem_slice]),
                                   *self.layout.input_speeds(x), self.stall_escape, self.stall_hold)
+                q = stall_hold_to(q, q_configs, held, self.stall_escape)
             q_configs = q
         return self.filtered(decide(q_configs, gate, q_cells, mask, self.eps), x)
 

@@ -45,9 +45,11 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
           stall_escape: str | None = None, shield_fast: str | None = None, shield_columns: str | None = None,
           shield_fast_columns: str | None = None, stall_hold: str | None = None) -> dict:
     """{"checkpoint", "family", "seed", "outcomes": {outcome: episodes}, "episodes": [{"terrain", "episode",
-    "steps": [{x, action, vetoed, v_vetoed, stalled, config, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
+    "steps": [{x, action, vetoed, v_vetoed, stalled, config, held, q, gate, q_stop, q_stop_head, reward, probe, unknown_arm, unsafe,
     outcome}]}]} (action: what the policy did; vetoed: a filter after the rule, the hazard veto or the track
-    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice among the acting configurations; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice, and its escape, if the run has one, then drove where ``action`` says;
+    shield, turned the rule's drive into that STOP or probe; v_vetoed: the V veto changed the rule's choice among the acting configurations; stalled: the stall rule's test read true and left ``config`` (the configuration being driven) out of the choice, and its escape, if the run has one, then drove where ``action`` says; held: the escape's hold applied
+    (:func:`jaxtrav.agents.qat.stall_held`: in the escape, slow on known ground), so a drive went in the escape, whatever
+    ``stalled`` read;
     q_stop as the rule reads it, q_stop_head the STOP head's own output: they differ only with
     ``stop_bound``; probe: {"cell": "LL.C", "height": m or None where the stick found nothing}, or None for
     a drive or STOP; unknown_arm: unknown cells of the arm's lines before the decision); ``episodes`` greedy
@@ -84,8 +86,9 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         v_rule = agent.decide(agent.without_v_veto(agent.restricted(q), obs[None]), g, qc, mask)   # and the V veto
         rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through every filter of the choice
         config = jnp.argmax(agent.layout.config_onehot(obs))
+        held = agent.held(agent.without_v_veto(agent.restricted(q), obs[None]), obs[None])
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
-                free[0], v_rule[0], agent.stalled(obs[None])[0], config)
+                free[0], v_rule[0], agent.stalled(obs[None])[0], config, held[0])
 
     read_dem = jax.jit(lambda mem, qpos: dem_lib.read_dem(rl.sim.terrain, rl.sim.sensing, mem, qpos))
     out_episodes = []
@@ -95,7 +98,7 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
             st = reset(key, jnp.int32(tid), jnp.int32(3))
             steps = []
             for _ in range(rl.sim.env.max_decisions):
-                q, g, q_stop, head, a, rule, free, v_rule, stalled, config = look(st.obs)
+                q, g, q_stop, head, a, rule, free, v_rule, stalled, config, held = look(st.obs)
                 x = float(st.pipeline_state.qpos[0])
                 unknown = int(jnp.sum(~spec.known_arm(st.obs)))
                 before = st.pipeline_state.qpos
@@ -116,6 +119,8 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
                               "v_vetoed": int(v_rule) != int(free),
                               # the stall test read true, and the configuration it left out
                               "stalled": bool(stalled), "config": action_name(int(config)),
+                              # the escape's hold applied: a drive went in the escape
+                              "held": bool(held),
                               # the values the rule read, unrounded: a q within rounding of 0 or of
                               # another decides the action
                               "q": [float(v) for v in q], "gate": float(g),
