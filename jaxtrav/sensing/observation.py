@@ -215,15 +215,15 @@ class ObsSpec:
         return self.proprio(obs)[..., _CONFIG]
 
     def speeds(self, obs):
-        """(v_real [...], v_cmd [...]): the last decision's speed and the commanded one, in obs [..., n_obs]."""
+        """(v_real [...], v_cmd [...]): the last decision's speed and the commanded one (m/s, as the raw input's),
+        in obs [..., n_obs]."""
         p = self.proprio(obs)
         return p[..., _V_REAL], p[..., _V_CMD]
 
     def stalled(self, obs: jax.Array, speed: float, current: float) -> jax.Array:
         """[...] bool: :func:`stalled` of obs [..., n_obs], ``current`` in the observation's units
         (:func:`current_unit`)."""
-        p = self.proprio(obs)
-        return stalled(p[..., _V_REAL], p[..., _V_CMD], p[..., _MAIN], self.known_arm(obs), speed, current)
+        return stalled(*self.speeds(obs), self.proprio(obs)[..., _MAIN], self.known_arm(obs), speed, current)
 
     def input_config_onehot(self, x):
         """[..., 4] the one-hot of the configuration being driven, in the raw input x [..., n_inputs]."""
@@ -237,9 +237,8 @@ class ObsSpec:
 
     def input_stalled(self, x, speed: float, current: float):
         """[...] bool: :func:`stalled` of the raw input x [..., n_inputs] (NaN unknown), ``current`` in N m."""
-        p = x[..., self.proprio_slice]
         h = x[..., self.arm_dem_slice]
-        return stalled(p[..., _V_REAL], p[..., _V_CMD], p[..., _MAIN], ~jnp.isnan(h), speed, current)
+        return stalled(*self.input_speeds(x), x[..., self.proprio_slice][..., _MAIN], ~jnp.isnan(h), speed, current)
 
     @property
     def ahead_slice(self) -> slice:
