@@ -83,10 +83,11 @@ def trace(run_dir: str, family: str, seed_index: int = 0, suite: str = "val", te
         q_stop = agent.bound_stop(values[0], values[1])          # what the rule reads (= the head unbounded)
         q, g, qc, mask = agent.relative(values[0], q_stop, *values[2:])
         free = agent.decide(agent.restricted(q), g, qc, mask)        # among the acting configurations
-        v_rule = agent.decide(agent.without_v_veto(agent.restricted(q), obs[None]), g, qc, mask)   # and the V veto
+        q_v = agent.without_v_veto(agent.restricted(q), obs[None])      # and the V veto: what the stall rule starts from
+        v_rule = agent.decide(q_v, g, qc, mask)
         rule = agent.decide(agent.choosable(q, obs[None]), g, qc, mask)   # through every filter of the choice
         config = jnp.argmax(agent.layout.config_onehot(obs))
-        held = agent.held(agent.without_v_veto(agent.restricted(q), obs[None]), obs[None])
+        held = agent.held(q_v, obs[None])
         return (q[0], g[0], q_stop[0], values[1][0], agent.acting(q, g, qc, mask, obs[None])[0], rule[0],
                 free[0], v_rule[0], agent.stalled(obs[None])[0], config, held[0])
 
