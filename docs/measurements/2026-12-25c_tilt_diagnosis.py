@@ -51,7 +51,7 @@ for i, s in enumerate(rl.seeds):
     success = (m["success"] * alive).sum(0) > 0
     roll_all = np.where(drive, m["roll"], 0).max(0)
     roll_before = np.where(drive & ~last, m["roll"], 0).max(0)        # drives before the last decision
-    pitch_all = np.where(drive, m["pitch"], 0).max(0)
+    pitch_all = np.where(drive, m["pitch"], 0).max(0)                 # every drive, the last one too
     row = []
     for t in THETAS:
         cost, save = int((success & (roll_all >= t)).sum()), int((crash & (roll_before >= t)).sum())
