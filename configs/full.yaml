@@ -41,7 +41,7 @@ agent:
                               # V and stands without it, docs/results.md)
   veto_reference: contact
   stall_escape: U             # as quick.yaml (candidate (rr))
-  stall_hold: 0.5             # as quick.yaml (candidate (aaa))
+  stall_hold: 0.75            # as quick.yaml (candidate (bbb))
 eval: {suite: val, per_family: 16, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

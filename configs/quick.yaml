@@ -82,10 +82,11 @@ agent:
   # two alternate. The decision to drive or stop is unchanged. Hand-written, acting-only; selected on val over 5
   # seeds (docs/results.md, candidate (rr)).
   stall_escape: U
-  # And the escape holds: in U, crawling (the last decision under half the commanded speed) on known ground, a drive
+  # And the escape holds: in U, slow (the last decision under 0.75 of the commanded speed) on known ground, a drive
   # stays in U, where the networks would switch back to the configuration that stalled and the two alternate on
-  # rough rubble. Hand-written, acting-only; selected on val over 5 seeds (docs/results.md, candidate (aaa)).
-  stall_hold: 0.5
+  # rough rubble. Hand-written, acting-only; selected on val over 5 seeds (docs/results.md, candidates (aaa) at 0.5
+  # and (bbb) at 0.75).
+  stall_hold: 0.75
 eval: {suite: val, per_family: 8, select: best}   # keep each seed's best-checked iterate (held-out training terrains)
 sim:
   # Hidden holes, channels and drops of other shapes than the pits, each with a harmless twin, in training

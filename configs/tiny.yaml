@@ -47,7 +47,7 @@ agent:
   acting_configs: [I, L, U]
   veto_reference: contact
   stall_escape: U
-  stall_hold: 0.5
+  stall_hold: 0.75
 eval: {suite: val, per_family: 1, episodes_per_terrain: 1, greedy_per_family: 1}
 sim:
   env: {reward: {unsafe: 0.0, stand: 0.5}}

@@ -329,7 +329,7 @@ def test_stall_hold_config_names_its_key():
     from jaxtrav.agents.trained import RLRun, with_acting_flags, with_stall_flag
     from jaxtrav.config import load
     for default in ("configs/tiny.yaml", "configs/quick.yaml", "configs/full.yaml"):     # tiny acts as the default
-        assert make_agent(load(RLConfig, default)).stall_hold == 0.5, default
+        assert make_agent(load(RLConfig, default)).stall_hold == 0.75, default
     assert make_agent(load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=null"])).stall_hold is None
     cfg = load(RLConfig, "configs/tiny.yaml", ["agent.stall_hold=0.25"])
     assert make_agent(cfg).stall_hold == 0.25 and make_agent(cfg).stall_escape == 3

@@ -149,13 +149,13 @@ def test_a_bad_eval_timestep_is_named():
         load(DemoConfig, None, ["sim.physics.timestep=0.005"])
 
 
-def test_the_stall_hold_is_shipped_at_one_half_and_a_bad_one_is_named():
-    """agent.stall_hold: 0.5 in every shipped RL config (null, off, in AgentConfig); a fraction in (0, 1] where the
+def test_the_stall_hold_is_shipped_at_three_quarters_and_a_bad_one_is_named():
+    """agent.stall_hold: 0.75 in every shipped RL config (null, off, in AgentConfig); a fraction in (0, 1] where the
     stall rule has an escape; anything else, or a hold with nothing to hold, fails at load naming the key."""
     from jaxtrav.agents.runner import AgentConfig, RLConfig
     assert AgentConfig().stall_hold is None
     for path in ("configs/quick.yaml", "configs/full.yaml", "configs/tiny.yaml"):
-        assert load(RLConfig, path).agent.stall_hold == 0.5, path
+        assert load(RLConfig, path).agent.stall_hold == 0.75, path
     assert load(RLConfig, "configs/quick.yaml", ["agent.stall_hold=1"]).agent.stall_hold == 1
     for bad in (["agent.stall_hold=-0.5"], ["agent.stall_hold=2"], ["agent.stall_hold=[0.5]"],
                 ["agent.stall_hold=0.5", "agent.stall_escape=best"]):
