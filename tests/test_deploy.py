@@ -27,9 +27,8 @@ SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
 # the track shield's arm cells (5 columns an arm line), by its window's first line: columns 2 and 4 (1-based),
-# arm lines 11 and 12 (the default), or 13 and 14; in probe order (nearest first, or furthest first)
-TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), (13, 18)),
-               (13, "furthest"): ((16, 11), (18, 13))}
+# arm lines 11 and 12 probing the nearest first (the window's default), or 13 and 14 probing the furthest first
+TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "furthest"): ((16, 11), (18, 13))}
 # the fast shield's window (agent.shield_fast): the arm's last two lines (14 and 15) of the same columns, furthest
 # first, above 0.4 m/s commanded (0.1 m cells, 0.5 s decisions)
 FAST_CELLS = ((21, 16), (23, 18))
@@ -38,7 +37,8 @@ FAST_CELLS = ((21, 16), (23, 18))
 OUTER_CELLS, WIDE_FAST_CELLS = ((15, 10), (19, 14)), ((20, 15), (21, 16), (23, 18), (24, 19))
 FAST = shield_fast_speed(SIM.sensing, SIM.env.decision_dt)
 # the export cases `bench deploy` runs on (a subprocess each): the rule alone, and every rule the default acts with
-BENCH_CASES = ("rule", "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far", "rule+veto+shield@13far+fast-wide")
+DEFAULT_CHAIN = "acting+contact+vveto-rise+stall-escapeU-hold+rule+veto+shield@13far+fast-wide"
+BENCH_CASES = ("rule", DEFAULT_CHAIN)
 
 
 # the V veto's DEM cells: lines 8 (under the body centre) to 15 (the arm's last), 5 columns a line
@@ -88,53 +88,42 @@ def recorded(native_env):
     return np.concatenate(xs)
 
 
-@pytest.fixture(scope="module", params=[(None, False), (SIM.terrain.hazard_drop, False), (None, True),
-                                        (SIM.terrain.hazard_drop, True), (SIM.terrain.hazard_drop, True, 13),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest"),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25),
-                                        (None, False, None, "nearest", 0.25),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1),
-                                        (None, False, None, "nearest", None, 0.1),
-                                        (None, False, None, "nearest", None, None, STALL_SPEED),
-                                        (None, False, None, "nearest", 0.25, None, STALL_SPEED),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED),
-                                        (None, False, None, "nearest", None, None, None, ILU),
-                                        (SIM.terrain.hazard_drop, False, None, "nearest", 0.25, None, None, None,
-                                         CONTACT),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
-                                         CONTACT),
-                                        (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
-                                         CONTACT, U),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST, None, LAY.wide_columns),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", None, None, None, None, None,
-                                         None, FAST, LAY.outer_columns, LAY.wide_columns),
-                                        (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L, None,
-                                         None, None, HOLD),
-                                        (SIM.terrain.hazard_drop, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU,
-                                         CONTACT, U, None, None, None, HOLD)],
-                ids=["rule", "rule+veto", "rule+shield", "rule+veto+shield", "rule+veto+shield@13",
-                     "rule+veto+shield@13far", "vveto+rule+veto+shield@13far", "vveto+rule",
-                     "vveto-rise+rule+veto+shield@13far", "vrise+rule", "stall+rule", "vveto+stall+rule",
-                     "vveto-rise+stall+rule+veto+shield@13far", "acting+rule", "contact+vveto+rule+veto",
-                     "acting+contact+vveto-rise+stall+rule+veto+shield@13far", "stall-escapeL+rule",
-                     "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far",
-                     "rule+veto+shield@13far+fast-wide", "rule+veto+shield@13far+fast-wide+outer",
-                     "stall-escapeL-hold+rule", "acting+contact+vveto-rise+stall-escapeU-hold+rule+veto+shield@13far"])
+# One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): every rule
+# alone, or on top of the ones it needs, and each format's fullest chain. The argument order is _student_params'.
+HD = SIM.terrain.hazard_drop
+VARIANTS = {
+    "rule": (None, False),                                                                                  # /1
+    "rule+veto": (HD, False),                                                                               # /2
+    "rule+shield": (None, True),                                                                            # /3
+    "rule+veto+shield@13far": (HD, True, 13, "furthest"),                                                    # /3
+    "vveto+rule": (None, False, None, "nearest", 0.25),                                                     # /4
+    "vrise+rule": (None, False, None, "nearest", None, 0.1),                                                # /5
+    "vveto-rise+stall+rule+veto+shield@13far": (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED),           # /6
+    "acting+rule": (None, False, None, "nearest", None, None, None, ILU),                                   # /7
+    "contact+vveto+rule+veto": (HD, False, None, "nearest", 0.25, None, None, None, CONTACT),               # /7
+    "stall-escapeL+rule": (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L),           # /8
+    "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far":                                       # /8
+        (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U),
+    "rule+veto+shield@13far+fast-wide":                                                                     # /9
+        (HD, True, 13, "furthest", None, None, None, None, None, None, FAST, None, LAY.wide_columns),
+    "rule+veto+shield@13far+fast-wide+outer":                                                               # /9
+        (HD, True, 13, "furthest", None, None, None, None, None, None, FAST, LAY.outer_columns, LAY.wide_columns),
+    "stall-escapeL-hold+rule":                                                                              # /10
+        (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L, None, None, None, HOLD),
+    # every rule the default acts with (I, V and U acting, so that the V veto has V to leave out)
+    DEFAULT_CHAIN: (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, FAST, None,           # /10
+                    LAY.wide_columns, HOLD),
+}
+
+
+@pytest.fixture(scope="module", params=list(VARIANTS.values()), ids=list(VARIANTS))
 def exported(tmp_path_factory, recorded, request):
-    """An exported random student: the rule alone, with the hazard veto after it, with the track shield after
-    it, with both (veto, then shield), with both and the shield's window from line 13, with that window
-    probing its furthest cell, and the V veto on the rule's choice before all of them, or before the rule
-    alone, each with its drop; and with a drop and a rise before all of them, or a rise alone before the rule;
-    and the stall rule after the V veto (or alone) on the rule's choice, before the rule alone or all of them;
-    and the acting configurations (I, L, U) on the rule's choice before the rule alone, the vetoes' heights from
-    the lowest contact with the V veto and the hazard veto, and both (I, V, U) before all of them; and the stall rule
-    driving in L alone, and in U with all of them; and the shield's fast window above 0.4 m/s on every column but
-    the centre's, with the veto and the shield from line 13 probing its furthest cell on the track columns (the
-    default's) or on the outer ones; and the stall escape held under half the commanded speed, in L alone and in U
-    with all of them. A student without the stall rule has a record without its keys, as one distilled before it;
-    likewise without the acting configurations, the contact, the stall escape, the fast window or the hold."""
+    """An exported random student with one of the rule chains of ``VARIANTS``: the rule alone; the hazard veto
+    after it; the track shield after it (its window from line 11 probing the nearest cell, or from line 13 the
+    furthest); the V veto on the rule's choice with its drop, its rise, or both; the stall rule, its escape (L or U)
+    and its hold; the acting configurations and the vetoes' heights from the lowest contact; and the shield's fast
+    window above 0.4 m/s on every column but the centre's, with the shield on the track columns (the default's) or
+    the outer ones. A student without a rule has a record without its keys, as one distilled before it."""
     st, net, norm = _student_params(*request.param)
     ck = tmp_path_factory.mktemp("student")
     rec = {"job": "distill", "sensing": to_dict(SIM.sensing), "teacher": {"run": "checkpoints/none", "seed": 0},
@@ -934,8 +923,9 @@ def test_a_policy_json_of_format_9_reads_the_shields_fast_window(exported, tmp_p
     import copy
     import shutil
     st, net, norm = exported["student"], exported["net"], exported["norm"]
-    if st.shield_fast is None or st.shield_columns is not None:
-        pytest.skip("the student has no fast window, or its shield is on the outer columns (checked elsewhere)")
+    if st.shield_fast is None or st.shield_columns is not None or st.stall_hold is not None:
+        pytest.skip("the student has no fast window, its shield is on the outer columns, or it holds its stall escape "
+                    "(format /10; checked elsewhere)")
     d = tmp_path / "fast"
     shutil.copytree(exported["dir"], d)
     meta = json.loads((d / "policy.json").read_text())
@@ -1016,9 +1006,10 @@ def test_the_stall_hold_decides_alike_in_every_runtime(exported):
 
 def test_a_policy_json_of_format_10_reads_the_stall_hold(exported, tmp_path):
     """Format /10 loads rule.stall.hold (a fraction of the commanded speed) with the stall rule and its escape, every
-    other rule optional (the shield and its fast window too); the same policy.json without it, under format /8, loads
-    and acts as the student without the hold. /10 without the hold, the stall rule or its escape, a malformed hold,
-    and a hold under /8 or /9 are refused, naming the field."""
+    other rule optional (the shield and its fast window too); the same policy.json without it, under the format of its
+    other rules (/8, or /9 with the fast window), loads and acts as the student without the hold. /10 without the
+    hold, the stall rule or its escape, a malformed hold, and a hold under that older format are refused, naming the
+    field."""
     import copy
     import shutil
     st, net, norm = exported["student"], exported["net"], exported["norm"]
@@ -1049,13 +1040,14 @@ def test_a_policy_json_of_format_10_reads_the_stall_hold(exported, tmp_path):
     assert new.stall_hold == np.float32(HOLD) and new.stall_escape == st.stall_escape
     np.testing.assert_array_equal(new.forward(x)["action"], a_held)
     assert load("jaxtrav-policy/10", 1).stall_hold == 1.0
+    before = "jaxtrav-policy/9" if st.shield_fast is not None else "jaxtrav-policy/8"   # the format of its other rules
     for hold in (absent, None):                          # before the hold: as the student without it
-        old = load("jaxtrav-policy/8", hold)
+        old = load(before, hold)
         assert old.stall_hold is None and old.stall_escape == st.stall_escape
         np.testing.assert_array_equal(old.forward(x)["action"], a_unheld)
         np.testing.assert_array_equal([old.decide(xi).action for xi in x[:40]], a_unheld[:40])
-    with pytest.raises(PolicyFormatError, match="rule.stall.hold 0.5 under format 'jaxtrav-policy/8', which has none"):
-        load("jaxtrav-policy/8")
+    with pytest.raises(PolicyFormatError, match=f"rule.stall.hold 0.5 under format '{before}', which has none"):
+        load(before)
     for bad in (absent, None, 0, 1.5, -0.5, True, "0.5", [0.5]):
         with pytest.raises(PolicyFormatError, match="rule.stall.hold must be"):
             load("jaxtrav-policy/10", bad)
