@@ -1,7 +1,7 @@
 """Reproducibility and fault tolerance in separate processes (``pytest -m repro``; also in the default run).
 
-One module fixture trains ``configs/tiny.yaml`` twice, each in its own process (run concurrently to save
-wall time, the second started once the first has compiled; results do not depend on the load):
+One module fixture trains ``configs/tiny.yaml``'s learner (five chunks of 30 iterations) twice, each in its own
+process (run concurrently to save wall time; results do not depend on the load):
 
 - ``a``: uninterrupted, keeping every checkpoint;
 - ``killed``: SIGKILLed once its first two checkpoints exist; those two are copied aside (what one
@@ -51,8 +51,11 @@ pytestmark = pytest.mark.repro
 
 
 # Every run keeps its best-checked iterate (checked every chunk), so that the kept iterate saved beside the
-# training state is resumed and compared bit for bit too.
-SELECT = ("eval.select=best", "eval.greedy_every=1")
+# training state is resumed and compared bit for bit too; and trains tiny.yaml's learner for five chunks of 30
+# iterations (tiny's 300 in chunks of 60 would cost twice the stepping: a process's time is mostly compilation,
+# which no second process can load from the persistent cache, as the native backend's programs call back
+# into Python).
+SELECT = ("eval.select=best", "eval.greedy_every=1", "agent.iterations=150", "chunk_iters=30")
 
 
 def _train_cmd(run: str, *extra, sets: tuple = ()) -> list:
@@ -251,7 +254,7 @@ def runs(tmp_path_factory) -> Runs:
     once two checkpoints exist, copied aside, its newest checkpoint damaged, then resumed in a third."""
     from jaxtrav.agents.runner import RLConfig
     from jaxtrav.config import load
-    cfg = load(RLConfig, TINY)
+    cfg = load(RLConfig, TINY, list(SELECT))
     chunk, iters = cfg.chunk_iters, cfg.agent.iterations
     assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml no longer suits this test"
     cwd = tmp_path_factory.mktemp("repro")
@@ -260,13 +263,8 @@ def runs(tmp_path_factory) -> Runs:
     try:
         killed = _Proc(_train_cmd("killed"), cwd, "killed")
         procs.append(killed)
-        # ``a`` starts once ``killed`` has compiled (its first checkpoint exists), so that it loads the
-        # programs from the persistent compilation cache, as a rerun does, instead of compiling them beside
-        # it on the same cores. ``a`` keeps every checkpoint, so that the ones ``killed`` wrote before the
-        # kill can be compared.
-        while not (run_dir / "state" / str(chunk)).exists():
-            killed.check_alive()
-            time.sleep(0.2)
+        # ``a`` runs beside it (each process compiles its own programs, one a core), keeping every checkpoint,
+        # so that the ones ``killed`` wrote before the kill can be compared.
         procs.append(_Proc(_train_cmd("a", sets=(f"keep_checkpoints={iters // chunk}",)), cwd, "a"))
         # Kill it mid-way: once its first two checkpoints exist (the second to damage, the first to fall
         # back on), and before its last.
