@@ -75,19 +75,18 @@ def test_tree_config_file_loads_and_bad_keys_fail():
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    """The tiny tree pipeline twice: in this process, then through train.py in a subprocess, which runs
-    while the module's other tests do. Most of a run is single-threaded compilation: started after this
-    process has compiled, the subprocess loads the programs from the persistent compilation cache, as a
-    user's rerun does, instead of compiling them again beside it on the same cores.
+    """The tiny tree pipeline twice: through train.py in a subprocess, and in this process beside it (most of a
+    run is single-threaded compilation, which the subprocess cannot load from the persistent cache: the native
+    backend's programs call back into Python); the subprocess may still run while the module's other tests do.
     Returns (run dir, train result, subprocess, its run dir)."""
     cfg = load(TreeBaselineConfig, ROOT / "configs" / "tree_baseline.yaml", list(TREE_SMALL_SETS))
     root = tmp_path_factory.mktemp("tree")
     cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tree_baseline.yaml"),
            "--set", "run=tb", *TREE_SMALL_SETS]
-    res = train(cfg, root / "small", log=lambda m: None)
     with open(root / "subprocess.log", "w") as log:
         proc = subprocess.Popen(cmd, cwd=root, stdout=log, stderr=subprocess.STDOUT, text=True)
     try:
+        res = train(cfg, root / "small", log=lambda m: None)
         yield root / "small", res, proc, root
     finally:
         if proc.poll() is None:
