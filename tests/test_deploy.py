@@ -57,15 +57,23 @@ L, U = 2, 3                      # stall escapes (indices into CONFIG_NAMES)
 HOLD = 0.5                       # the stall escape's hold: under half the commanded speed
 
 
+def _student(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
+             v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
+             shield_fast=None, shield_columns=None, shield_fast_columns=None, stall_hold=None) -> Student:
+    """A student with these rules (no network: ``_student_params`` draws one)."""
+    return Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
+                   shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
+                   stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
+                   contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns,
+                   shield_fast_columns=shield_fast_columns, stall_hold=stall_hold)
+
+
 def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
                     v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
                     shield_fast=None, shield_columns=None, shield_fast_columns=None, stall_hold=None):
     """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
-    st = Student(LAY, (64, 32), veto_drop=veto_drop, shield=shield, shield_line=shield_line,
-                 shield_probe=shield_probe, v_veto_drop=v_veto_drop, v_veto_rise=v_veto_rise,
-                 stall_speed=stall_speed, stall_current=STALL_CURRENT, acting_configs=acting_configs,
-                 contact=contact, stall_escape=stall_escape, shield_fast=shield_fast, shield_columns=shield_columns,
-                 shield_fast_columns=shield_fast_columns, stall_hold=stall_hold)
+    st = _student(veto_drop, shield, shield_line, shield_probe, v_veto_drop, v_veto_rise, stall_speed, acting_configs,
+                  contact, stall_escape, shield_fast, shield_columns, shield_fast_columns, stall_hold)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -88,8 +96,10 @@ def recorded(native_env):
     return np.concatenate(xs)
 
 
-# One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): every rule
-# alone, or on top of the ones it needs, and each format's fullest chain. The argument order is _student_params'.
+# One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): each rule
+# alone or on the rules it needs, the fullest chains of /3, /6, /8, /9 and /10 (the stall rule without an escape only
+# in /6's), and every rule the default acts with in one; the other formats' fullest chains are checked for their
+# format only (test_the_export_writes_the_format_of_the_newest_rule_it_holds). The argument order is _student's.
 HD = SIM.terrain.hazard_drop
 VARIANTS = {
     "rule": (None, False),                                                                                  # /1
@@ -1058,6 +1068,16 @@ def test_a_policy_json_of_format_10_reads_the_stall_hold(exported, tmp_path):
         load("jaxtrav-policy/10", stall=no_escape)
     p = load("jaxtrav-policy/10", shield=None, acting_configs=None, veto_reference=None, veto_drop=None, v_veto=None)
     assert p.shield_cells is None and p.acting is None and p.contact is None and p.stall_hold == np.float32(HOLD)
+    if st.shield_fast is not None:       # the shield without its fast window (absent or null): the usual shield's
+        usual = dataclasses.replace(st, shield_fast=None, shield_fast_columns=None)
+        xf = fast_inputs(LAY, 256, seed=91)
+        a_usual = np.asarray(usual.act(net, norm, jnp.asarray(xf)))
+        assert (a_usual != np.asarray(st.act(net, norm, jnp.asarray(xf)))).sum() >= 8
+        for shield in ({k: v for k, v in meta["rule"]["shield"].items() if k != "fast"},
+                       {**meta["rule"]["shield"], "fast": None}):
+            p = load("jaxtrav-policy/10", shield=shield)
+            assert p.shield_fast is None and p.shield_cells is not None and p.stall_hold == np.float32(HOLD)
+            np.testing.assert_array_equal(p.forward(xf)["action"], a_usual)
 
 
 def test_the_student_and_the_agent_read_the_same_hazards():
@@ -1113,6 +1133,24 @@ def test_the_student_and_the_agent_shield_the_same_drives(line, probe, fast):
     at_speed = x[:, V_CMD] > 0.42
     assert (usual[~at_speed] == on_x[~at_speed]).all()
     assert ((usual != on_x).sum() >= 8) == (fast is not None)
+
+
+@pytest.mark.parametrize("args,fmt", [
+    ((HD, True, 13, "furthest", 0.25), "jaxtrav-policy/4"),
+    ((HD, True, 13, "furthest", 0.25, 0.1), "jaxtrav-policy/5"),
+    ((None, False, None, "nearest", None, None, STALL_SPEED), "jaxtrav-policy/6"),
+    ((HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT), "jaxtrav-policy/7"),
+    ((HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, FAST, None, LAY.wide_columns),
+     "jaxtrav-policy/9"),
+], ids=["vveto+shield", "vveto-rise+shield", "stall", "acting+contact+stall+vveto-rise+shield",
+        "escape+fast-wide+every-older"])
+def test_the_export_writes_the_format_of_the_newest_rule_it_holds(args, fmt):
+    """policy.json's format is the newest its rules need, under every older rule: the chains the exported students
+    above do not cover (a V veto, its rise, the stall rule without an escape, and the acting configurations over the
+    shield; the fast window over the stall escape)."""
+    from jaxtrav.distill.export import policy_meta
+    st = _student(*args)
+    assert policy_meta(st, st.default_norm(), {}, "x")["format"] == fmt
 
 
 def test_wrong_inputs_give_clear_errors(exported):

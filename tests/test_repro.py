@@ -41,7 +41,7 @@ from jaxtrav.runs import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
-TIMEOUT = 600        # seconds per subprocess (a tiny run takes 1.5 to 3 min here, two at once on 2 cores)
+TIMEOUT = 600        # seconds per subprocess (a run takes 1.5 to 3.5 min here, two at once on 2 cores)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 # Wall-clock seconds in metric rows and eval.json, which no two runs share; every other key must match. A new
 # wall-clock key makes the test fail naming it: add it to runner.WALL_CLOCK_KEYS.
@@ -256,7 +256,7 @@ def runs(tmp_path_factory) -> Runs:
     from jaxtrav.config import load
     cfg = load(RLConfig, TINY, list(SELECT))
     chunk, iters = cfg.chunk_iters, cfg.agent.iterations
-    assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml no longer suits this test"
+    assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml with SELECT no longer suits this test"
     cwd = tmp_path_factory.mktemp("repro")
     run_dir = cwd / "checkpoints" / "killed"
     procs = []
