@@ -27,8 +27,9 @@ SIM = SimConfig()
 LAY = ObsSpec.of(SIM.sensing)
 TOL = 1e-5
 # the track shield's arm cells (5 columns an arm line), by its window's first line: columns 2 and 4 (1-based),
-# arm lines 11 and 12 probing the nearest first (the window's default), or 13 and 14 probing the furthest first
-TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "furthest"): ((16, 11), (18, 13))}
+# arm lines 11 and 12 (the default), or 13 and 14; in probe order (nearest first, or furthest first)
+TRACK_CELLS = {(None, "nearest"): ((1, 6), (3, 8)), (13, "nearest"): ((11, 16), (13, 18)),
+               (13, "furthest"): ((16, 11), (18, 13))}
 # the fast shield's window (agent.shield_fast): the arm's last two lines (14 and 15) of the same columns, furthest
 # first, above 0.4 m/s commanded (0.1 m cells, 0.5 s decisions)
 FAST_CELLS = ((21, 16), (23, 18))
@@ -97,20 +98,28 @@ def recorded(native_env):
 
 
 # One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): each rule
-# alone or on the rules it needs, the fullest chains of /3, /6, /8, /9 and /10 (the stall rule without an escape only
-# in /6's), and every rule the default acts with in one; the other formats' fullest chains are checked for their
-# format only (test_the_export_writes_the_format_of_the_newest_rule_it_holds). The argument order is _student's.
+# alone or on the rules it needs, each format's fullest chain, and every rule the default acts with in one. (Fewer
+# students do not make the module measurably faster: 22 and 15 of them ran in 122 s and 126 s, docs/reproducibility.md.)
+# The argument order is _student's.
 HD = SIM.terrain.hazard_drop
 VARIANTS = {
     "rule": (None, False),                                                                                  # /1
     "rule+veto": (HD, False),                                                                               # /2
     "rule+shield": (None, True),                                                                            # /3
+    "rule+veto+shield": (HD, True),                                                                         # /3
+    "rule+veto+shield@13": (HD, True, 13),                                                                  # /3
     "rule+veto+shield@13far": (HD, True, 13, "furthest"),                                                    # /3
     "vveto+rule": (None, False, None, "nearest", 0.25),                                                     # /4
+    "vveto+rule+veto+shield@13far": (HD, True, 13, "furthest", 0.25),                                       # /4
     "vrise+rule": (None, False, None, "nearest", None, 0.1),                                                # /5
+    "vveto-rise+rule+veto+shield@13far": (HD, True, 13, "furthest", 0.25, 0.1),                              # /5
+    "stall+rule": (None, False, None, "nearest", None, None, STALL_SPEED),                                  # /6
+    "vveto+stall+rule": (None, False, None, "nearest", 0.25, None, STALL_SPEED),                            # /6
     "vveto-rise+stall+rule+veto+shield@13far": (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED),           # /6
     "acting+rule": (None, False, None, "nearest", None, None, None, ILU),                                   # /7
     "contact+vveto+rule+veto": (HD, False, None, "nearest", 0.25, None, None, None, CONTACT),               # /7
+    "acting+contact+vveto-rise+stall+rule+veto+shield@13far":                                               # /7
+        (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT),
     "stall-escapeL+rule": (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L),           # /8
     "acting+contact+vveto-rise+stall-escapeU+rule+veto+shield@13far":                                       # /8
         (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U),
@@ -120,6 +129,8 @@ VARIANTS = {
         (HD, True, 13, "furthest", None, None, None, None, None, None, FAST, LAY.outer_columns, LAY.wide_columns),
     "stall-escapeL-hold+rule":                                                                              # /10
         (None, False, None, "nearest", None, None, STALL_SPEED, None, None, L, None, None, None, HOLD),
+    "acting+contact+vveto-rise+stall-escapeU-hold+rule+veto+shield@13far":                                  # /10
+        (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, None, None, None, HOLD),
     # every rule the default acts with (I, V and U acting, so that the V veto has V to leave out)
     DEFAULT_CHAIN: (HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, FAST, None,           # /10
                     LAY.wide_columns, HOLD),
@@ -1135,22 +1146,12 @@ def test_the_student_and_the_agent_shield_the_same_drives(line, probe, fast):
     assert ((usual != on_x).sum() >= 8) == (fast is not None)
 
 
-@pytest.mark.parametrize("args,fmt", [
-    ((HD, True, 13, "furthest", 0.25), "jaxtrav-policy/4"),
-    ((HD, True, 13, "furthest", 0.25, 0.1), "jaxtrav-policy/5"),
-    ((None, False, None, "nearest", None, None, STALL_SPEED), "jaxtrav-policy/6"),
-    ((HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT), "jaxtrav-policy/7"),
-    ((HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, FAST, None, LAY.wide_columns),
-     "jaxtrav-policy/9"),
-], ids=["vveto+shield", "vveto-rise+shield", "stall", "acting+contact+stall+vveto-rise+shield",
-        "escape+fast-wide+every-older"])
-def test_the_export_writes_the_format_of_the_newest_rule_it_holds(args, fmt):
-    """policy.json's format is the newest its rules need, under every older rule: the chains the exported students
-    above do not cover (a V veto, its rise, the stall rule without an escape, and the acting configurations over the
-    shield; the fast window over the stall escape)."""
+def test_the_export_writes_the_format_of_the_newest_rule_it_holds():
+    """policy.json's format is the newest its rules need: the fast window over the stall escape and every older rule
+    is /9, a chain no exported student above has (checked without exporting)."""
     from jaxtrav.distill.export import policy_meta
-    st = _student(*args)
-    assert policy_meta(st, st.default_norm(), {}, "x")["format"] == fmt
+    st = _student(HD, True, 13, "furthest", 0.25, 0.1, STALL_SPEED, IVU, CONTACT, U, FAST, None, LAY.wide_columns)
+    assert policy_meta(st, st.default_norm(), {}, "x")["format"] == "jaxtrav-policy/9"
 
 
 def test_wrong_inputs_give_clear_errors(exported):
