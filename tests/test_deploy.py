@@ -98,8 +98,8 @@ def recorded(native_env):
 
 
 # One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): each rule
-# alone or on the rules it needs, each format's fullest chain, and every rule the default acts with in one. (Fewer
-# students do not make the module measurably faster: 22 and 15 of them ran in 122 s and 126 s, docs/reproducibility.md.)
+# alone or on the rules it needs, each format's fullest chain, and every rule the default acts with in one. (The
+# module's time is its compilations, not its students: 22 and 15 of them ran in 122 s and 126 s, docs/reproducibility.md.)
 # The argument order is _student's.
 HD = SIM.terrain.hazard_drop
 VARIANTS = {
@@ -140,8 +140,8 @@ VARIANTS = {
 @pytest.fixture(scope="module", params=list(VARIANTS.values()), ids=list(VARIANTS))
 def exported(tmp_path_factory, recorded, request):
     """An exported random student with one of the rule chains of ``VARIANTS``: the rule alone; the hazard veto
-    after it; the track shield after it (its window from line 11 probing the nearest cell, or from line 13 the
-    furthest); the V veto on the rule's choice with its drop, its rise, or both; the stall rule, its escape (L or U)
+    after it; the track shield after it (its window from line 11 or 13, probing its nearest cell or its furthest);
+    the V veto on the rule's choice with its drop, its rise, or both; the stall rule, its escape (L or U)
     and its hold; the acting configurations and the vetoes' heights from the lowest contact; and the shield's fast
     window above 0.4 m/s on every column but the centre's, with the shield on the track columns (the default's) or
     the outer ones. A student without a rule has a record without its keys, as one distilled before it."""
