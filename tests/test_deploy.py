@@ -69,12 +69,10 @@ def _student(veto_drop=None, shield=False, shield_line=None, shield_probe="neare
                    shield_fast_columns=shield_fast_columns, stall_hold=stall_hold)
 
 
-def _student_params(veto_drop=None, shield=False, shield_line=None, shield_probe="nearest", v_veto_drop=None,
-                    v_veto_rise=None, stall_speed=None, acting_configs=None, contact=None, stall_escape=None,
-                    shield_fast=None, shield_columns=None, shield_fast_columns=None, stall_hold=None):
-    """A random student whose decisions cover every kind (drive, STOP, probe) on the test inputs."""
-    st = _student(veto_drop, shield, shield_line, shield_probe, v_veto_drop, v_veto_rise, stall_speed, acting_configs,
-                  contact, stall_escape, shield_fast, shield_columns, shield_fast_columns, stall_hold)
+def _student_params(*rules):
+    """A random student with ``rules`` (``_student``'s arguments) whose decisions cover every kind (drive, STOP,
+    probe) on the test inputs."""
+    st = _student(*rules)
     net = to_numpy(st.init(jax.random.PRNGKey(3)))
     net["layers"][-1]["b"][:4] -= 0.3          # some states with max q <= 0: STOP
     net["layers"][-1]["b"][4] = st.eps         # the gate straddles eps
@@ -99,8 +97,8 @@ def recorded(native_env):
 
 # One exported student a rule chain, each written in the oldest policy format that holds it (/1 to /10): each rule
 # alone or on the rules it needs, each format's fullest chain, and every rule the default acts with in one. (The
-# module's time is its compilations, not its students: 22 and 15 of them ran in 122 s and 126 s, docs/reproducibility.md.)
-# The argument order is _student's.
+# module's time is its compilations, not its students: 22 and 15 of them ran in 122 s and 126 s,
+# docs/reproducibility.md.) The argument order is _student's.
 HD = SIM.terrain.hazard_drop
 VARIANTS = {
     "rule": (None, False),                                                                                  # /1

@@ -51,17 +51,18 @@ pytestmark = pytest.mark.repro
 
 
 # Every run keeps its best-checked iterate (checked every chunk), so that the kept iterate saved beside the
-# training state is resumed and compared bit for bit too; and trains tiny.yaml's learner for five chunks of 30
-# iterations (tiny's 300 in chunks of 60 would cost twice the stepping: a process's time is mostly compilation,
-# which no second process can load from the persistent cache, as the native backend's programs call back
-# into Python).
-SELECT = ("eval.select=best", "eval.greedy_every=1", "agent.iterations=150", "chunk_iters=30")
+# training state is resumed and compared bit for bit too.
+SELECT = ("eval.select=best", "eval.greedy_every=1")
+# And trains tiny.yaml's learner for five chunks of 30 iterations rather than of 60: half the stepping, the same
+# chunks to kill, damage and resume. (Compilation is most of a process's time and cannot be shared: the native
+# backend's programs call back into Python, so jax never writes them to the persistent cache.)
+SHORT = ("agent.iterations=150", "chunk_iters=30")
 
 
 def _train_cmd(run: str, *extra, sets: tuple = ()) -> list:
     """train.py on the tiny config; ``sets``: more KEY=VALUE overrides (one ``--set`` list: a second
     ``--set`` would replace the first)."""
-    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", *SELECT, *sets,
+    return [sys.executable, str(ROOT / "train.py"), "--config", TINY, "--set", f"run={run}", *SELECT, *SHORT, *sets,
             "--no-progress", *extra]
 
 
@@ -254,9 +255,9 @@ def runs(tmp_path_factory) -> Runs:
     once two checkpoints exist, copied aside, its newest checkpoint damaged, then resumed in a third."""
     from jaxtrav.agents.runner import RLConfig
     from jaxtrav.config import load
-    cfg = load(RLConfig, TINY, list(SELECT))
+    cfg = load(RLConfig, TINY, list(SELECT + SHORT))
     chunk, iters = cfg.chunk_iters, cfg.agent.iterations
-    assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml with SELECT no longer suits this test"
+    assert cfg.keep_checkpoints >= 2 and iters >= 4 * chunk, "tiny.yaml with SHORT no longer suits this test"
     cwd = tmp_path_factory.mktemp("repro")
     run_dir = cwd / "checkpoints" / "killed"
     procs = []
